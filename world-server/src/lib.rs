@@ -1,0 +1,1 @@
+//! The simulated world: K parallel multi-agent particle worlds.
