@@ -95,6 +95,21 @@ impl GraphBatch {
         self.worlds += other.worlds;
     }
 
+    /// Appends instance `w` of `src` (same `agents`) as this batch's next instance.
+    pub fn append_instance(&mut self, src: &GraphBatch, w: usize) {
+        assert_eq!(self.agents, src.agents, "GraphBatch::append_instance: agent counts differ");
+        let n = src.agents;
+        let (a, b) = (src.offsets[w * n] as usize, src.offsets[(w + 1) * n] as usize);
+        let (dst0, src0) = (self.dist.len() as u32, src.offsets[w * n]);
+        self.offsets.extend(src.offsets[w * n + 1..=(w + 1) * n].iter().map(|o| o - src0 + dst0));
+        let (from, to) = ((w * n) as u32, (self.worlds * n) as u32);
+        self.src_agent.extend(src.src_agent[a..b].iter().map(|&s| if s == NOT_AGENT { s } else { s - from + to }));
+        self.src_type.extend_from_slice(&src.src_type[a..b]);
+        self.feat.extend_from_slice(&src.feat[a..b]);
+        self.dist.extend_from_slice(&src.dist[a..b]);
+        self.worlds += 1;
+    }
+
     /// Checks the structural invariants; returns a description of the first violation.
     pub fn validate(&self) -> Result<(), String> {
         let r = self.receivers();
@@ -149,6 +164,22 @@ mod tests {
         a.append(&one(1));
         assert_eq!(a, one(2));
         a.validate().unwrap();
+    }
+
+    #[test]
+    fn append_instance_picks_one_world() {
+        let mut two = one(1);
+        two.append(&one(1));
+        // Make the second instance distinguishable.
+        two.dist[2] = 0.9;
+        let mut picked = GraphBatch::with_shape(0, 2);
+        picked.append_instance(&two, 1);
+        picked.append_instance(&two, 0);
+        picked.validate().unwrap();
+        assert_eq!(picked.worlds, 2);
+        assert_eq!(picked.dist, vec![0.9, 0.2, 0.5, 0.2]);
+        assert_eq!(picked.src_agent[0], 1);
+        assert_eq!(picked.src_agent[2], 3);
     }
 
     #[test]
