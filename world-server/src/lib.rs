@@ -1,1 +1,32 @@
-//! The simulated world: K parallel multi-agent particle worlds.
+//! The simulated world of InforMARL: K parallel 2D multi-agent particle
+//! worlds with the authors' physics, the four tasks, observations, the
+//! paper's agent-entity graph, metrics, replay and rendering.
+//!
+//! Modules:
+//! - [`config`]: [`EnvConfig`], [`Task`], [`ConfigError`].
+//! - [`physics`]: constants, soft contacts, integration (REFERENCE.md).
+//! - [`vec_env`]: [`VecEnv`], the K worlds (struct of arrays), step and reset.
+//! - [`spawn`]: episode starts per task. [`contacts`]: the per-step contact pass.
+//! - [`graph_build`]: the agent-entity graph into `shm_types::GraphBatch`.
+//! - [`obs`]: local / global / neighbourhood observations.
+//! - [`metrics`]: [`EpisodeMetrics`]. [`seeding`]: per-(seed, world, episode) streams.
+//! - [`grid`]: the spatial grid. [`replay`]: replaying recorded episodes.
+//! - [`render`]: GIF rendering of frames. [`bench`]: throughput measurement.
+
+pub mod bench;
+pub mod config;
+pub mod contacts;
+pub mod graph_build;
+pub mod grid;
+pub mod metrics;
+pub mod obs;
+pub mod physics;
+pub mod render;
+pub mod replay;
+pub mod seeding;
+pub mod spawn;
+pub mod vec_env;
+
+pub use config::{ConfigError, EnvConfig, Task};
+pub use metrics::{EpisodeMetrics, MetricsSummary};
+pub use vec_env::{ObsMode, VecEnv, WorldInit, WorldView};

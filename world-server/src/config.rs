@@ -1,0 +1,324 @@
+//! Environment configuration ([`EnvConfig`]), the task selector ([`Task`]),
+//! and the error every bad input turns into ([`ConfigError`], naming the field).
+
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::path::Path;
+use std::str::FromStr;
+
+/// Largest agent count a config may ask for (keeps graph indices in `u32`).
+pub const MAX_AGENTS: usize = 100_000;
+/// Largest obstacle count a config may ask for.
+pub const MAX_OBSTACLES: usize = 100_000;
+
+/// Which scenario the worlds run (REFERENCE.md, paper section 4).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Task {
+    /// Each agent goes to its own goal (the paper's main task).
+    #[default]
+    Target,
+    /// N agents, N goals, any agent may take any goal (per-step assignment).
+    Coverage,
+    /// Agents form a regular N-gon of radius 0.5 around one landmark.
+    Formation,
+    /// Agents spread evenly on the segment between two landmarks.
+    Line,
+}
+
+impl Task {
+    /// All tasks, in a fixed order.
+    pub const ALL: [Task; 4] = [Task::Target, Task::Coverage, Task::Formation, Task::Line];
+
+    /// The lowercase name used in configs and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Task::Target => "target",
+            Task::Coverage => "coverage",
+            Task::Formation => "formation",
+            Task::Line => "line",
+        }
+    }
+
+    /// Whether the agent-to-goal assignment is re-solved every step (all but Target).
+    pub fn uses_assignment(self) -> bool {
+        !matches!(self, Task::Target)
+    }
+}
+
+impl fmt::Display for Task {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Task {
+    type Err = ConfigError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Task::ALL
+            .into_iter()
+            .find(|t| t.name().eq_ignore_ascii_case(s))
+            .ok_or_else(|| {
+                ConfigError::new(
+                    "task",
+                    format!("unknown task `{s}` (expected target, coverage, formation or line)"),
+                )
+            })
+    }
+}
+
+/// A refused input: which field, and why. `Display` prints `field: message`.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ConfigError {
+    /// Path of the offending field, e.g. `sensing_radius` or `agents[2].pos`.
+    pub field: String,
+    /// What is wrong with it.
+    pub message: String,
+}
+
+impl ConfigError {
+    /// An error about `field`.
+    pub fn new(field: impl Into<String>, message: impl Into<String>) -> Self {
+        ConfigError {
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+
+    /// Converts a JSON parse error into a `ConfigError` naming the field at which it failed.
+    pub fn from_json(err: serde_path_to_error::Error<serde_json::Error>) -> Self {
+        let path = err.path().to_string();
+        let inner = err.into_inner();
+        // serde_json puts "missing field `x`" on the enclosing object: name x itself.
+        let msg = inner.to_string();
+        let field = if let Some(rest) = msg.strip_prefix("missing field `") {
+            let name = rest.split('`').next().unwrap_or("");
+            if path == "." {
+                name.to_string()
+            } else {
+                format!("{path}.{name}")
+            }
+        } else if path == "." {
+            "(file)".to_string()
+        } else {
+            path
+        };
+        ConfigError::new(field, msg)
+    }
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}: {}", self.field, self.message)
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+/// Parses JSON text into `T`, naming the failing field on error.
+pub fn parse_json<T: for<'de> Deserialize<'de>>(text: &str) -> Result<T, ConfigError> {
+    let de = &mut serde_json::Deserializer::from_str(text);
+    serde_path_to_error::deserialize(de).map_err(ConfigError::from_json)
+}
+
+/// Reads a file into a string, as a `ConfigError` naming the file on failure.
+pub fn read_text(path: &Path) -> Result<String, ConfigError> {
+    std::fs::read_to_string(path)
+        .map_err(|e| ConfigError::new("(file)", format!("cannot read {}: {e}", path.display())))
+}
+
+/// Everything that defines a run's worlds. Every field is required in a config
+/// file (unknown fields are refused); `Default` is the paper's Target task with
+/// N = 3 agents and 3 obstacles.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EnvConfig {
+    /// The scenario (`target`, `coverage`, `formation`, `line`).
+    pub task: Task,
+    /// Number of agents N (>= 1); also the number of goals / formation slots.
+    pub agents: usize,
+    /// Fewest obstacles in an episode. The count is drawn per episode
+    /// uniformly in `obstacles_min..=obstacles_max` (paper default 3..=3,
+    /// transfer test 0..=10).
+    pub obstacles_min: usize,
+    /// Most obstacles in an episode (>= `obstacles_min`).
+    pub obstacles_max: usize,
+    /// Sensing radius rho of the agent-entity graph (paper 1.0); > 0.
+    pub sensing_radius: f32,
+    /// Steps per episode (paper 25); a time limit, the caller resets.
+    pub episode_len: usize,
+    /// Neighbourhood observation mode: entities closer than this are seen
+    /// (authors' `max_edge_dist`, 1.0); > 0.
+    pub nbd_dist: f32,
+    /// Neighbourhood observation mode: at most this many entities, zero padded
+    /// (authors' `num_nbd_entities`, 3).
+    pub max_nbd_entities: usize,
+    /// Scale of every spawn box (1.0 = the authors' environment). Larger values
+    /// spread entities out, e.g. `sqrt(N / 3)` keeps the paper's N = 3 density.
+    pub spawn_scale: f32,
+}
+
+impl Default for EnvConfig {
+    fn default() -> Self {
+        EnvConfig {
+            task: Task::Target,
+            agents: 3,
+            obstacles_min: 3,
+            obstacles_max: 3,
+            sensing_radius: shm_types::DEFAULT_SENSING_RADIUS,
+            episode_len: shm_types::DEFAULT_EPISODE_LEN,
+            nbd_dist: 1.0,
+            max_nbd_entities: 3,
+            spawn_scale: 1.0,
+        }
+    }
+}
+
+fn positive_finite(field: &str, v: f32) -> Result<(), ConfigError> {
+    if !v.is_finite() {
+        return Err(ConfigError::new(
+            field,
+            format!("must be a finite number, got {v}"),
+        ));
+    }
+    if v <= 0.0 {
+        return Err(ConfigError::new(field, format!("must be > 0, got {v}")));
+    }
+    Ok(())
+}
+
+impl EnvConfig {
+    /// The paper's configuration for `task` with `agents` agents and `obstacles` obstacles.
+    pub fn new(task: Task, agents: usize, obstacles: usize) -> Self {
+        EnvConfig {
+            task,
+            agents,
+            obstacles_min: obstacles,
+            obstacles_max: obstacles,
+            ..Default::default()
+        }
+    }
+
+    /// Checks every field; the error names the first bad one.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if self.agents == 0 {
+            return Err(ConfigError::new("agents", "must be at least 1, got 0"));
+        }
+        if self.agents > MAX_AGENTS {
+            return Err(ConfigError::new(
+                "agents",
+                format!("at most {MAX_AGENTS}, got {}", self.agents),
+            ));
+        }
+        if self.obstacles_max > MAX_OBSTACLES {
+            return Err(ConfigError::new(
+                "obstacles_max",
+                format!("at most {MAX_OBSTACLES}, got {}", self.obstacles_max),
+            ));
+        }
+        if self.obstacles_min > self.obstacles_max {
+            return Err(ConfigError::new(
+                "obstacles_min",
+                format!(
+                    "must be <= obstacles_max ({}), got {}",
+                    self.obstacles_max, self.obstacles_min
+                ),
+            ));
+        }
+        positive_finite("sensing_radius", self.sensing_radius)?;
+        if self.episode_len == 0 {
+            return Err(ConfigError::new("episode_len", "must be at least 1, got 0"));
+        }
+        if self.episode_len > u32::MAX as usize {
+            return Err(ConfigError::new("episode_len", "too large"));
+        }
+        positive_finite("nbd_dist", self.nbd_dist)?;
+        positive_finite("spawn_scale", self.spawn_scale)?;
+        if self.spawn_scale > 1.0e4 {
+            return Err(ConfigError::new(
+                "spawn_scale",
+                format!("at most 1e4, got {}", self.spawn_scale),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Parses and validates a JSON config.
+    pub fn from_json_str(text: &str) -> Result<Self, ConfigError> {
+        let cfg: EnvConfig = parse_json(text)?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// Reads, parses and validates a JSON config file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        Self::from_json_str(&read_text(path)?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn json_with(field: &str, value: &str) -> String {
+        let mut v = serde_json::to_value(EnvConfig::default()).unwrap();
+        v[field] = serde_json::from_str(value).unwrap();
+        v.to_string()
+    }
+
+    #[test]
+    fn default_round_trips_and_validates() {
+        let cfg = EnvConfig::default();
+        cfg.validate().unwrap();
+        let text = serde_json::to_string(&cfg).unwrap();
+        assert_eq!(EnvConfig::from_json_str(&text).unwrap(), cfg);
+        assert!(text.contains("\"task\":\"target\""));
+    }
+
+    #[test]
+    fn task_parses_case_insensitively() {
+        assert_eq!("Formation".parse::<Task>().unwrap(), Task::Formation);
+        let e = "circle".parse::<Task>().unwrap_err();
+        assert_eq!(e.field, "task");
+    }
+
+    #[test]
+    fn missing_field_is_named() {
+        let mut v = serde_json::to_value(EnvConfig::default()).unwrap();
+        v.as_object_mut().unwrap().remove("sensing_radius");
+        let e = EnvConfig::from_json_str(&v.to_string()).unwrap_err();
+        assert_eq!(e.field, "sensing_radius", "{e}");
+    }
+
+    #[test]
+    fn wrong_type_is_named() {
+        let e = EnvConfig::from_json_str(&json_with("agents", "\"three\"")).unwrap_err();
+        assert_eq!(e.field, "agents", "{e}");
+        let e = EnvConfig::from_json_str(&json_with("task", "\"circle\"")).unwrap_err();
+        assert_eq!(e.field, "task", "{e}");
+    }
+
+    #[test]
+    fn bad_values_are_named() {
+        for (field, value) in [
+            ("agents", "0"),
+            ("sensing_radius", "-1.0"),
+            ("sensing_radius", "1e39"), // overflows f32 to infinity
+            ("nbd_dist", "0"),
+            ("episode_len", "0"),
+            ("spawn_scale", "-2"),
+            ("obstacles_min", "7"),
+        ] {
+            let e = EnvConfig::from_json_str(&json_with(field, value)).unwrap_err();
+            assert_eq!(e.field, field, "{field}={value}: {e}");
+            assert!(e.to_string().starts_with(field));
+        }
+    }
+
+    #[test]
+    fn unknown_field_and_syntax_errors_are_refused() {
+        let e = EnvConfig::from_json_str(&json_with("agnets", "3")).unwrap_err();
+        assert!(e.message.contains("agnets"), "{e}");
+        assert!(EnvConfig::from_json_str("{\"task\": ").is_err());
+    }
+}

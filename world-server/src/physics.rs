@@ -1,0 +1,163 @@
+//! The particle physics of the authors' environment (REFERENCE.md "Physics"):
+//! constants, the soft contact model, and semi-implicit integration.
+//!
+//! Step order, per world: (1) action force `F = mass * 5 * u`; (2) contact
+//! forces from the distances at the start of the step (see
+//! [`contact_penetration`]); (3) per movable entity `v *= 1 - damping`,
+//! `v += F / m * dt`, clamp `|v| <= max_speed`, `p += v * dt`. Only agents
+//! move; goals do not collide; obstacles collide and stay put.
+
+/// Integration time step (s).
+pub const DT: f32 = 0.1;
+/// Velocity damping per step.
+pub const DAMPING: f32 = 0.25;
+/// Contact stiffness.
+pub const CONTACT_FORCE: f32 = 100.0;
+/// Softplus width k of the contact model.
+pub const CONTACT_MARGIN: f32 = 1.0e-3;
+/// Speed limit of agents.
+pub const MAX_SPEED: f32 = 2.0;
+/// Action sensitivity (acceleration per unit action).
+pub const ACCEL: f32 = 5.0;
+/// Mass of every entity.
+pub const MASS: f32 = 1.0;
+/// Radius of agents in Target, Coverage and Formation.
+pub const AGENT_RADIUS: f32 = 0.05;
+/// Radius of agents in Line (EMP's Line scenario).
+pub const LINE_AGENT_RADIUS: f32 = 0.03;
+/// Radius of goals and obstacles.
+pub const ENTITY_RADIUS: f32 = 0.05;
+/// Goal-reached threshold on the distance to the goal.
+pub const GOAL_DIST: f32 = 0.05;
+/// Reward for being at the goal (Target).
+pub const GOAL_REWARD: f32 = 5.0;
+/// Penalty per collision event.
+pub const COLLISION_PENALTY: f32 = 5.0;
+
+/// Beyond `(d - dmin) / k > SOFTPLUS_CUTOFF` the contact force is below
+/// `CONTACT_FORCE * k * e^-40 ~ 4e-19`: far under f32 resolution of any
+/// velocity here, so such pairs are skipped.
+pub const SOFTPLUS_CUTOFF: f32 = 40.0;
+
+/// Unit action vectors: 0 no-op, 1 +x, 2 -x, 3 +y, 4 -y.
+pub const ACTION_DIRS: [[f32; 2]; shm_types::NUM_ACTIONS] =
+    [[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]];
+
+/// Distance up to which a pair with contact distance `dmin` feels a force.
+#[inline]
+pub fn contact_range(dmin: f32) -> f32 {
+    dmin + SOFTPLUS_CUTOFF * CONTACT_MARGIN
+}
+
+/// Soft penetration `k * ln(1 + exp(-(d - dmin) / k))`, exactly 0 beyond the cutoff.
+#[inline]
+pub fn contact_penetration(d: f32, dmin: f32) -> f32 {
+    let x = -(d - dmin) / CONTACT_MARGIN;
+    if x < -SOFTPLUS_CUTOFF {
+        return 0.0;
+    }
+    // Stable softplus: max(x, 0) + ln(1 + e^-|x|).
+    CONTACT_MARGIN * (x.max(0.0) + (-x.abs()).exp().ln_1p())
+}
+
+/// Contact force on `a` from `b` given `delta = p_a - p_b` and `d = |delta|`
+/// (b receives the opposite). Zero when the centres coincide (the reference
+/// would produce NaN there).
+#[inline]
+pub fn contact_force(dx: f32, dy: f32, d: f32, dmin: f32) -> (f32, f32) {
+    let pen = contact_penetration(d, dmin);
+    if pen == 0.0 || d <= 0.0 {
+        return (0.0, 0.0);
+    }
+    let s = CONTACT_FORCE * pen / d;
+    (s * dx, s * dy)
+}
+
+/// Integrates agents with total forces `fx, fy` (shape `[A]` for A agents):
+/// damping, force, speed clamp, position update, in the reference order.
+#[inline]
+pub fn integrate(
+    px: &mut [f32],
+    py: &mut [f32],
+    vx: &mut [f32],
+    vy: &mut [f32],
+    fx: &[f32],
+    fy: &[f32],
+) {
+    let n = px.len();
+    let (py, vx, vy, fx, fy) = (&mut py[..n], &mut vx[..n], &mut vy[..n], &fx[..n], &fy[..n]);
+    for i in 0..n {
+        let mut ux = vx[i] * (1.0 - DAMPING) + fx[i] / MASS * DT;
+        let mut uy = vy[i] * (1.0 - DAMPING) + fy[i] / MASS * DT;
+        let s2 = ux * ux + uy * uy;
+        if s2 > MAX_SPEED * MAX_SPEED {
+            let s = s2.sqrt();
+            ux = ux / s * MAX_SPEED;
+            uy = uy / s * MAX_SPEED;
+        }
+        vx[i] = ux;
+        vy[i] = uy;
+        px[i] += ux * DT;
+        py[i] += uy * DT;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn softplus_matches_naive_formula_and_vanishes_far_away() {
+        for &d in &[0.0f32, 0.05, 0.099, 0.1, 0.101, 0.11, 0.13] {
+            let naive = CONTACT_MARGIN as f64
+                * (1.0 + (-(d as f64 - 0.1) / CONTACT_MARGIN as f64).exp()).ln();
+            let got = contact_penetration(d, 0.1) as f64;
+            assert!(
+                (got - naive).abs() <= 1e-6 * naive.max(1e-3),
+                "d={d}: {got} vs {naive}"
+            );
+        }
+        assert_eq!(contact_penetration(0.1 + 0.0401, 0.1), 0.0);
+        assert!(contact_penetration(0.1 + 0.039, 0.1) > 0.0);
+        assert!(contact_range(0.1) > 0.139 && contact_range(0.1) < 0.141);
+    }
+
+    #[test]
+    fn deep_contact_is_linear_in_overlap() {
+        // Deep inside, pen ~ dmin - d, force = 100 * overlap along the normal.
+        let (fx, fy) = contact_force(0.06, 0.0, 0.06, 0.1);
+        assert!((fx - 100.0 * 0.04).abs() < 1e-4 && fy == 0.0, "{fx}");
+        assert_eq!(contact_force(0.0, 0.0, 0.0, 0.1), (0.0, 0.0));
+    }
+
+    #[test]
+    fn integration_follows_reference_order_and_clamps_speed() {
+        let (mut px, mut py, mut vx, mut vy) = (
+            vec![0.0f32; 2],
+            vec![0.0f32; 2],
+            vec![1.0f32, 1.9],
+            vec![0.0f32; 2],
+        );
+        integrate(&mut px, &mut py, &mut vx, &mut vy, &[5.0, 5.0], &[0.0, 0.0]);
+        // agent 0: 1 * 0.75 + 5 * 0.1 = 1.25; agent 1: 1.425 + 0.5 = 1.925 < 2.
+        assert!((vx[0] - 1.25).abs() < 1e-6 && (px[0] - 0.125).abs() < 1e-6);
+        assert!((vx[1] - 1.925).abs() < 1e-6);
+        integrate(
+            &mut px,
+            &mut py,
+            &mut vx,
+            &mut vy,
+            &[5.0, 50.0],
+            &[0.0, 50.0],
+        );
+        let s = (vx[1] * vx[1] + vy[1] * vy[1]).sqrt();
+        assert!((s - MAX_SPEED).abs() < 1e-5, "{s}");
+        // Under full thrust from rest the speed tends to 0.5 / 0.25 = 2.
+        let (mut px, mut py, mut vx, mut vy) =
+            (vec![0.0f32], vec![0.0f32], vec![0.0f32], vec![0.0f32]);
+        for _ in 0..100 {
+            integrate(&mut px, &mut py, &mut vx, &mut vy, &[5.0], &[0.0]);
+        }
+        assert!(vx[0] <= MAX_SPEED && vx[0] > 1.999, "{}", vx[0]);
+    }
+}

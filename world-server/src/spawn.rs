@@ -1,0 +1,147 @@
+//! Episode starts: where entities are placed, per task (REFERENCE.md).
+//!
+//! All tasks place obstacles first at `0.8 s * U[-1,1]^2` (they may overlap
+//! each other) and agents at `s * U[-1,1]^2`, rejecting an agent that
+//! overlaps an obstacle or an earlier agent (`s` = `spawn_scale`, 1 in the
+//! paper). Then the goal entities:
+//! - Target, Coverage: goals at `0.8 s * U[-1,1]^2`, rejected if overlapping
+//!   an obstacle or an earlier goal.
+//! - Formation: landmark at `s * U[-0.5,0.5]^2`; slot k at angle `2 pi k / N`
+//!   on the circle of radius 0.5 around it.
+//! - Line: landmark 0 at `s * U[-0.25,0.25]^2`, landmark 1 at distance 1.25 in
+//!   a uniformly random direction; slots evenly spaced from one to the other
+//!   (N = 1: the midpoint).
+//!
+//! Rejection sampling gives up after [`MAX_TRIES`] draws for one entity and
+//! keeps the last draw (counted in `VecEnv::spawn_overlaps`): the authors'
+//! loop would never end in very crowded configs.
+
+use crate::config::{EnvConfig, Task};
+use crate::physics::ENTITY_RADIUS;
+use crate::seeding::WorldRng;
+use crate::vec_env::State;
+use rand::Rng;
+
+/// Draws per entity before rejection sampling accepts an overlapping spot.
+pub const MAX_TRIES: usize = 1000;
+/// Formation polygon radius.
+pub const FORMATION_RADIUS: f32 = 0.5;
+/// Line length between the two landmarks.
+pub const LINE_LENGTH: f32 = 1.25;
+
+#[inline]
+fn uniform2(rng: &mut WorldRng, half: f32) -> (f32, f32) {
+    let x = rng.random_range(-1.0f32..1.0) * half;
+    let y = rng.random_range(-1.0f32..1.0) * half;
+    (x, y)
+}
+
+#[inline]
+fn overlaps(x: f32, y: f32, xs: &[f32], ys: &[f32], dmin: f32) -> bool {
+    let d2 = dmin * dmin;
+    xs.iter()
+        .zip(ys)
+        .any(|(&a, &b)| (a - x) * (a - x) + (b - y) * (b - y) < d2)
+}
+
+/// Places all entities of world `w` for a new episode; velocities zero.
+/// Returns how many entities were accepted overlapping after `MAX_TRIES`.
+pub(crate) fn spawn_world(
+    st: &mut State,
+    cfg: &EnvConfig,
+    w: usize,
+    n: usize,
+    m_max: usize,
+    ra: f32,
+    rng: &mut WorldRng,
+) -> u32 {
+    let s = cfg.spawn_scale;
+    let m = if cfg.obstacles_min == cfg.obstacles_max {
+        cfg.obstacles_min
+    } else {
+        rng.random_range(cfg.obstacles_min..=cfg.obstacles_max)
+    };
+    let (a0, o0) = (w * n, w * m_max);
+    let mut overlaps_left = 0u32;
+    st.n_obs[w] = m as u32;
+    for o in 0..m {
+        let (x, y) = uniform2(rng, 0.8 * s);
+        st.ox[o0 + o] = x;
+        st.oy[o0 + o] = y;
+    }
+    let (ox, oy) = (&st.ox[o0..o0 + m], &st.oy[o0..o0 + m]);
+    for i in 0..n {
+        let mut tries = 0;
+        let (x, y) = loop {
+            let (x, y) = uniform2(rng, s);
+            tries += 1;
+            let bad = overlaps(x, y, ox, oy, ra + ENTITY_RADIUS)
+                || overlaps(x, y, &st.px[a0..a0 + i], &st.py[a0..a0 + i], 2.0 * ra);
+            if !bad {
+                break (x, y);
+            }
+            if tries >= MAX_TRIES {
+                overlaps_left += 1;
+                break (x, y);
+            }
+        };
+        st.px[a0 + i] = x;
+        st.py[a0 + i] = y;
+        st.vx[a0 + i] = 0.0;
+        st.vy[a0 + i] = 0.0;
+    }
+    match cfg.task {
+        Task::Target | Task::Coverage => {
+            for k in 0..n {
+                let mut tries = 0;
+                let (x, y) = loop {
+                    let (x, y) = uniform2(rng, 0.8 * s);
+                    tries += 1;
+                    let bad = overlaps(x, y, ox, oy, 2.0 * ENTITY_RADIUS)
+                        || overlaps(
+                            x,
+                            y,
+                            &st.tx[a0..a0 + k],
+                            &st.ty[a0..a0 + k],
+                            2.0 * ENTITY_RADIUS,
+                        );
+                    if !bad {
+                        break (x, y);
+                    }
+                    if tries >= MAX_TRIES {
+                        overlaps_left += 1;
+                        break (x, y);
+                    }
+                };
+                st.tx[a0 + k] = x;
+                st.ty[a0 + k] = y;
+            }
+        }
+        Task::Formation => {
+            let (cx, cy) = uniform2(rng, 0.5 * s);
+            st.lm[2 * w] = [cx, cy];
+            for k in 0..n {
+                let a = std::f32::consts::TAU * k as f32 / n as f32;
+                st.tx[a0 + k] = cx + FORMATION_RADIUS * a.cos();
+                st.ty[a0 + k] = cy + FORMATION_RADIUS * a.sin();
+            }
+        }
+        Task::Line => {
+            let (x0, y0) = uniform2(rng, 0.25 * s);
+            let a = rng.random_range(0.0f32..std::f32::consts::TAU);
+            let (x1, y1) = (x0 + LINE_LENGTH * a.cos(), y0 + LINE_LENGTH * a.sin());
+            st.lm[2 * w] = [x0, y0];
+            st.lm[2 * w + 1] = [x1, y1];
+            for k in 0..n {
+                let f = if n == 1 {
+                    0.5
+                } else {
+                    k as f32 / (n - 1) as f32
+                };
+                st.tx[a0 + k] = x0 + f * (x1 - x0);
+                st.ty[a0 + k] = y0 + f * (y1 - y0);
+            }
+        }
+    }
+    overlaps_left
+}
