@@ -1,1 +1,25 @@
-//! The InforMARL network.
+//! The InforMARL network: GNN (EmbedConv + UniMP layers), MLP/GRU actor and critic,
+//! forward and backward written by hand over faer, one flat parameter buffer with a
+//! named layout, Adam, gradient clipping, categorical helpers and checkpoints.
+//!
+//! Two entry points compute the same function: [`Actor::forward`] batched over the
+//! worlds of a [`shm_types::GraphBatch`] (training, evaluation) and [`decentral`], one
+//! agent at a time from what it senses and its neighbours' messages (agent processes).
+
+pub mod categorical;
+pub mod config;
+pub mod decentral;
+pub mod gnn;
+pub mod init;
+pub mod layout;
+pub mod model;
+pub mod ops;
+pub mod optim;
+pub mod scratch;
+pub mod testgraph;
+pub mod trunk;
+
+pub use config::{EdgeFeatures, EntityState0, ModelConfig, ModelKind};
+pub use layout::{Init, ParamEntry, ParamLayout};
+pub use model::{Actor, ActorCache, Critic, CriticCache, SeqInput};
+pub use optim::{clip_grad_norm, Adam};

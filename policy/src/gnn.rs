@@ -1,0 +1,715 @@
+//! The graph network over one [`GraphBatch`]: layer 0 (EmbedConv) and L UniMP /
+//! TransformerConv layers, batched over all receivers of all world instances,
+//! forward and backward next to each other (DESIGN.md section 1).
+//!
+//! Shapes: R receivers (agents of all instances), E edges, D = C = `gnn_hidden`,
+//! H heads, HC = H * C, de edge-feature width, d0 = 6 + type_embed + de layer-0 input,
+//! PW = 3 HC + C stacked query/key/value/skip outputs. Goals and obstacles have no
+//! incoming edges: their state at every layer is a 2-row table `ht [2, C]`
+//! (row 0 goal, row 1 obstacle) that depends on the weights only.
+
+use crate::config::{EdgeFeatures, EntityState0, ModelConfig};
+use crate::layout::{Init, ParamLayout};
+use crate::ops::{self, flops_add, view};
+use crate::scratch::{grow, grow_u32, zeroed};
+use faer::Accum;
+use shm_types::graph::NOT_AGENT;
+use shm_types::{GraphBatch, EDGE_FEAT_DIM, NUM_ENTITY_TYPES, TYPE_AGENT};
+
+/// Number of non-agent entity types with a state table row (goal, obstacle).
+pub const ENTITY_ROWS: usize = 2;
+
+/// Offsets of one TransformerConv layer's parameters.
+#[derive(Clone, Debug)]
+pub(crate) struct ConvOffsets {
+    /// Stacked `[query; key; value; skip]` weights `[PW, D]`.
+    pub w: usize,
+    /// Stacked biases `[PW]` (directly after `w`).
+    pub b: usize,
+    /// Edge projection `[HC, de]`, no bias.
+    pub we: usize,
+}
+
+/// Architecture and parameter offsets of one GNN (the actor and the critic each own one).
+#[derive(Clone, Debug)]
+pub struct Gnn {
+    pub(crate) hid: usize,
+    pub(crate) heads: usize,
+    pub(crate) emb: usize,
+    pub(crate) d0: usize,
+    pub(crate) edge_features: EdgeFeatures,
+    pub(crate) o_emb: usize,
+    pub(crate) o_w1: usize,
+    pub(crate) o_b1: usize,
+    pub(crate) o_g1: usize,
+    pub(crate) o_be1: usize,
+    pub(crate) o_w2: usize,
+    pub(crate) o_b2: usize,
+    pub(crate) o_g2: usize,
+    pub(crate) o_be2: usize,
+    pub(crate) o_state0: Option<usize>,
+    pub(crate) convs: Vec<ConvOffsets>,
+}
+
+/// Per-layer activations of one TransformerConv layer.
+#[derive(Default, Debug)]
+struct ConvCache {
+    /// `[R, PW]` agents' stacked projections.
+    p: Vec<f32>,
+    /// `[2, PW]` entity rows' stacked projections.
+    pt: Vec<f32>,
+    /// `[E, HC]` edge projections `W_e e_ij`.
+    ew: Vec<f32>,
+    /// `[E, H]` attention weights.
+    att: Vec<f32>,
+    /// `[R, C]` output `h^l` of the agents.
+    out: Vec<f32>,
+    /// `[2, C]` output `h^l` of goal / obstacle.
+    out_t: Vec<f32>,
+}
+
+/// Activations and scratch of one GNN pass (grows to the largest batch, then allocates nothing).
+#[derive(Default, Debug)]
+pub struct GnnCache {
+    r: usize,
+    e: usize,
+    offsets: Vec<u32>,
+    recv: Vec<u32>,
+    src: Vec<u32>,
+    ty: Vec<u8>,
+    /// `[E, de]` edge features.
+    ef: Vec<f32>,
+    /// `[E, d0]` layer-0 inputs.
+    u: Vec<f32>,
+    r1: Vec<f32>,
+    xh1: Vec<f32>,
+    rs1: Vec<f32>,
+    n1: Vec<f32>,
+    r2: Vec<f32>,
+    xh2: Vec<f32>,
+    rs2: Vec<f32>,
+    m: Vec<f32>,
+    /// `[R, C]` layer-0 output of the agents.
+    h0: Vec<f32>,
+    /// `[2, C]` layer-0 state of goal / obstacle.
+    h0t: Vec<f32>,
+    convs: Vec<ConvCache>,
+    // backward scratch
+    dh: Vec<f32>,
+    dht: Vec<f32>,
+    dh2: Vec<f32>,
+    dht2: Vec<f32>,
+    dp: Vec<f32>,
+    dpt: Vec<f32>,
+    dew: Vec<f32>,
+    dbuf: Vec<f32>,
+    de1: Vec<f32>,
+    de2: Vec<f32>,
+    du: Vec<f32>,
+}
+
+impl GnnCache {
+    /// The agents' final states `x_agg = h^L`, `[R, gnn_hidden]`, after [`Gnn::forward`].
+    pub fn out(&self, gnn: &Gnn) -> &[f32] {
+        let n = self.r * gnn.hid;
+        match self.convs.len() {
+            0 => &self.h0[..n],
+            l => &self.convs[l - 1].out[..n],
+        }
+    }
+
+    /// Number of receivers of the last forward pass.
+    pub fn receivers(&self) -> usize {
+        self.r
+    }
+
+    /// Number of edges of the last forward pass.
+    pub fn edges(&self) -> usize {
+        self.e
+    }
+}
+
+/// Splits `buf` at `at` to borrow a weight and the bias right after it.
+#[inline]
+pub(crate) fn wb_mut(buf: &mut [f32], w: usize, nw: usize, nb: usize) -> (&mut [f32], &mut [f32]) {
+    let (a, b) = buf[w..w + nw + nb].split_at_mut(nw);
+    (a, b)
+}
+
+impl Gnn {
+    /// Adds the GNN's tensors (names start with `prefix`) to `layout`.
+    pub fn new(cfg: &ModelConfig, prefix: &str, layout: &mut ParamLayout) -> Self {
+        let (hid, heads, emb) = (cfg.gnn_hidden, cfg.heads, cfg.type_embed);
+        let de = cfg.edge_features.dim();
+        let d0 = cfg.layer0_in();
+        let relu_gain = std::f32::consts::SQRT_2;
+        let p = |s: &str| format!("{prefix}gnn.{s}");
+        let o_emb = layout.add(
+            p("type_embedding"),
+            &[NUM_ENTITY_TYPES, emb],
+            Init::Normal(1.0),
+        );
+        let o_w1 = layout.add(
+            p("embed.lin1.weight"),
+            &[hid, d0],
+            Init::Orthogonal(relu_gain),
+        );
+        let o_b1 = layout.add(p("embed.lin1.bias"), &[hid], Init::Zeros);
+        let o_g1 = layout.add(p("embed.norm1.weight"), &[hid], Init::Ones);
+        let o_be1 = layout.add(p("embed.norm1.bias"), &[hid], Init::Zeros);
+        let o_w2 = layout.add(
+            p("embed.lin2.weight"),
+            &[hid, hid],
+            Init::Orthogonal(relu_gain),
+        );
+        let o_b2 = layout.add(p("embed.lin2.bias"), &[hid], Init::Zeros);
+        let o_g2 = layout.add(p("embed.norm2.weight"), &[hid], Init::Ones);
+        let o_be2 = layout.add(p("embed.norm2.bias"), &[hid], Init::Zeros);
+        let o_state0 = match cfg.entity_state0 {
+            EntityState0::Zero => None,
+            EntityState0::PerType => {
+                Some(layout.add(p("entity_state0"), &[ENTITY_ROWS, hid], Init::Normal(1.0)))
+            }
+        };
+        let hc = heads * hid;
+        let mut convs = Vec::new();
+        for l in 1..=cfg.gnn_layers {
+            let c = |s: &str| p(&format!("conv{l}.{s}"));
+            let w = layout.add(c("query.weight"), &[hc, hid], Init::Orthogonal(1.0));
+            layout.add(c("key.weight"), &[hc, hid], Init::Orthogonal(1.0));
+            layout.add(c("value.weight"), &[hc, hid], Init::Orthogonal(1.0));
+            layout.add(c("skip.weight"), &[hid, hid], Init::Orthogonal(1.0));
+            let b = layout.add(c("query.bias"), &[hc], Init::Zeros);
+            layout.add(c("key.bias"), &[hc], Init::Zeros);
+            layout.add(c("value.bias"), &[hc], Init::Zeros);
+            layout.add(c("skip.bias"), &[hid], Init::Zeros);
+            let we = layout.add(c("edge.weight"), &[hc, de], Init::Orthogonal(1.0));
+            convs.push(ConvOffsets { w, b, we });
+        }
+        Gnn {
+            hid,
+            heads,
+            emb,
+            d0,
+            edge_features: cfg.edge_features,
+            o_emb,
+            o_w1,
+            o_b1,
+            o_g1,
+            o_be1,
+            o_w2,
+            o_b2,
+            o_g2,
+            o_be2,
+            o_state0,
+            convs,
+        }
+    }
+
+    /// Width of the output state `x_agg`.
+    pub fn out_dim(&self) -> usize {
+        self.hid
+    }
+
+    /// Number of TransformerConv layers.
+    pub fn layers(&self) -> usize {
+        self.convs.len()
+    }
+
+    /// Stacked projection width PW = 3 HC + C.
+    pub(crate) fn pw(&self) -> usize {
+        3 * self.heads * self.hid + self.hid
+    }
+
+    /// Edge-feature width de.
+    pub(crate) fn de(&self) -> usize {
+        self.edge_features.dim()
+    }
+
+    /// Row of the entity state table for a non-agent type code.
+    #[inline]
+    pub(crate) fn entity_row(ty: u8) -> usize {
+        debug_assert!(ty != TYPE_AGENT && (ty as usize) < NUM_ENTITY_TYPES);
+        ty as usize - 1
+    }
+
+    /// Forward pass over `g`; the agents' `h^L` is then [`GnnCache::out`].
+    pub fn forward(&self, params: &[f32], g: &GraphBatch, c: &mut GnnCache) {
+        let (r, e, hid, de, d0) = (g.receivers(), g.edges(), self.hid, self.de(), self.d0);
+        assert_eq!(g.offsets.len(), r + 1, "GraphBatch offsets length");
+        c.r = r;
+        c.e = e;
+        grow_u32(&mut c.offsets, r + 1).copy_from_slice(&g.offsets);
+        let recv = grow_u32(&mut c.recv, e);
+        for i in 0..r {
+            recv[g.offsets[i] as usize..g.offsets[i + 1] as usize].fill(i as u32);
+        }
+        grow_u32(&mut c.src, e).copy_from_slice(&g.src_agent);
+        c.ty.clear();
+        c.ty.extend_from_slice(&g.src_type);
+
+        // Layer-0 input u_e = [x_ij (6), Emb(type_j), e_ij], edge features e_ij.
+        let ef = grow(&mut c.ef, e * de);
+        let u = grow(&mut c.u, e * d0);
+        let embt = &params[self.o_emb..self.o_emb + NUM_ENTITY_TYPES * self.emb];
+        for k in 0..e {
+            let ty = g.src_type[k] as usize;
+            assert!(
+                ty < NUM_ENTITY_TYPES,
+                "GraphBatch edge {k}: unknown entity type {ty}"
+            );
+            let efk = &mut ef[k * de..(k + 1) * de];
+            self.edge_features.write(&g.feat[k], g.dist[k], efk);
+            let uk = &mut u[k * d0..(k + 1) * d0];
+            uk[..EDGE_FEAT_DIM].copy_from_slice(&g.feat[k]);
+            uk[EDGE_FEAT_DIM..EDGE_FEAT_DIM + self.emb]
+                .copy_from_slice(&embt[ty * self.emb..(ty + 1) * self.emb]);
+            uk[EDGE_FEAT_DIM + self.emb..].copy_from_slice(efk);
+        }
+
+        // Layer 0 (EmbedConv): per edge Linear, ReLU, LN, Linear, ReLU, LN; sum at the receiver.
+        let pr = |o: usize, n: usize| &params[o..o + n];
+        let r1 = grow(&mut c.r1, e * hid);
+        ops::linear_fwd(
+            view(&c.u, d0, e),
+            pr(self.o_w1, hid * d0),
+            Some(pr(self.o_b1, hid)),
+            r1,
+        );
+        ops::relu_fwd(r1);
+        let (n1, xh1, rs1) = (
+            grow(&mut c.n1, e * hid),
+            grow(&mut c.xh1, e * hid),
+            grow(&mut c.rs1, e),
+        );
+        ops::layernorm_fwd(
+            &c.r1,
+            hid,
+            pr(self.o_g1, hid),
+            pr(self.o_be1, hid),
+            n1,
+            xh1,
+            rs1,
+        );
+        let r2 = grow(&mut c.r2, e * hid);
+        ops::linear_fwd(
+            view(&c.n1, hid, e),
+            pr(self.o_w2, hid * hid),
+            Some(pr(self.o_b2, hid)),
+            r2,
+        );
+        ops::relu_fwd(r2);
+        let (m, xh2, rs2) = (
+            grow(&mut c.m, e * hid),
+            grow(&mut c.xh2, e * hid),
+            grow(&mut c.rs2, e),
+        );
+        ops::layernorm_fwd(
+            &c.r2,
+            hid,
+            pr(self.o_g2, hid),
+            pr(self.o_be2, hid),
+            m,
+            xh2,
+            rs2,
+        );
+        let h0 = zeroed(&mut c.h0, r * hid);
+        for k in 0..e {
+            let i = c.recv[k] as usize;
+            for (a, b) in h0[i * hid..(i + 1) * hid]
+                .iter_mut()
+                .zip(&c.m[k * hid..(k + 1) * hid])
+            {
+                *a += b;
+            }
+        }
+        flops_add(e * hid);
+        let h0t = grow(&mut c.h0t, ENTITY_ROWS * hid);
+        match self.o_state0 {
+            Some(o) => h0t.copy_from_slice(pr(o, ENTITY_ROWS * hid)),
+            None => h0t.fill(0.0),
+        }
+
+        // Layers 1..L.
+        c.convs
+            .resize_with(self.convs.len().max(c.convs.len()), Default::default);
+        c.convs.truncate(self.convs.len());
+        for l in 0..self.convs.len() {
+            let (before, rest) = c.convs.split_at_mut(l);
+            let (x, xt) = match before.last() {
+                None => (&c.h0[..r * hid], &c.h0t[..ENTITY_ROWS * hid]),
+                Some(p) => (&p.out[..r * hid], &p.out_t[..ENTITY_ROWS * hid]),
+            };
+            self.conv_fwd(
+                l,
+                params,
+                x,
+                xt,
+                &c.ef,
+                &c.offsets,
+                &c.src,
+                &c.ty,
+                e,
+                &mut rest[0],
+            );
+        }
+    }
+
+    /// One TransformerConv layer forward. `x [R, D]`, `xt [2, D]`, `ef [E, de]`.
+    #[allow(clippy::too_many_arguments)]
+    fn conv_fwd(
+        &self,
+        l: usize,
+        params: &[f32],
+        x: &[f32],
+        xt: &[f32],
+        ef: &[f32],
+        offsets: &[u32],
+        src: &[u32],
+        ty: &[u8],
+        e: usize,
+        cc: &mut ConvCache,
+    ) {
+        let (hid, h, de, pw) = (self.hid, self.heads, self.de(), self.pw());
+        let hc = h * hid;
+        let r = offsets.len() - 1;
+        let o = &self.convs[l];
+        let w = &params[o.w..o.w + pw * hid];
+        let b = &params[o.b..o.b + pw];
+        let we = &params[o.we..o.we + hc * de];
+        let p = grow(&mut cc.p, r * pw);
+        ops::linear_fwd(view(x, hid, r), w, Some(b), p);
+        let pt = grow(&mut cc.pt, ENTITY_ROWS * pw);
+        ops::linear_fwd(view(xt, hid, ENTITY_ROWS), w, Some(b), pt);
+        let ew = grow(&mut cc.ew, e * hc);
+        ops::linear_fwd(view(ef, de, e), we, None, ew);
+        let att = grow(&mut cc.att, e * h);
+        let out = grow(&mut cc.out, r * hid);
+        let (p, pt, ew) = (
+            &cc.p[..r * pw],
+            &cc.pt[..ENTITY_ROWS * pw],
+            &cc.ew[..e * hc],
+        );
+        let scale = 1.0 / (hid as f32).sqrt();
+        let inv_h = 1.0 / h as f32;
+        // sender's [k (HC), v (HC)] projections
+        let kv_of = |k: usize| -> &[f32] {
+            let s = src[k];
+            if s != NOT_AGENT {
+                &p[s as usize * pw + hc..s as usize * pw + 3 * hc]
+            } else {
+                let t = Self::entity_row(ty[k]);
+                &pt[t * pw + hc..t * pw + 3 * hc]
+            }
+        };
+        for i in 0..r {
+            let (a, bnd) = (offsets[i] as usize, offsets[i + 1] as usize);
+            let prow = &p[i * pw..(i + 1) * pw];
+            let q = &prow[..hc];
+            let outr = &mut out[i * hid..(i + 1) * hid];
+            outr.copy_from_slice(&prow[3 * hc..]);
+            if a < bnd {
+                // scores q_i . k_ij / sqrt(C), k_ij = W_k h_j + b_k + W_e e_ij
+                for k in a..bnd {
+                    let kv = kv_of(k);
+                    let ewk = &ew[k * hc..(k + 1) * hc];
+                    for hh in 0..h {
+                        let mut s = 0.0f32;
+                        for cidx in hh * hid..(hh + 1) * hid {
+                            s += q[cidx] * (kv[cidx] + ewk[cidx]);
+                        }
+                        att[k * h + hh] = s * scale;
+                    }
+                }
+                // softmax over the receiver's incoming edges, per head
+                for hh in 0..h {
+                    let mut mx = f32::NEG_INFINITY;
+                    for k in a..bnd {
+                        mx = mx.max(att[k * h + hh]);
+                    }
+                    let mut sum = 0.0f32;
+                    for k in a..bnd {
+                        let v = (att[k * h + hh] - mx).exp();
+                        att[k * h + hh] = v;
+                        sum += v;
+                    }
+                    let inv = 1.0 / sum;
+                    for k in a..bnd {
+                        att[k * h + hh] *= inv;
+                    }
+                }
+                // mean over heads of sum_j a_ij v_ij, v_ij = W_v h_j + b_v + W_e e_ij
+                for k in a..bnd {
+                    let kv = kv_of(k);
+                    let ewk = &ew[k * hc..(k + 1) * hc];
+                    for hh in 0..h {
+                        let wgt = att[k * h + hh] * inv_h;
+                        let base = hh * hid;
+                        for cidx in 0..hid {
+                            outr[cidx] += wgt * (kv[hc + base + cidx] + ewk[base + cidx]);
+                        }
+                    }
+                }
+            }
+            for v in outr.iter_mut() {
+                *v = v.max(0.0);
+            }
+        }
+        flops_add(e * (6 * hc + 14 * h) + 2 * r * hid);
+        let out_t = grow(&mut cc.out_t, ENTITY_ROWS * hid);
+        for t in 0..ENTITY_ROWS {
+            for cidx in 0..hid {
+                out_t[t * hid + cidx] = pt[t * pw + 3 * hc + cidx].max(0.0);
+            }
+        }
+    }
+
+    /// Backward pass: `dout [R, C]` is the gradient of the loss with respect to the agents'
+    /// `h^L` of the last [`Self::forward`] with this cache; accumulates into `grads`.
+    pub fn backward(&self, params: &[f32], c: &mut GnnCache, dout: &[f32], grads: &mut [f32]) {
+        let (r, e, hid) = (c.r, c.e, self.hid);
+        assert_eq!(dout.len(), r * hid, "Gnn::backward: dout length");
+        // dh: gradient w.r.t. the current layer's output, dht its entity rows.
+        grow(&mut c.dh, r * hid).copy_from_slice(dout);
+        zeroed(&mut c.dht, ENTITY_ROWS * hid);
+        for l in (0..self.convs.len()).rev() {
+            self.conv_bwd(l, params, c, grads);
+            std::mem::swap(&mut c.dh, &mut c.dh2);
+            std::mem::swap(&mut c.dht, &mut c.dht2);
+        }
+        // Entity rows at layer 0: learned state or constant zero.
+        if let Some(o) = self.o_state0 {
+            for (g, d) in grads[o..o + ENTITY_ROWS * hid]
+                .iter_mut()
+                .zip(&c.dht[..ENTITY_ROWS * hid])
+            {
+                *g += d;
+            }
+        }
+        self.embed_bwd(params, c, grads, r, e);
+    }
+
+    /// Layer-0 backward from `c.dh [R, C]`.
+    fn embed_bwd(&self, params: &[f32], c: &mut GnnCache, grads: &mut [f32], _r: usize, e: usize) {
+        let (hid, d0) = (self.hid, self.d0);
+        // dm_e = dh_recv(e)
+        let dm = grow(&mut c.de1, e * hid);
+        for k in 0..e {
+            let i = c.recv[k] as usize;
+            dm[k * hid..(k + 1) * hid].copy_from_slice(&c.dh[i * hid..(i + 1) * hid]);
+        }
+        let pr = |o: usize, n: usize| &params[o..o + n];
+        let dr2 = grow(&mut c.de2, e * hid);
+        {
+            let (dg, db) = wb_mut(grads, self.o_g2, hid, hid);
+            ops::layernorm_bwd(
+                &c.de1[..e * hid],
+                hid,
+                pr(self.o_g2, hid),
+                &c.xh2,
+                &c.rs2[..e],
+                dr2,
+                dg,
+                db,
+            );
+        }
+        ops::relu_bwd(dr2, &c.r2[..e * hid]);
+        {
+            let (dw, db) = wb_mut(grads, self.o_w2, hid * hid, hid);
+            let dn1 = grow(&mut c.de1, e * hid);
+            ops::linear_bwd(
+                view(&c.n1, hid, e),
+                pr(self.o_w2, hid * hid),
+                view(&c.de2, hid, e),
+                dw,
+                Some(db),
+                Some((dn1, Accum::Replace)),
+            );
+        }
+        let dr1 = grow(&mut c.de2, e * hid);
+        {
+            let (dg, db) = wb_mut(grads, self.o_g1, hid, hid);
+            ops::layernorm_bwd(
+                &c.de1[..e * hid],
+                hid,
+                pr(self.o_g1, hid),
+                &c.xh1,
+                &c.rs1[..e],
+                dr1,
+                dg,
+                db,
+            );
+        }
+        ops::relu_bwd(dr1, &c.r1[..e * hid]);
+        let du = grow(&mut c.du, e * d0);
+        {
+            let (dw, db) = wb_mut(grads, self.o_w1, hid * d0, hid);
+            ops::linear_bwd(
+                view(&c.u, d0, e),
+                pr(self.o_w1, hid * d0),
+                view(&c.de2, hid, e),
+                dw,
+                Some(db),
+                Some((du, Accum::Replace)),
+            );
+        }
+        // type embedding gradient: the u columns [6, 6 + emb)
+        let demb = &mut grads[self.o_emb..self.o_emb + NUM_ENTITY_TYPES * self.emb];
+        for k in 0..e {
+            let t = c.ty[k] as usize;
+            for j in 0..self.emb {
+                demb[t * self.emb + j] += du[k * d0 + EDGE_FEAT_DIM + j];
+            }
+        }
+    }
+
+    /// TransformerConv layer `l` backward: reads `c.dh [R, C]`, `c.dht [2, C]` (output
+    /// gradients), writes the input gradients to `c.dh2 [R, D]`, `c.dht2 [2, D]`.
+    fn conv_bwd(&self, l: usize, params: &[f32], c: &mut GnnCache, grads: &mut [f32]) {
+        let (r, e, hid, h, de, pw) = (c.r, c.e, self.hid, self.heads, self.de(), self.pw());
+        let hc = h * hid;
+        let o = &self.convs[l];
+        let w = &params[o.w..o.w + pw * hid];
+        let cc = &c.convs[l];
+        let (p, pt, ew, att) = (
+            &cc.p[..r * pw],
+            &cc.pt[..ENTITY_ROWS * pw],
+            &cc.ew[..e * hc],
+            &cc.att[..e * h],
+        );
+        let (out, out_t) = (&cc.out[..r * hid], &cc.out_t[..ENTITY_ROWS * hid]);
+        let (offsets, src, ty) = (&c.offsets[..r + 1], &c.src[..e], &c.ty[..e]);
+        let dp = zeroed(&mut c.dp, r * pw);
+        let dpt = zeroed(&mut c.dpt, ENTITY_ROWS * pw);
+        let dew = grow(&mut c.dew, e * hc);
+        let dh = &mut c.dh[..r * hid];
+        ops::relu_bwd(dh, out); // dh now = d(pre-activation)
+        let maxdeg = (0..r)
+            .map(|i| (offsets[i + 1] - offsets[i]) as usize)
+            .max()
+            .unwrap_or(0);
+        let dbuf = grow(&mut c.dbuf, maxdeg * h);
+        let scale = 1.0 / (hid as f32).sqrt();
+        let inv_h = 1.0 / h as f32;
+        for i in 0..r {
+            let (a, bnd) = (offsets[i] as usize, offsets[i + 1] as usize);
+            let dpre = &dh[i * hid..(i + 1) * hid];
+            for cidx in 0..hid {
+                dp[i * pw + 3 * hc + cidx] += dpre[cidx];
+            }
+            if a == bnd {
+                continue;
+            }
+            let q = &p[i * pw..i * pw + hc];
+            let kv_off = |k: usize| -> (bool, usize) {
+                let s = src[k];
+                if s != NOT_AGENT {
+                    (true, s as usize * pw + hc)
+                } else {
+                    (false, Self::entity_row(ty[k]) * pw + hc)
+                }
+            };
+            // da_kh = (1/H) sum_c dpre_c v_kh,c
+            for k in a..bnd {
+                let (is_agent, off) = kv_off(k);
+                let kv = if is_agent {
+                    &p[off..off + 2 * hc]
+                } else {
+                    &pt[off..off + 2 * hc]
+                };
+                let ewk = &ew[k * hc..(k + 1) * hc];
+                for hh in 0..h {
+                    let base = hh * hid;
+                    let mut s = 0.0f32;
+                    for cidx in 0..hid {
+                        s += dpre[cidx] * (kv[hc + base + cidx] + ewk[base + cidx]);
+                    }
+                    dbuf[(k - a) * h + hh] = s * inv_h;
+                }
+            }
+            // softmax backward: ds = a (da - sum a da)
+            for hh in 0..h {
+                let mut s = 0.0f32;
+                for k in a..bnd {
+                    s += att[k * h + hh] * dbuf[(k - a) * h + hh];
+                }
+                for k in a..bnd {
+                    let j = (k - a) * h + hh;
+                    dbuf[j] = att[k * h + hh] * (dbuf[j] - s);
+                }
+            }
+            for k in a..bnd {
+                let (is_agent, off) = kv_off(k);
+                let ewk = &ew[k * hc..(k + 1) * hc];
+                let dewk = &mut dew[k * hc..(k + 1) * hc];
+                for hh in 0..h {
+                    let dsh = dbuf[(k - a) * h + hh] * scale;
+                    let wgt = att[k * h + hh] * inv_h;
+                    let base = hh * hid;
+                    for cidx in 0..hid {
+                        let j = base + cidx;
+                        let kk = (if is_agent { p[off + j] } else { pt[off + j] }) + ewk[j];
+                        let dk = dsh * q[j];
+                        let dv = wgt * dpre[cidx];
+                        dp[i * pw + j] += dsh * kk;
+                        dewk[j] = dk + dv;
+                        let d = if is_agent {
+                            &mut dp[off..off + 2 * hc]
+                        } else {
+                            &mut dpt[off..off + 2 * hc]
+                        };
+                        d[j] += dk;
+                        d[hc + j] += dv;
+                    }
+                }
+            }
+        }
+        flops_add(e * (14 * hc + 8 * h) + r * hid);
+        // entity rows: out_t = relu(skip(xt))
+        for t in 0..ENTITY_ROWS {
+            for cidx in 0..hid {
+                if out_t[t * hid + cidx] > 0.0 {
+                    dpt[t * pw + 3 * hc + cidx] += c.dht[t * hid + cidx];
+                }
+            }
+        }
+        let (x, xt): (&[f32], &[f32]) = if l == 0 {
+            (&c.h0[..r * hid], &c.h0t[..ENTITY_ROWS * hid])
+        } else {
+            (
+                &c.convs[l - 1].out[..r * hid],
+                &c.convs[l - 1].out_t[..ENTITY_ROWS * hid],
+            )
+        };
+        let dx = grow(&mut c.dh2, r * hid);
+        {
+            let (dw, db) = wb_mut(grads, o.w, pw * hid, pw);
+            ops::linear_bwd(
+                view(x, hid, r),
+                w,
+                view(&c.dp, pw, r),
+                dw,
+                Some(db),
+                Some((dx, Accum::Replace)),
+            );
+            let dxt = grow(&mut c.dht2, ENTITY_ROWS * hid);
+            ops::linear_bwd(
+                view(xt, hid, ENTITY_ROWS),
+                w,
+                view(&c.dpt, pw, ENTITY_ROWS),
+                dw,
+                Some(db),
+                Some((dxt, Accum::Replace)),
+            );
+        }
+        let we = &params[o.we..o.we + hc * de];
+        ops::linear_bwd(
+            view(&c.ef, de, e),
+            we,
+            view(&c.dew, hc, e),
+            &mut grads[o.we..o.we + hc * de],
+            None,
+            None,
+        );
+    }
+}

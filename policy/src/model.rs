@@ -1,0 +1,420 @@
+//! The actor and the critic: architecture + parameter layout (`Sync`, no state), and
+//! their per-thread caches.
+//!
+//! Shapes: T steps, C sequences, N agents per world, S = T * C instances
+//! (instance `s = t * C + c`), rows R = S * N (row `s * N + i`), X = `gnn_hidden`,
+//! H = `hidden`, A = 5 actions.
+
+use crate::config::{ModelConfig, ModelKind};
+use crate::gnn::{Gnn, GnnCache};
+use crate::layout::ParamLayout;
+use crate::scratch::grow;
+use crate::trunk::{Trunk, TrunkCache};
+use rand::Rng;
+use shm_types::{GraphBatch, LOCAL_OBS_DIM, NUM_ACTIONS};
+
+/// Input of a forward pass over T time steps of C sequences (a sequence = one world's
+/// N agents over consecutive steps). Instance `s = t * C + c`.
+#[derive(Clone, Copy, Debug)]
+pub struct SeqInput<'a> {
+    /// Time steps T.
+    pub t: usize,
+    /// Sequences C.
+    pub c: usize,
+    /// Agents per world N.
+    pub n: usize,
+    /// `[T*C*N, obs_dim]` row-major (obs_dim = 6 for InforMARL).
+    pub obs: &'a [f32],
+    /// Graph with `worlds == T*C` in instance order (InforMARL only).
+    pub graph: Option<&'a GraphBatch>,
+    /// `[T*C]`: zero the recurrent state before step t of sequence c.
+    pub reset: &'a [bool],
+    /// Recurrent state before step 0. Actor: `[C*N, hidden]`; critic: `[C, hidden]`;
+    /// empty when the model is not recurrent.
+    pub h0: &'a [f32],
+}
+
+impl SeqInput<'_> {
+    /// Checks every length and shape against `cfg` (`critic` selects the critic's `h0` shape)
+    /// and that observations and edge features are finite. The error names the field.
+    pub fn validate(&self, cfg: &ModelConfig, critic: bool) -> Result<(), String> {
+        let (s, rows) = (self.t * self.c, self.t * self.c * self.n);
+        if self.n == 0 {
+            return Err("SeqInput.n: need at least one agent".into());
+        }
+        let od = cfg.obs_dim();
+        if self.obs.len() != rows * od {
+            return Err(format!(
+                "SeqInput.obs: length {} != T*C*N*obs_dim = {}",
+                self.obs.len(),
+                rows * od
+            ));
+        }
+        if let Some(k) = self.obs.iter().position(|v| !v.is_finite()) {
+            return Err(format!("SeqInput.obs[{k}] is not finite"));
+        }
+        if self.reset.len() != s {
+            return Err(format!(
+                "SeqInput.reset: length {} != T*C = {s}",
+                self.reset.len()
+            ));
+        }
+        let h = if cfg.recurrent { cfg.hidden } else { 0 };
+        let want_h0 = if critic {
+            self.c * h
+        } else {
+            self.c * self.n * h
+        };
+        if self.h0.len() != want_h0 {
+            return Err(format!(
+                "SeqInput.h0: length {} != {want_h0}",
+                self.h0.len()
+            ));
+        }
+        match cfg.kind {
+            ModelKind::InforMarl => {
+                let g = self
+                    .graph
+                    .ok_or("SeqInput.graph: required by the InforMARL model")?;
+                if g.worlds != s || g.agents != self.n {
+                    return Err(format!(
+                        "SeqInput.graph: {} worlds x {} agents, expected {s} x {}",
+                        g.worlds, g.agents, self.n
+                    ));
+                }
+                g.validate().map_err(|e| format!("SeqInput.graph: {e}"))?;
+                if let Some(k) = g
+                    .src_type
+                    .iter()
+                    .position(|&t| t as usize >= shm_types::NUM_ENTITY_TYPES)
+                {
+                    return Err(format!("SeqInput.graph.src_type[{k}]: unknown entity type"));
+                }
+                if let Some(k) = (0..g.edges())
+                    .find(|&k| !g.dist[k].is_finite() || g.feat[k].iter().any(|v| !v.is_finite()))
+                {
+                    return Err(format!("SeqInput.graph edge {k}: non-finite feature"));
+                }
+            }
+            ModelKind::Mlp { agents, .. } => {
+                if critic && agents != self.n {
+                    return Err(format!("SeqInput.n = {} but the concatenated-observation critic was built for {agents} agents", self.n));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn check(&self, cfg: &ModelConfig, critic: bool) {
+        // Cheap shape checks on every call; full validation is `validate`.
+        let rows = self.t * self.c * self.n;
+        assert_eq!(self.obs.len(), rows * cfg.obs_dim(), "SeqInput.obs length");
+        assert_eq!(self.reset.len(), self.t * self.c, "SeqInput.reset length");
+        if let (ModelKind::InforMarl, Some(g)) = (cfg.kind, self.graph) {
+            assert!(
+                g.worlds == self.t * self.c && g.agents == self.n,
+                "SeqInput.graph shape"
+            );
+        }
+        if critic {
+            if let ModelKind::Mlp { agents, .. } = cfg.kind {
+                assert_eq!(agents, self.n, "SeqInput.n vs the critic's agent count");
+            }
+        }
+    }
+}
+
+/// The policy network (GNN + MLP/GRU + 5 logits, or the MLP/GRU baseline).
+#[derive(Clone, Debug)]
+pub struct Actor {
+    cfg: ModelConfig,
+    layout: ParamLayout,
+    pub(crate) gnn: Option<Gnn>,
+    pub(crate) trunk: Trunk,
+}
+
+/// Per-thread activations of the actor (grows to the largest batch, then allocates nothing).
+#[derive(Default, Debug)]
+pub struct ActorCache {
+    gnn: GnnCache,
+    trunk: TrunkCache,
+    rows: usize,
+    dx: Vec<f32>,
+}
+
+impl ActorCache {
+    /// `[T*C*N, 5]` logits of the last forward pass.
+    pub fn logits(&self) -> &[f32] {
+        &self.trunk.out[..self.rows * NUM_ACTIONS]
+    }
+    /// `[C*N, hidden]` recurrent state after the last step (empty when not recurrent).
+    pub fn h_last(&self) -> &[f32] {
+        self.trunk.h_last()
+    }
+    /// Number of edges of the last forward pass (0 for the MLP model).
+    pub fn edges(&self) -> usize {
+        self.gnn.edges()
+    }
+}
+
+impl Actor {
+    /// Builds the architecture and its parameter layout. Panics on an invalid config
+    /// (call [`ModelConfig::validate`] first for a clear error).
+    pub fn new(cfg: &ModelConfig) -> Self {
+        if let Err(e) = cfg.validate() {
+            panic!("invalid ModelConfig: {e}");
+        }
+        let mut layout = ParamLayout::new();
+        let (gnn, din) = match cfg.kind {
+            ModelKind::InforMarl => {
+                let g = Gnn::new(cfg, "", &mut layout);
+                let d = LOCAL_OBS_DIM + g.out_dim();
+                (Some(g), d)
+            }
+            ModelKind::Mlp { obs_dim, .. } => (None, obs_dim),
+        };
+        let trunk = Trunk::new(
+            "",
+            din,
+            cfg.hidden,
+            NUM_ACTIONS,
+            0.01,
+            cfg.recurrent,
+            &mut layout,
+        );
+        Actor {
+            cfg: cfg.clone(),
+            layout,
+            gnn,
+            trunk,
+        }
+    }
+    /// The configuration it was built from.
+    pub fn config(&self) -> &ModelConfig {
+        &self.cfg
+    }
+    /// Named offsets of the flat parameter buffer.
+    pub fn layout(&self) -> &ParamLayout {
+        &self.layout
+    }
+    /// Length of the flat parameter (and gradient) buffer.
+    pub fn num_params(&self) -> usize {
+        self.layout.len()
+    }
+    /// Width of the recurrent state (0 when not recurrent).
+    pub fn state_dim(&self) -> usize {
+        if self.cfg.recurrent {
+            self.cfg.hidden
+        } else {
+            0
+        }
+    }
+    /// Orthogonal initialisation with the authors' gains (hidden 5/3, GNN ReLU sqrt 2,
+    /// attention and GRU 1, policy head 0.01), zero biases, unit LayerNorm gains.
+    pub fn init(&self, params: &mut [f32], rng: &mut impl Rng) {
+        self.layout.init(params, rng);
+    }
+
+    /// Forward over `x`; results in `cache.logits()` `[T*C*N, 5]` and `cache.h_last()`.
+    pub fn forward(&self, params: &[f32], cache: &mut ActorCache, x: &SeqInput) {
+        x.check(&self.cfg, false);
+        assert_eq!(params.len(), self.num_params(), "actor params length");
+        let (rows, n) = (x.t * x.c * x.n, x.n);
+        cache.rows = rows;
+        let din = self.trunk.din;
+        match &self.gnn {
+            Some(g) => {
+                let graph = x
+                    .graph
+                    .expect("SeqInput.graph: required by the InforMARL model");
+                g.forward(params, graph, &mut cache.gnn);
+                let xa = cache.gnn.out(g);
+                let z = cache.trunk.input(rows, din);
+                let hx = g.out_dim();
+                for r in 0..rows {
+                    z[r * din..r * din + LOCAL_OBS_DIM]
+                        .copy_from_slice(&x.obs[r * LOCAL_OBS_DIM..(r + 1) * LOCAL_OBS_DIM]);
+                    z[r * din + LOCAL_OBS_DIM..(r + 1) * din]
+                        .copy_from_slice(&xa[r * hx..(r + 1) * hx]);
+                }
+            }
+            None => cache.trunk.input(rows, din).copy_from_slice(x.obs),
+        }
+        self.trunk
+            .forward(params, &mut cache.trunk, x.t, x.c * n, x.reset, n, x.h0);
+    }
+
+    /// Backward of the last forward with this cache from `dlogits [T*C*N, 5]`;
+    /// accumulates into `grads` (length [`Self::num_params`]).
+    pub fn backward(
+        &self,
+        params: &[f32],
+        cache: &mut ActorCache,
+        dlogits: &[f32],
+        grads: &mut [f32],
+    ) {
+        assert_eq!(grads.len(), self.num_params(), "actor grads length");
+        self.trunk
+            .backward(params, &mut cache.trunk, dlogits, grads);
+        if let Some(g) = &self.gnn {
+            let (rows, din, hx) = (cache.rows, self.trunk.din, g.out_dim());
+            let dx = grow(&mut cache.dx, rows * hx);
+            for r in 0..rows {
+                dx[r * hx..(r + 1) * hx]
+                    .copy_from_slice(&cache.trunk.dz[r * din + LOCAL_OBS_DIM..(r + 1) * din]);
+            }
+            g.backward(params, &mut cache.gnn, &cache.dx[..rows * hx], grads);
+        }
+    }
+}
+
+/// The centralised value network: its own GNN, mean over the agents, MLP/GRU, one value
+/// per world instance (or the concatenated-observation baseline).
+#[derive(Clone, Debug)]
+pub struct Critic {
+    cfg: ModelConfig,
+    layout: ParamLayout,
+    gnn: Option<Gnn>,
+    trunk: Trunk,
+}
+
+/// Per-thread activations of the critic (grows to the largest batch, then allocates nothing).
+#[derive(Default, Debug)]
+pub struct CriticCache {
+    gnn: GnnCache,
+    trunk: TrunkCache,
+    inst: usize,
+    n: usize,
+    dx: Vec<f32>,
+}
+
+impl CriticCache {
+    /// `[T*C]` values of the last forward pass.
+    pub fn values(&self) -> &[f32] {
+        &self.trunk.out[..self.inst]
+    }
+    /// `[C, hidden]` recurrent state after the last step (empty when not recurrent).
+    pub fn h_last(&self) -> &[f32] {
+        self.trunk.h_last()
+    }
+}
+
+impl Critic {
+    /// Builds the architecture and its parameter layout. Panics on an invalid config
+    /// (call [`ModelConfig::validate`] first for a clear error).
+    pub fn new(cfg: &ModelConfig) -> Self {
+        if let Err(e) = cfg.validate() {
+            panic!("invalid ModelConfig: {e}");
+        }
+        let mut layout = ParamLayout::new();
+        let (gnn, din) = match cfg.kind {
+            ModelKind::InforMarl => {
+                let g = Gnn::new(cfg, "", &mut layout);
+                let d = g.out_dim();
+                (Some(g), d)
+            }
+            ModelKind::Mlp { obs_dim, agents } => (None, obs_dim * agents),
+        };
+        let trunk = Trunk::new("", din, cfg.hidden, 1, 1.0, cfg.recurrent, &mut layout);
+        Critic {
+            cfg: cfg.clone(),
+            layout,
+            gnn,
+            trunk,
+        }
+    }
+    /// The configuration it was built from.
+    pub fn config(&self) -> &ModelConfig {
+        &self.cfg
+    }
+    /// Named offsets of the flat parameter buffer.
+    pub fn layout(&self) -> &ParamLayout {
+        &self.layout
+    }
+    /// Length of the flat parameter (and gradient) buffer.
+    pub fn num_params(&self) -> usize {
+        self.layout.len()
+    }
+    /// Width of the recurrent state (0 when not recurrent).
+    pub fn state_dim(&self) -> usize {
+        if self.cfg.recurrent {
+            self.cfg.hidden
+        } else {
+            0
+        }
+    }
+    /// Orthogonal initialisation with the authors' gains (value head gain 1).
+    pub fn init(&self, params: &mut [f32], rng: &mut impl Rng) {
+        self.layout.init(params, rng);
+    }
+
+    /// Forward over `x`; results in `cache.values()` `[T*C]` and `cache.h_last()` `[C, hidden]`.
+    pub fn forward(&self, params: &[f32], cache: &mut CriticCache, x: &SeqInput) {
+        x.check(&self.cfg, true);
+        assert_eq!(params.len(), self.num_params(), "critic params length");
+        let (inst, n) = (x.t * x.c, x.n);
+        cache.inst = inst;
+        cache.n = n;
+        let din = self.trunk.din;
+        match &self.gnn {
+            Some(g) => {
+                let graph = x
+                    .graph
+                    .expect("SeqInput.graph: required by the InforMARL model");
+                g.forward(params, graph, &mut cache.gnn);
+                let xa = cache.gnn.out(g);
+                let z = cache.trunk.input(inst, din);
+                let inv = 1.0 / n as f32;
+                // X_agg = mean over the world's agents of h^L_i
+                for s in 0..inst {
+                    let zs = &mut z[s * din..(s + 1) * din];
+                    zs.fill(0.0);
+                    for i in 0..n {
+                        for (a, b) in zs
+                            .iter_mut()
+                            .zip(&xa[(s * n + i) * din..(s * n + i + 1) * din])
+                        {
+                            *a += b;
+                        }
+                    }
+                    zs.iter_mut().for_each(|v| *v *= inv);
+                }
+                crate::ops::flops_add(inst * n * din);
+            }
+            None => cache.trunk.input(inst, din).copy_from_slice(x.obs),
+        }
+        self.trunk
+            .forward(params, &mut cache.trunk, x.t, x.c, x.reset, 1, x.h0);
+    }
+
+    /// Backward of the last forward with this cache from `dvalues [T*C]`;
+    /// accumulates into `grads` (length [`Self::num_params`]).
+    pub fn backward(
+        &self,
+        params: &[f32],
+        cache: &mut CriticCache,
+        dvalues: &[f32],
+        grads: &mut [f32],
+    ) {
+        assert_eq!(grads.len(), self.num_params(), "critic grads length");
+        self.trunk
+            .backward(params, &mut cache.trunk, dvalues, grads);
+        if let Some(g) = &self.gnn {
+            let (inst, n, hx) = (cache.inst, cache.n, g.out_dim());
+            let inv = 1.0 / n as f32;
+            let dx = grow(&mut cache.dx, inst * n * hx);
+            for s in 0..inst {
+                let dz = &cache.trunk.dz[s * hx..(s + 1) * hx];
+                for i in 0..n {
+                    for (a, b) in dx[(s * n + i) * hx..(s * n + i + 1) * hx]
+                        .iter_mut()
+                        .zip(dz)
+                    {
+                        *a = b * inv;
+                    }
+                }
+            }
+            g.backward(params, &mut cache.gnn, &cache.dx[..inst * n * hx], grads);
+        }
+    }
+}

@@ -1,0 +1,390 @@
+//! Dense building blocks with their backward passes: linear (faer matmul), LayerNorm,
+//! ReLU, tanh, sigmoid.
+//!
+//! Convention for every activation buffer: row-major `[rows, width]`, i.e. one
+//! sample's features are contiguous. In faer terms that is a column-major
+//! `(width x rows)` matrix, so a linear layer is `Y (out x rows) = W (out x in) X (in x rows)`
+//! with the PyTorch weight `W: [out, in]` row-major.
+//!
+//! Every kernel adds the floating-point operations it performs to a per-thread
+//! counter ([`flops_take`]) so the benchmark reports an honest GFLOP/s.
+
+use faer::linalg::matmul::matmul;
+use faer::{Accum, MatMut, MatRef, Par};
+use std::cell::Cell;
+
+thread_local! {
+    static FLOPS: Cell<u64> = const { Cell::new(0) };
+}
+
+/// Adds `n` floating-point operations to this thread's counter.
+#[inline]
+pub fn flops_add(n: usize) {
+    FLOPS.with(|f| f.set(f.get() + n as u64));
+}
+
+/// Returns this thread's operation count since the last call and resets it.
+pub fn flops_take() -> u64 {
+    FLOPS.with(|f| f.replace(0))
+}
+
+/// `(width x rows)` column-major view of a row-major `[rows, width]` buffer.
+#[inline]
+pub fn view(buf: &[f32], width: usize, rows: usize) -> MatRef<'_, f32> {
+    MatRef::from_column_major_slice(&buf[..width * rows], width, rows)
+}
+
+/// Mutable `(width x rows)` view of a row-major `[rows, width]` buffer.
+#[inline]
+pub fn view_mut(buf: &mut [f32], width: usize, rows: usize) -> MatMut<'_, f32> {
+    MatMut::from_column_major_slice_mut(&mut buf[..width * rows], width, rows)
+}
+
+/// `(width x rows)` view of rows whose features start every `stride` elements.
+#[inline]
+pub fn view_strided(buf: &[f32], width: usize, rows: usize, stride: usize) -> MatRef<'_, f32> {
+    if rows == 0 {
+        return MatRef::from_column_major_slice(&[], width, 0);
+    }
+    MatRef::from_column_major_slice_with_stride(
+        &buf[..(rows - 1) * stride + width],
+        width,
+        rows,
+        stride,
+    )
+}
+
+/// Linear layer forward. Shapes: `x [rows, din]`, `w [dout, din]`, `b [dout]`, `y [rows, dout]`.
+/// `y = x W^T + b`.
+pub fn linear_fwd(x: MatRef<'_, f32>, w: &[f32], b: Option<&[f32]>, y: &mut [f32]) {
+    let (din, rows) = (x.nrows(), x.ncols());
+    let dout = w.len() / din.max(1);
+    debug_assert_eq!(w.len(), dout * din);
+    let wv = MatRef::from_row_major_slice(w, dout, din);
+    matmul(
+        view_mut(y, dout, rows),
+        Accum::Replace,
+        wv,
+        x,
+        1.0f32,
+        Par::Seq,
+    );
+    flops_add(2 * rows * din * dout);
+    if let Some(b) = b {
+        for row in y[..rows * dout].chunks_exact_mut(dout) {
+            for (v, bb) in row.iter_mut().zip(b) {
+                *v += bb;
+            }
+        }
+        flops_add(rows * dout);
+    }
+}
+
+/// Linear layer backward. Shapes: `x [rows, din]` (the forward input), `w [dout, din]`,
+/// `dy [rows, dout]`; accumulates `dw [dout, din] += dy^T x` and `db [dout] += sum_rows dy`;
+/// writes (or, with `Accum::Add`, adds) `dx [rows, din] = dy W` when given.
+pub fn linear_bwd(
+    x: MatRef<'_, f32>,
+    w: &[f32],
+    dy: MatRef<'_, f32>,
+    dw: &mut [f32],
+    db: Option<&mut [f32]>,
+    dx: Option<(&mut [f32], Accum)>,
+) {
+    let (din, rows) = (x.nrows(), x.ncols());
+    let dout = dy.nrows();
+    debug_assert_eq!(dy.ncols(), rows);
+    // dW^T (din x dout), column-major over the row-major dW memory, += X dY^T.
+    let dwt = MatMut::from_column_major_slice_mut(&mut dw[..din * dout], din, dout);
+    matmul(dwt, Accum::Add, x, dy.transpose(), 1.0f32, Par::Seq);
+    flops_add(2 * rows * din * dout);
+    if let Some(db) = db {
+        for r in 0..rows {
+            let col = dy.col(r);
+            for o in 0..dout {
+                db[o] += col[o];
+            }
+        }
+        flops_add(rows * dout);
+    }
+    if let Some((dx, acc)) = dx {
+        let wt = MatRef::from_column_major_slice(&w[..din * dout], din, dout);
+        matmul(view_mut(dx, din, rows), acc, wt, dy, 1.0f32, Par::Seq);
+        flops_add(2 * rows * din * dout);
+    }
+}
+
+/// Input gradient of a linear layer only: `dx [rows, din] (=|+=) dy W`, `w [dout, din]`,
+/// `dy [rows, dout]`.
+pub fn linear_dx(w: &[f32], din: usize, dy: MatRef<'_, f32>, dx: &mut [f32], acc: Accum) {
+    let (dout, rows) = (dy.nrows(), dy.ncols());
+    let wt = MatRef::from_column_major_slice(&w[..din * dout], din, dout);
+    matmul(view_mut(dx, din, rows), acc, wt, dy, 1.0f32, Par::Seq);
+    flops_add(2 * rows * din * dout);
+}
+
+/// LayerNorm epsilon (PyTorch default).
+pub const LN_EPS: f32 = 1e-5;
+
+/// LayerNorm over the last dimension. Shapes: `x, y, xhat [rows, w]`, `rstd [rows]`, `g, b [w]`.
+/// Keeps `xhat` and `rstd` for the backward pass.
+pub fn layernorm_fwd(
+    x: &[f32],
+    w: usize,
+    g: &[f32],
+    b: &[f32],
+    y: &mut [f32],
+    xhat: &mut [f32],
+    rstd: &mut [f32],
+) {
+    let rows = rstd.len();
+    for r in 0..rows {
+        let xr = &x[r * w..(r + 1) * w];
+        let mean = xr.iter().sum::<f32>() / w as f32;
+        let var = xr.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / w as f32;
+        let rs = 1.0 / (var + LN_EPS).sqrt();
+        rstd[r] = rs;
+        let (yr, hr) = (&mut y[r * w..(r + 1) * w], &mut xhat[r * w..(r + 1) * w]);
+        for k in 0..w {
+            let h = (xr[k] - mean) * rs;
+            hr[k] = h;
+            yr[k] = h * g[k] + b[k];
+        }
+    }
+    flops_add(rows * w * 8);
+}
+
+/// LayerNorm backward. Shapes as [`layernorm_fwd`]; `dy [rows, w]`; writes `dx`,
+/// accumulates `dg`, `db`.
+pub fn layernorm_bwd(
+    dy: &[f32],
+    w: usize,
+    g: &[f32],
+    xhat: &[f32],
+    rstd: &[f32],
+    dx: &mut [f32],
+    dg: &mut [f32],
+    db: &mut [f32],
+) {
+    let rows = rstd.len();
+    let inv = 1.0 / w as f32;
+    for r in 0..rows {
+        let (dyr, hr) = (&dy[r * w..(r + 1) * w], &xhat[r * w..(r + 1) * w]);
+        let (mut s1, mut s2) = (0.0f32, 0.0f32);
+        for k in 0..w {
+            let dh = dyr[k] * g[k];
+            s1 += dh;
+            s2 += dh * hr[k];
+            dg[k] += dyr[k] * hr[k];
+            db[k] += dyr[k];
+        }
+        let (m1, m2) = (s1 * inv, s2 * inv);
+        let dxr = &mut dx[r * w..(r + 1) * w];
+        for k in 0..w {
+            dxr[k] = rstd[r] * (dyr[k] * g[k] - m1 - hr[k] * m2);
+        }
+    }
+    flops_add(rows * w * 11);
+}
+
+/// In-place ReLU.
+pub fn relu_fwd(x: &mut [f32]) {
+    for v in x.iter_mut() {
+        *v = v.max(0.0);
+    }
+    flops_add(x.len());
+}
+
+/// ReLU backward in place: `dy *= (y > 0)` where `y` is the ReLU output.
+pub fn relu_bwd(dy: &mut [f32], y: &[f32]) {
+    for (d, &v) in dy.iter_mut().zip(y) {
+        if v <= 0.0 {
+            *d = 0.0;
+        }
+    }
+    flops_add(dy.len());
+}
+
+/// In-place tanh.
+pub fn tanh_fwd(x: &mut [f32]) {
+    for v in x.iter_mut() {
+        *v = v.tanh();
+    }
+    flops_add(x.len() * 10);
+}
+
+/// tanh backward in place: `dy *= 1 - y^2` where `y` is the tanh output.
+pub fn tanh_bwd(dy: &mut [f32], y: &[f32]) {
+    for (d, &v) in dy.iter_mut().zip(y) {
+        *d *= 1.0 - v * v;
+    }
+    flops_add(dy.len() * 3);
+}
+
+/// Logistic sigmoid of one number.
+#[inline]
+pub fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+#[cfg(test)]
+pub(crate) mod testutil {
+    //! Central finite differences against analytic gradients.
+
+    /// Checks `analytic[k]` against `(f(x + eps e_k) - f(x - eps e_k)) / 2 eps` for `idx`.
+    /// f32 forward, f64 loss; the tolerance is relative with an absolute floor.
+    pub fn fd_check(
+        name: &str,
+        x: &mut [f32],
+        analytic: &[f32],
+        idx: impl IntoIterator<Item = usize>,
+        eps: f32,
+        tol: f64,
+        mut f: impl FnMut(&[f32]) -> f64,
+    ) {
+        let mut worst = 0.0f64;
+        let mut n = 0;
+        for k in idx {
+            let x0 = x[k];
+            x[k] = x0 + eps;
+            let fp = f(x);
+            x[k] = x0 - eps;
+            let fm = f(x);
+            x[k] = x0;
+            let fd = (fp - fm) / (2.0 * eps as f64);
+            let an = analytic[k] as f64;
+            let err = (fd - an).abs() / (1.0f64).max(fd.abs().max(an.abs()));
+            worst = worst.max(err);
+            assert!(
+                err < tol,
+                "{name}[{k}]: finite difference {fd:.6} vs analytic {an:.6} (rel err {err:.2e})"
+            );
+            n += 1;
+        }
+        assert!(n > 0, "{name}: nothing checked");
+        eprintln!("{name}: {n} entries, worst rel err {worst:.2e}");
+    }
+
+    /// Deterministic pseudo-random values in [-1, 1).
+    pub fn rand_vec(n: usize, seed: u64) -> Vec<f32> {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
+        (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect()
+    }
+
+    /// `sum_k y[k] * c[k]` in f64: a loss whose gradient with respect to `y` is `c`.
+    pub fn dot(y: &[f32], c: &[f32]) -> f64 {
+        y.iter().zip(c).map(|(a, b)| *a as f64 * *b as f64).sum()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::testutil::*;
+    use super::*;
+
+    #[test]
+    fn linear_backward_matches_finite_differences() {
+        let (rows, din, dout) = (7, 5, 4);
+        let mut x = rand_vec(rows * din, 1);
+        let mut w = rand_vec(dout * din, 2);
+        let mut b = rand_vec(dout, 3);
+        let c = rand_vec(rows * dout, 4);
+        let fwd = |x: &[f32], w: &[f32], b: &[f32]| {
+            let mut y = vec![0.0; rows * dout];
+            linear_fwd(view(x, din, rows), w, Some(b), &mut y);
+            dot(&y, &c)
+        };
+        let (mut dw, mut db, mut dx) = (
+            vec![0.0; dout * din],
+            vec![0.0; dout],
+            vec![0.0; rows * din],
+        );
+        linear_bwd(
+            view(&x, din, rows),
+            &w,
+            view(&c, dout, rows),
+            &mut dw,
+            Some(&mut db),
+            Some((&mut dx, Accum::Replace)),
+        );
+        let (w0, b0) = (w.clone(), b.clone());
+        fd_check("linear dx", &mut x, &dx, 0..rows * din, 1e-2, 1e-3, |x| {
+            fwd(x, &w0, &b0)
+        });
+        let x0 = x.clone();
+        fd_check("linear dw", &mut w, &dw, 0..dout * din, 1e-2, 1e-3, |w| {
+            fwd(&x0, w, &b0)
+        });
+        fd_check("linear db", &mut b, &db, 0..dout, 1e-2, 1e-3, |b| {
+            fwd(&x0, &w0, b)
+        });
+    }
+
+    #[test]
+    fn layernorm_backward_matches_finite_differences() {
+        let (rows, w) = (6, 8);
+        let mut x = rand_vec(rows * w, 5);
+        let mut g = rand_vec(w, 6);
+        let mut b = rand_vec(w, 7);
+        let c = rand_vec(rows * w, 8);
+        let fwd = |x: &[f32], g: &[f32], b: &[f32]| {
+            let (mut y, mut h, mut r) = (vec![0.0; rows * w], vec![0.0; rows * w], vec![0.0; rows]);
+            layernorm_fwd(x, w, g, b, &mut y, &mut h, &mut r);
+            dot(&y, &c)
+        };
+        let (mut y, mut h, mut r) = (vec![0.0; rows * w], vec![0.0; rows * w], vec![0.0; rows]);
+        layernorm_fwd(&x, w, &g, &b, &mut y, &mut h, &mut r);
+        let (mut dx, mut dg, mut db) = (vec![0.0; rows * w], vec![0.0; w], vec![0.0; w]);
+        layernorm_bwd(&c, w, &g, &h, &r, &mut dx, &mut dg, &mut db);
+        let (g0, b0) = (g.clone(), b.clone());
+        fd_check("layernorm dx", &mut x, &dx, 0..rows * w, 1e-3, 5e-3, |x| {
+            fwd(x, &g0, &b0)
+        });
+        let x0 = x.clone();
+        fd_check("layernorm dg", &mut g, &dg, 0..w, 1e-3, 5e-3, |g| {
+            fwd(&x0, g, &b0)
+        });
+        fd_check("layernorm db", &mut b, &db, 0..w, 1e-3, 5e-3, |b| {
+            fwd(&x0, &g0, b)
+        });
+    }
+
+    #[test]
+    fn activations_backward_match_finite_differences() {
+        let n = 40;
+        let c = rand_vec(n, 9);
+        for (name, f, bw) in [
+            (
+                "relu",
+                relu_fwd as fn(&mut [f32]),
+                relu_bwd as fn(&mut [f32], &[f32]),
+            ),
+            ("tanh", tanh_fwd, tanh_bwd),
+        ] {
+            // keep inputs away from the ReLU kink
+            let mut x: Vec<f32> = rand_vec(n, 10)
+                .iter()
+                .map(|v| if v.abs() < 0.05 { 0.3 } else { *v })
+                .collect();
+            let mut y = x.clone();
+            f(&mut y);
+            let mut d = c.clone();
+            bw(&mut d, &y);
+            fd_check(name, &mut x, &d, 0..n, 1e-3, 1e-3, |x| {
+                let mut y = x.to_vec();
+                f(&mut y);
+                dot(&y, &c)
+            });
+        }
+    }
+
+    #[test]
+    fn strided_view_reads_a_column_block() {
+        // rows of width 5; view the middle 2 features of each of 3 rows.
+        let buf: Vec<f32> = (0..15).map(|v| v as f32).collect();
+        let v = view_strided(&buf[1..], 2, 3, 5);
+        assert_eq!(v[(0, 0)], 1.0);
+        assert_eq!(v[(1, 2)], 12.0);
+    }
+}

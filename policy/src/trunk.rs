@@ -1,0 +1,524 @@
+//! The MAPPO actor/critic stack shared by both networks:
+//! `LN -> Linear(hidden), tanh, LN -> Linear(hidden), tanh, LN -> [GRU(hidden) -> LN] -> Linear(out)`.
+//!
+//! Shapes: rows R = T * B, time-major (row `t * B + b`), B sequences per step,
+//! `din` input width, H = `hidden`, G = 3 H GRU gate width (r, z, n as PyTorch).
+//! The GRU runs through time over the T steps; the state of sequence `b` is zeroed
+//! before step `t` when `reset[t * (B / group) + b / group]` (a flag per `group` rows).
+
+use crate::gnn::wb_mut;
+use crate::layout::{Init, ParamLayout};
+use crate::ops::{self, flops_add, sigmoid, view};
+use crate::scratch::{grow, zeroed};
+use faer::Accum;
+
+/// Tanh gain of the hidden layers (authors' code: `calculate_gain('tanh')`).
+pub const HIDDEN_GAIN: f32 = 5.0 / 3.0;
+
+/// Architecture and parameter offsets of one MLP/GRU stack with an output head.
+#[derive(Clone, Debug)]
+pub struct Trunk {
+    pub(crate) din: usize,
+    pub(crate) hid: usize,
+    pub(crate) dout: usize,
+    pub(crate) recurrent: bool,
+    pub(crate) o_g0: usize,
+    pub(crate) o_w1: usize,
+    pub(crate) o_g1: usize,
+    pub(crate) o_w2: usize,
+    pub(crate) o_g2: usize,
+    /// GRU `weight_ih [G, H]`, `bias_ih`, `weight_hh [G, H]`, `bias_hh`, adjacent.
+    pub(crate) o_wih: usize,
+    pub(crate) o_whh: usize,
+    pub(crate) o_g3: usize,
+    pub(crate) o_wo: usize,
+}
+
+/// Activations of one trunk pass (grows to the largest batch, then allocates nothing).
+#[derive(Default, Debug)]
+pub struct TrunkCache {
+    rows: usize,
+    t: usize,
+    b: usize,
+    group: usize,
+    reset: Vec<bool>,
+    /// `[R, din]` input.
+    pub(crate) z: Vec<f32>,
+    x0: Vec<f32>,
+    xh0: Vec<f32>,
+    rs0: Vec<f32>,
+    a1: Vec<f32>,
+    x1: Vec<f32>,
+    xh1: Vec<f32>,
+    rs1: Vec<f32>,
+    a2: Vec<f32>,
+    x2: Vec<f32>,
+    xh2: Vec<f32>,
+    rs2: Vec<f32>,
+    /// `[R, G]` input projections `W_ih x + b_ih`.
+    gi: Vec<f32>,
+    /// `[R, G]` recurrent projections `W_hh h + b_hh`.
+    gh: Vec<f32>,
+    /// `[R, G]` gate values r, z, n.
+    gates: Vec<f32>,
+    /// `[R, H]` previous state fed to each step (after resets).
+    hp: Vec<f32>,
+    /// `[R, H]` GRU outputs.
+    hs: Vec<f32>,
+    x3: Vec<f32>,
+    xh3: Vec<f32>,
+    rs3: Vec<f32>,
+    /// `[R, dout]` head output.
+    pub(crate) out: Vec<f32>,
+    /// `[B, H]` state after the last step.
+    h_last: Vec<f32>,
+    /// Valid length of `h_last` (0 when not recurrent).
+    h_len: usize,
+    // backward scratch
+    d1: Vec<f32>,
+    d2: Vec<f32>,
+    dgi: Vec<f32>,
+    dgh: Vec<f32>,
+    carry: Vec<f32>,
+    /// `[R, din]` input gradient after [`Trunk::backward`].
+    pub(crate) dz: Vec<f32>,
+}
+
+impl TrunkCache {
+    /// `[B, H]` recurrent state after the last step (empty when not recurrent).
+    pub(crate) fn h_last(&self) -> &[f32] {
+        &self.h_last[..self.h_len]
+    }
+
+    /// Makes room for an `[rows, din]` input and returns it to be filled before [`Trunk::forward`].
+    pub(crate) fn input(&mut self, rows: usize, din: usize) -> &mut [f32] {
+        grow(&mut self.z, rows * din)
+    }
+}
+
+impl Trunk {
+    /// Adds the trunk's tensors (names start with `prefix`) to `layout`.
+    pub fn new(
+        prefix: &str,
+        din: usize,
+        hid: usize,
+        dout: usize,
+        out_gain: f32,
+        recurrent: bool,
+        layout: &mut ParamLayout,
+    ) -> Self {
+        let p = |s: &str| format!("{prefix}{s}");
+        let o_g0 = layout.add(p("base.norm0.weight"), &[din], Init::Ones);
+        layout.add(p("base.norm0.bias"), &[din], Init::Zeros);
+        let o_w1 = layout.add(
+            p("base.fc1.weight"),
+            &[hid, din],
+            Init::Orthogonal(HIDDEN_GAIN),
+        );
+        layout.add(p("base.fc1.bias"), &[hid], Init::Zeros);
+        let o_g1 = layout.add(p("base.norm1.weight"), &[hid], Init::Ones);
+        layout.add(p("base.norm1.bias"), &[hid], Init::Zeros);
+        let o_w2 = layout.add(
+            p("base.fc2.weight"),
+            &[hid, hid],
+            Init::Orthogonal(HIDDEN_GAIN),
+        );
+        layout.add(p("base.fc2.bias"), &[hid], Init::Zeros);
+        let o_g2 = layout.add(p("base.norm2.weight"), &[hid], Init::Ones);
+        layout.add(p("base.norm2.bias"), &[hid], Init::Zeros);
+        let (mut o_wih, mut o_whh, mut o_g3) = (0, 0, 0);
+        if recurrent {
+            o_wih = layout.add(p("rnn.weight_ih"), &[3 * hid, hid], Init::Orthogonal(1.0));
+            layout.add(p("rnn.bias_ih"), &[3 * hid], Init::Zeros);
+            o_whh = layout.add(p("rnn.weight_hh"), &[3 * hid, hid], Init::Orthogonal(1.0));
+            layout.add(p("rnn.bias_hh"), &[3 * hid], Init::Zeros);
+            o_g3 = layout.add(p("rnn.norm.weight"), &[hid], Init::Ones);
+            layout.add(p("rnn.norm.bias"), &[hid], Init::Zeros);
+        }
+        let o_wo = layout.add(p("head.weight"), &[dout, hid], Init::Orthogonal(out_gain));
+        layout.add(p("head.bias"), &[dout], Init::Zeros);
+        Trunk {
+            din,
+            hid,
+            dout,
+            recurrent,
+            o_g0,
+            o_w1,
+            o_g1,
+            o_w2,
+            o_g2,
+            o_wih,
+            o_whh,
+            o_g3,
+            o_wo,
+        }
+    }
+
+    /// Forward over `t` steps of `b` sequences; the input `[t * b, din]` must already be in
+    /// `c.z` (see [`TrunkCache::input`]). `reset` has one flag per `group` rows of a step;
+    /// `h0 [b, hidden]` is the state before step 0 (ignored when not recurrent).
+    pub fn forward(
+        &self,
+        params: &[f32],
+        c: &mut TrunkCache,
+        t: usize,
+        b: usize,
+        reset: &[bool],
+        group: usize,
+        h0: &[f32],
+    ) {
+        let (din, hid, rows) = (self.din, self.hid, t * b);
+        let pr = |o: usize, n: usize| &params[o..o + n];
+        c.rows = rows;
+        c.t = t;
+        c.b = b;
+        c.group = group;
+        c.reset.clear();
+        c.reset.extend_from_slice(reset);
+        assert!(
+            group > 0 && b % group == 0 && reset.len() == t * (b / group),
+            "trunk: reset flags shape"
+        );
+        c.h_len = if self.recurrent { b * hid } else { 0 };
+        let (x0, xh0, rs0) = (
+            grow(&mut c.x0, rows * din),
+            grow(&mut c.xh0, rows * din),
+            grow(&mut c.rs0, rows),
+        );
+        ops::layernorm_fwd(
+            &c.z,
+            din,
+            pr(self.o_g0, din),
+            pr(self.o_g0 + din, din),
+            x0,
+            xh0,
+            rs0,
+        );
+        let a1 = grow(&mut c.a1, rows * hid);
+        ops::linear_fwd(
+            view(&c.x0, din, rows),
+            pr(self.o_w1, hid * din),
+            Some(pr(self.o_w1 + hid * din, hid)),
+            a1,
+        );
+        ops::tanh_fwd(a1);
+        let (x1, xh1, rs1) = (
+            grow(&mut c.x1, rows * hid),
+            grow(&mut c.xh1, rows * hid),
+            grow(&mut c.rs1, rows),
+        );
+        ops::layernorm_fwd(
+            &c.a1,
+            hid,
+            pr(self.o_g1, hid),
+            pr(self.o_g1 + hid, hid),
+            x1,
+            xh1,
+            rs1,
+        );
+        let a2 = grow(&mut c.a2, rows * hid);
+        ops::linear_fwd(
+            view(&c.x1, hid, rows),
+            pr(self.o_w2, hid * hid),
+            Some(pr(self.o_w2 + hid * hid, hid)),
+            a2,
+        );
+        ops::tanh_fwd(a2);
+        let (x2, xh2, rs2) = (
+            grow(&mut c.x2, rows * hid),
+            grow(&mut c.xh2, rows * hid),
+            grow(&mut c.rs2, rows),
+        );
+        ops::layernorm_fwd(
+            &c.a2,
+            hid,
+            pr(self.o_g2, hid),
+            pr(self.o_g2 + hid, hid),
+            x2,
+            xh2,
+            rs2,
+        );
+        let head_in: &[f32] = if self.recurrent {
+            self.gru_fwd(params, c, h0);
+            let (x3, xh3, rs3) = (
+                grow(&mut c.x3, rows * hid),
+                grow(&mut c.xh3, rows * hid),
+                grow(&mut c.rs3, rows),
+            );
+            ops::layernorm_fwd(
+                &c.hs,
+                hid,
+                pr(self.o_g3, hid),
+                pr(self.o_g3 + hid, hid),
+                x3,
+                xh3,
+                rs3,
+            );
+            &c.x3
+        } else {
+            &c.x2
+        };
+        let out = grow(&mut c.out, rows * self.dout);
+        ops::linear_fwd(
+            view(head_in, hid, rows),
+            pr(self.o_wo, self.dout * hid),
+            Some(pr(self.o_wo + self.dout * hid, self.dout)),
+            out,
+        );
+    }
+
+    /// True when the state of row `bb` (of `b` per step, one flag per `group`) is zeroed
+    /// before step `tt`.
+    #[inline]
+    fn is_reset(reset: &[bool], b: usize, group: usize, tt: usize, bb: usize) -> bool {
+        reset[tt * (b / group) + bb / group]
+    }
+
+    /// GRU through time (PyTorch equations) from `c.x2`, state `h0 [B, H]`.
+    fn gru_fwd(&self, params: &[f32], c: &mut TrunkCache, h0: &[f32]) {
+        let (hid, rows, t, b) = (self.hid, c.rows, c.t, c.b);
+        let g = 3 * hid;
+        assert_eq!(
+            h0.len(),
+            b * hid,
+            "recurrent state h0 length: expected [{b}, {hid}]"
+        );
+        let wih = &params[self.o_wih..self.o_wih + g * hid];
+        let bih = &params[self.o_wih + g * hid..self.o_wih + g * hid + g];
+        let whh = &params[self.o_whh..self.o_whh + g * hid];
+        let bhh = &params[self.o_whh + g * hid..self.o_whh + g * hid + g];
+        let gi = grow(&mut c.gi, rows * g);
+        ops::linear_fwd(view(&c.x2, hid, rows), wih, Some(bih), gi);
+        grow(&mut c.gh, rows * g);
+        grow(&mut c.gates, rows * g);
+        grow(&mut c.hp, rows * hid);
+        grow(&mut c.hs, rows * hid);
+        for tt in 0..t {
+            let r0 = tt * b;
+            for bb in 0..b {
+                let reset = Self::is_reset(&c.reset, b, c.group, tt, bb);
+                let dst = &mut c.hp[(r0 + bb) * hid..(r0 + bb + 1) * hid];
+                if reset {
+                    dst.fill(0.0);
+                } else if tt == 0 {
+                    dst.copy_from_slice(&h0[bb * hid..(bb + 1) * hid]);
+                } else {
+                    dst.copy_from_slice(&c.hs[(r0 - b + bb) * hid..(r0 - b + bb + 1) * hid]);
+                }
+            }
+            ops::linear_fwd(
+                view(&c.hp[r0 * hid..], hid, b),
+                whh,
+                Some(bhh),
+                &mut c.gh[r0 * g..(r0 + b) * g],
+            );
+            for row in r0..r0 + b {
+                let (gir, ghr) = (&c.gi[row * g..(row + 1) * g], &c.gh[row * g..(row + 1) * g]);
+                let gates = &mut c.gates[row * g..(row + 1) * g];
+                let hp = &c.hp[row * hid..(row + 1) * hid];
+                let hs = &mut c.hs[row * hid..(row + 1) * hid];
+                for j in 0..hid {
+                    let r = sigmoid(gir[j] + ghr[j]);
+                    let z = sigmoid(gir[hid + j] + ghr[hid + j]);
+                    let n = (gir[2 * hid + j] + r * ghr[2 * hid + j]).tanh();
+                    gates[j] = r;
+                    gates[hid + j] = z;
+                    gates[2 * hid + j] = n;
+                    hs[j] = (1.0 - z) * n + z * hp[j];
+                }
+            }
+        }
+        flops_add(rows * hid * 40);
+        let last = grow(&mut c.h_last, b * hid);
+        if t > 0 {
+            last.copy_from_slice(&c.hs[(rows - b) * hid..rows * hid]);
+        } else {
+            last.copy_from_slice(h0);
+        }
+    }
+
+    /// Backward from `dout [R, dout]`; accumulates into `grads`, leaves the input gradient
+    /// `[R, din]` in `c.dz`.
+    pub fn backward(&self, params: &[f32], c: &mut TrunkCache, dout: &[f32], grads: &mut [f32]) {
+        let (din, hid, rows, dn) = (self.din, self.hid, c.rows, self.dout);
+        assert_eq!(
+            dout.len(),
+            rows * dn,
+            "trunk backward: output gradient length"
+        );
+        let pr = |o: usize, n: usize| &params[o..o + n];
+        let head_in: &[f32] = if self.recurrent { &c.x3 } else { &c.x2 };
+        {
+            let (dw, db) = wb_mut(grads, self.o_wo, dn * hid, dn);
+            let d1 = grow(&mut c.d1, rows * hid);
+            ops::linear_bwd(
+                view(head_in, hid, rows),
+                pr(self.o_wo, dn * hid),
+                view(dout, dn, rows),
+                dw,
+                Some(db),
+                Some((d1, Accum::Replace)),
+            );
+        }
+        // c.d1 = d(x2) after this block
+        if self.recurrent {
+            let dhs = grow(&mut c.d2, rows * hid);
+            let (dg, db) = wb_mut(grads, self.o_g3, hid, hid);
+            ops::layernorm_bwd(
+                &c.d1[..rows * hid],
+                hid,
+                pr(self.o_g3, hid),
+                &c.xh3,
+                &c.rs3[..rows],
+                dhs,
+                dg,
+                db,
+            );
+            self.gru_bwd(params, c, grads);
+        }
+        let da2 = grow(&mut c.d2, rows * hid);
+        {
+            let (dg, db) = wb_mut(grads, self.o_g2, hid, hid);
+            ops::layernorm_bwd(
+                &c.d1[..rows * hid],
+                hid,
+                pr(self.o_g2, hid),
+                &c.xh2,
+                &c.rs2[..rows],
+                da2,
+                dg,
+                db,
+            );
+        }
+        ops::tanh_bwd(da2, &c.a2[..rows * hid]);
+        {
+            let (dw, db) = wb_mut(grads, self.o_w2, hid * hid, hid);
+            let dx1 = grow(&mut c.d1, rows * hid);
+            ops::linear_bwd(
+                view(&c.x1, hid, rows),
+                pr(self.o_w2, hid * hid),
+                view(&c.d2, hid, rows),
+                dw,
+                Some(db),
+                Some((dx1, Accum::Replace)),
+            );
+        }
+        let da1 = grow(&mut c.d2, rows * hid);
+        {
+            let (dg, db) = wb_mut(grads, self.o_g1, hid, hid);
+            ops::layernorm_bwd(
+                &c.d1[..rows * hid],
+                hid,
+                pr(self.o_g1, hid),
+                &c.xh1,
+                &c.rs1[..rows],
+                da1,
+                dg,
+                db,
+            );
+        }
+        ops::tanh_bwd(da1, &c.a1[..rows * hid]);
+        let dx0 = grow(&mut c.d1, rows * din);
+        {
+            let (dw, db) = wb_mut(grads, self.o_w1, hid * din, hid);
+            ops::linear_bwd(
+                view(&c.x0, din, rows),
+                pr(self.o_w1, hid * din),
+                view(&c.d2, hid, rows),
+                dw,
+                Some(db),
+                Some((dx0, Accum::Replace)),
+            );
+        }
+        let dz = grow(&mut c.dz, rows * din);
+        let (dg, db) = wb_mut(grads, self.o_g0, din, din);
+        ops::layernorm_bwd(
+            &c.d1[..rows * din],
+            din,
+            pr(self.o_g0, din),
+            &c.xh0,
+            &c.rs0[..rows],
+            dz,
+            dg,
+            db,
+        );
+    }
+
+    /// GRU backward through time: reads `c.d2 = dL/dhs [R, H]`, writes `c.d1 = dL/dx2 [R, H]`.
+    fn gru_bwd(&self, params: &[f32], c: &mut TrunkCache, grads: &mut [f32]) {
+        let (hid, rows, t, b) = (self.hid, c.rows, c.t, c.b);
+        let g = 3 * hid;
+        let wih = &params[self.o_wih..self.o_wih + g * hid];
+        let whh = &params[self.o_whh..self.o_whh + g * hid];
+        let dgi = grow(&mut c.dgi, rows * g);
+        let dgh = grow(&mut c.dgh, rows * g);
+        let carry = zeroed(&mut c.carry, b * hid);
+        for tt in (0..t).rev() {
+            let r0 = tt * b;
+            for bb in 0..b {
+                let row = r0 + bb;
+                let gates = &c.gates[row * g..(row + 1) * g];
+                let ghr = &c.gh[row * g..(row + 1) * g];
+                let hp = &c.hp[row * hid..(row + 1) * hid];
+                let dhs = &c.d2[row * hid..(row + 1) * hid];
+                let cr = &mut carry[bb * hid..(bb + 1) * hid];
+                let (dgir, dghr) = (
+                    &mut dgi[row * g..(row + 1) * g],
+                    &mut dgh[row * g..(row + 1) * g],
+                );
+                for j in 0..hid {
+                    let (r, z, n) = (gates[j], gates[hid + j], gates[2 * hid + j]);
+                    let dh = dhs[j] + cr[j];
+                    let dn = dh * (1.0 - z);
+                    let dzv = dh * (hp[j] - n);
+                    cr[j] = dh * z; // direct path to h_{t-1}
+                    let dan = dn * (1.0 - n * n);
+                    let dr = dan * ghr[2 * hid + j];
+                    let dar = dr * r * (1.0 - r);
+                    let daz = dzv * z * (1.0 - z);
+                    dgir[j] = dar;
+                    dgir[hid + j] = daz;
+                    dgir[2 * hid + j] = dan;
+                    dghr[j] = dar;
+                    dghr[hid + j] = daz;
+                    dghr[2 * hid + j] = dan * r;
+                }
+            }
+            // carry += dgh_t W_hh; rows whose state was reset do not reach h_{t-1}.
+            ops::linear_dx(
+                whh,
+                hid,
+                view(&dgh[r0 * g..(r0 + b) * g], g, b),
+                carry,
+                Accum::Add,
+            );
+            for bb in 0..b {
+                if Self::is_reset(&c.reset, b, c.group, tt, bb) {
+                    carry[bb * hid..(bb + 1) * hid].fill(0.0);
+                }
+            }
+        }
+        flops_add(rows * hid * 25);
+        {
+            let (dw, db) = wb_mut(grads, self.o_whh, g * hid, g);
+            ops::linear_bwd(
+                view(&c.hp, hid, rows),
+                whh,
+                view(&c.dgh, g, rows),
+                dw,
+                Some(db),
+                None,
+            );
+        }
+        let dx2 = grow(&mut c.d1, rows * hid);
+        let (dw, db) = wb_mut(grads, self.o_wih, g * hid, g);
+        ops::linear_bwd(
+            view(&c.x2, hid, rows),
+            wih,
+            view(&c.dgi, g, rows),
+            dw,
+            Some(db),
+            Some((dx2, Accum::Replace)),
+        );
+    }
+}
