@@ -7,11 +7,15 @@
 //!   network consumes in-process (training, evaluation). It holds `Vec`s and
 //!   never crosses a process boundary.
 //!
-//! The fixed-layout `#[repr(C)]` payloads exchanged over iceoryx2 between
-//! world-server, agent-proc and trainer are added by the swarm runtime.
+//! - [`payload`]: the fixed-layout `#[repr(C)]` payloads exchanged over
+//!   iceoryx2 between world-server, agent-proc and trainer (the iceoryx2
+//!   `ZeroCopySend` derive only with the `ipc` feature).
+//! - [`payload_names`]: their service names under the run prefix `informarl/{run}/`.
 
 pub mod consts;
 pub mod graph;
+pub mod payload;
+pub mod payload_names;
 
 pub use consts::*;
 pub use graph::GraphBatch;

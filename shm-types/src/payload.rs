@@ -1,0 +1,308 @@
+//! Fixed-layout payloads exchanged over iceoryx2 shared memory by the swarm
+//! runtime (world-server, agent-proc, trainer). DESIGN.md section 2.
+//!
+//! Every payload is `#[repr(C)]` plain old data (bytemuck `Pod`), made of
+//! fixed-size arrays only: no `Vec`, `String` or pointer crosses a process
+//! boundary. A sample is a *slice of per-world rows* (`[Row]`, one row per
+//! world instance, `K <= MAX_WORLDS` rows) plus a *user header* that stamps it
+//! (episode, step, round, sender). With the `ipc` feature the types also
+//! derive iceoryx2's `ZeroCopySend`; without it this module has no iceoryx2
+//! dependency, so the world and the network can use the row types freely.
+//!
+//! Sizes are fixed maxima; a run uses the first `agents` / `obstacles`
+//! entries of each array and leaves the rest zero.
+
+use bytemuck::{Pod, Zeroable};
+#[cfg(feature = "ipc")]
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Maximum number of agents in one world (N).
+pub const MAX_AGENTS: usize = 64;
+/// Maximum number of obstacles in one world.
+pub const MAX_OBSTACLES: usize = 16;
+/// Maximum number of world instances in one frame (K).
+pub const MAX_WORLDS: usize = 128;
+/// Width of one GNN layer message per world (H).
+pub const MSG_WIDTH: usize = 16;
+/// Maximum number of message rounds per step (GNN layers exchanged).
+pub const MAX_ROUNDS: usize = 8;
+/// Maximum number of `f32` parameters in one weight blob.
+pub const MAX_WEIGHTS: usize = 1 << 22;
+
+/// Frame flag: this frame is the first step of an episode (the world was reset).
+pub const FRAME_EPISODE_START: u32 = 1;
+/// Frame flag: the world server is shutting down; agents exit cleanly.
+pub const FRAME_SHUTDOWN: u32 = 2;
+
+/// Action kind: an action for the step named in the header.
+pub const ACTION_ACT: u32 = 0;
+/// Action kind: "I am here" (sent by a starting or restarted agent process).
+pub const ACTION_JOIN: u32 = 1;
+
+/// Transition flag: the last step of the episode (a time limit, not a terminal state).
+pub const TRANSITION_LAST_STEP: u32 = 1;
+
+/// The discrete no-op action the world applies for an agent that did not answer.
+pub const NOOP_ACTION: u32 = 0;
+
+macro_rules! pod {
+    ($(#[$m:meta])* pub struct $name:ident { $($(#[$fm:meta])* pub $f:ident : $t:ty),* $(,)? }) => {
+        $(#[$m])*
+        #[repr(C)]
+        #[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+        #[cfg_attr(feature = "ipc", derive(ZeroCopySend))]
+        pub struct $name { $($(#[$fm])* pub $f: $t),* }
+
+        impl Default for $name {
+            fn default() -> Self {
+                Zeroable::zeroed()
+            }
+        }
+    };
+}
+
+pod! {
+    /// Header of a world frame (world -> agents, every step).
+    pub struct FrameHeader {
+        /// Episode counter, from 1.
+        pub episode: u64,
+        /// Monotonic-clock time (ns, system wide) just before the frame was sent.
+        pub publish_ns: u64,
+        /// Weight version the agents must use for this episode (0: any / their own).
+        pub weights_version: u64,
+        /// Step within the episode, from 0.
+        pub step: u32,
+        /// Agents per world (N).
+        pub agents: u32,
+        /// World instances in the frame (K), equal to the slice length.
+        pub worlds: u32,
+        /// `FRAME_*` bit flags.
+        pub flags: u32,
+        /// Sensing radius rho every agent must use (so that sensing stays symmetric).
+        pub sensing_radius: f32,
+        /// Padding, zero.
+        pub _pad: u32,
+        /// Per agent: 1 if the world expects that agent to act this step, 0 if it is
+        /// marked dead (others do not wait for its messages).
+        pub alive: [u8; MAX_AGENTS],
+    }
+}
+
+pod! {
+    /// One world's agent states in a frame: positions and velocities (first N used).
+    pub struct AgentStates {
+        /// Agent positions `p_i` `[N][2]`.
+        pub pos: [[f32; 2]; MAX_AGENTS],
+        /// Agent velocities `v_i` `[N][2]`.
+        pub vel: [[f32; 2]; MAX_AGENTS],
+    }
+}
+
+pod! {
+    /// Header of the one-way goal and obstacle states (world -> agents, once per episode).
+    pub struct EntitiesHeader {
+        /// Episode the entities belong to.
+        pub episode: u64,
+        /// Agents (and goals) per world.
+        pub agents: u32,
+        /// Obstacles per world.
+        pub obstacles: u32,
+        /// World instances (slice length).
+        pub worlds: u32,
+        /// Padding, zero.
+        pub _pad: u32,
+    }
+}
+
+pod! {
+    /// One world's goals and obstacles. Goal `i` belongs to agent `i`; goals and
+    /// obstacles do not move during an episode.
+    pub struct EntityStates {
+        /// Goal positions `g_i` `[N][2]`.
+        pub goal: [[f32; 2]; MAX_AGENTS],
+        /// Obstacle positions `[obstacles][2]`.
+        pub obstacle: [[f32; 2]; MAX_OBSTACLES],
+    }
+}
+
+pod! {
+    /// Header of one agent's message for one round (agent -> the agents it senses).
+    pub struct MessageHeader {
+        /// Episode of the step.
+        pub episode: u64,
+        /// Step within the episode.
+        pub step: u32,
+        /// Message round (GNN layer) within the step, from 0.
+        pub round: u32,
+        /// Sending agent index.
+        pub agent: u32,
+        /// Padding, zero.
+        pub _pad: u32,
+    }
+}
+
+pod! {
+    /// One world's message of one agent for one round: `h_i^l` (or, in round 0,
+    /// whatever the brain sends first, e.g. its goal).
+    pub struct MessageRow {
+        /// The message vector `[H]`.
+        pub h: [f32; MSG_WIDTH],
+    }
+}
+
+pod! {
+    /// Header of one agent's actions for one step (agent -> world), or of a join.
+    pub struct ActionHeader {
+        /// Episode of the step answered.
+        pub episode: u64,
+        /// Weight version used to act.
+        pub weights_version: u64,
+        /// Monotonic-clock time (ns) when the agent finished each message round
+        /// (had its neighbours' messages or gave up on them); first `rounds` used.
+        pub round_done_ns: [u64; MAX_ROUNDS],
+        /// Monotonic-clock time (ns) just before the action was sent.
+        pub sent_ns: u64,
+        /// Step answered.
+        pub step: u32,
+        /// Agent index.
+        pub agent: u32,
+        /// `ACTION_*` kind.
+        pub kind: u32,
+        /// Number of message rounds the agent ran.
+        pub rounds: u32,
+        /// Neighbour messages that did not arrive before the deadline (summed over rounds).
+        pub missing_messages: u32,
+        /// Padding, zero.
+        pub _pad: u32,
+    }
+}
+
+pod! {
+    /// One world's action of one agent.
+    pub struct ActionRow {
+        /// Discrete action (0 no-op, 1 +x, 2 -x, 3 +y, 4 -y).
+        pub action: u32,
+        /// Log-probability of that action under the policy that chose it.
+        pub logp: f32,
+    }
+}
+
+pod! {
+    /// Header of one step's transition (world -> trainer).
+    pub struct TransitionHeader {
+        /// Episode.
+        pub episode: u64,
+        /// Running transition counter, from 0 (detects lost samples).
+        pub seq: u64,
+        /// Weight version the agents were asked to use.
+        pub weights_version: u64,
+        /// Step within the episode.
+        pub step: u32,
+        /// Agents per world.
+        pub agents: u32,
+        /// Obstacles per world.
+        pub obstacles: u32,
+        /// World instances (slice length).
+        pub worlds: u32,
+        /// `TRANSITION_*` flags.
+        pub flags: u32,
+        /// Padding, zero.
+        pub _pad: u32,
+    }
+}
+
+pod! {
+    /// One world's transition for one step: the state the agents acted on, what
+    /// they did, and the reward that followed.
+    pub struct TransitionRow {
+        /// Agent positions before the step `[N][2]`.
+        pub pos: [[f32; 2]; MAX_AGENTS],
+        /// Agent velocities before the step `[N][2]`.
+        pub vel: [[f32; 2]; MAX_AGENTS],
+        /// Goal positions `[N][2]`.
+        pub goal: [[f32; 2]; MAX_AGENTS],
+        /// Obstacle positions `[obstacles][2]`.
+        pub obstacle: [[f32; 2]; MAX_OBSTACLES],
+        /// Actions applied `[N]` (no-op for an agent that did not answer).
+        pub action: [u32; MAX_AGENTS],
+        /// Log-probabilities reported with them `[N]` (0 where `acted` is 0).
+        pub logp: [f32; MAX_AGENTS],
+        /// Per-agent reward after the step `[N]`.
+        pub reward: [f32; MAX_AGENTS],
+        /// 1 if the agent's own action was applied, 0 if the world filled a no-op.
+        pub acted: [u8; MAX_AGENTS],
+    }
+}
+
+pod! {
+    /// Task metrics of one finished episode, averaged over the K worlds (world -> anyone).
+    pub struct EpisodeMetrics {
+        /// Episode.
+        pub episode: u64,
+        /// Team return: mean over agents of the episode sum of shared rewards.
+        pub reward: f32,
+        /// Mean over agents of the fraction of the episode needed to reach the goal.
+        pub time_fraction: f32,
+        /// Collisions per episode (#col).
+        pub collisions: f32,
+        /// Fraction of episodes in which every agent reached its goal (S, 0..1).
+        pub success: f32,
+        /// Agents per world.
+        pub agents: u32,
+        /// Worlds.
+        pub worlds: u32,
+        /// Agent-steps filled with a no-op because the agent did not answer.
+        pub noop_fills: u32,
+        /// Padding, zero.
+        pub _pad: u32,
+    }
+}
+
+pod! {
+    /// Header of a weight blob (trainer -> agents); the payload is `[f32]` of length `len`.
+    pub struct WeightsHeader {
+        /// Weight version, increasing from 1.
+        pub version: u64,
+        /// Number of parameters.
+        pub len: u64,
+        /// FNV-1a hash of the parameter bytes (see [`weights_checksum`]).
+        pub checksum: u64,
+    }
+}
+
+/// FNV-1a 64-bit hash of the bytes of `params`; detects a torn or mismatched blob.
+pub fn weights_checksum(params: &[f32]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in bytemuck::cast_slice::<f32, u8>(params) {
+        h ^= *b as u64;
+        h = h.wrapping_mul(0x0000_0100_0000_01b3);
+    }
+    h
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rows_have_the_expected_fixed_sizes() {
+        assert_eq!(core::mem::size_of::<AgentStates>(), MAX_AGENTS * 16);
+        assert_eq!(core::mem::size_of::<EntityStates>(), (MAX_AGENTS + MAX_OBSTACLES) * 8);
+        assert_eq!(core::mem::size_of::<MessageRow>(), MSG_WIDTH * 4);
+        assert_eq!(core::mem::size_of::<ActionRow>(), 8);
+        assert_eq!(core::mem::size_of::<FrameHeader>(), 8 * 3 + 4 * 6 + MAX_AGENTS);
+        // No hidden padding anywhere: Pod would refuse to derive otherwise, and
+        // the byte view of a default value is all zeros.
+        let t = TransitionRow::default();
+        assert!(bytemuck::bytes_of(&t).iter().all(|&b| b == 0));
+    }
+
+    #[test]
+    fn checksum_detects_a_changed_parameter() {
+        let a = vec![0.5f32; 100];
+        let mut b = a.clone();
+        assert_eq!(weights_checksum(&a), weights_checksum(&b));
+        b[37] = 0.5000001;
+        assert_ne!(weights_checksum(&a), weights_checksum(&b));
+    }
+}

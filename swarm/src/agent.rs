@@ -1,0 +1,524 @@
+//! One agent's decentralised step loop (`agent-proc`): serves agent `i` in all
+//! K worlds of a run.
+//!
+//! Per step: take the newest frame; compute what it senses; for each message
+//! round publish its message and wait (with a per-step deadline) for the
+//! messages of the agents it senses; run the actor; publish the action.
+//! Between episodes it loads newer weights. It exits cleanly when the world
+//! shuts down or disappears, or on SIGTERM/SIGINT.
+
+use core::time::Duration;
+use std::time::Instant;
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::service::Service;
+use shm_types::payload::*;
+
+use crate::runtime::{monotonic_ns, termination_requested, Deadline, Liveness, Run};
+use crate::sensing::Sensing;
+use crate::services::*;
+
+/// What a brain sees of one step, for all K worlds.
+pub struct StepCtx<'a> {
+    /// This agent's index i.
+    pub agent: usize,
+    /// Agents per world (N).
+    pub agents: usize,
+    /// Obstacles per world.
+    pub obstacles: usize,
+    /// Episode (from 1).
+    pub episode: u64,
+    /// Step within the episode (from 0).
+    pub step: u32,
+    /// Agent states, K rows (a zero-copy view of the world's frame). Read only
+    /// one's own entry and those of the agents in `sensed`.
+    pub frame: &'a [AgentStates],
+    /// Goals and obstacles, K rows. Read only one's own goal and what `sensed` lists.
+    pub entities: &'a [EntityStates],
+    /// What this agent senses in each world.
+    pub sensed: &'a Sensing,
+}
+
+impl StepCtx<'_> {
+    /// Number of worlds K.
+    pub fn worlds(&self) -> usize {
+        self.frame.len()
+    }
+}
+
+/// The messages the sensed agents sent in one round (or none, before round 0).
+pub struct Inbox<'a> {
+    store: Option<(&'a MessageStore, usize)>,
+    episode: u64,
+    step: u32,
+}
+
+impl Inbox<'_> {
+    /// An inbox with no messages (what round 0 sees).
+    pub fn empty() -> Inbox<'static> {
+        Inbox { store: None, episode: 0, step: 0 }
+    }
+
+    /// Agent `j`'s message for world `w`, or `None` if it did not arrive before
+    /// the deadline (treat the neighbour as absent).
+    pub fn get(&self, j: usize, w: usize) -> Option<&MessageRow> {
+        let (store, round) = self.store?;
+        store.get(j, round, self.episode, self.step).and_then(|rows| rows.get(w))
+    }
+}
+
+/// Received messages, one slot per (sender, round), stamped with the step.
+pub struct MessageStore {
+    rounds: usize,
+    stamp: Vec<Option<(u64, u32)>>,
+    rows: Vec<Vec<MessageRow>>,
+}
+
+impl MessageStore {
+    fn new(agents: usize, rounds: usize, worlds: usize) -> Self {
+        let slots = agents * rounds.max(1);
+        MessageStore {
+            rounds: rounds.max(1),
+            stamp: vec![None; slots],
+            rows: (0..slots).map(|_| vec![MessageRow::default(); worlds]).collect(),
+        }
+    }
+
+    fn get(&self, j: usize, round: usize, episode: u64, step: u32) -> Option<&[MessageRow]> {
+        let s = j * self.rounds + round;
+        (self.stamp.get(s)? == &Some((episode, step))).then(|| self.rows[s].as_slice())
+    }
+
+    fn has(&self, j: usize, round: usize, episode: u64, step: u32) -> bool {
+        self.get(j, round, episode, step).is_some()
+    }
+
+    /// Stores a received message unless older than the current step.
+    fn put(&mut self, h: &MessageHeader, rows: &[MessageRow], now: (u64, u32)) {
+        let (j, r) = (h.agent as usize, h.round as usize);
+        if r >= self.rounds || (h.episode, h.step) < now {
+            return;
+        }
+        let s = j * self.rounds + r;
+        if s >= self.stamp.len() {
+            return;
+        }
+        let dst = &mut self.rows[s];
+        let n = dst.len().min(rows.len());
+        dst[..n].copy_from_slice(&rows[..n]);
+        self.stamp[s] = Some((h.episode, h.step));
+    }
+}
+
+/// The decision-making part of an agent process: the GNN layers and the actor
+/// (the integrator implements it over `policy::decentral`; [`crate::toy::ToyBrain`]
+/// is a stand-in).
+pub trait AgentBrain {
+    /// Number of message rounds per step (0: act on the frame alone).
+    fn rounds(&self) -> usize;
+
+    /// A new episode starts in all worlds (reset recurrent state).
+    fn begin_episode(&mut self, ctx: &StepCtx);
+
+    /// Writes this agent's message of `round` for every world into `out` (K rows,
+    /// zeroed). `inbox` holds the sensed agents' messages of `round - 1`
+    /// (empty for round 0).
+    fn message(&mut self, round: usize, ctx: &StepCtx, inbox: &Inbox, out: &mut [MessageRow]);
+
+    /// Writes the action and its log-probability for every world into `out` (K
+    /// rows). `inbox` holds the messages of the last round.
+    fn act(&mut self, ctx: &StepCtx, inbox: &Inbox, out: &mut [ActionRow]);
+
+    /// Replaces the weights (called only between episodes).
+    fn load_weights(&mut self, version: u64, params: &[f32]) -> Result<(), String>;
+}
+
+/// Settings of one agent process.
+#[derive(Clone, Debug)]
+pub struct AgentConfig {
+    /// Run name.
+    pub run: String,
+    /// Agent index i.
+    pub agent: usize,
+    /// Wait this long for the world server's services and its first frame.
+    pub startup_timeout: Duration,
+    /// Per step, wait at most this long (from the frame) for neighbours' messages.
+    pub message_deadline: Duration,
+    /// With no new frame, check the world's liveness this often.
+    pub idle_tick: Duration,
+    /// Give up when no frame arrived for this long while the world lives.
+    pub idle_timeout: Duration,
+    /// Wait this long for the weight version a frame asks for.
+    pub weights_timeout: Duration,
+    /// Leave after serving this many steps (tests: an agent that vanishes).
+    pub max_steps: Option<u64>,
+    /// Weight version already loaded into the brain (e.g. from a checkpoint).
+    pub initial_weights_version: u64,
+}
+
+impl AgentConfig {
+    /// Defaults for agent `agent` of run `run`.
+    pub fn new(run: &str, agent: usize) -> Self {
+        AgentConfig {
+            run: run.to_string(),
+            agent,
+            startup_timeout: Duration::from_secs(30),
+            message_deadline: Duration::from_millis(100),
+            idle_tick: Duration::from_millis(100),
+            idle_timeout: Duration::from_secs(600),
+            weights_timeout: Duration::from_secs(30),
+            max_steps: None,
+            initial_weights_version: 0,
+        }
+    }
+}
+
+/// Why an agent loop ended without error.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AgentExit {
+    /// The world server announced its shutdown.
+    Shutdown,
+    /// The world server's process is gone (killed or exited).
+    WorldGone,
+    /// SIGTERM or SIGINT.
+    Terminated,
+    /// No frame for `idle_timeout`.
+    IdleTimeout,
+    /// `max_steps` served.
+    StepLimit,
+}
+
+/// What an agent loop did.
+#[derive(Clone, Debug)]
+pub struct AgentReport {
+    /// Why it ended.
+    pub exit: AgentExit,
+    /// Steps served.
+    pub steps: u64,
+    /// Neighbour messages given up on after the deadline.
+    pub missing_messages: u64,
+    /// Weight version in use at the end.
+    pub weights_version: u64,
+}
+
+/// Failures of [`run_agent`].
+#[derive(Debug, thiserror::Error)]
+pub enum AgentError {
+    /// Impossible settings (names the field).
+    #[error("agent config: {0}")]
+    Config(String),
+    /// The world server's services did not appear, or no first frame came.
+    #[error("agent startup: {0}")]
+    Startup(String),
+    /// A shared-memory operation failed.
+    #[error("agent ipc: {0}")]
+    Ipc(String),
+    /// Weights the world asked for did not arrive or did not fit the brain.
+    #[error("agent weights: {0}")]
+    Weights(String),
+}
+
+fn ipc(e: impl core::fmt::Debug) -> AgentError {
+    AgentError::Ipc(format!("{e:?}"))
+}
+
+/// Runs agent `cfg.agent` of run `cfg.run` until the world shuts down or goes away.
+/// Generic over the iceoryx2 service type: `ipc::Service` between processes,
+/// `local::Service` for roles as threads in tests.
+pub fn run_agent<S: Service, B: AgentBrain>(cfg: &AgentConfig, brain: &mut B) -> Result<AgentReport, AgentError> {
+    let run = Run::new(&cfg.run).map_err(AgentError::Config)?;
+    if brain.rounds() > MAX_ROUNDS {
+        return Err(AgentError::Config(format!("rounds: {} exceeds MAX_ROUNDS {MAX_ROUNDS}", brain.rounds())));
+    }
+    let me = cfg.agent;
+    let node = run.node::<S>(&run.names.agent_node(me)).map_err(AgentError::Ipc)?;
+    let world_node = run.names.world_node();
+
+    // The world server creates the services; wait for them (not spinning: 20 ms naps).
+    let startup = Deadline::after(cfg.startup_timeout);
+    let svc = loop {
+        match RunServices::open(&node, &run) {
+            Ok(s) => break s,
+            Err(e) => {
+                if termination_requested() {
+                    return Ok(AgentReport {
+                        exit: AgentExit::Terminated,
+                        steps: 0,
+                        missing_messages: 0,
+                        weights_version: 0,
+                    });
+                }
+                if startup.remaining().is_none() {
+                    return Err(AgentError::Startup(format!("world server of run {:?} not found: {e}", cfg.run)));
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        }
+    };
+    let RunShape { agents: n, worlds: k, .. } = svc.shape;
+    if me >= n {
+        return Err(AgentError::Config(format!("agent: index {me} out of range for a run with {n} agents")));
+    }
+    let rounds = brain.rounds();
+
+    let msg_pub = row_publisher(&svc.messages[me], k).map_err(AgentError::Ipc)?;
+    let act_pub = row_publisher(&svc.actions, k).map_err(AgentError::Ipc)?;
+    let frame_sub = svc.frame.subscriber_builder().buffer_size(FRAME_BUFFER).create().map_err(ipc)?;
+    let ent_sub = svc.entities.subscriber_builder().create().map_err(ipc)?;
+    let w_sub = svc.weights.subscriber_builder().create().map_err(ipc)?;
+    let mut msg_subs = Vec::with_capacity(n);
+    for j in 0..n {
+        msg_subs.push(if j == me {
+            None
+        } else {
+            Some(svc.messages[j].subscriber_builder().buffer_size(MESSAGE_BUFFER).create().map_err(ipc)?)
+        });
+    }
+    let wake: Listener<S> = listener(&svc.agent_wake[me]).map_err(AgentError::Ipc)?;
+    let world_wake: Notifier<S> = notifier(&svc.world_wake).map_err(AgentError::Ipc)?;
+    let mut peers: Vec<Option<Notifier<S>>> = Vec::with_capacity(n);
+    for j in 0..n {
+        peers.push(if j == me { None } else { Some(notifier(&svc.agent_wake[j]).map_err(AgentError::Ipc)?) });
+    }
+
+    let send_join = || -> Result<(), AgentError> {
+        let s = act_pub.loan_slice_uninit(k).map_err(ipc)?;
+        let mut s = s.write_from_fn(|_| ActionRow::default());
+        *s.user_header_mut() = ActionHeader { agent: me as u32, kind: ACTION_JOIN, ..Default::default() };
+        s.send().map_err(ipc)?;
+        let _ = world_wake.notify();
+        Ok(())
+    };
+    send_join()?;
+
+    let mut store = MessageStore::new(n, rounds, k);
+    let mut sensing = Sensing::default();
+    let mut entities = vec![EntityStates::default(); k];
+    let mut entities_episode = 0u64;
+    let mut obstacles = 0usize;
+    let mut version = cfg.initial_weights_version;
+    let mut weights_buf: Vec<f32> = Vec::new();
+    let mut served: Option<(u64, u32)> = None;
+    let mut episode = 0u64;
+    let (mut steps, mut missing_total) = (0u64, 0u64);
+    let mut last_frame = Instant::now();
+    let mut last_check = Instant::now();
+    let mut last_join = Instant::now();
+    let report = |exit, steps, missing_messages, weights_version| {
+        Ok(AgentReport { exit, steps, missing_messages, weights_version })
+    };
+
+    loop {
+        if termination_requested() {
+            return report(AgentExit::Terminated, steps, missing_total, version);
+        }
+        // The newest frame; older ones are dropped.
+        let mut newest = None;
+        while let Some(s) = frame_sub.receive().map_err(ipc)? {
+            newest = Some(s);
+        }
+        let frame = match newest {
+            Some(f) if Some((f.user_header().episode, f.user_header().step)) != served => f,
+            _ => {
+                let _ = wake.timed_wait(|_| {}, cfg.idle_tick);
+                if last_check.elapsed() >= cfg.idle_tick && last_frame.elapsed() >= cfg.idle_tick {
+                    last_check = Instant::now();
+                    if run.node_liveness::<S>(&world_node) != Liveness::Alive {
+                        return report(AgentExit::WorldGone, steps, missing_total, version);
+                    }
+                    if served.is_none() {
+                        if last_frame.elapsed() > cfg.startup_timeout {
+                            return Err(AgentError::Startup("no frame from the world server".into()));
+                        }
+                        if last_join.elapsed() > Duration::from_millis(200) {
+                            send_join()?;
+                            last_join = Instant::now();
+                        }
+                    } else if last_frame.elapsed() > cfg.idle_timeout {
+                        return report(AgentExit::IdleTimeout, steps, missing_total, version);
+                    }
+                }
+                continue;
+            }
+        };
+        last_frame = Instant::now();
+        let hdr = *frame.user_header();
+        if hdr.flags & FRAME_SHUTDOWN != 0 {
+            return report(AgentExit::Shutdown, steps, missing_total, version);
+        }
+        if hdr.agents as usize != n || frame.payload().len() != k {
+            return Err(AgentError::Ipc(format!(
+                "frame shape {}x{} differs from the run's {n} agents x {k} worlds",
+                hdr.agents,
+                frame.payload().len()
+            )));
+        }
+        let now = (hdr.episode, hdr.step);
+        let deadline = Deadline::after(cfg.message_deadline);
+
+        // Episode boundary: goals/obstacles of this episode, then weights.
+        let new_episode = hdr.episode != episode;
+        if new_episode {
+            let wait_until = Deadline::after(cfg.weights_timeout);
+            loop {
+                while let Some(s) = ent_sub.receive().map_err(ipc)? {
+                    let h = s.user_header();
+                    if h.episode >= hdr.episode {
+                        let rows = s.payload();
+                        let m = rows.len().min(k);
+                        entities[..m].copy_from_slice(&rows[..m]);
+                        entities_episode = h.episode;
+                        obstacles = (h.obstacles as usize).min(MAX_OBSTACLES);
+                    }
+                }
+                if entities_episode == hdr.episode {
+                    break;
+                }
+                match wait_until.remaining() {
+                    Some(d) => {
+                        let _ = wake.timed_wait(|_| {}, d.min(cfg.idle_tick));
+                    }
+                    None => return Err(AgentError::Ipc(format!("no goals/obstacles for episode {}", hdr.episode))),
+                }
+            }
+            loop {
+                let mut got = None;
+                while let Some(s) = w_sub.receive().map_err(ipc)? {
+                    let h = *s.user_header();
+                    if h.version > version && h.len as usize == s.payload().len() {
+                        weights_buf.clear();
+                        weights_buf.extend_from_slice(s.payload());
+                        got = Some(h);
+                    }
+                }
+                if let Some(h) = got {
+                    if weights_checksum(&weights_buf) != h.checksum {
+                        return Err(AgentError::Weights(format!("weights v{}: checksum mismatch", h.version)));
+                    }
+                    brain.load_weights(h.version, &weights_buf).map_err(AgentError::Weights)?;
+                    version = h.version;
+                }
+                if version >= hdr.weights_version {
+                    break;
+                }
+                match wait_until.remaining() {
+                    Some(d) => {
+                        // Short naps: late subscribers get the blob when the
+                        // trainer's publisher refreshes its connections.
+                        let _ = wake.timed_wait(|_| {}, d.min(Duration::from_millis(10)));
+                    }
+                    None => {
+                        return Err(AgentError::Weights(format!(
+                            "weights v{} asked for by episode {} did not arrive (have v{version})",
+                            hdr.weights_version, hdr.episode
+                        )))
+                    }
+                }
+            }
+        }
+
+        let rows = frame.payload();
+        let rho = if hdr.sensing_radius > 0.0 { hdr.sensing_radius } else { shm_types::DEFAULT_SENSING_RADIUS };
+        sensing.compute(me, n, obstacles, rho, rows, &entities, &hdr.alive[..n]);
+        let ctx = StepCtx {
+            agent: me,
+            agents: n,
+            obstacles,
+            episode: hdr.episode,
+            step: hdr.step,
+            frame: rows,
+            entities: &entities,
+            sensed: &sensing,
+        };
+        if new_episode {
+            brain.begin_episode(&ctx);
+            episode = hdr.episode;
+        }
+
+        let mut round_done = [0u64; MAX_ROUNDS];
+        let mut missing = 0u32;
+        let mut gave_up = false;
+        for r in 0..rounds {
+            {
+                let inbox = if r == 0 {
+                    Inbox::empty()
+                } else {
+                    Inbox { store: Some((&store, r - 1)), episode: now.0, step: now.1 }
+                };
+                let s = msg_pub.loan_slice_uninit(k).map_err(ipc)?;
+                let mut s = s.write_from_fn(|_| MessageRow::default());
+                brain.message(r, &ctx, &inbox, s.payload_mut());
+                *s.user_header_mut() =
+                    MessageHeader { episode: now.0, step: now.1, round: r as u32, agent: me as u32, _pad: 0 };
+                s.send().map_err(ipc)?;
+            }
+            for &j in sensing.union() {
+                if let Some(p) = &peers[j as usize] {
+                    let _ = p.notify();
+                }
+            }
+            // Wait for round r from every sensed agent (until the step's deadline).
+            loop {
+                for &j in sensing.union() {
+                    if let Some(sub) = &msg_subs[j as usize] {
+                        while let Some(s) = sub.receive().map_err(ipc)? {
+                            store.put(s.user_header(), s.payload(), now);
+                        }
+                    }
+                }
+                let pending = sensing.union().iter().filter(|&&j| !store.has(j as usize, r, now.0, now.1)).count();
+                if pending == 0 {
+                    break;
+                }
+                if gave_up {
+                    missing += pending as u32;
+                    break;
+                }
+                match deadline.remaining() {
+                    Some(d) => {
+                        let _ = wake.timed_wait(|_| {}, d);
+                    }
+                    None => {
+                        gave_up = true;
+                        missing += pending as u32;
+                        break;
+                    }
+                }
+            }
+            round_done[r] = monotonic_ns();
+        }
+
+        {
+            let inbox = if rounds == 0 {
+                Inbox::empty()
+            } else {
+                Inbox { store: Some((&store, rounds - 1)), episode: now.0, step: now.1 }
+            };
+            let s = act_pub.loan_slice_uninit(k).map_err(ipc)?;
+            let mut s = s.write_from_fn(|_| ActionRow::default());
+            brain.act(&ctx, &inbox, s.payload_mut());
+            *s.user_header_mut() = ActionHeader {
+                episode: now.0,
+                weights_version: version,
+                round_done_ns: round_done,
+                sent_ns: monotonic_ns(),
+                step: now.1,
+                agent: me as u32,
+                kind: ACTION_ACT,
+                rounds: rounds as u32,
+                missing_messages: missing,
+                _pad: 0,
+            };
+            s.send().map_err(ipc)?;
+            let _ = world_wake.notify();
+        }
+        drop(frame);
+        served = Some(now);
+        steps += 1;
+        missing_total += missing as u64;
+        if cfg.max_steps.is_some_and(|m| steps >= m) {
+            return report(AgentExit::StepLimit, steps, missing_total, version);
+        }
+    }
+}

@@ -1,0 +1,184 @@
+//! What every role of a run shares: the iceoryx2 configuration under the run
+//! prefix, service limits sized for N agents, the system-wide monotonic clock,
+//! and the termination-request latch.
+
+use core::time::Duration;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use iceoryx2::config::Config;
+use iceoryx2::node::{Node, NodeBuilder, NodeState, NodeView};
+use iceoryx2::prelude::{CallbackProgression, FileName, LogLevel, NodeName, SemanticString, ServiceName};
+use iceoryx2::service::Service;
+use iceoryx2_bb_posix::clock::{ClockType, Time};
+use iceoryx2_bb_posix::signal::SignalHandler;
+use shm_types::payload::MAX_AGENTS;
+use shm_types::payload_names::ServiceNames;
+
+/// Extra publisher/subscriber/node slots beyond N: ports of a killed process stay
+/// registered until its dead node is cleaned up, and a restarted process needs room.
+pub const SPARE_PORTS: usize = 4;
+
+/// One run's identity: its name and the iceoryx2 configuration that keeps its
+/// shared-memory files apart from every other run's.
+#[derive(Clone, Debug)]
+pub struct Run {
+    /// The run name (`--run`).
+    pub name: String,
+    /// Its service names, `informarl/{run}/...`.
+    pub names: ServiceNames,
+    /// iceoryx2 configuration whose file prefix carries the run name.
+    pub config: Config,
+}
+
+impl Run {
+    /// The run `name` (validated: 1..=32 of `[A-Za-z0-9_-]`).
+    pub fn new(name: &str) -> Result<Self, String> {
+        let names = ServiceNames::new(name)?;
+        quiet_logs();
+        let mut config = Config::global_config().clone();
+        let prefix = format!("iox2_informarl_{name}_");
+        config.global.prefix =
+            FileName::new(prefix.as_bytes()).map_err(|e| format!("run: not usable in a file name ({e:?})"))?;
+        Ok(Run { name: name.to_string(), names, config })
+    }
+
+    /// The file-name prefix of every shared-memory / temp file of this run.
+    pub fn file_prefix(&self) -> String {
+        format!("iox2_informarl_{}_", self.name)
+    }
+
+    /// Creates this process's (or thread's) node, named `node_name`; cleans
+    /// dead nodes of earlier crashed processes of the same run on creation.
+    pub fn node<S: Service>(&self, node_name: &str) -> Result<Node<S>, String> {
+        quiet_logs();
+        let name = NodeName::new(node_name).map_err(|e| format!("node name {node_name:?}: {e:?}"))?;
+        let node = NodeBuilder::new()
+            .name(&name)
+            .config(&self.config)
+            .create::<S>()
+            .map_err(|e| format!("creating node {node_name:?}: {e:?}"))?;
+        node.try_cleanup_dead_nodes();
+        Ok(node)
+    }
+
+    /// Liveness of the node called `node_name` in this run.
+    pub fn node_liveness<S: Service>(&self, node_name: &str) -> Liveness {
+        let mut found = Liveness::Absent;
+        let _ = Node::<S>::list(&self.config, |state| {
+            let (name, alive) = match &state {
+                NodeState::Alive(v) => (v.details().as_ref().map(|d| d.name().to_string()), true),
+                NodeState::Dead(v) => (v.details().as_ref().map(|d| d.name().to_string()), false),
+                _ => (None, false),
+            };
+            if name.as_deref() == Some(node_name) {
+                if alive {
+                    found = Liveness::Alive;
+                    return CallbackProgression::Stop;
+                }
+                found = Liveness::Dead;
+            }
+            CallbackProgression::Continue
+        });
+        found
+    }
+}
+
+/// What the node list says about a process's node.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Liveness {
+    /// Its process is running.
+    Alive,
+    /// Its process died without cleaning up (e.g. SIGKILL).
+    Dead,
+    /// No such node (never started, or exited cleanly).
+    Absent,
+}
+
+/// Parses a service name (all of ours are valid; the error names the service).
+pub(crate) fn service_name(name: &str) -> Result<ServiceName, String> {
+    ServiceName::new(name).map_err(|e| format!("service name {name:?}: {e:?}"))
+}
+
+/// Sets iceoryx2's log level to Error (it otherwise prints a line per process
+/// about its config file).
+pub fn quiet_logs() {
+    iceoryx2::prelude::set_log_level(LogLevel::Error);
+}
+
+/// Service limits of a run with `agents` agents (identical wherever computed).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Limits {
+    /// Agents per world (N).
+    pub agents: usize,
+}
+
+impl Limits {
+    /// Limits for N agents; N must be in `1..=MAX_AGENTS`.
+    pub fn new(agents: usize) -> Result<Self, String> {
+        if agents == 0 || agents > MAX_AGENTS {
+            return Err(format!("agents: must be 1..={MAX_AGENTS}, got {agents}"));
+        }
+        Ok(Limits { agents })
+    }
+
+    /// Ports on a service every agent process touches (N + spare).
+    pub fn per_agent_ports(&self) -> usize {
+        self.agents + SPARE_PORTS
+    }
+
+    /// Nodes that may open one service: world, trainer, N agents, spares.
+    pub fn nodes(&self) -> usize {
+        self.agents + 2 + 2 * SPARE_PORTS
+    }
+}
+
+/// System-wide monotonic clock in nanoseconds (CLOCK_MONOTONIC; comparable
+/// between processes on one machine).
+pub fn monotonic_ns() -> u64 {
+    match Time::now_with_clock(ClockType::Monotonic) {
+        Ok(t) => t.as_duration().as_nanos() as u64,
+        Err(_) => 0,
+    }
+}
+
+static TERMINATION: AtomicBool = AtomicBool::new(false);
+
+/// True once SIGTERM or SIGINT was received by this process (latched: the
+/// underlying iceoryx2 signal handler resets on read).
+pub fn termination_requested() -> bool {
+    if TERMINATION.load(Ordering::Relaxed) {
+        return true;
+    }
+    if SignalHandler::termination_requested() {
+        TERMINATION.store(true, Ordering::Relaxed);
+        return true;
+    }
+    false
+}
+
+/// A point in time a wait must not pass.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Deadline(std::time::Instant);
+
+impl Deadline {
+    pub(crate) fn after(d: Duration) -> Self {
+        Deadline(std::time::Instant::now() + d)
+    }
+    /// Time left, `None` once passed.
+    pub(crate) fn remaining(&self) -> Option<Duration> {
+        let now = std::time::Instant::now();
+        if now >= self.0 {
+            None
+        } else {
+            Some(self.0 - now)
+        }
+    }
+}
+
+/// Milliseconds as a `Duration`, validated (> 0, finite) with the field named.
+pub fn duration_ms(field: &str, ms: f64) -> Result<Duration, String> {
+    if !ms.is_finite() || ms <= 0.0 {
+        return Err(format!("{field}: must be a positive number of milliseconds, got {ms}"));
+    }
+    Ok(Duration::from_secs_f64(ms / 1000.0))
+}

@@ -1,0 +1,205 @@
+//! Roles as threads over `local` services: the message flow end to end, and
+//! the world's no-op for an agent that vanished, then its rejoin.
+
+use std::thread;
+use std::time::Duration;
+
+use iceoryx2::prelude::local;
+use shm_types::payload::*;
+use swarm::toy::{reference_actions, ToyBrain, ToyWorld};
+use swarm::*;
+
+fn unique(tag: &str) -> String {
+    format!("t{}{tag}{}", std::process::id(), rand_suffix())
+}
+
+fn rand_suffix() -> u32 {
+    use std::sync::atomic::{AtomicU32, Ordering};
+    static N: AtomicU32 = AtomicU32::new(0);
+    N.fetch_add(1, Ordering::Relaxed)
+}
+
+fn frame_of(rows: &[TransitionRow]) -> (Vec<AgentStates>, Vec<EntityStates>) {
+    let f = rows.iter().map(|r| AgentStates { pos: r.pos, vel: r.vel }).collect();
+    let e = rows.iter().map(|r| EntityStates { goal: r.goal, obstacle: r.obstacle }).collect();
+    (f, e)
+}
+
+/// Every transition's actions equal the centrally computed toy brain on the
+/// same states, with the weights of that episode: frames, one-way entities,
+/// every message round, actions, transitions, metrics and weights all flowed.
+fn flow(rounds: usize, agents: usize, worlds: usize) {
+    let run = unique("flow");
+    let (episodes, len, obstacles) = (3u64, 6usize, 2usize);
+    let biases = [[0.0f32, 0.0], [3.0, 0.0], [0.0, -3.0]];
+
+    let wrun = run.clone();
+    let world = thread::spawn(move || {
+        let mut sim = ToyWorld::new(worlds, agents, obstacles, len, 7);
+        let mut cfg = WorldConfig::new(&wrun, episodes);
+        cfg.sync_weights = true;
+        cfg.step_deadline = Duration::from_secs(5);
+        cfg.weights_timeout = Duration::from_secs(20);
+        run_world_server::<local::Service, _>(&cfg, &mut sim)
+    });
+    let agent_threads: Vec<_> = (0..agents)
+        .map(|i| {
+            let r = run.clone();
+            thread::spawn(move || {
+                let mut cfg = AgentConfig::new(&r, i);
+                cfg.message_deadline = Duration::from_secs(5);
+                run_agent::<local::Service, _>(&cfg, &mut ToyBrain::new(rounds))
+            })
+        })
+        .collect();
+
+    let mut col = Collector::<local::Service>::connect(&run, Duration::from_secs(20)).unwrap();
+    assert_eq!(col.shape().agents, agents);
+    col.publish_weights(1, &biases[0]).unwrap();
+    let mut checked = 0;
+    let mut episode_seen = 0;
+    while episode_seen < episodes {
+        let mut last = None;
+        let got = col
+            .recv_transition(Duration::from_secs(20), |h, rows| {
+                assert_eq!(rows.len(), worlds);
+                assert_eq!(h.weights_version, h.episode, "episode {} used weights v{}", h.episode, h.weights_version);
+                let (f, e) = frame_of(rows);
+                let bias = biases[(h.episode - 1) as usize];
+                let want = reference_actions(agents, obstacles, 1.0, rounds, bias, &f, &e);
+                for (w, row) in rows.iter().enumerate() {
+                    for i in 0..agents {
+                        assert_eq!(row.acted[i], 1, "agent {i} did not act at {h:?}");
+                        assert_eq!(
+                            row.action[i],
+                            want[w * agents + i].action,
+                            "action of agent {i} world {w} at {h:?}"
+                        );
+                        assert_eq!(row.logp[i], want[w * agents + i].logp, "logp of agent {i} world {w}");
+                    }
+                }
+                if h.flags & TRANSITION_LAST_STEP != 0 {
+                    last = Some(h.episode);
+                }
+            })
+            .unwrap();
+        assert!(got, "no transition within the deadline");
+        checked += 1;
+        if let Some(e) = last {
+            episode_seen = e;
+            if e < episodes {
+                col.publish_weights(e + 1, &biases[e as usize]).unwrap();
+            }
+        }
+    }
+    assert_eq!(checked, episodes as usize * len);
+    let report = world.join().unwrap().unwrap();
+    assert_eq!(report.steps, episodes * len as u64);
+    assert_eq!(report.complete_steps, report.steps);
+    assert!(report.faults.is_empty(), "{:?}", report.faults);
+    assert_eq!(report.rounds_us.len(), rounds);
+    assert_eq!(report.episodes.len(), episodes as usize);
+    for a in agent_threads {
+        let r = a.join().unwrap().unwrap();
+        assert_eq!(r.exit, AgentExit::Shutdown);
+        assert_eq!(r.steps, episodes * len as u64);
+        assert_eq!(r.weights_version, episodes);
+        assert_eq!(r.missing_messages, 0);
+    }
+    let mut metrics = 0;
+    while let Some(m) = col.try_recv_metrics().unwrap() {
+        assert_eq!(m.agents as usize, agents);
+        metrics += 1;
+    }
+    assert_eq!(metrics, episodes);
+}
+
+#[test]
+fn messages_flow_with_two_rounds() {
+    flow(2, 4, 3);
+}
+
+#[test]
+fn messages_flow_with_three_rounds_and_many_agents() {
+    flow(3, 9, 2);
+}
+
+#[test]
+fn acting_on_the_frame_alone_works() {
+    flow(0, 2, 1);
+}
+
+/// Agent 2 vanishes mid-episode: the world reports it, fills no-ops, the
+/// others keep acting; a new agent 2 rejoins and acts again.
+#[test]
+fn vanished_agent_gets_noops_until_it_rejoins() {
+    let run = unique("dead");
+    let (agents, worlds, len, episodes) = (3usize, 2usize, 10usize, 3u64);
+    let wrun = run.clone();
+    let world = thread::spawn(move || {
+        let mut sim = ToyWorld::new(worlds, agents, 1, len, 3);
+        let mut cfg = WorldConfig::new(&wrun, episodes);
+        cfg.sync_weights = true;
+        cfg.step_deadline = Duration::from_millis(300);
+        run_world_server::<local::Service, _>(&cfg, &mut sim)
+    });
+    let spawn_agent = |i: usize, max_steps: Option<u64>| {
+        let r = run.clone();
+        thread::spawn(move || {
+            let mut cfg = AgentConfig::new(&r, i);
+            cfg.message_deadline = Duration::from_millis(150);
+            cfg.max_steps = max_steps;
+            run_agent::<local::Service, _>(&cfg, &mut ToyBrain::new(2))
+        })
+    };
+    let a0 = spawn_agent(0, None);
+    let a1 = spawn_agent(1, None);
+    let a2 = spawn_agent(2, Some(4));
+    let mut col = Collector::<local::Service>::connect(&run, Duration::from_secs(20)).unwrap();
+    col.publish_weights(1, &[0.0, 0.0]).unwrap();
+    let mut acted: Vec<[u8; 3]> = Vec::new();
+    let mut replacement = None;
+    let mut done = 0;
+    while done < episodes {
+        let mut last = None;
+        assert!(col
+            .recv_transition(Duration::from_secs(20), |h, rows| {
+                for row in rows {
+                    assert_eq!(row.acted[0] & row.acted[1], 1, "live agents must keep acting ({h:?})");
+                    if row.acted[2] == 0 {
+                        assert_eq!(row.action[2], NOOP_ACTION);
+                    }
+                }
+                acted.push([rows[0].acted[0], rows[0].acted[1], rows[0].acted[2]]);
+                if h.flags & TRANSITION_LAST_STEP != 0 {
+                    last = Some(h.episode);
+                }
+            })
+            .unwrap());
+        if let Some(e) = last {
+            done = e;
+            if e == 1 {
+                assert_eq!(a2.is_finished(), true, "agent 2 should have left after 4 steps");
+                replacement = Some(spawn_agent(2, None));
+                thread::sleep(Duration::from_millis(300));
+            }
+            if e < episodes {
+                col.publish_weights(e + 1, &[0.0, 0.0]).unwrap();
+            }
+        }
+    }
+    let report = world.join().unwrap().unwrap();
+    let a2 = a2.join().unwrap().unwrap();
+    assert_eq!(a2.exit, AgentExit::StepLimit);
+    // Steps 0..4 with agent 2, then no-ops, then it is back for the last episode.
+    assert_eq!(acted[..4].iter().filter(|a| a[2] == 1).count(), 4);
+    assert!(acted[4..len].iter().all(|a| a[2] == 0), "{acted:?}");
+    assert!(acted[2 * len..].iter().all(|a| a[2] == 1), "rejoined agent must act in episode 3: {acted:?}");
+    let kinds: Vec<_> = report.faults.iter().map(|f| (f.agent, f.kind)).collect();
+    assert_eq!(kinds.first(), Some(&(2, "missed-deadline")), "{kinds:?}");
+    assert!(kinds.contains(&(2, "rejoined")), "{kinds:?}");
+    assert!(report.noop_fills >= (len as u64 - 4) * worlds as u64);
+    for a in [a0, a1, replacement.unwrap()] {
+        assert_eq!(a.join().unwrap().unwrap().exit, AgentExit::Shutdown);
+    }
+}
