@@ -713,3 +713,111 @@ impl Gnn {
         );
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ops::testutil::{dot, fd_check_floor, fd_check_tensors, rand_vec};
+    use crate::testgraph::random_batch;
+    use rand::SeedableRng;
+
+    fn tiny(edge_features: EdgeFeatures, entity_state0: EntityState0) -> ModelConfig {
+        ModelConfig {
+            gnn_hidden: 4,
+            heads: 2,
+            gnn_layers: 2,
+            edge_features,
+            entity_state0,
+            ..Default::default()
+        }
+    }
+
+    fn check_gnn_gradient(cfg: ModelConfig, seed: u64) {
+        let mut layout = ParamLayout::new();
+        let gnn = Gnn::new(&cfg, "", &mut layout);
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
+        let mut params = vec![0.0; layout.len()];
+        layout.init(&mut params, &mut rng);
+        // small random biases so that no ReLU sits exactly at its kink
+        for (p, r) in params.iter_mut().zip(rand_vec(layout.len(), seed + 1)) {
+            *p += 0.1 * r;
+        }
+        let (_, g) = random_batch(&mut rng, 2, 3, 2, 1.5);
+        assert!(g.edges() > 10);
+        let r = g.receivers();
+        let c = rand_vec(r * cfg.gnn_hidden, seed + 2);
+        let mut cache = GnnCache::default();
+        gnn.forward(&params, &g, &mut cache);
+        let mut grads = vec![0.0; layout.len()];
+        gnn.backward(&params, &mut cache, &c, &mut grads);
+        let n = layout.len();
+        let mut cache2 = GnnCache::default();
+        let mut loss = |p: &[f32]| {
+            gnn.forward(p, &g, &mut cache2);
+            dot(cache2.out(&gnn), &c)
+        };
+        fd_check_floor(
+            "gnn params",
+            &mut params,
+            &grads,
+            0..n,
+            1e-3,
+            3e-2,
+            0.05,
+            &mut loss,
+        );
+        fd_check_tensors(
+            "gnn tensors",
+            &layout,
+            &mut params,
+            &grads,
+            1e-2,
+            2e-3,
+            &mut loss,
+        );
+    }
+
+    #[test]
+    fn gnn_backward_matches_finite_differences_paper_form() {
+        check_gnn_gradient(tiny(EdgeFeatures::Distance, EntityState0::Zero), 11);
+    }
+
+    #[test]
+    fn gnn_backward_matches_finite_differences_with_options() {
+        check_gnn_gradient(
+            tiny(EdgeFeatures::RelPosDistance, EntityState0::PerType),
+            12,
+        );
+    }
+
+    #[test]
+    fn gnn_is_invariant_to_edge_order_within_a_receiver() {
+        let cfg = ModelConfig {
+            entity_state0: EntityState0::PerType,
+            ..Default::default()
+        };
+        let mut layout = ParamLayout::new();
+        let gnn = Gnn::new(&cfg, "", &mut layout);
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(13);
+        let mut params = vec![0.0; layout.len()];
+        layout.init(&mut params, &mut rng);
+        let (_, g) = random_batch(&mut rng, 8, 4, 3, 1.0);
+        // reverse the edges of every receiver
+        let mut rev = g.clone();
+        for i in 0..g.receivers() {
+            let (a, b) = (g.offsets[i] as usize, g.offsets[i + 1] as usize);
+            rev.src_agent[a..b].reverse();
+            rev.src_type[a..b].reverse();
+            rev.feat[a..b].reverse();
+            rev.dist[a..b].reverse();
+        }
+        let (mut c1, mut c2) = (GnnCache::default(), GnnCache::default());
+        gnn.forward(&params, &g, &mut c1);
+        gnn.forward(&params, &rev, &mut c2);
+        let (o1, o2) = (c1.out(&gnn), c2.out(&gnn));
+        assert!(o1.iter().any(|v| *v != 0.0));
+        for (a, b) in o1.iter().zip(o2) {
+            assert!((a - b).abs() < 1e-5, "{a} vs {b}");
+        }
+    }
+}

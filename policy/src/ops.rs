@@ -232,7 +232,7 @@ pub(crate) mod testutil {
     //! Central finite differences against analytic gradients.
 
     /// Checks `analytic[k]` against `(f(x + eps e_k) - f(x - eps e_k)) / 2 eps` for `idx`.
-    /// f32 forward, f64 loss; the tolerance is relative with an absolute floor.
+    /// f32 forward, f64 loss; the tolerance is relative with an absolute floor of 1.
     pub fn fd_check(
         name: &str,
         x: &mut [f32],
@@ -240,6 +240,21 @@ pub(crate) mod testutil {
         idx: impl IntoIterator<Item = usize>,
         eps: f32,
         tol: f64,
+        f: impl FnMut(&[f32]) -> f64,
+    ) {
+        fd_check_floor(name, x, analytic, idx, eps, tol, 1.0, f)
+    }
+
+    /// [`fd_check`] with the error `|fd - an| / max(|fd|, |an|, floor)`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn fd_check_floor(
+        name: &str,
+        x: &mut [f32],
+        analytic: &[f32],
+        idx: impl IntoIterator<Item = usize>,
+        eps: f32,
+        tol: f64,
+        floor: f64,
         mut f: impl FnMut(&[f32]) -> f64,
     ) {
         let mut worst = 0.0f64;
@@ -253,7 +268,7 @@ pub(crate) mod testutil {
             x[k] = x0;
             let fd = (fp - fm) / (2.0 * eps as f64);
             let an = analytic[k] as f64;
-            let err = (fd - an).abs() / (1.0f64).max(fd.abs().max(an.abs()));
+            let err = (fd - an).abs() / floor.max(fd.abs().max(an.abs()));
             worst = worst.max(err);
             assert!(
                 err < tol,
@@ -263,6 +278,69 @@ pub(crate) mod testutil {
         }
         assert!(n > 0, "{name}: nothing checked");
         eprintln!("{name}: {n} entries, worst rel err {worst:.2e}");
+    }
+
+    /// Directional check per tensor of `layout`: for a random unit direction `d` over each
+    /// tensor's entries, `(f(x + eps d) - f(x - eps d)) / 2 eps` against `analytic . d`.
+    /// Aggregating over a tensor lifts the signal above the f32 rounding noise; the error
+    /// is the smallest over four step sizes (`eps` down to `eps / 30`): a ReLU kink crossed or
+    /// rounding noise spoils some of them, a wrong gradient all. Entry-wise checks
+    /// ([`fd_check`]) catch indexing errors.
+    #[allow(clippy::too_many_arguments)]
+    pub fn fd_check_tensors(
+        name: &str,
+        layout: &crate::layout::ParamLayout,
+        x: &mut [f32],
+        analytic: &[f32],
+        eps: f32,
+        tol: f64,
+        mut f: impl FnMut(&[f32]) -> f64,
+    ) {
+        let mut worst = (0.0f64, String::new());
+        for (ti, e) in layout.entries().iter().enumerate() {
+            let d = rand_vec(e.len(), 1000 + ti as u64);
+            let norm = d.iter().map(|v| (*v as f64).powi(2)).sum::<f64>().sqrt();
+            let x0: Vec<f32> = x[e.range()].to_vec();
+            let an: f64 = e
+                .range()
+                .zip(&d)
+                .map(|(k, v)| analytic[k] as f64 * *v as f64)
+                .sum::<f64>()
+                / norm;
+            let mut best = (f64::INFINITY, 0.0);
+            for step in [eps, eps / 3.0, eps / 10.0, eps / 30.0] {
+                let mut eval = |sign: f32, x: &mut [f32]| {
+                    for (k, v) in e.range().zip(&d) {
+                        x[k] = x0[k - e.offset] + sign * step * (*v as f64 / norm) as f32;
+                    }
+                    f(x)
+                };
+                let fp = eval(1.0, x);
+                let fm = eval(-1.0, x);
+                x[e.range()].copy_from_slice(&x0);
+                let fd = (fp - fm) / (2.0 * step as f64);
+                let err = (fd - an).abs() / fd.abs().max(an.abs()).max(0.05);
+                if err < best.0 {
+                    best = (err, fd);
+                }
+            }
+            if best.0 > worst.0 {
+                worst = (best.0, e.name.clone());
+            }
+            assert!(
+                best.0 < tol,
+                "{name} tensor {}: finite difference {:.6} vs analytic {an:.6} (rel err {:.2e})",
+                e.name,
+                best.1,
+                best.0
+            );
+        }
+        eprintln!(
+            "{name}: {} tensors, worst rel err {:.2e} ({})",
+            layout.entries().len(),
+            worst.0,
+            worst.1
+        );
     }
 
     /// Deterministic pseudo-random values in [-1, 1).
