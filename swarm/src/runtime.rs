@@ -61,6 +61,35 @@ impl Run {
         Ok(node)
     }
 
+    /// Removes what a finished or crashed run left in shared memory: the
+    /// resources of dead nodes and iceoryx2's per-prefix management segment.
+    /// Refuses (and removes nothing) while any node of the run is alive.
+    /// Returns the number of dead nodes cleaned.
+    pub fn cleanup<S: Service>(&self) -> Result<usize, String> {
+        let mut alive = 0usize;
+        let mut dead = Vec::new();
+        Node::<S>::list(&self.config, |state| {
+            match state {
+                NodeState::Alive(_) => alive += 1,
+                NodeState::Dead(d) => dead.push(d),
+                _ => {}
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(|e| format!("listing nodes of run {:?}: {e:?}", self.name))?;
+        if alive > 0 {
+            return Err(format!("run {:?} still has {alive} live node(s); not cleaning", self.name));
+        }
+        let cleaned = dead.len();
+        for d in dead {
+            d.try_remove_stale_resources().map_err(|e| format!("removing a dead node's resources: {e:?}"))?;
+        }
+        // Safety: no node of this run's domain (its file prefix) is alive.
+        unsafe { iceoryx2::testing::remove_global_mgmt_segment::<S>(&self.config) }
+            .map_err(|e| format!("removing the management segment: {e:?}"))?;
+        Ok(cleaned)
+    }
+
     /// Liveness of the node called `node_name` in this run.
     pub fn node_liveness<S: Service>(&self, node_name: &str) -> Liveness {
         let mut found = Liveness::Absent;
