@@ -303,3 +303,167 @@ pub fn act(
         logits,
     );
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{EdgeFeatures, EntityState0, ModelConfig};
+    use crate::model::{ActorCache, SeqInput};
+    use crate::ops::testutil::rand_vec;
+    use crate::testgraph::random_batch;
+    use rand::SeedableRng;
+    use shm_types::graph::NOT_AGENT;
+
+    /// Runs the decentralised path for every agent of every instance of a T x C sequence
+    /// and compares logits and final states with the batched forward.
+    fn agree(cfg: ModelConfig, t: usize, c: usize, n: usize, seed: u64) {
+        let actor = Actor::new(&cfg);
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
+        let mut params = vec![0.0; actor.num_params()];
+        actor.init(&mut params, &mut rng);
+        // move a little away from the initialisation (zero biases, unit LayerNorm gains)
+        // and give the policy head gain 1 instead of 0.01, so that logits are O(1)
+        for p in &mut params[actor.layout().get("head.weight").unwrap().range()] {
+            *p *= 100.0;
+        }
+        for (p, r) in params
+            .iter_mut()
+            .zip(rand_vec(actor.num_params(), seed + 2))
+        {
+            *p += 0.05 * r;
+        }
+        let (obs, g) = random_batch(&mut rng, t * c, n, 4, 1.0);
+        let reset: Vec<bool> = (0..t * c).map(|s| s % 5 == 3).collect();
+        let hid = cfg.hidden;
+        let h0 = rand_vec(c * n * hid, seed + 1);
+        let mut cache = ActorCache::default();
+        actor.forward(
+            &params,
+            &mut cache,
+            &SeqInput {
+                t,
+                c,
+                n,
+                obs: &obs,
+                graph: Some(&g),
+                reset: &reset,
+                h0: &h0,
+            },
+        );
+
+        let gh = cfg.gnn_hidden;
+        let mut s = AgentScratch::default();
+        let mut hidden = h0.clone();
+        let mut worst = 0.0f32;
+        for tt in 0..t {
+            for cc in 0..c {
+                let inst = tt * c + cc;
+                // each agent's sensed list and its neighbours' indices, from the graph
+                let sensed: Vec<Vec<Sensed>> = (0..n)
+                    .map(|i| {
+                        let r = inst * n + i;
+                        (g.offsets[r] as usize..g.offsets[r + 1] as usize)
+                            .map(|k| Sensed {
+                                src_type: g.src_type[k],
+                                feat: g.feat[k],
+                                dist: g.dist[k],
+                            })
+                            .collect()
+                    })
+                    .collect();
+                let nbrs: Vec<Vec<usize>> = (0..n)
+                    .map(|i| {
+                        let r = inst * n + i;
+                        (g.offsets[r] as usize..g.offsets[r + 1] as usize)
+                            .filter(|&k| g.src_agent[k] != NOT_AGENT)
+                            .map(|k| g.src_agent[k] as usize - inst * n)
+                            .collect()
+                    })
+                    .collect();
+                // layer by layer: every agent publishes h^l, then reads its neighbours'
+                let mut h = vec![0.0; n * gh];
+                for i in 0..n {
+                    embed(
+                        &actor,
+                        &params,
+                        &sensed[i],
+                        &mut s,
+                        &mut h[i * gh..(i + 1) * gh],
+                    );
+                }
+                for l in 1..=cfg.gnn_layers {
+                    let mut next = vec![0.0; n * gh];
+                    for i in 0..n {
+                        let msgs: Vec<f32> = nbrs[i]
+                            .iter()
+                            .flat_map(|&j| h[j * gh..(j + 1) * gh].to_vec())
+                            .collect();
+                        message(
+                            &actor,
+                            &params,
+                            l,
+                            &h[i * gh..(i + 1) * gh],
+                            &sensed[i],
+                            &msgs,
+                            &mut s,
+                            &mut next[i * gh..(i + 1) * gh],
+                        );
+                    }
+                    h = next;
+                }
+                for i in 0..n {
+                    let row = inst * n + i;
+                    let hs = &mut hidden[(cc * n + i) * hid..(cc * n + i + 1) * hid];
+                    if reset[inst] {
+                        hs.fill(0.0);
+                    }
+                    let mut logits = [0.0; NUM_ACTIONS];
+                    act(
+                        &actor,
+                        &params,
+                        &obs[row * 6..(row + 1) * 6],
+                        &h[i * gh..(i + 1) * gh],
+                        hs,
+                        &mut s,
+                        &mut logits,
+                    );
+                    for a in 0..NUM_ACTIONS {
+                        let d = (logits[a] - cache.logits()[row * NUM_ACTIONS + a]).abs();
+                        worst = worst.max(d);
+                        assert!(
+                            d < 1e-5,
+                            "instance {inst} agent {i} action {a}: {} vs {}",
+                            logits[a],
+                            cache.logits()[row * NUM_ACTIONS + a]
+                        );
+                    }
+                }
+            }
+        }
+        for (a, b) in hidden.iter().zip(cache.h_last()) {
+            assert!((a - b).abs() < 1e-5, "final state {a} vs {b}");
+        }
+        let scale = cache.logits().iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        assert!(
+            scale > 0.5,
+            "logits too small for a meaningful comparison: {scale}"
+        );
+        eprintln!("decentral vs batched, N={n}: worst |logit difference| {worst:.2e} (max |logit| {scale:.2})");
+    }
+
+    #[test]
+    fn decentralised_path_agrees_with_batched_paper_form() {
+        agree(ModelConfig::default(), 4, 3, 3, 70);
+    }
+
+    #[test]
+    fn decentralised_path_agrees_with_batched_with_options_and_more_agents() {
+        let cfg = ModelConfig {
+            edge_features: EdgeFeatures::RelPosDistance,
+            entity_state0: EntityState0::PerType,
+            gnn_layers: 3,
+            ..Default::default()
+        };
+        agree(cfg, 3, 2, 10, 71);
+    }
+}

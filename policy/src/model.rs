@@ -418,3 +418,339 @@ impl Critic {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{EdgeFeatures, EntityState0};
+    use crate::ops::testutil::{dot, fd_check_floor, fd_check_tensors, rand_vec};
+    use crate::testgraph::{random_batch, RandomWorld};
+    use rand::SeedableRng;
+
+    /// Random sequence input: T*C instances of N agents, resets, states.
+    struct Seq {
+        t: usize,
+        c: usize,
+        n: usize,
+        obs: Vec<f32>,
+        graph: GraphBatch,
+        reset: Vec<bool>,
+        h0a: Vec<f32>,
+        h0c: Vec<f32>,
+    }
+
+    fn seq(cfg: &ModelConfig, t: usize, c: usize, n: usize, seed: u64) -> Seq {
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
+        let (mut obs, graph) = random_batch(&mut rng, t * c, n, 3, 1.0);
+        if let ModelKind::Mlp { obs_dim, .. } = cfg.kind {
+            obs = rand_vec(t * c * n * obs_dim, seed + 1);
+        }
+        let reset = (0..t * c).map(|s| s % 3 == 1).collect();
+        let h = if cfg.recurrent { cfg.hidden } else { 0 };
+        Seq {
+            t,
+            c,
+            n,
+            obs,
+            graph,
+            reset,
+            h0a: rand_vec(c * n * h, seed + 2),
+            h0c: rand_vec(c * h, seed + 3),
+        }
+    }
+
+    impl Seq {
+        fn input(&self, critic: bool) -> SeqInput<'_> {
+            SeqInput {
+                t: self.t,
+                c: self.c,
+                n: self.n,
+                obs: &self.obs,
+                graph: Some(&self.graph),
+                reset: &self.reset,
+                h0: if critic { &self.h0c } else { &self.h0a },
+            }
+        }
+    }
+
+    fn small(kind: ModelKind, recurrent: bool, ef: EdgeFeatures, s0: EntityState0) -> ModelConfig {
+        ModelConfig {
+            kind,
+            gnn_hidden: 4,
+            heads: 2,
+            hidden: 8,
+            recurrent,
+            edge_features: ef,
+            entity_state0: s0,
+            ..Default::default()
+        }
+    }
+
+    fn perturbed(layout: &ParamLayout, seed: u64) -> Vec<f32> {
+        let mut p = vec![0.0; layout.len()];
+        layout.init(&mut p, &mut rand_pcg::Pcg64Mcg::seed_from_u64(seed));
+        for (v, r) in p.iter_mut().zip(rand_vec(layout.len(), seed + 9)) {
+            *v += 0.1 * r;
+        }
+        p
+    }
+
+    fn check_actor(cfg: ModelConfig, seed: u64) {
+        let actor = Actor::new(&cfg);
+        let s = seq(&cfg, 3, 2, 3, seed);
+        s.input(false).validate(&cfg, false).unwrap();
+        let mut params = perturbed(actor.layout(), seed);
+        let mut cache = ActorCache::default();
+        actor.forward(&params, &mut cache, &s.input(false));
+        let c = rand_vec(cache.logits().len(), seed + 5);
+        let mut grads = vec![0.0; actor.num_params()];
+        actor.backward(&params, &mut cache, &c, &mut grads);
+        let mut c2 = ActorCache::default();
+        let mut loss = |p: &[f32]| {
+            actor.forward(p, &mut c2, &s.input(false));
+            dot(c2.logits(), &c)
+        };
+        let n = actor.num_params();
+        fd_check_floor(
+            "actor params",
+            &mut params,
+            &grads,
+            (0..n).step_by(3),
+            1e-3,
+            3e-2,
+            0.05,
+            &mut loss,
+        );
+        fd_check_tensors(
+            "actor tensors",
+            actor.layout(),
+            &mut params,
+            &grads,
+            1e-2,
+            2e-3,
+            &mut loss,
+        );
+    }
+
+    fn check_critic(cfg: ModelConfig, seed: u64) {
+        let critic = Critic::new(&cfg);
+        let s = seq(&cfg, 3, 2, 3, seed);
+        s.input(true).validate(&cfg, true).unwrap();
+        let mut params = perturbed(critic.layout(), seed);
+        let mut cache = CriticCache::default();
+        critic.forward(&params, &mut cache, &s.input(true));
+        assert_eq!(cache.values().len(), 6);
+        let c = rand_vec(6, seed + 5);
+        let mut grads = vec![0.0; critic.num_params()];
+        critic.backward(&params, &mut cache, &c, &mut grads);
+        let mut c2 = CriticCache::default();
+        let mut loss = |p: &[f32]| {
+            critic.forward(p, &mut c2, &s.input(true));
+            dot(c2.values(), &c)
+        };
+        let n = critic.num_params();
+        fd_check_floor(
+            "critic params",
+            &mut params,
+            &grads,
+            (0..n).step_by(3),
+            1e-3,
+            3e-2,
+            0.05,
+            &mut loss,
+        );
+        fd_check_tensors(
+            "critic tensors",
+            critic.layout(),
+            &mut params,
+            &grads,
+            1e-2,
+            2e-3,
+            &mut loss,
+        );
+    }
+
+    #[test]
+    fn actor_gradient_matches_finite_differences() {
+        check_actor(
+            small(
+                ModelKind::InforMarl,
+                true,
+                EdgeFeatures::Distance,
+                EntityState0::Zero,
+            ),
+            31,
+        );
+        check_actor(
+            small(
+                ModelKind::InforMarl,
+                false,
+                EdgeFeatures::RelPosDistance,
+                EntityState0::PerType,
+            ),
+            32,
+        );
+        check_actor(
+            small(
+                ModelKind::Mlp {
+                    obs_dim: 7,
+                    agents: 3,
+                },
+                true,
+                EdgeFeatures::Distance,
+                EntityState0::Zero,
+            ),
+            33,
+        );
+    }
+
+    #[test]
+    fn critic_gradient_matches_finite_differences() {
+        check_critic(
+            small(
+                ModelKind::InforMarl,
+                true,
+                EdgeFeatures::Distance,
+                EntityState0::Zero,
+            ),
+            34,
+        );
+        check_critic(
+            small(
+                ModelKind::InforMarl,
+                true,
+                EdgeFeatures::RelPosDistance,
+                EntityState0::PerType,
+            ),
+            35,
+        );
+        check_critic(
+            small(
+                ModelKind::Mlp {
+                    obs_dim: 7,
+                    agents: 3,
+                },
+                false,
+                EdgeFeatures::Distance,
+                EntityState0::Zero,
+            ),
+            36,
+        );
+    }
+
+    #[test]
+    fn a_policy_built_for_3_agents_runs_on_10_and_50() {
+        let cfg = ModelConfig::default();
+        let (actor, critic) = (Actor::new(&cfg), Critic::new(&cfg));
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(40);
+        let mut pa = vec![0.0; actor.num_params()];
+        let mut pc = vec![0.0; critic.num_params()];
+        actor.init(&mut pa, &mut rng);
+        critic.init(&mut pc, &mut rng);
+        let (mut ca, mut cc) = (ActorCache::default(), CriticCache::default());
+        for n in [3, 10, 50] {
+            let s = seq(&cfg, 2, 2, n, 41 + n as u64);
+            s.input(false).validate(&cfg, false).unwrap();
+            actor.forward(&pa, &mut ca, &s.input(false));
+            critic.forward(&pc, &mut cc, &s.input(true));
+            assert_eq!(ca.logits().len(), 2 * 2 * n * NUM_ACTIONS);
+            assert_eq!(ca.h_last().len(), 2 * n * cfg.hidden);
+            assert_eq!(cc.values().len(), 4);
+            assert!(ca.logits().iter().chain(cc.values()).all(|v| v.is_finite()));
+            // logits differ between agents (the graph matters)
+            assert!(ca.logits()[..5] != ca.logits()[5..10]);
+            let mut g = vec![0.0; actor.num_params()];
+            let ones = vec![1.0; ca.logits().len()];
+            actor.backward(&pa, &mut ca, &ones, &mut g);
+            assert!(g.iter().all(|v| v.is_finite()) && g.iter().any(|v| *v != 0.0));
+        }
+    }
+
+    #[test]
+    fn relabelling_the_agents_permutes_the_logits_and_keeps_the_value() {
+        let cfg = ModelConfig {
+            entity_state0: EntityState0::PerType,
+            edge_features: EdgeFeatures::RelPosDistance,
+            ..Default::default()
+        };
+        let (actor, critic) = (Actor::new(&cfg), Critic::new(&cfg));
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(50);
+        let mut pa = vec![0.0; actor.num_params()];
+        let mut pc = vec![0.0; critic.num_params()];
+        actor.init(&mut pa, &mut rng);
+        critic.init(&mut pc, &mut rng);
+        let n = 5;
+        let world = RandomWorld::sample(&mut rng, n, 4);
+        let perm = [3usize, 0, 4, 1, 2]; // new agent k is old agent perm[k]
+        let mut pw = world.clone();
+        for k in 0..n {
+            pw.agent_pos[k] = world.agent_pos[perm[k]];
+            pw.agent_vel[k] = world.agent_vel[perm[k]];
+            pw.goal_pos[k] = world.goal_pos[perm[k]];
+        }
+        pw.obstacle_pos.reverse();
+        let run = |w: &RandomWorld| {
+            let mut obs = vec![];
+            w.push_obs(&mut obs);
+            let mut g = GraphBatch::with_shape(1, n);
+            w.push_graph(1.0, 0, &mut g);
+            let (h0a, h0c) = (vec![0.0; n * cfg.hidden], vec![0.0; cfg.hidden]);
+            let x = SeqInput {
+                t: 1,
+                c: 1,
+                n,
+                obs: &obs,
+                graph: Some(&g),
+                reset: &[true],
+                h0: &h0a,
+            };
+            let (mut ca, mut cc) = (ActorCache::default(), CriticCache::default());
+            actor.forward(&pa, &mut ca, &x);
+            critic.forward(&pc, &mut cc, &SeqInput { h0: &h0c, ..x });
+            (ca.logits().to_vec(), cc.values()[0])
+        };
+        let ((la, va), (lb, vb)) = (run(&world), run(&pw));
+        for k in 0..n {
+            for a in 0..NUM_ACTIONS {
+                let (x, y) = (lb[k * NUM_ACTIONS + a], la[perm[k] * NUM_ACTIONS + a]);
+                assert!((x - y).abs() < 1e-5, "agent {k} action {a}: {x} vs {y}");
+            }
+        }
+        assert!((va - vb).abs() < 1e-5, "{va} vs {vb}");
+    }
+
+    #[test]
+    fn validate_names_the_bad_field() {
+        let cfg = ModelConfig::default();
+        let s = seq(&cfg, 1, 2, 3, 60);
+        let mut obs = s.obs.clone();
+        obs[4] = f32::NAN;
+        let x = SeqInput {
+            obs: &obs,
+            ..s.input(false)
+        };
+        assert!(x.validate(&cfg, false).unwrap_err().contains("obs[4]"));
+        let x = SeqInput {
+            reset: &[true],
+            ..s.input(false)
+        };
+        assert!(x.validate(&cfg, false).unwrap_err().contains("reset"));
+        let x = SeqInput {
+            graph: None,
+            ..s.input(false)
+        };
+        assert!(x.validate(&cfg, false).unwrap_err().contains("graph"));
+        let x = SeqInput {
+            n: 0,
+            ..s.input(false)
+        };
+        assert!(x.validate(&cfg, false).is_err());
+        assert!(ModelConfig {
+            hidden: 0,
+            ..cfg.clone()
+        }
+        .validate()
+        .unwrap_err()
+        .contains("hidden"));
+    }
+}

@@ -522,3 +522,100 @@ impl Trunk {
         );
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ops::testutil::{dot, fd_check, fd_check_tensors, rand_vec};
+    use rand::SeedableRng;
+
+    fn check(recurrent: bool, seed: u64) {
+        let (din, hid, dout, t, b, group) = (5, 6, 3, 4, 4, 2);
+        let mut layout = ParamLayout::new();
+        let trunk = Trunk::new("", din, hid, dout, 1.0, recurrent, &mut layout);
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
+        let mut params = vec![0.0; layout.len()];
+        layout.init(&mut params, &mut rng);
+        for (p, r) in params.iter_mut().zip(rand_vec(layout.len(), seed + 1)) {
+            *p += 0.1 * r;
+        }
+        let rows = t * b;
+        let mut z = rand_vec(rows * din, seed + 2);
+        // one flag per group of 2 rows; a reset inside the sequence and one at its start
+        let reset: Vec<bool> = (0..t * (b / group)).map(|k| k == 0 || k == 5).collect();
+        let h0 = if recurrent {
+            rand_vec(b * hid, seed + 3)
+        } else {
+            vec![]
+        };
+        let c = rand_vec(rows * dout, seed + 4);
+        let mut cache = TrunkCache::default();
+        cache.input(rows, din).copy_from_slice(&z);
+        trunk.forward(&params, &mut cache, t, b, &reset, group, &h0);
+        let mut grads = vec![0.0; layout.len()];
+        trunk.backward(&params, &mut cache, &c, &mut grads);
+        let dz = cache.dz[..rows * din].to_vec();
+        let mut c2 = TrunkCache::default();
+        let mut loss = |p: &[f32], z: &[f32]| {
+            c2.input(rows, din).copy_from_slice(z);
+            trunk.forward(p, &mut c2, t, b, &reset, group, &h0);
+            dot(&c2.out[..rows * dout], &c)
+        };
+        let z0 = z.clone();
+        fd_check(
+            "trunk params",
+            &mut params,
+            &grads,
+            0..layout.len(),
+            1e-3,
+            5e-3,
+            |p| loss(p, &z0),
+        );
+        fd_check_tensors(
+            "trunk tensors",
+            &layout,
+            &mut params,
+            &grads,
+            1e-2,
+            2e-3,
+            |p| loss(p, &z0),
+        );
+        let p0 = params.clone();
+        fd_check("trunk input", &mut z, &dz, 0..rows * din, 1e-3, 5e-3, |z| {
+            loss(&p0, z)
+        });
+    }
+
+    #[test]
+    fn gru_trunk_backward_through_time_matches_finite_differences() {
+        check(true, 21);
+    }
+
+    #[test]
+    fn feed_forward_trunk_backward_matches_finite_differences() {
+        check(false, 22);
+    }
+
+    #[test]
+    fn reset_zeroes_the_state_before_its_step() {
+        // With a reset at step 0, h0 must not matter.
+        let (din, hid, t, b) = (3, 4, 2, 2);
+        let mut layout = ParamLayout::new();
+        let trunk = Trunk::new("", din, hid, 2, 1.0, true, &mut layout);
+        let mut params = vec![0.0; layout.len()];
+        layout.init(&mut params, &mut rand_pcg::Pcg64Mcg::seed_from_u64(5));
+        let z = rand_vec(t * b * din, 6);
+        let run = |h0: &[f32], reset: &[bool]| {
+            let mut c = TrunkCache::default();
+            c.input(t * b, din).copy_from_slice(&z);
+            trunk.forward(&params, &mut c, t, b, reset, 1, h0);
+            c.out[..t * b * 2].to_vec()
+        };
+        let (ha, hb) = (rand_vec(b * hid, 7), rand_vec(b * hid, 8));
+        assert_eq!(
+            run(&ha, &[true, true, false, false]),
+            run(&hb, &[true, true, false, false])
+        );
+        assert_ne!(run(&ha, &[false; 4]), run(&hb, &[false; 4]));
+    }
+}
