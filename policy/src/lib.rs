@@ -7,6 +7,7 @@
 //! agent at a time from what it senses and its neighbours' messages (agent processes).
 
 pub mod categorical;
+pub mod checkpoint;
 pub mod config;
 pub mod decentral;
 pub mod gnn;
