@@ -45,6 +45,9 @@ pub struct BenchResult {
     pub ns_per_agent_step: f64,
     /// Mean graph edges per agent over the run.
     pub edges_per_agent: f64,
+    /// Share of the time spent in `step`, `build_graph` and `reset_all`
+    /// (measured over all trials).
+    pub split_step_graph_reset: [f64; 3],
     /// Number of timed trials.
     pub trials: usize,
 }
@@ -67,12 +70,19 @@ pub fn run_case(case: &BenchCase, min_seconds: f64, trials: usize) -> BenchResul
     let mut rewards = vec![0.0f32; kn];
     let mut graph = GraphBatch::default();
     let mut iter = 0usize;
+    let mut split = [0.0f64; 3];
     let mut one = |env: &mut VecEnv, graph: &mut GraphBatch, iter: &mut usize| -> usize {
         let p = *iter % ACTION_POOL_STEPS;
+        let t0 = Instant::now();
         env.step(&pool[p * kn..(p + 1) * kn], &mut rewards);
+        let t1 = Instant::now();
         env.build_graph(graph);
+        let t2 = Instant::now();
+        split[0] += (t1 - t0).as_secs_f64();
+        split[1] += (t2 - t1).as_secs_f64();
         if env.steps_done(0) >= cfg.episode_len {
             env.reset_all();
+            split[2] += t2.elapsed().as_secs_f64();
         }
         *iter += 1;
         graph.edges()
@@ -98,6 +108,8 @@ pub fn run_case(case: &BenchCase, min_seconds: f64, trials: usize) -> BenchResul
             }
         }
     }
+    drop(one);
+    let total: f64 = split.iter().sum::<f64>().max(1e-12);
     rates.sort_by(|a, b| a.total_cmp(b));
     let median = rates[rates.len() / 2];
     BenchResult {
@@ -109,6 +121,7 @@ pub fn run_case(case: &BenchCase, min_seconds: f64, trials: usize) -> BenchResul
         env_steps_per_s: median,
         ns_per_agent_step: 1e9 / (median * case.agents as f64),
         edges_per_agent: edges as f64 / (edge_samples as f64 * kn as f64),
+        split_step_graph_reset: split.map(|x| (x / total * 1000.0).round() / 1000.0),
         trials: rates.len(),
     }
 }

@@ -42,49 +42,23 @@ pub(crate) fn contact_pass(
     let (range_aa, range_ao) = (contact_range(dmin_aa), contact_range(dmin_ao));
     let (r2_aa, r2_ao) = (range_aa * range_aa, range_ao * range_ao);
 
-    // Pair (i, j) of agents, i < j: i gets +f, j gets -f (unit masses).
-    let agent_pair = |i: usize, j: usize, cfx: &mut [f32], cfy: &mut [f32], col_a: &mut [u32]| {
-        let (dx, dy) = (px[i] - px[j], py[i] - py[j]);
-        let d2 = dx * dx + dy * dy;
-        if d2 >= r2_aa {
-            return;
-        }
-        let d = d2.sqrt();
-        if d < dmin_aa {
-            col_a[i] += 1;
-            col_a[j] += 1;
-        }
-        let (fx, fy) = contact_force(dx, dy, d, dmin_aa);
-        cfx[i] += fx;
-        cfy[i] += fy;
-        cfx[j] -= fx;
-        cfy[j] -= fy;
-    };
-    // Agent i and obstacle o: only the agent moves.
-    let obstacle_pair =
-        |i: usize, o: usize, cfx: &mut [f32], cfy: &mut [f32], col_o: &mut [bool]| {
-            let (dx, dy) = (px[i] - ox[o], py[i] - oy[o]);
-            let d2 = dx * dx + dy * dy;
-            if d2 >= r2_ao {
-                return;
-            }
-            let d = d2.sqrt();
-            if d < dmin_ao {
-                col_o[i] = true;
-            }
-            let (fx, fy) = contact_force(dx, dy, d, dmin_ao);
-            cfx[i] += fx;
-            cfy[i] += fy;
-        };
-
     if n * (n + m) <= BRUTE_FORCE_PAIRS {
         // Reference order: for each agent a, pairs (a, b > a) then its obstacles.
         for i in 0..n {
+            let (pix, piy) = (px[i], py[i]);
             for j in i + 1..n {
-                agent_pair(i, j, cfx, cfy, col_a);
+                let (dx, dy) = (pix - px[j], piy - py[j]);
+                let d2 = dx * dx + dy * dy;
+                if d2 < r2_aa {
+                    agent_pair(i, j, dx, dy, d2, dmin_aa, cfx, cfy, col_a);
+                }
             }
             for o in 0..m {
-                obstacle_pair(i, o, cfx, cfy, col_o);
+                let (dx, dy) = (pix - ox[o], piy - oy[o]);
+                let d2 = dx * dx + dy * dy;
+                if d2 < r2_ao {
+                    obstacle_pair(i, dx, dy, d2, dmin_ao, cfx, cfy, col_o);
+                }
             }
         }
         return;
@@ -98,15 +72,72 @@ pub(crate) fn contact_pass(
     sc.ey.extend_from_slice(oy);
     sc.grid.build(&sc.ex, &sc.ey, range_aa.max(range_ao));
     for i in 0..n {
-        sc.grid.for_each_near(px[i], py[i], |e| {
+        let (pix, piy) = (px[i], py[i]);
+        sc.grid.for_each_near(pix, piy, |e| {
             let e = e as usize;
             if e < n {
                 if e > i {
-                    agent_pair(i, e, cfx, cfy, col_a);
+                    let (dx, dy) = (pix - px[e], piy - py[e]);
+                    let d2 = dx * dx + dy * dy;
+                    if d2 < r2_aa {
+                        agent_pair(i, e, dx, dy, d2, dmin_aa, cfx, cfy, col_a);
+                    }
                 }
             } else {
-                obstacle_pair(i, e - n, cfx, cfy, col_o);
+                let (dx, dy) = (pix - ox[e - n], piy - oy[e - n]);
+                let d2 = dx * dx + dy * dy;
+                if d2 < r2_ao {
+                    obstacle_pair(i, dx, dy, d2, dmin_ao, cfx, cfy, col_o);
+                }
             }
         });
     }
+}
+
+/// Agents i < j within contact range (`delta = p_i - p_j`): i gets +f, j gets -f (unit masses).
+#[inline]
+#[allow(clippy::too_many_arguments)]
+fn agent_pair(
+    i: usize,
+    j: usize,
+    dx: f32,
+    dy: f32,
+    d2: f32,
+    dmin: f32,
+    cfx: &mut [f32],
+    cfy: &mut [f32],
+    col_a: &mut [u32],
+) {
+    let d = d2.sqrt();
+    if d < dmin {
+        col_a[i] += 1;
+        col_a[j] += 1;
+    }
+    let (fx, fy) = contact_force(dx, dy, d, dmin);
+    cfx[i] += fx;
+    cfy[i] += fy;
+    cfx[j] -= fx;
+    cfy[j] -= fy;
+}
+
+/// Agent i within contact range of an obstacle (`delta = p_i - p_o`): only the agent moves.
+#[inline]
+#[allow(clippy::too_many_arguments)]
+fn obstacle_pair(
+    i: usize,
+    dx: f32,
+    dy: f32,
+    d2: f32,
+    dmin: f32,
+    cfx: &mut [f32],
+    cfy: &mut [f32],
+    col_o: &mut [bool],
+) {
+    let d = d2.sqrt();
+    if d < dmin {
+        col_o[i] = true;
+    }
+    let (fx, fy) = contact_force(dx, dy, d, dmin);
+    cfx[i] += fx;
+    cfy[i] += fy;
 }

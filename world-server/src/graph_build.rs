@@ -8,19 +8,20 @@
 //! entities and obstacles, and for an agent j `g_j` its assigned goal (Target:
 //! its own goal; other tasks: this step's assignment). Edge distance `|p_j - p_i|`.
 //!
-//! Small worlds are scanned pair by pair; larger ones use a grid with cells of
-//! width rho, so the cost follows the number of sensed pairs. Edge order
-//! within a receiver: brute force = other agents, goals, obstacles by index;
-//! grid = by cell. Both give the same edge set.
+//! Small worlds test every (receiver, entity) pair; larger ones take the
+//! candidates from a grid with cells of width rho, so the cost follows the
+//! number of sensed pairs. Per receiver, a branch-free pass selects the
+//! sensed entities, then exact-length extends write their edges. Edge order
+//! within a receiver: brute force = other agents, goal entities, obstacles by
+//! index; grid = by cell. Both give the same edge set.
 
-use crate::grid::Grid;
 use crate::vec_env::{Scratch, State};
 use shm_types::graph::NOT_AGENT;
 use shm_types::{GraphBatch, TYPE_AGENT, TYPE_GOAL, TYPE_OBSTACLE};
 
 /// Worlds with at most this many candidate (receiver, entity) pairs
 /// `N * (2N + M)` are scanned pair by pair.
-pub const BRUTE_FORCE_PAIRS: usize = 512;
+pub const BRUTE_FORCE_PAIRS: usize = 1024;
 
 /// Appends world `w`'s N receivers (in agent order) to `out`.
 pub(crate) fn build_world(
@@ -35,85 +36,99 @@ pub(crate) fn build_world(
     let a0 = w * n;
     let m = st.n_obs[w] as usize;
     let o0 = w * m_max;
-    let (px, py) = (&st.px[a0..a0 + n], &st.py[a0..a0 + n]);
-    let (vx, vy) = (&st.vx[a0..a0 + n], &st.vy[a0..a0 + n]);
-    let (gx, gy) = (&st.gx[a0..a0 + n], &st.gy[a0..a0 + n]);
-    let (tx, ty) = (&st.tx[a0..a0 + n], &st.ty[a0..a0 + n]);
-    let (ox, oy) = (&st.ox[o0..o0 + m], &st.oy[o0..o0 + m]);
+    let p = 2 * n + m;
     let r2 = rho * rho;
-    let base = a0 as u32;
+    let Scratch {
+        ex,
+        ey,
+        ent,
+        d2,
+        sel,
+        sel_d2,
+        grid,
+        ..
+    } = sc;
 
-    // Entity e: 0..n agents, n..2n goal entities, 2n..2n+m obstacles.
-    let emit = |out: &mut GraphBatch, i: usize, e: usize| {
-        let (pix, piy, vix, viy) = (px[i], py[i], vx[i], vy[i]);
-        let (x, y, src, typ, v, g) = if e < n {
-            (
-                px[e],
-                py[e],
-                base + e as u32,
-                TYPE_AGENT,
-                (vx[e], vy[e]),
-                (gx[e], gy[e]),
-            )
-        } else if e < 2 * n {
-            let k = e - n;
-            (
-                tx[k],
-                ty[k],
-                NOT_AGENT,
-                TYPE_GOAL,
-                (0.0, 0.0),
-                (tx[k], ty[k]),
-            )
-        } else {
-            let o = e - 2 * n;
-            (
-                ox[o],
-                oy[o],
-                NOT_AGENT,
-                TYPE_OBSTACLE,
-                (0.0, 0.0),
-                (ox[o], oy[o]),
-            )
-        };
-        let (dx, dy) = (x - pix, y - piy);
-        let d2 = dx * dx + dy * dy;
-        if d2 < r2 {
-            out.push_edge(
-                src,
-                typ,
-                [v.0 - vix, v.1 - viy, dx, dy, g.0 - pix, g.1 - piy],
-                d2.sqrt(),
-            );
-        }
-    };
-
-    if n * (2 * n + m) <= BRUTE_FORCE_PAIRS {
-        for i in 0..n {
-            for e in (0..2 * n + m).filter(|&e| e != i) {
-                emit(out, i, e);
-            }
-            out.end_receiver();
-        }
-        return;
-    }
-    let Scratch { ex, ey, grid, .. } = sc;
+    // Entity table P = 2N + M: agents, goal entities, obstacles.
     ex.clear();
     ey.clear();
-    for xs in [px, tx, ox] {
-        ex.extend_from_slice(xs);
+    ent.clear();
+    ex.extend_from_slice(&st.px[a0..a0 + n]);
+    ex.extend_from_slice(&st.tx[a0..a0 + n]);
+    ex.extend_from_slice(&st.ox[o0..o0 + m]);
+    ey.extend_from_slice(&st.py[a0..a0 + n]);
+    ey.extend_from_slice(&st.ty[a0..a0 + n]);
+    ey.extend_from_slice(&st.oy[o0..o0 + m]);
+    ent.extend((a0..a0 + n).map(|r| [st.vx[r], st.vy[r], st.px[r], st.py[r], st.gx[r], st.gy[r]]));
+    ent.extend((n..p).map(|e| [0.0, 0.0, ex[e], ey[e], ex[e], ey[e]]));
+    d2.resize(p, 0.0);
+    sel.resize(p, 0);
+    sel_d2.resize(p, 0.0);
+    // Local slices keep pointers and lengths in registers in the hot loops.
+    let (ex, ey, ent, d2) = (&ex[..p], &ey[..p], &ent[..p], &mut d2[..p]);
+    let (sel, sel_d2) = (&mut sel[..p], &mut sel_d2[..p]);
+    let base = a0 as u32;
+    let (n32, n2) = (n as u32, 2 * n as u32);
+
+    let brute = n * p <= BRUTE_FORCE_PAIRS;
+    if !brute {
+        grid.build(ex, ey, rho);
     }
-    for ys in [py, ty, oy] {
-        ey.extend_from_slice(ys);
-    }
-    let grid: &mut Grid = grid;
-    grid.build(ex, ey, rho);
     for i in 0..n {
-        grid.for_each_near(px[i], py[i], |e| {
-            if e as usize != i {
-                emit(out, i, e as usize);
+        let (pix, piy) = (ex[i], ey[i]);
+        // Pass 1: select the sensed entities without data-dependent branches.
+        let mut cnt = 0usize;
+        if brute {
+            for e in 0..p {
+                let (dx, dy) = (ex[e] - pix, ey[e] - piy);
+                d2[e] = dx * dx + dy * dy;
             }
-        });
+            d2[i] = f32::INFINITY;
+            for (e, &q) in d2.iter().enumerate() {
+                sel[cnt] = e as u32;
+                sel_d2[cnt] = q;
+                cnt += (q < r2) as usize;
+            }
+        } else {
+            for row in grid.near(pix, piy) {
+                for &e in row {
+                    let (dx, dy) = (ex[e as usize] - pix, ey[e as usize] - piy);
+                    let q = dx * dx + dy * dy;
+                    sel[cnt] = e;
+                    sel_d2[cnt] = q;
+                    cnt += ((q < r2) & (e as usize != i)) as usize;
+                }
+            }
+        }
+        // Pass 2: write the edges, one exact-length extend per array.
+        let me = ent[i];
+        let rel = [me[0], me[1], pix, piy, pix, piy];
+        let sel = &sel[..cnt];
+        out.src_agent.extend(
+            sel.iter()
+                .map(|&e| if e < n32 { base + e } else { NOT_AGENT }),
+        );
+        out.src_type.extend(sel.iter().map(|&e| {
+            if e < n32 {
+                TYPE_AGENT
+            } else if e < n2 {
+                TYPE_GOAL
+            } else {
+                TYPE_OBSTACLE
+            }
+        }));
+        out.feat.extend(sel.iter().map(|&e| {
+            let f = ent[e as usize];
+            [
+                f[0] - rel[0],
+                f[1] - rel[1],
+                f[2] - rel[2],
+                f[3] - rel[3],
+                f[4] - rel[4],
+                f[5] - rel[5],
+            ]
+        }));
+        out.dist.extend(sel_d2[..cnt].iter().map(|q| q.sqrt()));
         out.end_receiver();
     }
 }

@@ -1,12 +1,16 @@
-//! A uniform spatial grid over one world's points, rebuilt per use with a
-//! counting sort (no allocation once warm). Cells are at least the query
-//! range wide, so a query visits the 3x3 cells around a point and its cost
-//! grows with the number of nearby points, not with the number of points.
+//! Uniform spatial grids for neighbour queries within one world.
+//!
+//! [`Grid`] bins points into the cells of their bounding box with a counting
+//! sort (no allocation once warm). Cells are at least the query range wide,
+//! so a query visits the 3x3 cells around a point and its cost grows with
+//! the number of nearby points, not with the number of points. The cell
+//! count is capped at about 2 per point (cells widen when points are spread
+//! far apart), so a build is O(points) whatever the world's extent.
+//! [`Bins`] is the incremental variant used while placing entities.
 
-/// Bounding-box grid over `len` points (scratch memory, reused across builds).
+/// Bounding-box grid over `P` points (scratch memory, reused across builds).
 #[derive(Clone, Debug, Default)]
 pub struct Grid {
-    cell: f32,
     inv_cell: f32,
     x0: f32,
     y0: f32,
@@ -14,16 +18,15 @@ pub struct Grid {
     ny: usize,
     /// CSR over cells: points of cell c are `items[start[c]..start[c + 1]]`.
     start: Vec<u32>,
-    /// Point indices sorted by cell (stable: increasing index within a cell).
+    /// Point indices sorted by cell (increasing index within a cell).
     items: Vec<u32>,
-    /// Cell of each point.
+    /// Cell of each point `[P]`.
     cell_of: Vec<u32>,
 }
 
 impl Grid {
     /// Bins points `(xs[p], ys[p])` (shape `[P]`) into cells at least
-    /// `min_cell` wide. The cell count is capped near `4 * P` (cells grow
-    /// when the points are spread far apart).
+    /// `min_cell` wide. Non-finite coordinates land in a border cell.
     pub fn build(&mut self, xs: &[f32], ys: &[f32], min_cell: f32) {
         let p = xs.len();
         debug_assert_eq!(ys.len(), p);
@@ -34,17 +37,22 @@ impl Grid {
             ymin = ymin.min(ys[i]);
             ymax = ymax.max(ys[i]);
         }
-        if p == 0 {
+        if p == 0 || !(xmax - xmin).is_finite() || !(ymax - ymin).is_finite() {
             (xmin, xmax, ymin, ymax) = (0.0, 0.0, 0.0, 0.0);
         }
-        let max_cells = (4 * p).max(16) as f32;
+        let max_cells = (2 * p).max(16) as f32;
         let (w, h) = ((xmax - xmin).max(0.0), (ymax - ymin).max(0.0));
         let mut cell = min_cell.max(1e-6);
-        // Grow the cell until the grid fits the cap.
-        while ((w / cell).floor() + 1.0) * ((h / cell).floor() + 1.0) > max_cells {
-            cell *= 1.5;
+        let cells = |c: f32| ((w / c).floor() + 1.0) * ((h / c).floor() + 1.0);
+        if cells(cell) > max_cells {
+            // Smallest cell that fits the cap: w h / c^2 <~ max_cells, then fix up.
+            cell = cell
+                .max(((w * h) / max_cells).sqrt())
+                .max((w.max(h)) / max_cells);
+            while cells(cell) > max_cells {
+                cell *= 1.25;
+            }
         }
-        self.cell = cell;
         self.inv_cell = 1.0 / cell;
         self.x0 = xmin;
         self.y0 = ymin;
@@ -57,30 +65,28 @@ impl Grid {
         for i in 0..p {
             let c = self.cell_index(xs[i], ys[i]);
             self.cell_of.push(c as u32);
-            self.start[c + 1] += 1;
-        }
-        for c in 0..nc {
-            self.start[c + 1] += self.start[c];
-        }
-        self.items.clear();
-        self.items.resize(p, 0);
-        // Fill using start[c] as a cursor, then shift back.
-        for i in 0..p {
-            let c = self.cell_of[i] as usize;
-            let slot = self.start[c] as usize;
-            self.items[slot] = i as u32;
             self.start[c] += 1;
         }
-        for c in (1..=nc).rev() {
-            self.start[c] = self.start[c - 1];
+        // Inclusive prefix sums (start[c] = end of cell c), then place points
+        // in reverse so that start[c] ends at the beginning of cell c.
+        for c in 1..nc {
+            self.start[c] += self.start[c - 1];
         }
-        self.start[0] = 0;
+        self.start[nc] = p as u32;
+        self.items.clear();
+        self.items.resize(p, 0);
+        for i in (0..p).rev() {
+            let c = self.cell_of[i] as usize;
+            self.start[c] -= 1;
+            self.items[self.start[c] as usize] = i as u32;
+        }
     }
 
     #[inline]
     fn cell_xy(&self, x: f32, y: f32) -> (usize, usize) {
-        let cx = (((x - self.x0) * self.inv_cell).max(0.0) as usize).min(self.nx - 1);
-        let cy = (((y - self.y0) * self.inv_cell).max(0.0) as usize).min(self.ny - 1);
+        // `as usize` saturates (NaN -> 0), so every point maps to a valid cell.
+        let cx = (((x - self.x0) * self.inv_cell) as usize).min(self.nx - 1);
+        let cy = (((y - self.y0) * self.inv_cell) as usize).min(self.ny - 1);
         (cx, cy)
     }
 
@@ -90,23 +96,110 @@ impl Grid {
         cy * self.nx + cx
     }
 
-    /// Calls `f(p)` for every point in the 3x3 cells around `(x, y)`: a
-    /// superset of the points within the build's `min_cell` of it.
+    /// The points in the 3x3 cells around `(x, y)` (a superset of the points
+    /// within the build's `min_cell` of it), as up to 3 slices of point
+    /// indices (one per cell row; unused rows are empty).
     #[inline]
-    pub fn for_each_near(&self, x: f32, y: f32, mut f: impl FnMut(u32)) {
+    pub fn near(&self, x: f32, y: f32) -> [&[u32]; 3] {
         let (cx, cy) = self.cell_xy(x, y);
         let (x_lo, x_hi) = (cx.saturating_sub(1), (cx + 1).min(self.nx - 1));
         let (y_lo, y_hi) = (cy.saturating_sub(1), (cy + 1).min(self.ny - 1));
-        for gy in y_lo..=y_hi {
+        let mut out: [&[u32]; 3] = [&[], &[], &[]];
+        for (k, gy) in (y_lo..=y_hi).enumerate() {
             let row = gy * self.nx;
             let (a, b) = (
                 self.start[row + x_lo] as usize,
                 self.start[row + x_hi + 1] as usize,
             );
-            for &item in &self.items[a..b] {
+            out[k] = &self.items[a..b];
+        }
+        out
+    }
+
+    /// Calls `f(p)` for every point returned by [`Grid::near`].
+    #[inline]
+    pub fn for_each_near(&self, x: f32, y: f32, mut f: impl FnMut(u32)) {
+        for row in self.near(x, y) {
+            for &item in row {
                 f(item);
             }
         }
+    }
+}
+
+/// Incremental bins for rejection sampling: insert points one by one and ask
+/// whether any inserted point lies closer than `dmin` (at most the cell
+/// width) to a candidate. Covers `[-half, half]^2`; points outside are
+/// binned at the border (still exact).
+#[derive(Clone, Debug, Default)]
+pub struct Bins {
+    cell: f32,
+    inv_cell: f32,
+    half: f32,
+    nx: usize,
+    /// First point of each cell (`u32::MAX` = empty) `[nx * nx]`.
+    head: Vec<u32>,
+    /// Next point in the same cell `[points]`.
+    next: Vec<u32>,
+    xs: Vec<f32>,
+    ys: Vec<f32>,
+}
+
+impl Bins {
+    /// Empties the bins for points in `[-half, half]^2` with cells at least
+    /// `min_cell` wide and at most about `max_cells` cells.
+    pub fn reset(&mut self, half: f32, min_cell: f32, max_cells: usize) {
+        let width = 2.0 * half.max(1e-6);
+        let mut cell = min_cell.max(1e-6);
+        let cap = max_cells.max(1) as f32;
+        if (width / cell).ceil().powi(2) > cap {
+            cell = width / cap.sqrt().floor().max(1.0);
+        }
+        self.cell = cell;
+        self.inv_cell = 1.0 / cell;
+        self.half = half;
+        self.nx = ((width / cell).ceil() as usize).max(1);
+        self.head.clear();
+        self.head.resize(self.nx * self.nx, u32::MAX);
+        self.next.clear();
+        self.xs.clear();
+        self.ys.clear();
+    }
+
+    #[inline]
+    fn cell_xy(&self, x: f32, y: f32) -> (usize, usize) {
+        let c = |v: f32| (((v + self.half) * self.inv_cell).max(0.0) as usize).min(self.nx - 1);
+        (c(x), c(y))
+    }
+
+    /// Adds a point.
+    pub fn insert(&mut self, x: f32, y: f32) {
+        let (cx, cy) = self.cell_xy(x, y);
+        let c = cy * self.nx + cx;
+        self.next.push(self.head[c]);
+        self.head[c] = self.xs.len() as u32;
+        self.xs.push(x);
+        self.ys.push(y);
+    }
+
+    /// Whether an inserted point is closer than `dmin` (<= the cell width) to `(x, y)`.
+    pub fn any_within(&self, x: f32, y: f32, dmin: f32) -> bool {
+        debug_assert!(dmin <= self.cell * 1.0001);
+        let (cx, cy) = self.cell_xy(x, y);
+        let d2 = dmin * dmin;
+        for gy in cy.saturating_sub(1)..=(cy + 1).min(self.nx - 1) {
+            for gx in cx.saturating_sub(1)..=(cx + 1).min(self.nx - 1) {
+                let mut k = self.head[gy * self.nx + gx];
+                while k != u32::MAX {
+                    let (dx, dy) = (self.xs[k as usize] - x, self.ys[k as usize] - y);
+                    if dx * dx + dy * dy < d2 {
+                        return true;
+                    }
+                    k = self.next[k as usize];
+                }
+            }
+        }
+        false
     }
 }
 
@@ -146,9 +239,42 @@ mod tests {
     }
 
     #[test]
-    fn cell_count_is_capped() {
+    fn bins_answer_like_brute_force() {
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(3);
+        let mut bins = Bins::default();
+        for &(half, cap) in &[(1.0f32, 10_000usize), (6.0, 64), (1.0, 1)] {
+            bins.reset(half, 0.1, cap);
+            let mut pts: Vec<(f32, f32)> = Vec::new();
+            for _ in 0..400 {
+                // Some queries fall outside the covered square.
+                let (x, y) = (
+                    rng.random_range(-1.2 * half..1.2 * half),
+                    rng.random_range(-1.2 * half..1.2 * half),
+                );
+                let want = pts
+                    .iter()
+                    .any(|&(a, b)| (a - x).powi(2) + (b - y).powi(2) < 0.01);
+                assert_eq!(bins.any_within(x, y, 0.1), want);
+                if rng.random::<bool>() {
+                    bins.insert(x, y);
+                    pts.push((x, y));
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn wild_coordinates_stay_exact_and_cheap() {
         let mut grid = Grid::default();
-        grid.build(&[-1000.0, 1000.0], &[-1000.0, 1000.0], 0.001);
-        assert!(grid.nx * grid.ny <= 16, "{}x{}", grid.nx, grid.ny);
+        let xs = [-1e30f32, -1000.0, 0.0, 0.05, 1000.0, 1e30];
+        let ys = [0.0f32; 6];
+        grid.build(&xs, &ys, 0.1);
+        assert!(grid.start.len() <= 17, "{}", grid.start.len());
+        let mut got = Vec::new();
+        grid.for_each_near(0.0, 0.0, |j| got.push(j));
+        assert!(got.contains(&2) && got.contains(&3));
+        let mut far = Vec::new();
+        grid.for_each_near(1e30, 0.0, |j| far.push(j));
+        assert!(far.contains(&5));
     }
 }

@@ -19,6 +19,17 @@ struct Cli {
     cmd: Cmd,
 }
 
+/// Spawn geometry of the bench cases.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum Geometry {
+    /// The authors' spawn boxes.
+    Paper,
+    /// Spawn boxes scaled by sqrt(N / 3).
+    Scaled,
+    /// Both.
+    Both,
+}
+
 #[derive(Subcommand, Debug)]
 enum Cmd {
     /// Replay FILE (an initial Target world plus actions, JSON) and print every
@@ -77,10 +88,11 @@ enum Cmd {
         /// World counts to run.
         #[arg(long, value_delimiter = ',', default_values_t = [1usize, 128])]
         worlds: Vec<usize>,
-        /// Also run each case with the spawn boxes scaled by sqrt(N / 3)
-        /// (constant density: sensed pairs per agent stay flat in N).
-        #[arg(long)]
-        scaled: bool,
+        /// Spawn geometry: `paper` (spawn boxes as the authors'), `scaled`
+        /// (boxes scaled by sqrt(N / 3): the N = 3 density at every N, so sensed
+        /// pairs per agent stay flat), or `both`.
+        #[arg(long, value_enum, default_value_t = Geometry::Both)]
+        geometry: Geometry,
     },
     /// Check an environment config file and print it normalised.
     CheckConfig {
@@ -171,7 +183,7 @@ fn run(cmd: Cmd) -> Result<(), ConfigError> {
             trials,
             agents,
             worlds,
-            scaled,
+            geometry,
         } => {
             if !(seconds.is_finite() && seconds > 0.0) {
                 return Err(ConfigError::new(
@@ -183,12 +195,14 @@ fn run(cmd: Cmd) -> Result<(), ConfigError> {
                 if n == 0 {
                     return Err(ConfigError::new("agents", "must be at least 1"));
                 }
-                let scales: &[f32] = if scaled && n != 3 {
-                    &[1.0, (n as f32 / 3.0).sqrt()]
-                } else {
-                    &[1.0]
+                let scaled = (n as f32 / 3.0).sqrt();
+                let scales: Vec<f32> = match geometry {
+                    Geometry::Paper => vec![1.0],
+                    Geometry::Scaled => vec![scaled],
+                    Geometry::Both if n == 3 => vec![1.0],
+                    Geometry::Both => vec![1.0, scaled],
                 };
-                for &scale in scales {
+                for &scale in &scales {
                     for &k in &worlds {
                         if k == 0 {
                             return Err(ConfigError::new("worlds", "must be at least 1"));
@@ -208,8 +222,15 @@ fn run(cmd: Cmd) -> Result<(), ConfigError> {
                             );
                         } else {
                             println!(
-                                "target N={:>3} M={:>3} K={:>3} scale={:.2}: {:>12.0} env-steps/s  {:>7.1} ns/agent-step  {:>6.1} edges/agent",
-                                r.agents, r.obstacles, r.worlds, r.spawn_scale, r.env_steps_per_s, r.ns_per_agent_step, r.edges_per_agent
+                                "target N={:>3} M={:>3} K={:>3} scale={:.2}: {:>12.0} env-steps/s  {:>7.1} ns/agent-step  {:>6.1} edges/agent  step/graph/reset {:?}",
+                                r.agents,
+                                r.obstacles,
+                                r.worlds,
+                                r.spawn_scale,
+                                r.env_steps_per_s,
+                                r.ns_per_agent_step,
+                                r.edges_per_agent,
+                                r.split_step_graph_reset
                             );
                         }
                     }

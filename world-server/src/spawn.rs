@@ -17,6 +17,7 @@
 //! loop would never end in very crowded configs.
 
 use crate::config::{EnvConfig, Task};
+use crate::grid::Bins;
 use crate::physics::ENTITY_RADIUS;
 use crate::seeding::WorldRng;
 use crate::vec_env::State;
@@ -44,10 +45,34 @@ fn overlaps(x: f32, y: f32, xs: &[f32], ys: &[f32], dmin: f32) -> bool {
         .any(|(&a, &b)| (a - x) * (a - x) + (b - y) * (b - y) < d2)
 }
 
+/// Worlds with more than this many agents plus obstacles check overlaps
+/// through [`Bins`] instead of against every placed entity.
+pub const BRUTE_FORCE_ENTITIES: usize = 24;
+
+/// Rejection-samples a point with `draw` until `bad` is false or `MAX_TRIES`
+/// draws were made; returns the point and whether it had to be accepted bad.
+#[inline]
+fn sample(rng: &mut WorldRng, half: f32, bad: impl Fn(f32, f32) -> bool) -> (f32, f32, bool) {
+    let mut tries = 0;
+    loop {
+        let (x, y) = uniform2(rng, half);
+        tries += 1;
+        if !bad(x, y) {
+            return (x, y, false);
+        }
+        if tries >= MAX_TRIES {
+            return (x, y, true);
+        }
+    }
+}
+
 /// Places all entities of world `w` for a new episode; velocities zero.
 /// Returns how many entities were accepted overlapping after `MAX_TRIES`.
+/// `bins` (obstacles, agents, goals) is scratch memory.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn spawn_world(
     st: &mut State,
+    bins: &mut [Bins; 3],
     cfg: &EnvConfig,
     w: usize,
     n: usize,
@@ -63,28 +88,40 @@ pub(crate) fn spawn_world(
     };
     let (a0, o0) = (w * n, w * m_max);
     let mut overlaps_left = 0u32;
+    let use_bins = n + m > BRUTE_FORCE_ENTITIES;
+    let [bo, ba, bg] = bins;
+    let cap = 4 * (n + m) + 64;
+    if use_bins {
+        bo.reset(s, 2.0 * ENTITY_RADIUS, cap);
+        ba.reset(s, 2.0 * ENTITY_RADIUS, cap);
+        bg.reset(s, 2.0 * ENTITY_RADIUS, cap);
+    }
     st.n_obs[w] = m as u32;
     for o in 0..m {
         let (x, y) = uniform2(rng, 0.8 * s);
         st.ox[o0 + o] = x;
         st.oy[o0 + o] = y;
+        if use_bins {
+            bo.insert(x, y);
+        }
     }
     let (ox, oy) = (&st.ox[o0..o0 + m], &st.oy[o0..o0 + m]);
+    let (d_ao, d_aa, d_gg) = (ra + ENTITY_RADIUS, 2.0 * ra, 2.0 * ENTITY_RADIUS);
     for i in 0..n {
-        let mut tries = 0;
-        let (x, y) = loop {
-            let (x, y) = uniform2(rng, s);
-            tries += 1;
-            let bad = overlaps(x, y, ox, oy, ra + ENTITY_RADIUS)
-                || overlaps(x, y, &st.px[a0..a0 + i], &st.py[a0..a0 + i], 2.0 * ra);
-            if !bad {
-                break (x, y);
-            }
-            if tries >= MAX_TRIES {
-                overlaps_left += 1;
-                break (x, y);
-            }
+        let (x, y, forced) = {
+            let (px, py) = (&st.px[a0..a0 + i], &st.py[a0..a0 + i]);
+            sample(rng, s, |x, y| {
+                if use_bins {
+                    bo.any_within(x, y, d_ao) || ba.any_within(x, y, d_aa)
+                } else {
+                    overlaps(x, y, ox, oy, d_ao) || overlaps(x, y, px, py, d_aa)
+                }
+            })
         };
+        overlaps_left += forced as u32;
+        if use_bins {
+            ba.insert(x, y);
+        }
         st.px[a0 + i] = x;
         st.py[a0 + i] = y;
         st.vx[a0 + i] = 0.0;
@@ -93,26 +130,20 @@ pub(crate) fn spawn_world(
     match cfg.task {
         Task::Target | Task::Coverage => {
             for k in 0..n {
-                let mut tries = 0;
-                let (x, y) = loop {
-                    let (x, y) = uniform2(rng, 0.8 * s);
-                    tries += 1;
-                    let bad = overlaps(x, y, ox, oy, 2.0 * ENTITY_RADIUS)
-                        || overlaps(
-                            x,
-                            y,
-                            &st.tx[a0..a0 + k],
-                            &st.ty[a0..a0 + k],
-                            2.0 * ENTITY_RADIUS,
-                        );
-                    if !bad {
-                        break (x, y);
-                    }
-                    if tries >= MAX_TRIES {
-                        overlaps_left += 1;
-                        break (x, y);
-                    }
+                let (x, y, forced) = {
+                    let (tx, ty) = (&st.tx[a0..a0 + k], &st.ty[a0..a0 + k]);
+                    sample(rng, 0.8 * s, |x, y| {
+                        if use_bins {
+                            bo.any_within(x, y, d_gg) || bg.any_within(x, y, d_gg)
+                        } else {
+                            overlaps(x, y, ox, oy, d_gg) || overlaps(x, y, tx, ty, d_gg)
+                        }
+                    })
                 };
+                overlaps_left += forced as u32;
+                if use_bins {
+                    bg.insert(x, y);
+                }
                 st.tx[a0 + k] = x;
                 st.ty[a0 + k] = y;
             }

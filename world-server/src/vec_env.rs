@@ -9,7 +9,7 @@
 
 use crate::config::{ConfigError, EnvConfig, Task};
 use crate::contacts::contact_pass;
-use crate::grid::Grid;
+use crate::grid::{Bins, Grid};
 use crate::metrics::EpisodeMetrics;
 use crate::physics::{self, ACCEL, ACTION_DIRS, COLLISION_PENALTY, GOAL_DIST, GOAL_REWARD, MASS};
 use crate::seeding::episode_rng;
@@ -75,8 +75,18 @@ pub(crate) struct Scratch {
     /// Point coordinates handed to the grid `[P]`.
     pub ex: Vec<f32>,
     pub ey: Vec<f32>,
+    /// Per entity of one world (agents, goal entities, obstacles) its
+    /// `[v, p, g]` in edge-feature order, for graph building `[P]`.
+    pub ent: Vec<[f32; 6]>,
+    /// Squared distances of one receiver to the candidates `[P]`.
+    pub d2: Vec<f32>,
+    /// Entities one receiver senses, and their squared distances `[P]`.
+    pub sel: Vec<u32>,
+    pub sel_d2: Vec<f32>,
     /// Spatial grid.
     pub grid: Grid,
+    /// Spawn overlap bins: obstacles, agents, goals.
+    pub bins: [Bins; 3],
     /// Assignment cost matrix `[N * N]`.
     pub cost: Vec<f64>,
 }
@@ -302,6 +312,7 @@ impl VecEnv {
         self.st.episode[w] = e;
         let overlaps = spawn_world(
             &mut self.st,
+            &mut self.sc.bins,
             &self.cfg,
             w,
             self.n,
