@@ -6,6 +6,7 @@
 //! worlds of a [`shm_types::GraphBatch`] (training, evaluation) and [`decentral`], one
 //! agent at a time from what it senses and its neighbours' messages (agent processes).
 
+pub mod bench;
 pub mod categorical;
 pub mod checkpoint;
 pub mod config;

@@ -15,6 +15,31 @@ use std::cell::Cell;
 
 thread_local! {
     static FLOPS: Cell<u64> = const { Cell::new(0) };
+    static SHAPES: std::cell::RefCell<Option<Vec<[usize; 3]>>> = const { std::cell::RefCell::new(None) };
+}
+
+/// Starts (or with `false` stops) recording this thread's matmul shapes `[m, k, n]`.
+pub fn record_shapes(on: bool) {
+    SHAPES.with(|s| *s.borrow_mut() = if on { Some(Vec::new()) } else { None });
+}
+
+/// The matmul shapes `[m, k, n]` recorded since [`record_shapes`]`(true)`; keeps recording.
+pub fn take_shapes() -> Vec<[usize; 3]> {
+    SHAPES.with(|s| {
+        s.borrow_mut()
+            .as_mut()
+            .map(std::mem::take)
+            .unwrap_or_default()
+    })
+}
+
+#[inline]
+fn note(m: usize, k: usize, n: usize) {
+    SHAPES.with(|s| {
+        if let Some(v) = s.borrow_mut().as_mut() {
+            v.push([m, k, n]);
+        }
+    });
 }
 
 /// Adds `n` floating-point operations to this thread's counter.
@@ -70,6 +95,7 @@ pub fn linear_fwd(x: MatRef<'_, f32>, w: &[f32], b: Option<&[f32]>, y: &mut [f32
         Par::Seq,
     );
     flops_add(2 * rows * din * dout);
+    note(dout, din, rows);
     if let Some(b) = b {
         for row in y[..rows * dout].chunks_exact_mut(dout) {
             for (v, bb) in row.iter_mut().zip(b) {
@@ -98,6 +124,7 @@ pub fn linear_bwd(
     let dwt = MatMut::from_column_major_slice_mut(&mut dw[..din * dout], din, dout);
     matmul(dwt, Accum::Add, x, dy.transpose(), 1.0f32, Par::Seq);
     flops_add(2 * rows * din * dout);
+    note(din, rows, dout);
     if let Some(db) = db {
         for r in 0..rows {
             let col = dy.col(r);
@@ -111,6 +138,7 @@ pub fn linear_bwd(
         let wt = MatRef::from_column_major_slice(&w[..din * dout], din, dout);
         matmul(view_mut(dx, din, rows), acc, wt, dy, 1.0f32, Par::Seq);
         flops_add(2 * rows * din * dout);
+        note(din, dout, rows);
     }
 }
 
@@ -121,6 +149,7 @@ pub fn linear_dx(w: &[f32], din: usize, dy: MatRef<'_, f32>, dx: &mut [f32], acc
     let wt = MatRef::from_column_major_slice(&w[..din * dout], din, dout);
     matmul(view_mut(dx, din, rows), acc, wt, dy, 1.0f32, Par::Seq);
     flops_add(2 * rows * din * dout);
+    note(din, dout, rows);
 }
 
 /// LayerNorm epsilon (PyTorch default).

@@ -1,0 +1,300 @@
+//! Speed of the network on a minibatch the trainer really uses, next to faer's own matmul
+//! rate on the same products. Wired by the trainer as `trainer bench network [--json]`.
+//!
+//! Minibatch: `worlds` x `steps` world-steps of random Target graphs cut into chunks of
+//! `chunk` steps (default 128 x 25 in chunks of 10: C = 320 sequences, T = 10, N = 3,
+//! 9600 agent-steps), actor and critic forward + backward, one thread.
+
+use crate::config::ModelConfig;
+use crate::model::{Actor, ActorCache, Critic, CriticCache, SeqInput};
+use crate::ops;
+use crate::testgraph::random_batch;
+use faer::linalg::matmul::matmul;
+use faer::{Accum, Mat, Par};
+use rand::SeedableRng;
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
+
+/// What to measure.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(default)]
+pub struct NetworkBenchOpts {
+    /// Agents per world (N).
+    pub agents: usize,
+    /// Obstacles per world.
+    pub obstacles: usize,
+    /// Parallel worlds of a rollout.
+    pub worlds: usize,
+    /// Steps per rollout.
+    pub steps: usize,
+    /// Recurrent chunk length T (the minibatch has worlds * steps / chunk sequences).
+    pub chunk: usize,
+    /// Timed repetitions (the median is reported).
+    pub reps: usize,
+    /// Seed of the random graphs and weights.
+    pub seed: u64,
+    /// Network architecture.
+    pub model: ModelConfig,
+}
+
+impl Default for NetworkBenchOpts {
+    fn default() -> Self {
+        NetworkBenchOpts {
+            agents: 3,
+            obstacles: 3,
+            worlds: 128,
+            steps: 25,
+            chunk: 10,
+            reps: 7,
+            seed: 1,
+            model: ModelConfig::default(),
+        }
+    }
+}
+
+/// faer's rate on one product shape.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct MatmulShape {
+    /// `(m x k) * (k x n)`.
+    pub m: usize,
+    /// Inner dimension.
+    pub k: usize,
+    /// Columns of the result.
+    pub n: usize,
+    /// How often the network performs this product per actor+critic forward+backward.
+    pub count: usize,
+    /// faer's median GFLOP/s on it (column-major operands, `Par::Seq`).
+    pub gflops: f64,
+}
+
+/// Results (medians over `reps`).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct NetworkBenchReport {
+    /// Agent-steps per second through actor + critic, forward + backward.
+    pub samples_per_s: f64,
+    /// Achieved GFLOP/s of actor + critic forward + backward (counted FLOPs of matmuls and
+    /// elementwise work / median time).
+    pub gflops: f64,
+    /// faer's GFLOP/s on the same list of products the network runs, each timed alone.
+    pub matmul_gflops: f64,
+    /// Achieved GFLOP/s of the backward passes alone (actor + critic).
+    pub backward_gflops: f64,
+    /// Agent-steps in the minibatch (T * C * N).
+    pub samples: usize,
+    /// Sequence length T.
+    pub t: usize,
+    /// Sequences C.
+    pub c: usize,
+    /// Agents N.
+    pub n: usize,
+    /// Edges of the minibatch graph.
+    pub edges: usize,
+    /// Median milliseconds: actor forward.
+    pub actor_forward_ms: f64,
+    /// Median milliseconds: actor backward.
+    pub actor_backward_ms: f64,
+    /// Median milliseconds: critic forward.
+    pub critic_forward_ms: f64,
+    /// Median milliseconds: critic backward.
+    pub critic_backward_ms: f64,
+    /// Counted GFLOP per actor+critic forward.
+    pub forward_gflop: f64,
+    /// Counted GFLOP per actor+critic backward.
+    pub backward_gflop: f64,
+    /// Of the counted FLOPs, the share done in matmuls.
+    pub matmul_share: f64,
+    /// faer's rate per distinct product shape.
+    pub shapes: Vec<MatmulShape>,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    v[v.len() / 2]
+}
+
+/// Runs the benchmark (takes a few seconds).
+pub fn network(opts: &NetworkBenchOpts) -> NetworkBenchReport {
+    let (n, t) = (opts.agents.max(1), opts.chunk.max(1));
+    let c = (opts.worlds * opts.steps / t).max(1);
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(opts.seed);
+    let (obs, graph) = random_batch(
+        &mut rng,
+        t * c,
+        n,
+        opts.obstacles,
+        shm_types::DEFAULT_SENSING_RADIUS,
+    );
+    let cfg = &opts.model;
+    let (actor, critic) = (Actor::new(cfg), Critic::new(cfg));
+    let (mut pa, mut pc) = (
+        vec![0.0; actor.num_params()],
+        vec![0.0; critic.num_params()],
+    );
+    actor.init(&mut pa, &mut rng);
+    critic.init(&mut pc, &mut rng);
+    let (mut ga, mut gc) = (
+        vec![0.0; actor.num_params()],
+        vec![0.0; critic.num_params()],
+    );
+    let reset: Vec<bool> = (0..t * c).map(|s| s < c).collect();
+    let h = actor.state_dim();
+    let (h0a, h0c) = (vec![0.0; c * n * h], vec![0.0; c * h]);
+    let xa = SeqInput {
+        t,
+        c,
+        n,
+        obs: &obs,
+        graph: Some(&graph),
+        reset: &reset,
+        h0: &h0a,
+    };
+    let xc = SeqInput { h0: &h0c, ..xa };
+    let rows = t * c * n;
+    let dlogits = vec![0.01f32; rows * shm_types::NUM_ACTIONS];
+    let dvalues = vec![0.01f32; t * c];
+    let (mut ca, mut cc) = (ActorCache::default(), CriticCache::default());
+
+    // Warm-up pass: grows the caches, counts FLOPs, records the matmul shapes.
+    ops::flops_take();
+    ops::record_shapes(true);
+    actor.forward(&pa, &mut ca, &xa);
+    critic.forward(&pc, &mut cc, &xc);
+    let fwd_flops = ops::flops_take();
+    actor.backward(&pa, &mut ca, &dlogits, &mut ga);
+    critic.backward(&pc, &mut cc, &dvalues, &mut gc);
+    let bwd_flops = ops::flops_take();
+    let shapes = ops::take_shapes();
+    ops::record_shapes(false);
+
+    let (mut af, mut ab, mut cf, mut cb) = (vec![], vec![], vec![], vec![]);
+    for _ in 0..opts.reps.max(1) {
+        let t0 = Instant::now();
+        actor.forward(&pa, &mut ca, &xa);
+        let t1 = Instant::now();
+        actor.backward(&pa, &mut ca, &dlogits, &mut ga);
+        let t2 = Instant::now();
+        critic.forward(&pc, &mut cc, &xc);
+        let t3 = Instant::now();
+        critic.backward(&pc, &mut cc, &dvalues, &mut gc);
+        let t4 = Instant::now();
+        af.push((t1 - t0).as_secs_f64());
+        ab.push((t2 - t1).as_secs_f64());
+        cf.push((t3 - t2).as_secs_f64());
+        cb.push((t4 - t3).as_secs_f64());
+    }
+    ops::flops_take();
+    let (af, ab, cf, cb) = (median(af), median(ab), median(cf), median(cb));
+    let total = af + ab + cf + cb;
+
+    // faer alone on the same products.
+    let mut distinct: Vec<([usize; 3], usize)> = vec![];
+    for s in &shapes {
+        match distinct.iter_mut().find(|(d, _)| d == s) {
+            Some((_, k)) => *k += 1,
+            None => distinct.push((*s, 1)),
+        }
+    }
+    let mut mm_time = 0.0;
+    let mut mm_flops = 0.0;
+    let mut per_shape = vec![];
+    for ([m, k, nn], count) in distinct {
+        let a = Mat::<f32>::from_fn(m, k, |i, j| ((i * 7 + j * 3) % 11) as f32 * 0.1);
+        let b = Mat::<f32>::from_fn(k, nn, |i, j| ((i * 5 + j) % 13) as f32 * 0.1);
+        let mut out = Mat::<f32>::zeros(m, nn);
+        let flop = 2.0 * (m * k * nn) as f64;
+        let inner = ((2e7 / flop.max(1.0)) as usize).clamp(1, 10_000);
+        let mut ts = vec![];
+        for _ in 0..opts.reps.max(1) {
+            let t0 = Instant::now();
+            for _ in 0..inner {
+                matmul(
+                    out.as_mut(),
+                    Accum::Replace,
+                    a.as_ref(),
+                    b.as_ref(),
+                    1.0f32,
+                    Par::Seq,
+                );
+            }
+            ts.push(t0.elapsed().as_secs_f64() / inner as f64);
+        }
+        let tm = median(ts);
+        mm_time += tm * count as f64;
+        mm_flops += flop * count as f64;
+        per_shape.push(MatmulShape {
+            m,
+            k,
+            n: nn,
+            count,
+            gflops: flop / tm / 1e9,
+        });
+    }
+    let mm_counted: f64 = shapes
+        .iter()
+        .map(|[m, k, n]| 2.0 * (m * k * n) as f64)
+        .sum();
+    NetworkBenchReport {
+        samples_per_s: rows as f64 / total,
+        gflops: (fwd_flops + bwd_flops) as f64 / total / 1e9,
+        matmul_gflops: mm_flops / mm_time / 1e9,
+        backward_gflops: bwd_flops as f64 / (ab + cb) / 1e9,
+        samples: rows,
+        t,
+        c,
+        n,
+        edges: graph.edges(),
+        actor_forward_ms: af * 1e3,
+        actor_backward_ms: ab * 1e3,
+        critic_forward_ms: cf * 1e3,
+        critic_backward_ms: cb * 1e3,
+        forward_gflop: fwd_flops as f64 / 1e9,
+        backward_gflop: bwd_flops as f64 / 1e9,
+        matmul_share: mm_counted / (fwd_flops + bwd_flops) as f64,
+        shapes: per_shape,
+    }
+}
+
+impl NetworkBenchReport {
+    /// A few human-readable lines.
+    pub fn summary(&self) -> String {
+        format!(
+            "network bench: T={} x C={} x N={} = {} agent-steps, {} edges\n\
+             actor fwd {:.1} ms, bwd {:.1} ms; critic fwd {:.1} ms, bwd {:.1} ms (medians)\n\
+             {:.0} samples/s (actor+critic fwd+bwd), {:.2} GFLOP/s overall, backward {:.2} GFLOP/s\n\
+             faer matmul on the same products: {:.2} GFLOP/s; matmul share of FLOPs {:.0}%",
+            self.t,
+            self.c,
+            self.n,
+            self.samples,
+            self.edges,
+            self.actor_forward_ms,
+            self.actor_backward_ms,
+            self.critic_forward_ms,
+            self.critic_backward_ms,
+            self.samples_per_s,
+            self.gflops,
+            self.backward_gflops,
+            self.matmul_gflops,
+            self.matmul_share * 100.0
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tiny_bench_reports_consistent_figures() {
+        let r = network(&NetworkBenchOpts {
+            worlds: 4,
+            steps: 10,
+            reps: 1,
+            ..Default::default()
+        });
+        assert_eq!((r.t, r.c, r.n, r.samples), (10, 4, 3, 120));
+        assert!(r.samples_per_s > 0.0 && r.gflops > 0.0 && r.matmul_gflops > 0.0);
+        assert!(r.matmul_share > 0.0 && r.matmul_share < 1.0);
+        assert!(!r.shapes.is_empty());
+    }
+}
