@@ -91,14 +91,16 @@ impl ConfigError {
         let inner = err.into_inner();
         // serde_json puts "missing field `x`" on the enclosing object: name x itself.
         let msg = inner.to_string();
+        // serde_path_to_error writes "." for the root and "?" where it lost track.
+        let root = path == "." || path == "?";
         let field = if let Some(rest) = msg.strip_prefix("missing field `") {
             let name = rest.split('`').next().unwrap_or("");
-            if path == "." {
+            if root {
                 name.to_string()
             } else {
                 format!("{path}.{name}")
             }
-        } else if path == "." {
+        } else if root {
             "(file)".to_string()
         } else {
             path

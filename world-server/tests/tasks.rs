@@ -1,0 +1,330 @@
+//! Task semantics against independent re-computations from the world state:
+//! rewards, assignments, goal geometry, observation layouts, physics laws.
+
+use rand::{Rng, SeedableRng};
+use world_server::{EnvConfig, ObsMode, Task, VecEnv, WorldInit};
+
+fn dist(a: [f32; 2], b: [f32; 2]) -> f32 {
+    (a[0] - b[0]).hypot(a[1] - b[1])
+}
+
+fn pts(xs: &[f32], ys: &[f32]) -> Vec<[f32; 2]> {
+    xs.iter().zip(ys).map(|(&x, &y)| [x, y]).collect()
+}
+
+/// All permutations of 0..n (n small).
+fn perms(n: usize) -> Vec<Vec<usize>> {
+    if n == 0 {
+        return vec![vec![]];
+    }
+    let mut out = Vec::new();
+    for p in perms(n - 1) {
+        for k in 0..n {
+            let mut q = p.clone();
+            q.insert(k, n - 1);
+            out.push(q);
+        }
+    }
+    out
+}
+
+/// The team reward REFERENCE.md defines, computed from the post-step state.
+fn expected_reward(env: &VecEnv, task: Task) -> f32 {
+    let v = env.world(0);
+    let n = env.agents();
+    let agents = pts(v.pos_x, v.pos_y);
+    let goals = pts(v.target_x, v.target_y);
+    let obstacles = pts(v.obstacle_x, v.obstacle_y);
+    let ra = v.agent_radius;
+    let mut collisions = 0.0;
+    let mut per_agent_col = vec![0.0f32; n];
+    for i in 0..n {
+        for j in 0..n {
+            if i != j && dist(agents[i], agents[j]) < 2.0 * ra {
+                per_agent_col[i] += 5.0;
+                collisions += 1.0;
+            }
+        }
+        if obstacles.iter().any(|&o| dist(agents[i], o) < ra + 0.05) {
+            per_agent_col[i] += 5.0;
+            collisions += 1.0;
+        }
+    }
+    match task {
+        Task::Target => (0..n)
+            .map(|i| {
+                let d = dist(agents[i], goals[i]);
+                (if d < 0.05 { 5.0 } else { -d }) - per_agent_col[i]
+            })
+            .sum(),
+        _ => {
+            // Optimal assignment by enumeration; the env's must achieve the same cost.
+            let best = perms(n)
+                .iter()
+                .map(|p| (0..n).map(|i| dist(agents[i], goals[p[i]])).sum::<f32>())
+                .fold(f32::INFINITY, f32::min);
+            let got: f32 = (0..n)
+                .map(|i| dist(agents[i], goals[v.assignment[i] as usize]))
+                .sum();
+            assert!(
+                (got - best).abs() < 1e-4,
+                "{task}: assignment cost {got} vs optimum {best}"
+            );
+            let d: Vec<f32> = (0..n)
+                .map(|i| dist(agents[i], goals[v.assignment[i] as usize]))
+                .collect();
+            match task {
+                Task::Coverage => -d.iter().sum::<f32>() / n as f32 - 5.0 * collisions,
+                _ => -d.iter().map(|x| x.clamp(0.0, 2.0)).sum::<f32>() / n as f32,
+            }
+        }
+    }
+}
+
+#[test]
+fn rewards_match_the_reference_formulas() {
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(5);
+    for task in Task::ALL {
+        let cfg = EnvConfig::new(task, 4, 3);
+        let mut env = VecEnv::new(&cfg, 1, 0, 1).unwrap();
+        let mut rewards = vec![0.0; 4];
+        let mut checked = 0;
+        for _trial in 0..40 {
+            // Crowded random states so that contacts and goal hits happen.
+            let p = |rng: &mut rand_pcg::Pcg64Mcg| {
+                [
+                    rng.random_range(-0.3f32..0.3),
+                    rng.random_range(-0.3f32..0.3),
+                ]
+            };
+            let mut init = WorldInit {
+                pos: (0..4).map(|_| p(&mut rng)).collect(),
+                vel: (0..4)
+                    .map(|_| {
+                        [
+                            rng.random_range(-1.0f32..1.0),
+                            rng.random_range(-1.0f32..1.0),
+                        ]
+                    })
+                    .collect(),
+                goals: (0..4).map(|_| p(&mut rng)).collect(),
+                obstacles: (0..3).map(|_| p(&mut rng)).collect(),
+            };
+            if task == Task::Target {
+                init.goals[0] = init.pos[0]; // one agent starts on its goal
+                init.vel[0] = [0.0, 0.0];
+            }
+            env.set_world(0, &init).unwrap();
+            for _ in 0..3 {
+                let actions: Vec<u8> = (0..4).map(|_| rng.random_range(0..5)).collect();
+                env.step(&actions, &mut rewards);
+                let want = expected_reward(&env, task);
+                assert!(
+                    (rewards[0] - want).abs() < 1e-4,
+                    "{task}: reward {} vs {want}",
+                    rewards[0]
+                );
+                checked += 1;
+            }
+        }
+        assert_eq!(checked, 120);
+    }
+}
+
+#[test]
+fn target_reached_and_time_metric() {
+    let cfg = EnvConfig::new(Task::Target, 2, 0);
+    let mut env = VecEnv::new(&cfg, 0, 0, 1).unwrap();
+    // Agent 0 on its goal; agent 1 0.3 away on +x, pushing toward it.
+    let init = WorldInit {
+        pos: vec![[0.0, 0.0], [1.0, 1.0]],
+        vel: vec![[0.0; 2]; 2],
+        goals: vec![[0.0, 0.0], [1.3, 1.0]],
+        obstacles: vec![],
+    };
+    env.set_world(0, &init).unwrap();
+    let mut r = vec![0.0; 2];
+    env.step(&[0, 1], &mut r);
+    // Agent 1 moved 0.05 toward its goal: 5 - 0.25.
+    assert!((r[0] - (5.0 - 0.25)).abs() < 1e-5, "{}", r[0]);
+    assert_eq!(env.first_reach(0), &[1, 0]);
+    for _ in 0..24 {
+        env.step(&[0, 1], &mut r);
+    }
+    // Agent 1 passes its goal at some step k; T = (1/25 + k/25) / 2.
+    let k = env.first_reach(0)[1];
+    assert!(k > 1 && k < 25, "k = {k}");
+    let m = env.episode_metrics(0);
+    assert!((m.t - (1.0 + k as f32) / 50.0).abs() < 1e-6);
+    assert!(m.success);
+    assert_eq!(m.col, 0.0);
+}
+
+#[test]
+fn contacts_conserve_momentum_and_count_both_agents() {
+    let cfg = EnvConfig::new(Task::Target, 2, 1);
+    let mut env = VecEnv::new(&cfg, 0, 0, 1).unwrap();
+    let init = WorldInit {
+        pos: vec![[0.0, 0.0], [0.08, 0.0]],
+        vel: vec![[0.0; 2]; 2],
+        goals: vec![[-1.0, 0.0], [1.0, 0.0]],
+        obstacles: vec![[0.5, 0.5]],
+    };
+    env.set_world(0, &init).unwrap();
+    let mut r = vec![0.0; 2];
+    env.step(&[0, 0], &mut r);
+    let v = env.world(0);
+    assert!(
+        v.vel_x[0] < 0.0 && v.vel_x[1] > 0.0,
+        "overlapping agents push apart"
+    );
+    assert!((v.vel_x[0] + v.vel_x[1]).abs() < 1e-6 && v.vel_y[0].abs() < 1e-9);
+    assert!(v.pos_x[1] - v.pos_x[0] > 0.08);
+    // Agents driven into each other touch for several steps; both count every one.
+    let init = WorldInit {
+        pos: vec![[0.0, 0.0], [0.3, 0.0]],
+        vel: vec![[0.0; 2]; 2],
+        goals: vec![[0.0; 2]; 2],
+        obstacles: vec![[0.5, 0.5]],
+    };
+    env.set_world(0, &init).unwrap();
+    for _ in 0..10 {
+        env.step(&[1, 2], &mut r);
+    }
+    let c = env.agent_collisions(0);
+    assert!(c[0] >= 1 && c[0] == c[1], "{c:?}");
+    assert_eq!(env.episode_metrics(0).col, (c[0] + c[1]) as f32);
+
+    // An agent overlapping an obstacle by 0.03 is pushed straight out with
+    // force ~ 100 * overlap; the obstacle stays put.
+    let init = WorldInit {
+        pos: vec![[0.0, 0.0], [-1.0, -1.0]],
+        vel: vec![[0.0; 2]; 2],
+        goals: vec![[0.0; 2]; 2],
+        obstacles: vec![[0.0, 0.07]],
+    };
+    env.set_world(0, &init).unwrap();
+    env.step(&[0, 0], &mut r);
+    let v = env.world(0);
+    assert!(v.vel_x[0].abs() < 1e-9 && v.vel_y[0] < 0.0);
+    assert!(
+        (v.vel_y[0] + 100.0 * 0.03 * 0.1).abs() < 2e-3,
+        "{}",
+        v.vel_y[0]
+    );
+    assert_eq!(v.obstacle_y, &[0.07]);
+}
+
+#[test]
+fn formation_and_line_slots_have_the_published_geometry() {
+    for seed in 0..20 {
+        let env = VecEnv::new(&EnvConfig::new(Task::Formation, 5, 0), seed, 0, 1).unwrap();
+        let v = env.world(0);
+        let c = v.landmarks[0];
+        assert!(c[0].abs() <= 0.5 && c[1].abs() <= 0.5);
+        let slots = pts(v.target_x, v.target_y);
+        for k in 0..5 {
+            assert!((dist(slots[k], c) - 0.5).abs() < 1e-5);
+            let side = dist(slots[k], slots[(k + 1) % 5]);
+            assert!((side - 2.0 * 0.5 * (std::f32::consts::PI / 5.0).sin()).abs() < 1e-5);
+        }
+        let env = VecEnv::new(&EnvConfig::new(Task::Line, 4, 0), seed, 0, 1).unwrap();
+        let v = env.world(0);
+        let (a, b) = (v.landmarks[0], v.landmarks[1]);
+        assert!(a[0].abs() <= 0.25 && a[1].abs() <= 0.25);
+        assert!((dist(a, b) - 1.25).abs() < 1e-5);
+        let slots = pts(v.target_x, v.target_y);
+        assert!(dist(slots[0], a) < 1e-6 && dist(slots[3], b) < 1e-5);
+        for k in 0..3 {
+            assert!((dist(slots[k], slots[k + 1]) - 1.25 / 3.0).abs() < 1e-5);
+        }
+        assert!((v.agent_radius - 0.03).abs() < 1e-9);
+    }
+}
+
+#[test]
+fn observation_modes_have_the_documented_layout() {
+    let cfg = EnvConfig {
+        nbd_dist: 1.0,
+        max_nbd_entities: 3,
+        ..EnvConfig::new(Task::Target, 3, 2)
+    };
+    let mut env = VecEnv::new(&cfg, 0, 0, 1).unwrap();
+    let init = WorldInit {
+        pos: vec![[0.0, 0.0], [0.5, 0.0], [3.0, 0.0]],
+        vel: vec![[0.1, 0.2], [0.0; 2], [0.0; 2]],
+        goals: vec![[0.0, 0.3], [0.0, -2.0], [3.0, 0.9]],
+        obstacles: vec![[0.0, -0.2], [-5.0, 0.0]],
+    };
+    env.set_world(0, &init).unwrap();
+    assert_eq!(env.obs_dim(ObsMode::Local), 6);
+    assert_eq!(env.obs_dim(ObsMode::Global), 6 + 2 * (2 + 2 + 2));
+    assert_eq!(env.obs_dim(ObsMode::Neighbourhood), 6 + 6);
+    let mut g = vec![0.0; 3 * 18];
+    env.obs(ObsMode::Global, &mut g);
+    let approx = |a: &[f32], b: &[f32]| {
+        a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-6)
+    };
+    // Agent 0: local, other agents, other goals, obstacles.
+    let want0 = [
+        0.1, 0.2, 0.0, 0.0, 0.0, 0.3, 0.5, 0.0, 3.0, 0.0, 0.0, -2.0, 3.0, 0.9, 0.0, -0.2, -5.0, 0.0,
+    ];
+    assert!(approx(&g[..18], &want0), "{:?}", &g[..18]);
+    let mut nb = vec![0.0; 3 * 12];
+    env.obs(ObsMode::Neighbourhood, &mut nb);
+    // Agent 0 within 1.0: obstacle (0.2), agent 1 (0.5); nothing else: zero padded.
+    assert!(
+        approx(&nb[6..12], &[0.0, -0.2, 0.5, 0.0, 0.0, 0.0]),
+        "{:?}",
+        &nb[6..12]
+    );
+    // Agent 2 senses only its goal... which is its own, so excluded: all zero.
+    assert!(approx(&nb[24 + 6..36], &[0.0; 6]), "{:?}", &nb[30..36]);
+    // Agent 1 within 1.0: agent 0 (0.5), obstacle (0.54), goal 0 (0.58); cap 3 drops nothing closer.
+    assert!(
+        approx(&nb[12 + 6..24], &[-0.5, 0.0, -0.5, -0.2, -0.5, 0.3]),
+        "{:?}",
+        &nb[18..24]
+    );
+}
+
+#[test]
+fn obstacle_count_is_drawn_per_episode_over_the_whole_range() {
+    let cfg = EnvConfig {
+        obstacles_min: 0,
+        obstacles_max: 10,
+        ..EnvConfig::default()
+    };
+    let mut env = VecEnv::new(&cfg, 3, 0, 8).unwrap();
+    let mut seen = [0usize; 11];
+    for _ in 0..40 {
+        for w in 0..8 {
+            seen[env.obstacles(w)] += 1;
+            assert_eq!(env.world(w).obstacle_x.len(), env.obstacles(w));
+        }
+        env.reset_all();
+    }
+    assert!(
+        seen.iter().all(|&c| c > 0),
+        "every count 0..=10 appears: {seen:?}"
+    );
+}
+
+#[test]
+fn crowded_worlds_spawn_in_bounded_time() {
+    // The paper geometry cannot fit 100 goals apart from 100 obstacles in
+    // 0.8 * [-1, 1]^2 reliably; spawning still ends and reports overlaps.
+    let cfg = EnvConfig::new(Task::Target, 100, 100);
+    let env = VecEnv::new(&cfg, 0, 0, 2).unwrap();
+    for w in 0..2 {
+        let v = env.world(w);
+        assert!(v.pos_x.iter().chain(v.target_x).all(|x| x.is_finite()));
+        assert!(env.spawn_overlaps(w) < 100);
+    }
+    let spread = EnvConfig {
+        spawn_scale: (100.0f32 / 3.0).sqrt(),
+        ..cfg
+    };
+    let env = VecEnv::new(&spread, 0, 0, 2).unwrap();
+    assert_eq!(env.spawn_overlaps(0) + env.spawn_overlaps(1), 0);
+}
