@@ -11,7 +11,8 @@
 //! Small worlds test every (receiver, entity) pair; larger ones take the
 //! candidates from a grid with cells of width rho, so the cost follows the
 //! number of sensed pairs. Per receiver, a branch-free pass selects the
-//! sensed entities, then exact-length extends write their edges. Edge order
+//! sensed entities of every receiver, then exact-length extends write the
+//! world's edges. Edge order
 //! within a receiver: brute force = other agents, goal entities, obstacles by
 //! index; grid = by cell. Both give the same edge set.
 
@@ -44,6 +45,7 @@ pub(crate) fn build_world(
         ent,
         d2,
         sel,
+        sel_r,
         sel_d2,
         grid,
         ..
@@ -62,22 +64,26 @@ pub(crate) fn build_world(
     ent.extend((a0..a0 + n).map(|r| [st.vx[r], st.vy[r], st.px[r], st.py[r], st.gx[r], st.gy[r]]));
     ent.extend((n..p).map(|e| [0.0, 0.0, ex[e], ey[e], ex[e], ey[e]]));
     d2.resize(p, 0.0);
-    sel.resize(p, 0);
-    sel_d2.resize(p, 0.0);
+    // Worst case every receiver senses every other entity.
+    sel.resize(n * p, 0);
+    sel_r.resize(n * p, 0);
+    sel_d2.resize(n * p, 0.0);
     // Local slices keep pointers and lengths in registers in the hot loops.
     let (ex, ey, ent, d2) = (&ex[..p], &ey[..p], &ent[..p], &mut d2[..p]);
-    let (sel, sel_d2) = (&mut sel[..p], &mut sel_d2[..p]);
+    let (sel, sel_r, sel_d2) = (&mut sel[..n * p], &mut sel_r[..n * p], &mut sel_d2[..n * p]);
     let base = a0 as u32;
     let (n32, n2) = (n as u32, 2 * n as u32);
+    let first_edge = out.dist.len() as u32;
 
     let brute = n * p <= BRUTE_FORCE_PAIRS;
     if !brute {
         grid.build(ex, ey, rho);
     }
+    // Pass 1, all receivers: select the sensed entities without
+    // data-dependent branches (entity, receiver, squared distance).
+    let mut cnt = 0usize;
     for i in 0..n {
         let (pix, piy) = (ex[i], ey[i]);
-        // Pass 1: select the sensed entities without data-dependent branches.
-        let mut cnt = 0usize;
         if brute {
             for e in 0..p {
                 let (dx, dy) = (ex[e] - pix, ey[e] - piy);
@@ -86,6 +92,7 @@ pub(crate) fn build_world(
             d2[i] = f32::INFINITY;
             for (e, &q) in d2.iter().enumerate() {
                 sel[cnt] = e as u32;
+                sel_r[cnt] = i as u32;
                 sel_d2[cnt] = q;
                 cnt += (q < r2) as usize;
             }
@@ -95,40 +102,39 @@ pub(crate) fn build_world(
                     let (dx, dy) = (ex[e as usize] - pix, ey[e as usize] - piy);
                     let q = dx * dx + dy * dy;
                     sel[cnt] = e;
+                    sel_r[cnt] = i as u32;
                     sel_d2[cnt] = q;
                     cnt += ((q < r2) & (e as usize != i)) as usize;
                 }
             }
         }
-        // Pass 2: write the edges, one exact-length extend per array.
-        let me = ent[i];
-        let rel = [me[0], me[1], pix, piy, pix, piy];
-        let sel = &sel[..cnt];
-        out.src_agent.extend(
-            sel.iter()
-                .map(|&e| if e < n32 { base + e } else { NOT_AGENT }),
-        );
-        out.src_type.extend(sel.iter().map(|&e| {
-            if e < n32 {
-                TYPE_AGENT
-            } else if e < n2 {
-                TYPE_GOAL
-            } else {
-                TYPE_OBSTACLE
-            }
-        }));
-        out.feat.extend(sel.iter().map(|&e| {
-            let f = ent[e as usize];
-            [
-                f[0] - rel[0],
-                f[1] - rel[1],
-                f[2] - rel[2],
-                f[3] - rel[3],
-                f[4] - rel[4],
-                f[5] - rel[5],
-            ]
-        }));
-        out.dist.extend(sel_d2[..cnt].iter().map(|q| q.sqrt()));
-        out.end_receiver();
+        out.offsets.push(first_edge + cnt as u32);
     }
+    // Pass 2: write the world's edges, one exact-length extend per array.
+    let (sel, sel_r) = (&sel[..cnt], &sel_r[..cnt]);
+    out.src_agent.extend(
+        sel.iter()
+            .map(|&e| if e < n32 { base + e } else { NOT_AGENT }),
+    );
+    out.src_type.extend(sel.iter().map(|&e| {
+        if e < n32 {
+            TYPE_AGENT
+        } else if e < n2 {
+            TYPE_GOAL
+        } else {
+            TYPE_OBSTACLE
+        }
+    }));
+    out.feat.extend(sel.iter().zip(sel_r).map(|(&e, &i)| {
+        let (me, f) = (ent[i as usize], ent[e as usize]);
+        [
+            f[0] - me[0],
+            f[1] - me[1],
+            f[2] - me[2],
+            f[3] - me[3],
+            f[4] - me[2],
+            f[5] - me[3],
+        ]
+    }));
+    out.dist.extend(sel_d2[..cnt].iter().map(|q| q.sqrt()));
 }

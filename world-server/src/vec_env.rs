@@ -80,8 +80,9 @@ pub(crate) struct Scratch {
     pub ent: Vec<[f32; 6]>,
     /// Squared distances of one receiver to the candidates `[P]`.
     pub d2: Vec<f32>,
-    /// Entities one receiver senses, and their squared distances `[P]`.
+    /// Sensed (entity, receiver, squared distance) triples of one world `[N * P]`.
     pub sel: Vec<u32>,
+    pub sel_r: Vec<u32>,
     pub sel_d2: Vec<f32>,
     /// Spatial grid.
     pub grid: Grid,
