@@ -108,7 +108,6 @@ pub fn run_case(case: &BenchCase, min_seconds: f64, trials: usize) -> BenchResul
             }
         }
     }
-    drop(one);
     let total: f64 = split.iter().sum::<f64>().max(1e-12);
     rates.sort_by(|a, b| a.total_cmp(b));
     let median = rates[rates.len() / 2];

@@ -13,6 +13,8 @@
 //! - [`grid`]: the spatial grid. [`replay`]: replaying recorded episodes.
 //! - [`render`]: GIF rendering of frames. [`bench`]: throughput measurement.
 
+#![warn(missing_docs)]
+
 pub mod bench;
 pub mod config;
 pub mod contacts;
@@ -30,3 +32,9 @@ pub mod vec_env;
 pub use config::{ConfigError, EnvConfig, Task};
 pub use metrics::{EpisodeMetrics, MetricsSummary};
 pub use vec_env::{ObsMode, VecEnv, WorldInit, WorldView};
+
+/// `VecEnv` must be `Send`: the trainer runs one per thread.
+const _: fn() = || {
+    fn assert_send<T: Send>() {}
+    assert_send::<VecEnv>();
+};

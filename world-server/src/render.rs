@@ -73,11 +73,10 @@ impl Frame {
         let mut edges = Vec::new();
         if let Some(g) = graph {
             if g.agents == n && g.worlds > w {
-                for i in 0..n {
+                for (i, &to) in agents.iter().enumerate() {
                     let r = w * n + i;
                     for e in g.offsets[r] as usize..g.offsets[r + 1] as usize {
                         let f = g.feat[e];
-                        let to = agents[i];
                         edges.push(Edge {
                             from: [to[0] + f[2], to[1] + f[3]],
                             to,
@@ -302,8 +301,7 @@ pub fn rasterize(frame: &Frame, opts: &RenderOptions, half_width: f32) -> Vec<u8
     for &a in &frame.agents {
         cv.circle(a, frame.agent_radius, colour::AGENT, None);
     }
-    if frame.episode_len > 0 {
-        let w = (size * frame.step.min(frame.episode_len)) / frame.episode_len;
+    if let Some(w) = (size * frame.step.min(frame.episode_len)).checked_div(frame.episode_len) {
         for y in size - 4..size {
             for x in 0..w {
                 cv.px[y * size + x] = colour::PROGRESS;

@@ -25,6 +25,9 @@ fn action(w: usize, i: usize, t: usize) -> u8 {
     ((h ^ (h >> 29)) % 5) as u8
 }
 
+/// (sender agent within the world or NOT_AGENT, type, feat, dist).
+type EdgeRow = (u32, u8, [f32; 6], f32);
+
 /// Everything observable about one world after one step.
 #[derive(Debug, PartialEq)]
 struct Snapshot {
@@ -34,8 +37,8 @@ struct Snapshot {
     obstacles: Vec<[f32; 2]>,
     reward: Vec<f32>,
     obs: Vec<Vec<f32>>,
-    /// Per receiver: (sender agent within the world or NOT_AGENT, type, feat, dist).
-    edges: Vec<Vec<(u32, u8, [f32; 6], f32)>>,
+    /// Per receiver, its edges.
+    edges: Vec<Vec<EdgeRow>>,
     metrics: world_server::EpisodeMetrics,
 }
 
