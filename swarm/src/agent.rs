@@ -372,8 +372,14 @@ pub fn run_agent<S: Service, B: AgentBrain>(cfg: &AgentConfig, brain: &mut B) ->
                         obstacles = (h.obstacles as usize).min(MAX_OBSTACLES);
                     }
                 }
-                if entities_episode == hdr.episode {
+                if entities_episode >= hdr.episode {
                     break;
+                }
+                if termination_requested() {
+                    return report(AgentExit::Terminated, steps, missing_total, version);
+                }
+                if run.node_liveness::<S>(&world_node) != Liveness::Alive {
+                    return report(AgentExit::WorldGone, steps, missing_total, version);
                 }
                 match wait_until.remaining() {
                     Some(d) => {
@@ -381,6 +387,10 @@ pub fn run_agent<S: Service, B: AgentBrain>(cfg: &AgentConfig, brain: &mut B) ->
                     }
                     None => return Err(AgentError::Ipc(format!("no goals/obstacles for episode {}", hdr.episode))),
                 }
+            }
+            if entities_episode > hdr.episode {
+                // This frame is from an episode already over: wait for a newer one.
+                continue;
             }
             loop {
                 let mut got = None;
@@ -401,6 +411,9 @@ pub fn run_agent<S: Service, B: AgentBrain>(cfg: &AgentConfig, brain: &mut B) ->
                 }
                 if version >= hdr.weights_version {
                     break;
+                }
+                if termination_requested() {
+                    return report(AgentExit::Terminated, steps, missing_total, version);
                 }
                 match wait_until.remaining() {
                     Some(d) => {

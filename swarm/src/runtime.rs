@@ -131,7 +131,7 @@ pub(crate) fn service_name(name: &str) -> Result<ServiceName, String> {
 /// Sets iceoryx2's log level to Error (it otherwise prints a line per process
 /// about its config file).
 pub fn quiet_logs() {
-    iceoryx2::prelude::set_log_level(LogLevel::Error);
+    iceoryx2::prelude::set_log_level_from_env_or(LogLevel::Error);
 }
 
 /// Service limits of a run with `agents` agents (identical wherever computed).

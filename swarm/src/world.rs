@@ -435,6 +435,7 @@ pub fn run_world_server<S: Service, W: WorldSim>(cfg: &WorldConfig, sim: &mut W)
 
             // Faults and rejoins decide who is expected next step.
             let mut complete = true;
+            let mut rejoined = false;
             for j in 0..n {
                 if alive[j] && !got[j] {
                     complete = false;
@@ -451,9 +452,19 @@ pub fn run_world_server<S: Service, W: WorldSim>(cfg: &WorldConfig, sim: &mut W)
                     report.faults.push(f);
                 } else if !alive[j] && (got[j] || seen[j]) {
                     alive[j] = true;
+                    rejoined = true;
                     eprintln!("world: agent {j} rejoined at episode {episode} step {step}");
                     report.faults.push(Fault { episode, step, agent: j, kind: "rejoined", process: "alive" });
                 }
+            }
+            if rejoined {
+                // Re-send this episode's goals and obstacles: a restarted agent's
+                // subscriber gets them (and the history) on this send.
+                let s = ent_pub.loan_slice_uninit(k).map_err(ipc)?;
+                let mut s = s.write_from_slice(&ents);
+                *s.user_header_mut() =
+                    EntitiesHeader { episode, agents: n as u32, obstacles: m as u32, worlds: k as u32, _pad: 0 };
+                s.send().map_err(ipc)?;
             }
             let fills = (0..n).filter(|&j| !got[j]).count() * k;
             episode_noops += fills as u32;
