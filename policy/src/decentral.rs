@@ -211,7 +211,7 @@ pub fn message(
             .fold(f32::NEG_INFINITY, f32::max);
         let mut sum = 0.0;
         for k in 0..n {
-            let v = (score[k * h + hh] - mx).exp();
+            let v = crate::ops::exp(score[k * h + hh] - mx);
             score[k * h + hh] = v;
             sum += v;
         }
@@ -257,7 +257,7 @@ pub fn act(
         Some(pr(t.o_w1 + hid * din, hid)),
         b,
     );
-    b.iter_mut().for_each(|v| *v = v.tanh());
+    b.iter_mut().for_each(|v| *v = crate::ops::tanh(*v));
     layernorm(b, pr(t.o_g1, hid), pr(t.o_g1 + hid, hid), &mut a[..hid]);
     matvec(
         pr(t.o_w2, hid * hid),
@@ -265,7 +265,7 @@ pub fn act(
         Some(pr(t.o_w2 + hid * hid, hid)),
         b,
     );
-    b.iter_mut().for_each(|v| *v = v.tanh());
+    b.iter_mut().for_each(|v| *v = crate::ops::tanh(*v));
     layernorm(b, pr(t.o_g2, hid), pr(t.o_g2 + hid, hid), &mut a[..hid]);
     if t.recurrent {
         let gw = 3 * hid;
@@ -286,7 +286,7 @@ pub fn act(
         for j in 0..hid {
             let r = crate::ops::sigmoid(gi[j] + gh[j]);
             let zg = crate::ops::sigmoid(gi[hid + j] + gh[hid + j]);
-            let n = (gi[2 * hid + j] + r * gh[2 * hid + j]).tanh();
+            let n = crate::ops::tanh(gi[2 * hid + j] + r * gh[2 * hid + j]);
             hidden[j] = (1.0 - zg) * n + zg * hidden[j];
         }
         layernorm(

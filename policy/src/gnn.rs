@@ -103,6 +103,7 @@ pub struct GnnCache {
     dpt: Vec<f32>,
     dew: Vec<f32>,
     dbuf: Vec<f32>,
+    dkv: Vec<f32>,
     de1: Vec<f32>,
     de2: Vec<f32>,
     du: Vec<f32>,
@@ -429,7 +430,7 @@ impl Gnn {
                     }
                     let mut sum = 0.0f32;
                     for k in a..bnd {
-                        let v = (att[k * h + hh] - mx).exp();
+                        let v = crate::ops::exp(att[k * h + hh] - mx);
                         att[k * h + hh] = v;
                         sum += v;
                     }
@@ -589,6 +590,7 @@ impl Gnn {
             .max()
             .unwrap_or(0);
         let dbuf = grow(&mut c.dbuf, maxdeg * h);
+        let (dq_buf, dkv_buf) = grow(&mut c.dkv, 3 * hc).split_at_mut(hc);
         let scale = 1.0 / (hid as f32).sqrt();
         let inv_h = 1.0 / h as f32;
         for i in 0..r {
@@ -638,30 +640,46 @@ impl Gnn {
                     dbuf[j] = att[k * h + hh] * (dbuf[j] - s);
                 }
             }
+            let dq = &mut dq_buf[..hc];
+            dq.fill(0.0);
             for k in a..bnd {
                 let (is_agent, off) = kv_off(k);
+                let kv = if is_agent {
+                    &p[off..off + 2 * hc]
+                } else {
+                    &pt[off..off + 2 * hc]
+                };
                 let ewk = &ew[k * hc..(k + 1) * hc];
                 let dewk = &mut dew[k * hc..(k + 1) * hc];
+                let dkv = &mut dkv_buf[..2 * hc];
+                let (dkk, dvv) = dkv.split_at_mut(hc);
                 for hh in 0..h {
                     let dsh = dbuf[(k - a) * h + hh] * scale;
                     let wgt = att[k * h + hh] * inv_h;
-                    let base = hh * hid;
+                    let hs = hh * hid..(hh + 1) * hid;
+                    let (kh, qh, ewh) = (&kv[hs.clone()], &q[hs.clone()], &ewk[hs.clone()]);
+                    let (dqh, dewh) = (&mut dq[hs.clone()], &mut dewk[hs.clone()]);
+                    let (dkh, dvh) = (&mut dkk[hs.clone()], &mut dvv[hs]);
                     for cidx in 0..hid {
-                        let j = base + cidx;
-                        let kk = (if is_agent { p[off + j] } else { pt[off + j] }) + ewk[j];
-                        let dk = dsh * q[j];
+                        let dk = dsh * qh[cidx];
                         let dv = wgt * dpre[cidx];
-                        dp[i * pw + j] += dsh * kk;
-                        dewk[j] = dk + dv;
-                        let d = if is_agent {
-                            &mut dp[off..off + 2 * hc]
-                        } else {
-                            &mut dpt[off..off + 2 * hc]
-                        };
-                        d[j] += dk;
-                        d[hc + j] += dv;
+                        dqh[cidx] += dsh * (kh[cidx] + ewh[cidx]);
+                        dewh[cidx] = dk + dv;
+                        dkh[cidx] = dk;
+                        dvh[cidx] = dv;
                     }
                 }
+                let dst = if is_agent {
+                    &mut dp[off..off + 2 * hc]
+                } else {
+                    &mut dpt[off..off + 2 * hc]
+                };
+                for (d, v) in dst.iter_mut().zip(dkv.iter()) {
+                    *d += v;
+                }
+            }
+            for (d, v) in dp[i * pw..i * pw + hc].iter_mut().zip(dq.iter()) {
+                *d += v;
             }
         }
         flops_add(e * (14 * hc + 8 * h) + r * hid);

@@ -237,7 +237,7 @@ pub fn relu_bwd(dy: &mut [f32], y: &[f32]) {
 /// In-place tanh.
 pub fn tanh_fwd(x: &mut [f32]) {
     for v in x.iter_mut() {
-        *v = v.tanh();
+        *v = tanh(*v);
     }
     flops_add(x.len() * 10);
 }
@@ -250,10 +250,38 @@ pub fn tanh_bwd(dy: &mut [f32], y: &[f32]) {
     flops_add(dy.len() * 3);
 }
 
-/// Logistic sigmoid of one number.
-#[inline]
+/// `e^x` in f32 to about 2 ulp (Cephes `expf`: `x = n ln 2 + r`, |r| <= ln 2 / 2, degree-6 polynomial,
+/// `2^n` by exponent bits), branch-free so that loops over it vectorise. Inputs are
+/// clamped to [-87, 88] (results stay finite and normal).
+#[inline(always)]
+pub fn exp(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    // round to nearest with the 1.5 * 2^23 trick (no floor instruction on baseline x86-64)
+    const ROUND: f32 = 12_582_912.0;
+    let x = x.clamp(-87.0, 88.0);
+    let n = (x * LOG2E + ROUND) - ROUND;
+    let r = x - n * LN2_HI - n * LN2_LO;
+    let y = ((((1.987_569_1e-4 * r + 1.398_2e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r
+        + 1.666_666_5e-1)
+        * r
+        + 5.000_000_1e-1;
+    let y = y * r * r + r + 1.0;
+    y * f32::from_bits(((n as i32 + 127) as u32) << 23)
+}
+
+/// `tanh(x) = (e^2x - 1) / (e^2x + 1)` from [`exp`] (absolute error below 1e-6).
+#[inline(always)]
+pub fn tanh(x: f32) -> f32 {
+    let e = exp(2.0 * x);
+    (e - 1.0) / (e + 1.0)
+}
+
+/// Logistic sigmoid `1 / (1 + e^-x)` from [`exp`].
+#[inline(always)]
 pub fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + (-x).exp())
+    1.0 / (1.0 + exp(-x))
 }
 
 #[cfg(test)]
@@ -484,6 +512,30 @@ mod tests {
                 dot(&y, &c)
             });
         }
+    }
+
+    #[test]
+    fn fast_exp_tanh_sigmoid_match_std() {
+        let (mut e_rel, mut t_abs, mut s_abs) = (0.0f64, 0.0f64, 0.0f64);
+        for k in -200_000..=200_000 {
+            let x = k as f32 * 4e-4; // [-80, 80]
+            let ex = (x as f64).exp();
+            e_rel = e_rel.max(((exp(x) as f64) - ex).abs() / ex);
+            let xs = x / 8.0; // [-10, 10]
+            t_abs = t_abs.max((tanh(xs) as f64 - (xs as f64).tanh()).abs());
+            s_abs = s_abs.max((sigmoid(xs) as f64 - 1.0 / (1.0 + (-(xs as f64)).exp())).abs());
+        }
+        assert!(
+            e_rel < 5e-7 && t_abs < 1e-6 && s_abs < 5e-7,
+            "exp rel {e_rel:e} tanh abs {t_abs:e} sigmoid abs {s_abs:e}"
+        );
+        assert_eq!(tanh(0.0), 0.0);
+        assert!(
+            exp(-1000.0) > 0.0
+                && exp(1000.0).is_finite()
+                && tanh(1000.0) == 1.0
+                && tanh(-1000.0) == -1.0
+        );
     }
 
     #[test]

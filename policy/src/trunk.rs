@@ -320,7 +320,7 @@ impl Trunk {
                 for j in 0..hid {
                     let r = sigmoid(gir[j] + ghr[j]);
                     let z = sigmoid(gir[hid + j] + ghr[hid + j]);
-                    let n = (gir[2 * hid + j] + r * ghr[2 * hid + j]).tanh();
+                    let n = crate::ops::tanh(gir[2 * hid + j] + r * ghr[2 * hid + j]);
                     gates[j] = r;
                     gates[hid + j] = z;
                     gates[2 * hid + j] = n;
