@@ -30,6 +30,7 @@ fn spawn_agents(exe: &Path, run: &str, n: usize, rounds: usize) -> Result<Vec<Ch
             Command::new(exe)
                 .args(["--run", run, "--agent", &i.to_string(), "--toy", "--rounds", &rounds.to_string()])
                 .stdout(Stdio::null())
+                .stderr(Stdio::null())
                 .spawn()
                 .map_err(|e| format!("starting {}: {e}", exe.display()))
         })
