@@ -73,24 +73,27 @@ pub(crate) fn contact_pass(
     sc.grid.build(&sc.ex, &sc.ey, range_aa.max(range_ao));
     for i in 0..n {
         let (pix, piy) = (px[i], py[i]);
-        sc.grid.for_each_near(pix, piy, |e| {
-            let e = e as usize;
-            if e < n {
-                if e > i {
-                    let (dx, dy) = (pix - px[e], piy - py[e]);
-                    let d2 = dx * dx + dy * dy;
-                    if d2 < r2_aa {
-                        agent_pair(i, e, dx, dy, d2, dmin_aa, cfx, cfy, col_a);
+        // Branch-free test first (in-range pairs are rare), dispatch after.
+        let r2_max = r2_aa.max(r2_ao);
+        let (ex, ey) = (&sc.ex, &sc.ey);
+        for row in sc.grid.near(pix, piy) {
+            for &e in row {
+                let e = e as usize;
+                let (dx, dy) = (pix - ex[e], piy - ey[e]);
+                let d2 = dx * dx + dy * dy;
+                // Each agent pair once (e > i), every obstacle; one rarely-true test.
+                let wanted = (d2 < r2_max) as u8 & ((e >= n) as u8 | (e > i) as u8);
+                if wanted != 0 {
+                    if e < n {
+                        if d2 < r2_aa {
+                            agent_pair(i, e, dx, dy, d2, dmin_aa, cfx, cfy, col_a);
+                        }
+                    } else if d2 < r2_ao {
+                        obstacle_pair(i, dx, dy, d2, dmin_ao, cfx, cfy, col_o);
                     }
                 }
-            } else {
-                let (dx, dy) = (pix - ox[e - n], piy - oy[e - n]);
-                let d2 = dx * dx + dy * dy;
-                if d2 < r2_ao {
-                    obstacle_pair(i, dx, dy, d2, dmin_ao, cfx, cfy, col_o);
-                }
             }
-        });
+        }
     }
 }
 
