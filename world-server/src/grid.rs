@@ -62,23 +62,32 @@ impl Grid {
         self.start.clear();
         self.start.resize(nc + 1, 0);
         self.cell_of.clear();
-        for i in 0..p {
-            let c = self.cell_index(xs[i], ys[i]);
-            self.cell_of.push(c as u32);
-            self.start[c] += 1;
+        self.cell_of.resize(p, 0);
+        let start = &mut self.start[..nc + 1];
+        let (inv, x0, y0, nx, ny) = (self.inv_cell, self.x0, self.y0, self.nx, self.ny);
+        for ((c_out, &x), &y) in self.cell_of.iter_mut().zip(xs).zip(ys) {
+            // `as usize` saturates (NaN -> 0), so every point maps to a valid cell.
+            let cx = (((x - x0) * inv) as usize).min(nx - 1);
+            let cy = (((y - y0) * inv) as usize).min(ny - 1);
+            let c = cy * nx + cx;
+            *c_out = c as u32;
+            start[c] += 1;
         }
         // Inclusive prefix sums (start[c] = end of cell c), then place points
         // in reverse so that start[c] ends at the beginning of cell c.
-        for c in 1..nc {
-            self.start[c] += self.start[c - 1];
+        let mut acc = 0u32;
+        for s in start[..nc].iter_mut() {
+            acc += *s;
+            *s = acc;
         }
-        self.start[nc] = p as u32;
+        start[nc] = p as u32;
         self.items.clear();
         self.items.resize(p, 0);
-        for i in (0..p).rev() {
-            let c = self.cell_of[i] as usize;
-            self.start[c] -= 1;
-            self.items[self.start[c] as usize] = i as u32;
+        let items = &mut self.items[..p];
+        for (i, &c) in self.cell_of.iter().enumerate().rev() {
+            let slot = &mut start[c as usize];
+            *slot -= 1;
+            items[*slot as usize] = i as u32;
         }
     }
 
@@ -88,12 +97,6 @@ impl Grid {
         let cx = (((x - self.x0) * self.inv_cell) as usize).min(self.nx - 1);
         let cy = (((y - self.y0) * self.inv_cell) as usize).min(self.ny - 1);
         (cx, cy)
-    }
-
-    #[inline]
-    fn cell_index(&self, x: f32, y: f32) -> usize {
-        let (cx, cy) = self.cell_xy(x, y);
-        cy * self.nx + cx
     }
 
     /// The points in the 3x3 cells around `(x, y)` (a superset of the points
