@@ -5,17 +5,11 @@ fn main() {
     let json = std::env::args().any(|a| a == "--json");
     let r = policy::bench::network(&policy::bench::NetworkBenchOpts::default());
     if json {
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&r).expect("report serialises")
-        );
+        println!("{}", serde_json::to_string_pretty(&r).expect("report serialises"));
     } else {
         println!("{}", r.summary());
         for s in &r.shapes {
-            println!(
-                "  faer {:>4} x {:>5} x {:>6} (x{:>2}): {:6.1} GFLOP/s",
-                s.m, s.k, s.n, s.count, s.gflops
-            );
+            println!("  faer {:>4} x {:>5} x {:>6} (x{:>2}): {:6.1} GFLOP/s", s.m, s.k, s.n, s.count, s.gflops);
         }
     }
 }

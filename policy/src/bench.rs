@@ -117,37 +117,17 @@ pub fn network(opts: &NetworkBenchOpts) -> NetworkBenchReport {
     let (n, t) = (opts.agents.max(1), opts.chunk.max(1));
     let c = (opts.worlds * opts.steps / t).max(1);
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(opts.seed);
-    let (obs, graph) = random_batch(
-        &mut rng,
-        t * c,
-        n,
-        opts.obstacles,
-        shm_types::DEFAULT_SENSING_RADIUS,
-    );
+    let (obs, graph) = random_batch(&mut rng, t * c, n, opts.obstacles, shm_types::DEFAULT_SENSING_RADIUS);
     let cfg = &opts.model;
     let (actor, critic) = (Actor::new(cfg), Critic::new(cfg));
-    let (mut pa, mut pc) = (
-        vec![0.0; actor.num_params()],
-        vec![0.0; critic.num_params()],
-    );
+    let (mut pa, mut pc) = (vec![0.0; actor.num_params()], vec![0.0; critic.num_params()]);
     actor.init(&mut pa, &mut rng);
     critic.init(&mut pc, &mut rng);
-    let (mut ga, mut gc) = (
-        vec![0.0; actor.num_params()],
-        vec![0.0; critic.num_params()],
-    );
+    let (mut ga, mut gc) = (vec![0.0; actor.num_params()], vec![0.0; critic.num_params()]);
     let reset: Vec<bool> = (0..t * c).map(|s| s < c).collect();
     let h = actor.state_dim();
     let (h0a, h0c) = (vec![0.0; c * n * h], vec![0.0; c * h]);
-    let xa = SeqInput {
-        t,
-        c,
-        n,
-        obs: &obs,
-        graph: Some(&graph),
-        reset: &reset,
-        h0: &h0a,
-    };
+    let xa = SeqInput { t, c, n, obs: &obs, graph: Some(&graph), reset: &reset, h0: &h0a };
     let xc = SeqInput { h0: &h0c, ..xa };
     let rows = t * c * n;
     let dlogits = vec![0.01f32; rows * shm_types::NUM_ACTIONS];
@@ -207,32 +187,16 @@ pub fn network(opts: &NetworkBenchOpts) -> NetworkBenchReport {
         for _ in 0..opts.reps.max(1) {
             let t0 = Instant::now();
             for _ in 0..inner {
-                matmul(
-                    out.as_mut(),
-                    Accum::Replace,
-                    a.as_ref(),
-                    b.as_ref(),
-                    1.0f32,
-                    Par::Seq,
-                );
+                matmul(out.as_mut(), Accum::Replace, a.as_ref(), b.as_ref(), 1.0f32, Par::Seq);
             }
             ts.push(t0.elapsed().as_secs_f64() / inner as f64);
         }
         let tm = median(ts);
         mm_time += tm * count as f64;
         mm_flops += flop * count as f64;
-        per_shape.push(MatmulShape {
-            m,
-            k,
-            n: nn,
-            count,
-            gflops: flop / tm / 1e9,
-        });
+        per_shape.push(MatmulShape { m, k, n: nn, count, gflops: flop / tm / 1e9 });
     }
-    let mm_counted: f64 = shapes
-        .iter()
-        .map(|[m, k, n]| 2.0 * (m * k * n) as f64)
-        .sum();
+    let mm_counted: f64 = shapes.iter().map(|[m, k, n]| 2.0 * (m * k * n) as f64).sum();
     NetworkBenchReport {
         samples_per_s: rows as f64 / total,
         gflops: (fwd_flops + bwd_flops) as f64 / total / 1e9,
@@ -286,12 +250,7 @@ mod tests {
 
     #[test]
     fn tiny_bench_reports_consistent_figures() {
-        let r = network(&NetworkBenchOpts {
-            worlds: 4,
-            steps: 10,
-            reps: 1,
-            ..Default::default()
-        });
+        let r = network(&NetworkBenchOpts { worlds: 4, steps: 10, reps: 1, ..Default::default() });
         assert_eq!((r.t, r.c, r.n, r.samples), (10, 4, 3, 120));
         assert!(r.samples_per_s > 0.0 && r.gflops > 0.0 && r.matmul_gflops > 0.0);
         assert!(r.matmul_share > 0.0 && r.matmul_share < 1.0);

@@ -31,10 +31,7 @@ pub fn argmax(logits: &[f32]) -> usize {
 /// Samples an action with probabilities `softmax(logits)` and returns it with its log-probability.
 pub fn sample(logits: &[f32], rng: &mut impl Rng) -> (usize, f32) {
     let mut lp = [0.0f32; 16];
-    assert!(
-        logits.len() <= lp.len(),
-        "categorical::sample: at most 16 actions"
-    );
+    assert!(logits.len() <= lp.len(), "categorical::sample: at most 16 actions");
     let lp = &mut lp[..logits.len()];
     log_softmax(logits, lp);
     let u: f32 = rng.random::<f32>();
@@ -60,10 +57,7 @@ pub fn entropy(logits: &[f32]) -> f32 {
     let mx = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     let s: f32 = logits.iter().map(|l| (l - mx).exp()).sum();
     let lse = mx + s.ln();
-    -logits
-        .iter()
-        .map(|l| ((l - lse).exp()) * (l - lse))
-        .sum::<f32>()
+    -logits.iter().map(|l| ((l - lse).exp()) * (l - lse)).sum::<f32>()
 }
 
 /// Adds `coef * d log p(a) / d logits = coef * (onehot(a) - p)` to `dlogits`.
@@ -105,10 +99,7 @@ mod tests {
             count[a] += 1;
         }
         for i in 0..5 {
-            assert!(
-                (count[i] as f32 / n as f32 - p[i]).abs() < 0.01,
-                "{count:?} vs {p:?}"
-            );
+            assert!((count[i] as f32 / n as f32 - p[i]).abs() < 0.01, "{count:?} vs {p:?}");
         }
         assert_eq!(argmax(&logits), 3);
     }
@@ -119,13 +110,9 @@ mod tests {
         let mut logits = vec![0.2f32, -1.0, 0.7, 1.5, -0.3];
         let mut d = vec![0.0; 5];
         entropy_grad(&logits, 1.0, &mut d);
-        fd_check("entropy", &mut logits, &d, 0..5, 1e-3, 1e-3, |l| {
-            entropy(l) as f64
-        });
+        fd_check("entropy", &mut logits, &d, 0..5, 1e-3, 1e-3, |l| entropy(l) as f64);
         let mut d = vec![0.0; 5];
         log_prob_grad(&logits, 2, 1.0, &mut d);
-        fd_check("log_prob", &mut logits, &d, 0..5, 1e-3, 1e-3, |l| {
-            log_prob(l, 2) as f64
-        });
+        fd_check("log_prob", &mut logits, &d, 0..5, 1e-3, 1e-3, |l| log_prob(l, 2) as f64);
     }
 }

@@ -1,5 +1,5 @@
 //! Save and load a whole model (actor + critic + [`ModelConfig`] + extra named tensors
-//! + JSON metadata) as a safetensors file, which Python reads with
+//! and JSON metadata) as a safetensors file, which Python reads with
 //! `safetensors.numpy.load_file` / `safe_open(..).metadata()`.
 //!
 //! Tensor names: `actor.<layout name>`, `critic.<layout name>` (PyTorch-like names,
@@ -32,10 +32,7 @@ pub struct Tensor {
 impl Tensor {
     /// A 1-D tensor.
     pub fn vector(data: Vec<f32>) -> Self {
-        Tensor {
-            shape: vec![data.len()],
-            data,
-        }
+        Tensor { shape: vec![data.len()], data }
     }
 }
 
@@ -81,9 +78,7 @@ fn le_bytes(v: &[f32]) -> Vec<u8> {
 /// Writes `ck` to `path` (atomically: a temporary file in the same folder, then a rename).
 pub fn save(path: &Path, ck: &Checkpoint) -> Result<(), CheckpointError> {
     let bad = |m: String| CheckpointError::Invalid(path.to_path_buf(), m);
-    ck.config
-        .validate()
-        .map_err(|e| bad(format!("config: {e}")))?;
+    ck.config.validate().map_err(|e| bad(format!("config: {e}")))?;
     let (actor, critic) = (Actor::new(&ck.config), Critic::new(&ck.config));
     if ck.actor.len() != actor.num_params() || ck.critic.len() != critic.num_params() {
         return Err(bad(format!(
@@ -95,16 +90,9 @@ pub fn save(path: &Path, ck: &Checkpoint) -> Result<(), CheckpointError> {
         )));
     }
     let mut named: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
-    for (prefix, layout, params) in [
-        ("actor.", actor.layout(), &ck.actor),
-        ("critic.", critic.layout(), &ck.critic),
-    ] {
+    for (prefix, layout, params) in [("actor.", actor.layout(), &ck.actor), ("critic.", critic.layout(), &ck.critic)] {
         for e in layout.entries() {
-            named.push((
-                format!("{prefix}{}", e.name),
-                e.shape.clone(),
-                le_bytes(&params[e.range()]),
-            ));
+            named.push((format!("{prefix}{}", e.name), e.shape.clone(), le_bytes(&params[e.range()])));
         }
     }
     for (name, t) in &ck.extra {
@@ -119,17 +107,13 @@ pub fn save(path: &Path, ck: &Checkpoint) -> Result<(), CheckpointError> {
     }
     let mut views = Vec::with_capacity(named.len());
     for (name, shape, bytes) in &named {
-        let v = TensorView::new(Dtype::F32, shape.clone(), bytes)
-            .map_err(|e| bad(format!("tensor {name}: {e}")))?;
+        let v = TensorView::new(Dtype::F32, shape.clone(), bytes).map_err(|e| bad(format!("tensor {name}: {e}")))?;
         views.push((name.clone(), v));
     }
     let mut md = HashMap::new();
     md.insert("format".to_string(), FORMAT.to_string());
     md.insert("format_version".to_string(), FORMAT_VERSION.to_string());
-    md.insert(
-        "config".to_string(),
-        serde_json::to_string(&ck.config).map_err(|e| bad(e.to_string()))?,
-    );
+    md.insert("config".to_string(), serde_json::to_string(&ck.config).map_err(|e| bad(e.to_string()))?);
     md.insert("meta".to_string(), ck.meta.to_string());
     let bytes = safetensors::tensor::serialize(views, Some(md)).map_err(|e| bad(e.to_string()))?;
     let tmp = path.with_extension("tmp");
@@ -159,82 +143,48 @@ pub fn load_expecting(path: &Path, expected: &ModelConfig) -> Result<Checkpoint,
     Ok(ck)
 }
 
-fn tensor_f32(
-    st: &SafeTensors<'_>,
-    name: &str,
-    shape: Option<&[usize]>,
-) -> Result<(Vec<usize>, Vec<f32>), String> {
-    let t = st
-        .tensor(name)
-        .map_err(|_| format!("missing tensor {name}"))?;
+fn tensor_f32(st: &SafeTensors<'_>, name: &str, shape: Option<&[usize]>) -> Result<(Vec<usize>, Vec<f32>), String> {
+    let t = st.tensor(name).map_err(|_| format!("missing tensor {name}"))?;
     if t.dtype() != Dtype::F32 {
-        return Err(format!(
-            "tensor {name}: dtype {:?}, expected F32",
-            t.dtype()
-        ));
+        return Err(format!("tensor {name}: dtype {:?}, expected F32", t.dtype()));
     }
     if let Some(s) = shape {
         if t.shape() != s {
-            return Err(format!(
-                "tensor {name}: shape {:?}, expected {s:?}",
-                t.shape()
-            ));
+            return Err(format!("tensor {name}: shape {:?}, expected {s:?}", t.shape()));
         }
     }
-    let data = t
-        .data()
-        .chunks_exact(4)
-        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-        .collect();
+    let data = t.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
     Ok((t.shape().to_vec(), data))
 }
 
 /// Parses a checkpoint from the bytes of a file.
 pub fn from_bytes(bytes: &[u8]) -> Result<Checkpoint, String> {
-    let (_, header) =
-        SafeTensors::read_metadata(bytes).map_err(|e| format!("not a safetensors file: {e}"))?;
-    let md = header
-        .metadata()
-        .clone()
-        .ok_or("no metadata: not a policy checkpoint")?;
-    let get = |k: &str| {
-        md.get(k)
-            .ok_or_else(|| format!("metadata key '{k}' missing"))
-    };
+    let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| format!("not a safetensors file: {e}"))?;
+    let md = header.metadata().clone().ok_or("no metadata: not a policy checkpoint")?;
+    let get = |k: &str| md.get(k).ok_or_else(|| format!("metadata key '{k}' missing"));
     if get("format")? != FORMAT {
-        return Err(format!(
-            "metadata 'format' is '{}', expected '{FORMAT}'",
-            get("format")?
-        ));
+        return Err(format!("metadata 'format' is '{}', expected '{FORMAT}'", get("format")?));
     }
-    let version: u32 = get("format_version")?
-        .parse()
-        .map_err(|_| "metadata 'format_version' is not a number".to_string())?;
+    let version: u32 =
+        get("format_version")?.parse().map_err(|_| "metadata 'format_version' is not a number".to_string())?;
     if version != FORMAT_VERSION {
-        return Err(format!(
-            "format version {version}, this build reads {FORMAT_VERSION}"
-        ));
+        return Err(format!("format version {version}, this build reads {FORMAT_VERSION}"));
     }
-    let config: ModelConfig =
-        serde_json::from_str(get("config")?).map_err(|e| format!("metadata 'config': {e}"))?;
-    config
-        .validate()
-        .map_err(|e| format!("metadata 'config': {e}"))?;
-    let meta: serde_json::Value =
-        serde_json::from_str(get("meta")?).map_err(|e| format!("metadata 'meta': {e}"))?;
+    let config: ModelConfig = serde_json::from_str(get("config")?).map_err(|e| format!("metadata 'config': {e}"))?;
+    config.validate().map_err(|e| format!("metadata 'config': {e}"))?;
+    let meta: serde_json::Value = serde_json::from_str(get("meta")?).map_err(|e| format!("metadata 'meta': {e}"))?;
     let st = SafeTensors::deserialize(bytes).map_err(|e| format!("corrupt tensor data: {e}"))?;
     let (actor_m, critic_m) = (Actor::new(&config), Critic::new(&config));
     let mut expected = 0;
-    let mut read =
-        |prefix: &str, layout: &crate::layout::ParamLayout| -> Result<Vec<f32>, String> {
-            let mut p = vec![0.0; layout.len()];
-            for e in layout.entries() {
-                let (_, d) = tensor_f32(&st, &format!("{prefix}{}", e.name), Some(&e.shape))?;
-                p[e.range()].copy_from_slice(&d);
-                expected += 1;
-            }
-            Ok(p)
-        };
+    let mut read = |prefix: &str, layout: &crate::layout::ParamLayout| -> Result<Vec<f32>, String> {
+        let mut p = vec![0.0; layout.len()];
+        for e in layout.entries() {
+            let (_, d) = tensor_f32(&st, &format!("{prefix}{}", e.name), Some(&e.shape))?;
+            p[e.range()].copy_from_slice(&d);
+            expected += 1;
+        }
+        Ok(p)
+    };
     let actor = read("actor.", actor_m.layout())?;
     let critic = read("critic.", critic_m.layout())?;
     let mut extra = BTreeMap::new();
@@ -255,13 +205,7 @@ pub fn from_bytes(bytes: &[u8]) -> Result<Checkpoint, String> {
     if let Some(k) = actor.iter().chain(&critic).position(|v| !v.is_finite()) {
         return Err(format!("parameter {k} is not finite"));
     }
-    Ok(Checkpoint {
-        config,
-        actor,
-        critic,
-        extra,
-        meta,
-    })
+    Ok(Checkpoint { config, actor, critic, extra, meta })
 }
 
 #[cfg(test)]
@@ -277,24 +221,9 @@ mod tests {
         a.init(&mut pa, &mut rng);
         c.init(&mut pc, &mut rng);
         let mut extra = BTreeMap::new();
-        extra.insert(
-            "adam.actor.m".to_string(),
-            Tensor::vector(vec![0.5; a.num_params()]),
-        );
-        extra.insert(
-            "value_norm".to_string(),
-            Tensor {
-                shape: vec![2, 2],
-                data: vec![1.0, 2.0, 3.0, 4.0],
-            },
-        );
-        Checkpoint {
-            config: cfg,
-            actor: pa,
-            critic: pc,
-            extra,
-            meta: serde_json::json!({"iteration": 12}),
-        }
+        extra.insert("adam.actor.m".to_string(), Tensor::vector(vec![0.5; a.num_params()]));
+        extra.insert("value_norm".to_string(), Tensor { shape: vec![2, 2], data: vec![1.0, 2.0, 3.0, 4.0] });
+        Checkpoint { config: cfg, actor: pa, critic: pc, extra, meta: serde_json::json!({"iteration": 12}) }
     }
 
     fn tmp(name: &str) -> PathBuf {
@@ -308,10 +237,7 @@ mod tests {
         for cfg in [
             ModelConfig::default(),
             ModelConfig::mlp(18, 3),
-            ModelConfig {
-                entity_state0: EntityState0::PerType,
-                ..Default::default()
-            },
+            ModelConfig { entity_state0: EntityState0::PerType, ..Default::default() },
         ] {
             let ck = sample(cfg);
             let p = tmp("round.safetensors");
@@ -327,10 +253,7 @@ mod tests {
         let p = tmp("bad.safetensors");
         save(&p, &ck).unwrap();
         // another architecture expected
-        let other = ModelConfig {
-            gnn_layers: 3,
-            ..Default::default()
-        };
+        let other = ModelConfig { gnn_layers: 3, ..Default::default() };
         let e = load_expecting(&p, &other).unwrap_err().to_string();
         assert!(e.contains("architecture mismatch"), "{e}");
         // truncated file
@@ -342,20 +265,11 @@ mod tests {
         std::fs::write(&p, b"hello").unwrap();
         assert!(load(&p).is_err());
         // missing file
-        assert!(matches!(
-            load(&tmp("nope.safetensors")),
-            Err(CheckpointError::Io(..))
-        ));
+        assert!(matches!(load(&tmp("nope.safetensors")), Err(CheckpointError::Io(..))));
         // a config whose tensors are not in the file: rewrite the metadata's config
         let mut ck2 = ck.clone();
-        ck2.config.kind = ModelKind::Mlp {
-            obs_dim: 6,
-            agents: 3,
-        };
-        assert!(save(&p, &ck2)
-            .unwrap_err()
-            .to_string()
-            .contains("parameter counts"));
+        ck2.config.kind = ModelKind::Mlp { obs_dim: 6, agents: 3 };
+        assert!(save(&p, &ck2).unwrap_err().to_string().contains("parameter counts"));
     }
 
     #[test]
@@ -366,11 +280,7 @@ mod tests {
         let bytes = std::fs::read(&p).unwrap();
         // patch the version digit inside the JSON header (same length keeps offsets valid)
         let hay = String::from_utf8_lossy(&bytes[8..]).to_string();
-        let at = hay
-            .find("\"format_version\":\"1\"")
-            .expect("version in header")
-            + 8
-            + "\"format_version\":\"".len();
+        let at = hay.find("\"format_version\":\"1\"").expect("version in header") + 8 + "\"format_version\":\"".len();
         let mut bytes = bytes;
         bytes[at] = b'9';
         std::fs::write(&p, &bytes).unwrap();

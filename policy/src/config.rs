@@ -106,10 +106,7 @@ impl Default for ModelConfig {
 impl ModelConfig {
     /// The baseline RMAPPO configuration for flat observations of width `obs_dim` and `agents` agents.
     pub fn mlp(obs_dim: usize, agents: usize) -> Self {
-        ModelConfig {
-            kind: ModelKind::Mlp { obs_dim, agents },
-            ..Default::default()
-        }
+        ModelConfig { kind: ModelKind::Mlp { obs_dim, agents }, ..Default::default() }
     }
 
     /// Width of one agent's observation row in [`crate::SeqInput::obs`].

@@ -69,20 +69,11 @@ fn layernorm(x: &[f32], g: &[f32], b: &[f32], y: &mut [f32]) {
 }
 
 fn gnn_of(actor: &Actor) -> &Gnn {
-    actor
-        .gnn
-        .as_ref()
-        .expect("decentral: the MLP actor has no GNN layers")
+    actor.gnn.as_ref().expect("decentral: the MLP actor has no GNN layers")
 }
 
 /// Layer 0: `h0 [gnn_hidden] = sum over sensed j of MLP([x_ij, Emb(type_j), e_ij])`.
-pub fn embed(
-    actor: &Actor,
-    params: &[f32],
-    sensed: &[Sensed],
-    s: &mut AgentScratch,
-    h0: &mut [f32],
-) {
+pub fn embed(actor: &Actor, params: &[f32], sensed: &[Sensed], s: &mut AgentScratch, h0: &mut [f32]) {
     let g = gnn_of(actor);
     let (hid, d0, emb) = (g.hid, g.d0, g.emb);
     let pr = |o: usize, n: usize| &params[o..o + n];
@@ -94,8 +85,7 @@ pub fn embed(
         let t = e.src_type as usize;
         u[..EDGE_FEAT_DIM].copy_from_slice(&e.feat);
         u[EDGE_FEAT_DIM..EDGE_FEAT_DIM + emb].copy_from_slice(pr(g.o_emb + t * emb, emb));
-        g.edge_features
-            .write(&e.feat, e.dist, &mut u[EDGE_FEAT_DIM + emb..]);
+        g.edge_features.write(&e.feat, e.dist, &mut u[EDGE_FEAT_DIM + emb..]);
         matvec(pr(g.o_w1, hid * d0), u, Some(pr(g.o_b1, hid)), a);
         a.iter_mut().for_each(|v| *v = v.max(0.0));
         layernorm(a, pr(g.o_g1, hid), pr(g.o_be1, hid), b);
@@ -124,12 +114,7 @@ fn entity_table(g: &Gnn, params: &[f32], layer: usize, s: &mut AgentScratch) {
         let wskip = &params[o.w + 3 * hc * hid..o.w + pw * hid];
         let bskip = &params[o.b + 3 * hc..o.b + pw];
         for r in 0..ENTITY_ROWS {
-            matvec(
-                wskip,
-                &s.table[r * hid..(r + 1) * hid],
-                Some(bskip),
-                &mut t2[r * hid..(r + 1) * hid],
-            );
+            matvec(wskip, &s.table[r * hid..(r + 1) * hid], Some(bskip), &mut t2[r * hid..(r + 1) * hid]);
         }
         t2.iter_mut().for_each(|v| *v = v.max(0.0));
         s.table[..ENTITY_ROWS * hid].copy_from_slice(t2);
@@ -140,6 +125,7 @@ fn entity_table(g: &Gnn, params: &[f32], layer: usize, s: &mut AgentScratch) {
 /// `own = h^{layer-1}_i`, its sensed entities, and `neighbour_msgs`: the published
 /// `h^{layer-1}_j` of every agent entry of `sensed`, in the order they appear there,
 /// `[agents sensed, gnn_hidden]`.
+#[allow(clippy::too_many_arguments)]
 pub fn message(
     actor: &Actor,
     params: &[f32],
@@ -151,11 +137,7 @@ pub fn message(
     out: &mut [f32],
 ) {
     let g = gnn_of(actor);
-    assert!(
-        layer >= 1 && layer <= g.layers(),
-        "decentral::message: layer {layer} not in 1..={}",
-        g.layers()
-    );
+    assert!(layer >= 1 && layer <= g.layers(), "decentral::message: layer {layer} not in 1..={}", g.layers());
     let (hid, h, pw, de) = (g.hid, g.heads, g.pw(), g.de());
     let hc = h * hid;
     entity_table(g, params, layer - 1, s);
@@ -199,16 +181,10 @@ pub fn message(
             score[k * h + hh] = sc / (hid as f32).sqrt();
         }
     }
-    assert_eq!(
-        next_agent * hid,
-        neighbour_msgs.len(),
-        "decentral::message: one message per sensed agent"
-    );
+    assert_eq!(next_agent * hid, neighbour_msgs.len(), "decentral::message: one message per sensed agent");
     out[..hid].copy_from_slice(&ownp[3 * hc..]);
     for hh in 0..h {
-        let mx = (0..n)
-            .map(|k| score[k * h + hh])
-            .fold(f32::NEG_INFINITY, f32::max);
+        let mx = (0..n).map(|k| score[k * h + hh]).fold(f32::NEG_INFINITY, f32::max);
         let mut sum = 0.0;
         for k in 0..n {
             let v = crate::ops::exp(score[k * h + hh] - mx);
@@ -251,57 +227,27 @@ pub fn act(
     let a = grow(&mut s.a, din.max(hid));
     layernorm(z, pr(t.o_g0, din), pr(t.o_g0 + din, din), &mut a[..din]);
     let b = grow(&mut s.b, hid);
-    matvec(
-        pr(t.o_w1, hid * din),
-        &a[..din],
-        Some(pr(t.o_w1 + hid * din, hid)),
-        b,
-    );
+    matvec(pr(t.o_w1, hid * din), &a[..din], Some(pr(t.o_w1 + hid * din, hid)), b);
     b.iter_mut().for_each(|v| *v = crate::ops::tanh(*v));
     layernorm(b, pr(t.o_g1, hid), pr(t.o_g1 + hid, hid), &mut a[..hid]);
-    matvec(
-        pr(t.o_w2, hid * hid),
-        &a[..hid],
-        Some(pr(t.o_w2 + hid * hid, hid)),
-        b,
-    );
+    matvec(pr(t.o_w2, hid * hid), &a[..hid], Some(pr(t.o_w2 + hid * hid, hid)), b);
     b.iter_mut().for_each(|v| *v = crate::ops::tanh(*v));
     layernorm(b, pr(t.o_g2, hid), pr(t.o_g2 + hid, hid), &mut a[..hid]);
     if t.recurrent {
         let gw = 3 * hid;
         let gi = grow(&mut s.g, 2 * gw);
         let (gi, gh) = gi.split_at_mut(gw);
-        matvec(
-            pr(t.o_wih, gw * hid),
-            &a[..hid],
-            Some(pr(t.o_wih + gw * hid, gw)),
-            gi,
-        );
-        matvec(
-            pr(t.o_whh, gw * hid),
-            &hidden[..hid],
-            Some(pr(t.o_whh + gw * hid, gw)),
-            gh,
-        );
+        matvec(pr(t.o_wih, gw * hid), &a[..hid], Some(pr(t.o_wih + gw * hid, gw)), gi);
+        matvec(pr(t.o_whh, gw * hid), &hidden[..hid], Some(pr(t.o_whh + gw * hid, gw)), gh);
         for j in 0..hid {
             let r = crate::ops::sigmoid(gi[j] + gh[j]);
             let zg = crate::ops::sigmoid(gi[hid + j] + gh[hid + j]);
             let n = crate::ops::tanh(gi[2 * hid + j] + r * gh[2 * hid + j]);
             hidden[j] = (1.0 - zg) * n + zg * hidden[j];
         }
-        layernorm(
-            &hidden[..hid],
-            pr(t.o_g3, hid),
-            pr(t.o_g3 + hid, hid),
-            &mut a[..hid],
-        );
+        layernorm(&hidden[..hid], pr(t.o_g3, hid), pr(t.o_g3 + hid, hid), &mut a[..hid]);
     }
-    matvec(
-        pr(t.o_wo, NUM_ACTIONS * hid),
-        &a[..hid],
-        Some(pr(t.o_wo + NUM_ACTIONS * hid, NUM_ACTIONS)),
-        logits,
-    );
+    matvec(pr(t.o_wo, NUM_ACTIONS * hid), &a[..hid], Some(pr(t.o_wo + NUM_ACTIONS * hid, NUM_ACTIONS)), logits);
 }
 
 #[cfg(test)]
@@ -326,10 +272,7 @@ mod tests {
         for p in &mut params[actor.layout().get("head.weight").unwrap().range()] {
             *p *= 100.0;
         }
-        for (p, r) in params
-            .iter_mut()
-            .zip(rand_vec(actor.num_params(), seed + 2))
-        {
+        for (p, r) in params.iter_mut().zip(rand_vec(actor.num_params(), seed + 2)) {
             *p += 0.05 * r;
         }
         let (obs, g) = random_batch(&mut rng, t * c, n, 4, 1.0);
@@ -337,19 +280,7 @@ mod tests {
         let hid = cfg.hidden;
         let h0 = rand_vec(c * n * hid, seed + 1);
         let mut cache = ActorCache::default();
-        actor.forward(
-            &params,
-            &mut cache,
-            &SeqInput {
-                t,
-                c,
-                n,
-                obs: &obs,
-                graph: Some(&g),
-                reset: &reset,
-                h0: &h0,
-            },
-        );
+        actor.forward(&params, &mut cache, &SeqInput { t, c, n, obs: &obs, graph: Some(&g), reset: &reset, h0: &h0 });
 
         let gh = cfg.gnn_hidden;
         let mut s = AgentScratch::default();
@@ -363,11 +294,7 @@ mod tests {
                     .map(|i| {
                         let r = inst * n + i;
                         (g.offsets[r] as usize..g.offsets[r + 1] as usize)
-                            .map(|k| Sensed {
-                                src_type: g.src_type[k],
-                                feat: g.feat[k],
-                                dist: g.dist[k],
-                            })
+                            .map(|k| Sensed { src_type: g.src_type[k], feat: g.feat[k], dist: g.dist[k] })
                             .collect()
                     })
                     .collect();
@@ -383,21 +310,12 @@ mod tests {
                 // layer by layer: every agent publishes h^l, then reads its neighbours'
                 let mut h = vec![0.0; n * gh];
                 for i in 0..n {
-                    embed(
-                        &actor,
-                        &params,
-                        &sensed[i],
-                        &mut s,
-                        &mut h[i * gh..(i + 1) * gh],
-                    );
+                    embed(&actor, &params, &sensed[i], &mut s, &mut h[i * gh..(i + 1) * gh]);
                 }
                 for l in 1..=cfg.gnn_layers {
                     let mut next = vec![0.0; n * gh];
                     for i in 0..n {
-                        let msgs: Vec<f32> = nbrs[i]
-                            .iter()
-                            .flat_map(|&j| h[j * gh..(j + 1) * gh].to_vec())
-                            .collect();
+                        let msgs: Vec<f32> = nbrs[i].iter().flat_map(|&j| h[j * gh..(j + 1) * gh].to_vec()).collect();
                         message(
                             &actor,
                             &params,
@@ -444,10 +362,7 @@ mod tests {
             assert!((a - b).abs() < 1e-5, "final state {a} vs {b}");
         }
         let scale = cache.logits().iter().fold(0.0f32, |m, v| m.max(v.abs()));
-        assert!(
-            scale > 0.5,
-            "logits too small for a meaningful comparison: {scale}"
-        );
+        assert!(scale > 0.5, "logits too small for a meaningful comparison: {scale}");
         eprintln!("decentral vs batched, N={n}: worst |logit difference| {worst:.2e} (max |logit| {scale:.2})");
     }
 

@@ -145,32 +145,18 @@ impl Gnn {
         let d0 = cfg.layer0_in();
         let relu_gain = std::f32::consts::SQRT_2;
         let p = |s: &str| format!("{prefix}gnn.{s}");
-        let o_emb = layout.add(
-            p("type_embedding"),
-            &[NUM_ENTITY_TYPES, emb],
-            Init::Normal(1.0),
-        );
-        let o_w1 = layout.add(
-            p("embed.lin1.weight"),
-            &[hid, d0],
-            Init::Orthogonal(relu_gain),
-        );
+        let o_emb = layout.add(p("type_embedding"), &[NUM_ENTITY_TYPES, emb], Init::Normal(1.0));
+        let o_w1 = layout.add(p("embed.lin1.weight"), &[hid, d0], Init::Orthogonal(relu_gain));
         let o_b1 = layout.add(p("embed.lin1.bias"), &[hid], Init::Zeros);
         let o_g1 = layout.add(p("embed.norm1.weight"), &[hid], Init::Ones);
         let o_be1 = layout.add(p("embed.norm1.bias"), &[hid], Init::Zeros);
-        let o_w2 = layout.add(
-            p("embed.lin2.weight"),
-            &[hid, hid],
-            Init::Orthogonal(relu_gain),
-        );
+        let o_w2 = layout.add(p("embed.lin2.weight"), &[hid, hid], Init::Orthogonal(relu_gain));
         let o_b2 = layout.add(p("embed.lin2.bias"), &[hid], Init::Zeros);
         let o_g2 = layout.add(p("embed.norm2.weight"), &[hid], Init::Ones);
         let o_be2 = layout.add(p("embed.norm2.bias"), &[hid], Init::Zeros);
         let o_state0 = match cfg.entity_state0 {
             EntityState0::Zero => None,
-            EntityState0::PerType => {
-                Some(layout.add(p("entity_state0"), &[ENTITY_ROWS, hid], Init::Normal(1.0)))
-            }
+            EntityState0::PerType => Some(layout.add(p("entity_state0"), &[ENTITY_ROWS, hid], Init::Normal(1.0))),
         };
         let hc = heads * hid;
         let mut convs = Vec::new();
@@ -255,72 +241,31 @@ impl Gnn {
         let embt = &params[self.o_emb..self.o_emb + NUM_ENTITY_TYPES * self.emb];
         for k in 0..e {
             let ty = g.src_type[k] as usize;
-            assert!(
-                ty < NUM_ENTITY_TYPES,
-                "GraphBatch edge {k}: unknown entity type {ty}"
-            );
+            assert!(ty < NUM_ENTITY_TYPES, "GraphBatch edge {k}: unknown entity type {ty}");
             let efk = &mut ef[k * de..(k + 1) * de];
             self.edge_features.write(&g.feat[k], g.dist[k], efk);
             let uk = &mut u[k * d0..(k + 1) * d0];
             uk[..EDGE_FEAT_DIM].copy_from_slice(&g.feat[k]);
-            uk[EDGE_FEAT_DIM..EDGE_FEAT_DIM + self.emb]
-                .copy_from_slice(&embt[ty * self.emb..(ty + 1) * self.emb]);
+            uk[EDGE_FEAT_DIM..EDGE_FEAT_DIM + self.emb].copy_from_slice(&embt[ty * self.emb..(ty + 1) * self.emb]);
             uk[EDGE_FEAT_DIM + self.emb..].copy_from_slice(efk);
         }
 
         // Layer 0 (EmbedConv): per edge Linear, ReLU, LN, Linear, ReLU, LN; sum at the receiver.
         let pr = |o: usize, n: usize| &params[o..o + n];
         let r1 = grow(&mut c.r1, e * hid);
-        ops::linear_fwd(
-            view(&c.u, d0, e),
-            pr(self.o_w1, hid * d0),
-            Some(pr(self.o_b1, hid)),
-            r1,
-        );
+        ops::linear_fwd(view(&c.u, d0, e), pr(self.o_w1, hid * d0), Some(pr(self.o_b1, hid)), r1);
         ops::relu_fwd(r1);
-        let (n1, xh1, rs1) = (
-            grow(&mut c.n1, e * hid),
-            grow(&mut c.xh1, e * hid),
-            grow(&mut c.rs1, e),
-        );
-        ops::layernorm_fwd(
-            &c.r1,
-            hid,
-            pr(self.o_g1, hid),
-            pr(self.o_be1, hid),
-            n1,
-            xh1,
-            rs1,
-        );
+        let (n1, xh1, rs1) = (grow(&mut c.n1, e * hid), grow(&mut c.xh1, e * hid), grow(&mut c.rs1, e));
+        ops::layernorm_fwd(&c.r1, hid, pr(self.o_g1, hid), pr(self.o_be1, hid), n1, xh1, rs1);
         let r2 = grow(&mut c.r2, e * hid);
-        ops::linear_fwd(
-            view(&c.n1, hid, e),
-            pr(self.o_w2, hid * hid),
-            Some(pr(self.o_b2, hid)),
-            r2,
-        );
+        ops::linear_fwd(view(&c.n1, hid, e), pr(self.o_w2, hid * hid), Some(pr(self.o_b2, hid)), r2);
         ops::relu_fwd(r2);
-        let (m, xh2, rs2) = (
-            grow(&mut c.m, e * hid),
-            grow(&mut c.xh2, e * hid),
-            grow(&mut c.rs2, e),
-        );
-        ops::layernorm_fwd(
-            &c.r2,
-            hid,
-            pr(self.o_g2, hid),
-            pr(self.o_be2, hid),
-            m,
-            xh2,
-            rs2,
-        );
+        let (m, xh2, rs2) = (grow(&mut c.m, e * hid), grow(&mut c.xh2, e * hid), grow(&mut c.rs2, e));
+        ops::layernorm_fwd(&c.r2, hid, pr(self.o_g2, hid), pr(self.o_be2, hid), m, xh2, rs2);
         let h0 = zeroed(&mut c.h0, r * hid);
         for k in 0..e {
             let i = c.recv[k] as usize;
-            for (a, b) in h0[i * hid..(i + 1) * hid]
-                .iter_mut()
-                .zip(&c.m[k * hid..(k + 1) * hid])
-            {
+            for (a, b) in h0[i * hid..(i + 1) * hid].iter_mut().zip(&c.m[k * hid..(k + 1) * hid]) {
                 *a += b;
             }
         }
@@ -332,8 +277,7 @@ impl Gnn {
         }
 
         // Layers 1..L.
-        c.convs
-            .resize_with(self.convs.len().max(c.convs.len()), Default::default);
+        c.convs.resize_with(self.convs.len().max(c.convs.len()), Default::default);
         c.convs.truncate(self.convs.len());
         for l in 0..self.convs.len() {
             let (before, rest) = c.convs.split_at_mut(l);
@@ -341,18 +285,7 @@ impl Gnn {
                 None => (&c.h0[..r * hid], &c.h0t[..ENTITY_ROWS * hid]),
                 Some(p) => (&p.out[..r * hid], &p.out_t[..ENTITY_ROWS * hid]),
             };
-            self.conv_fwd(
-                l,
-                params,
-                x,
-                xt,
-                &c.ef,
-                &c.offsets,
-                &c.src,
-                &c.ty,
-                e,
-                &mut rest[0],
-            );
+            self.conv_fwd(l, params, x, xt, &c.ef, &c.offsets, &c.src, &c.ty, e, &mut rest[0]);
         }
     }
 
@@ -386,11 +319,7 @@ impl Gnn {
         ops::linear_fwd(view(ef, de, e), we, None, ew);
         let att = grow(&mut cc.att, e * h);
         let out = grow(&mut cc.out, r * hid);
-        let (p, pt, ew) = (
-            &cc.p[..r * pw],
-            &cc.pt[..ENTITY_ROWS * pw],
-            &cc.ew[..e * hc],
-        );
+        let (p, pt, ew) = (&cc.p[..r * pw], &cc.pt[..ENTITY_ROWS * pw], &cc.ew[..e * hc]);
         let scale = 1.0 / (hid as f32).sqrt();
         let inv_h = 1.0 / h as f32;
         // sender's [k (HC), v (HC)] projections
@@ -480,10 +409,7 @@ impl Gnn {
         }
         // Entity rows at layer 0: learned state or constant zero.
         if let Some(o) = self.o_state0 {
-            for (g, d) in grads[o..o + ENTITY_ROWS * hid]
-                .iter_mut()
-                .zip(&c.dht[..ENTITY_ROWS * hid])
-            {
+            for (g, d) in grads[o..o + ENTITY_ROWS * hid].iter_mut().zip(&c.dht[..ENTITY_ROWS * hid]) {
                 *g += d;
             }
         }
@@ -503,16 +429,7 @@ impl Gnn {
         let dr2 = grow(&mut c.de2, e * hid);
         {
             let (dg, db) = wb_mut(grads, self.o_g2, hid, hid);
-            ops::layernorm_bwd(
-                &c.de1[..e * hid],
-                hid,
-                pr(self.o_g2, hid),
-                &c.xh2,
-                &c.rs2[..e],
-                dr2,
-                dg,
-                db,
-            );
+            ops::layernorm_bwd(&c.de1[..e * hid], hid, pr(self.o_g2, hid), &c.xh2, &c.rs2[..e], dr2, dg, db);
         }
         ops::relu_bwd(dr2, &c.r2[..e * hid]);
         {
@@ -530,16 +447,7 @@ impl Gnn {
         let dr1 = grow(&mut c.de2, e * hid);
         {
             let (dg, db) = wb_mut(grads, self.o_g1, hid, hid);
-            ops::layernorm_bwd(
-                &c.de1[..e * hid],
-                hid,
-                pr(self.o_g1, hid),
-                &c.xh1,
-                &c.rs1[..e],
-                dr1,
-                dg,
-                db,
-            );
+            ops::layernorm_bwd(&c.de1[..e * hid], hid, pr(self.o_g1, hid), &c.xh1, &c.rs1[..e], dr1, dg, db);
         }
         ops::relu_bwd(dr1, &c.r1[..e * hid]);
         let du = grow(&mut c.du, e * d0);
@@ -572,12 +480,7 @@ impl Gnn {
         let o = &self.convs[l];
         let w = &params[o.w..o.w + pw * hid];
         let cc = &c.convs[l];
-        let (p, pt, ew, att) = (
-            &cc.p[..r * pw],
-            &cc.pt[..ENTITY_ROWS * pw],
-            &cc.ew[..e * hc],
-            &cc.att[..e * h],
-        );
+        let (p, pt, ew, att) = (&cc.p[..r * pw], &cc.pt[..ENTITY_ROWS * pw], &cc.ew[..e * hc], &cc.att[..e * h]);
         let (out, out_t) = (&cc.out[..r * hid], &cc.out_t[..ENTITY_ROWS * hid]);
         let (offsets, src, ty) = (&c.offsets[..r + 1], &c.src[..e], &c.ty[..e]);
         let dp = zeroed(&mut c.dp, r * pw);
@@ -585,10 +488,7 @@ impl Gnn {
         let dew = grow(&mut c.dew, e * hc);
         let dh = &mut c.dh[..r * hid];
         ops::relu_bwd(dh, out); // dh now = d(pre-activation)
-        let maxdeg = (0..r)
-            .map(|i| (offsets[i + 1] - offsets[i]) as usize)
-            .max()
-            .unwrap_or(0);
+        let maxdeg = (0..r).map(|i| (offsets[i + 1] - offsets[i]) as usize).max().unwrap_or(0);
         let dbuf = grow(&mut c.dbuf, maxdeg * h);
         let (dq_buf, dkv_buf) = grow(&mut c.dkv, 3 * hc).split_at_mut(hc);
         let scale = 1.0 / (hid as f32).sqrt();
@@ -614,11 +514,7 @@ impl Gnn {
             // da_kh = (1/H) sum_c dpre_c v_kh,c
             for k in a..bnd {
                 let (is_agent, off) = kv_off(k);
-                let kv = if is_agent {
-                    &p[off..off + 2 * hc]
-                } else {
-                    &pt[off..off + 2 * hc]
-                };
+                let kv = if is_agent { &p[off..off + 2 * hc] } else { &pt[off..off + 2 * hc] };
                 let ewk = &ew[k * hc..(k + 1) * hc];
                 for hh in 0..h {
                     let base = hh * hid;
@@ -644,11 +540,7 @@ impl Gnn {
             dq.fill(0.0);
             for k in a..bnd {
                 let (is_agent, off) = kv_off(k);
-                let kv = if is_agent {
-                    &p[off..off + 2 * hc]
-                } else {
-                    &pt[off..off + 2 * hc]
-                };
+                let kv = if is_agent { &p[off..off + 2 * hc] } else { &pt[off..off + 2 * hc] };
                 let ewk = &ew[k * hc..(k + 1) * hc];
                 let dewk = &mut dew[k * hc..(k + 1) * hc];
                 let dkv = &mut dkv_buf[..2 * hc];
@@ -669,11 +561,7 @@ impl Gnn {
                         dvh[cidx] = dv;
                     }
                 }
-                let dst = if is_agent {
-                    &mut dp[off..off + 2 * hc]
-                } else {
-                    &mut dpt[off..off + 2 * hc]
-                };
+                let dst = if is_agent { &mut dp[off..off + 2 * hc] } else { &mut dpt[off..off + 2 * hc] };
                 for (d, v) in dst.iter_mut().zip(dkv.iter()) {
                     *d += v;
                 }
@@ -694,22 +582,12 @@ impl Gnn {
         let (x, xt): (&[f32], &[f32]) = if l == 0 {
             (&c.h0[..r * hid], &c.h0t[..ENTITY_ROWS * hid])
         } else {
-            (
-                &c.convs[l - 1].out[..r * hid],
-                &c.convs[l - 1].out_t[..ENTITY_ROWS * hid],
-            )
+            (&c.convs[l - 1].out[..r * hid], &c.convs[l - 1].out_t[..ENTITY_ROWS * hid])
         };
         let dx = grow(&mut c.dh2, r * hid);
         {
             let (dw, db) = wb_mut(grads, o.w, pw * hid, pw);
-            ops::linear_bwd(
-                view(x, hid, r),
-                w,
-                view(&c.dp, pw, r),
-                dw,
-                Some(db),
-                Some((dx, Accum::Replace)),
-            );
+            ops::linear_bwd(view(x, hid, r), w, view(&c.dp, pw, r), dw, Some(db), Some((dx, Accum::Replace)));
             let dxt = grow(&mut c.dht2, ENTITY_ROWS * hid);
             ops::linear_bwd(
                 view(xt, hid, ENTITY_ROWS),
@@ -721,14 +599,7 @@ impl Gnn {
             );
         }
         let we = &params[o.we..o.we + hc * de];
-        ops::linear_bwd(
-            view(&c.ef, de, e),
-            we,
-            view(&c.dew, hc, e),
-            &mut grads[o.we..o.we + hc * de],
-            None,
-            None,
-        );
+        ops::linear_bwd(view(&c.ef, de, e), we, view(&c.dew, hc, e), &mut grads[o.we..o.we + hc * de], None, None);
     }
 }
 
@@ -740,14 +611,7 @@ mod tests {
     use rand::SeedableRng;
 
     fn tiny(edge_features: EdgeFeatures, entity_state0: EntityState0) -> ModelConfig {
-        ModelConfig {
-            gnn_hidden: 4,
-            heads: 2,
-            gnn_layers: 2,
-            edge_features,
-            entity_state0,
-            ..Default::default()
-        }
+        ModelConfig { gnn_hidden: 4, heads: 2, gnn_layers: 2, edge_features, entity_state0, ..Default::default() }
     }
 
     fn check_gnn_gradient(cfg: ModelConfig, seed: u64) {
@@ -774,25 +638,8 @@ mod tests {
             gnn.forward(p, &g, &mut cache2);
             dot(cache2.out(&gnn), &c)
         };
-        fd_check_floor(
-            "gnn params",
-            &mut params,
-            &grads,
-            0..n,
-            1e-3,
-            3e-2,
-            0.05,
-            &mut loss,
-        );
-        fd_check_tensors(
-            "gnn tensors",
-            &layout,
-            &mut params,
-            &grads,
-            1e-2,
-            2e-3,
-            &mut loss,
-        );
+        fd_check_floor("gnn params", &mut params, &grads, 0..n, 1e-3, 3e-2, 0.05, &mut loss);
+        fd_check_tensors("gnn tensors", &layout, &mut params, &grads, 1e-2, 2e-3, &mut loss);
     }
 
     #[test]
@@ -802,18 +649,12 @@ mod tests {
 
     #[test]
     fn gnn_backward_matches_finite_differences_with_options() {
-        check_gnn_gradient(
-            tiny(EdgeFeatures::RelPosDistance, EntityState0::PerType),
-            12,
-        );
+        check_gnn_gradient(tiny(EdgeFeatures::RelPosDistance, EntityState0::PerType), 12);
     }
 
     #[test]
     fn gnn_is_invariant_to_edge_order_within_a_receiver() {
-        let cfg = ModelConfig {
-            entity_state0: EntityState0::PerType,
-            ..Default::default()
-        };
+        let cfg = ModelConfig { entity_state0: EntityState0::PerType, ..Default::default() };
         let mut layout = ParamLayout::new();
         let gnn = Gnn::new(&cfg, "", &mut layout);
         let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(13);

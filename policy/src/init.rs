@@ -19,11 +19,7 @@ pub fn orthogonal(w: &mut [f32], rows: usize, cols: usize, gain: f32, rng: &mut 
         return;
     }
     // Work on a tall matrix m x n (m >= n) whose orthonormal columns we want.
-    let (m, n, transposed) = if rows >= cols {
-        (rows, cols, false)
-    } else {
-        (cols, rows, true)
-    };
+    let (m, n, transposed) = if rows >= cols { (rows, cols, false) } else { (cols, rows, true) };
     let a = Mat::<f64>::from_fn(m, n, |_, _| standard_normal(rng) as f64);
     let qr = a.qr();
     let q = qr.compute_Q();
@@ -61,10 +57,7 @@ mod tests {
                     (0..cols).map(|j| w[a * cols + j] * w[b * cols + j]).sum()
                 };
                 let want = if a == b { 4.0 } else { 0.0 };
-                assert!(
-                    (dot - want).abs() < 1e-4,
-                    "{rows}x{cols} gram[{a},{b}] = {dot}"
-                );
+                assert!((dot - want).abs() < 1e-4, "{rows}x{cols} gram[{a},{b}] = {dot}");
             }
         }
     }
@@ -82,9 +75,6 @@ mod tests {
         let xs: Vec<f32> = (0..20000).map(|_| standard_normal(&mut rng)).collect();
         let mean = xs.iter().sum::<f32>() / xs.len() as f32;
         let var = xs.iter().map(|x| (x - mean) * (x - mean)).sum::<f32>() / xs.len() as f32;
-        assert!(
-            mean.abs() < 0.03 && (var - 1.0).abs() < 0.05,
-            "mean {mean} var {var}"
-        );
+        assert!(mean.abs() < 0.03 && (var - 1.0).abs() < 0.05, "mean {mean} var {var}");
     }
 }

@@ -62,12 +62,7 @@ impl ParamLayout {
     /// other are adjacent in memory (stacked weights can be multiplied at once).
     pub fn add(&mut self, name: impl Into<String>, shape: &[usize], init: Init) -> usize {
         let offset = self.len;
-        let e = ParamEntry {
-            name: name.into(),
-            offset,
-            shape: shape.to_vec(),
-            init,
-        };
+        let e = ParamEntry { name: name.into(), offset, shape: shape.to_vec(), init };
         self.len += e.len();
         self.entries.push(e);
         offset

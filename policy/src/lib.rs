@@ -1,3 +1,4 @@
+#![warn(missing_docs)]
 //! The InforMARL network: GNN (EmbedConv + UniMP layers), MLP/GRU actor and critic,
 //! forward and backward written by hand over faer, one flat parameter buffer with a
 //! named layout, Adam, gradient clipping, categorical helpers and checkpoints.

@@ -44,38 +44,22 @@ impl SeqInput<'_> {
         }
         let od = cfg.obs_dim();
         if self.obs.len() != rows * od {
-            return Err(format!(
-                "SeqInput.obs: length {} != T*C*N*obs_dim = {}",
-                self.obs.len(),
-                rows * od
-            ));
+            return Err(format!("SeqInput.obs: length {} != T*C*N*obs_dim = {}", self.obs.len(), rows * od));
         }
         if let Some(k) = self.obs.iter().position(|v| !v.is_finite()) {
             return Err(format!("SeqInput.obs[{k}] is not finite"));
         }
         if self.reset.len() != s {
-            return Err(format!(
-                "SeqInput.reset: length {} != T*C = {s}",
-                self.reset.len()
-            ));
+            return Err(format!("SeqInput.reset: length {} != T*C = {s}", self.reset.len()));
         }
         let h = if cfg.recurrent { cfg.hidden } else { 0 };
-        let want_h0 = if critic {
-            self.c * h
-        } else {
-            self.c * self.n * h
-        };
+        let want_h0 = if critic { self.c * h } else { self.c * self.n * h };
         if self.h0.len() != want_h0 {
-            return Err(format!(
-                "SeqInput.h0: length {} != {want_h0}",
-                self.h0.len()
-            ));
+            return Err(format!("SeqInput.h0: length {} != {want_h0}", self.h0.len()));
         }
         match cfg.kind {
             ModelKind::InforMarl => {
-                let g = self
-                    .graph
-                    .ok_or("SeqInput.graph: required by the InforMARL model")?;
+                let g = self.graph.ok_or("SeqInput.graph: required by the InforMARL model")?;
                 if g.worlds != s || g.agents != self.n {
                     return Err(format!(
                         "SeqInput.graph: {} worlds x {} agents, expected {s} x {}",
@@ -83,22 +67,21 @@ impl SeqInput<'_> {
                     ));
                 }
                 g.validate().map_err(|e| format!("SeqInput.graph: {e}"))?;
-                if let Some(k) = g
-                    .src_type
-                    .iter()
-                    .position(|&t| t as usize >= shm_types::NUM_ENTITY_TYPES)
-                {
+                if let Some(k) = g.src_type.iter().position(|&t| t as usize >= shm_types::NUM_ENTITY_TYPES) {
                     return Err(format!("SeqInput.graph.src_type[{k}]: unknown entity type"));
                 }
-                if let Some(k) = (0..g.edges())
-                    .find(|&k| !g.dist[k].is_finite() || g.feat[k].iter().any(|v| !v.is_finite()))
+                if let Some(k) =
+                    (0..g.edges()).find(|&k| !g.dist[k].is_finite() || g.feat[k].iter().any(|v| !v.is_finite()))
                 {
                     return Err(format!("SeqInput.graph edge {k}: non-finite feature"));
                 }
             }
             ModelKind::Mlp { agents, .. } => {
                 if critic && agents != self.n {
-                    return Err(format!("SeqInput.n = {} but the concatenated-observation critic was built for {agents} agents", self.n));
+                    return Err(format!(
+                        "SeqInput.n = {} but the concatenated-observation critic was built for {agents} agents",
+                        self.n
+                    ));
                 }
             }
         }
@@ -111,10 +94,7 @@ impl SeqInput<'_> {
         assert_eq!(self.obs.len(), rows * cfg.obs_dim(), "SeqInput.obs length");
         assert_eq!(self.reset.len(), self.t * self.c, "SeqInput.reset length");
         if let (ModelKind::InforMarl, Some(g)) = (cfg.kind, self.graph) {
-            assert!(
-                g.worlds == self.t * self.c && g.agents == self.n,
-                "SeqInput.graph shape"
-            );
+            assert!(g.worlds == self.t * self.c && g.agents == self.n, "SeqInput.graph shape");
         }
         if critic {
             if let ModelKind::Mlp { agents, .. } = cfg.kind {
@@ -173,21 +153,8 @@ impl Actor {
             }
             ModelKind::Mlp { obs_dim, .. } => (None, obs_dim),
         };
-        let trunk = Trunk::new(
-            "",
-            din,
-            cfg.hidden,
-            NUM_ACTIONS,
-            0.01,
-            cfg.recurrent,
-            &mut layout,
-        );
-        Actor {
-            cfg: cfg.clone(),
-            layout,
-            gnn,
-            trunk,
-        }
+        let trunk = Trunk::new("", din, cfg.hidden, NUM_ACTIONS, 0.01, cfg.recurrent, &mut layout);
+        Actor { cfg: cfg.clone(), layout, gnn, trunk }
     }
     /// The configuration it was built from.
     pub fn config(&self) -> &ModelConfig {
@@ -224,9 +191,7 @@ impl Actor {
         let din = self.trunk.din;
         match &self.gnn {
             Some(g) => {
-                let graph = x
-                    .graph
-                    .expect("SeqInput.graph: required by the InforMARL model");
+                let graph = x.graph.expect("SeqInput.graph: required by the InforMARL model");
                 g.forward(params, graph, &mut cache.gnn);
                 let xa = cache.gnn.out(g);
                 let z = cache.trunk.input(rows, din);
@@ -234,34 +199,24 @@ impl Actor {
                 for r in 0..rows {
                     z[r * din..r * din + LOCAL_OBS_DIM]
                         .copy_from_slice(&x.obs[r * LOCAL_OBS_DIM..(r + 1) * LOCAL_OBS_DIM]);
-                    z[r * din + LOCAL_OBS_DIM..(r + 1) * din]
-                        .copy_from_slice(&xa[r * hx..(r + 1) * hx]);
+                    z[r * din + LOCAL_OBS_DIM..(r + 1) * din].copy_from_slice(&xa[r * hx..(r + 1) * hx]);
                 }
             }
             None => cache.trunk.input(rows, din).copy_from_slice(x.obs),
         }
-        self.trunk
-            .forward(params, &mut cache.trunk, x.t, x.c * n, x.reset, n, x.h0);
+        self.trunk.forward(params, &mut cache.trunk, x.t, x.c * n, x.reset, n, x.h0);
     }
 
     /// Backward of the last forward with this cache from `dlogits [T*C*N, 5]`;
     /// accumulates into `grads` (length [`Self::num_params`]).
-    pub fn backward(
-        &self,
-        params: &[f32],
-        cache: &mut ActorCache,
-        dlogits: &[f32],
-        grads: &mut [f32],
-    ) {
+    pub fn backward(&self, params: &[f32], cache: &mut ActorCache, dlogits: &[f32], grads: &mut [f32]) {
         assert_eq!(grads.len(), self.num_params(), "actor grads length");
-        self.trunk
-            .backward(params, &mut cache.trunk, dlogits, grads);
+        self.trunk.backward(params, &mut cache.trunk, dlogits, grads);
         if let Some(g) = &self.gnn {
             let (rows, din, hx) = (cache.rows, self.trunk.din, g.out_dim());
             let dx = grow(&mut cache.dx, rows * hx);
             for r in 0..rows {
-                dx[r * hx..(r + 1) * hx]
-                    .copy_from_slice(&cache.trunk.dz[r * din + LOCAL_OBS_DIM..(r + 1) * din]);
+                dx[r * hx..(r + 1) * hx].copy_from_slice(&cache.trunk.dz[r * din + LOCAL_OBS_DIM..(r + 1) * din]);
             }
             g.backward(params, &mut cache.gnn, &cache.dx[..rows * hx], grads);
         }
@@ -316,12 +271,7 @@ impl Critic {
             ModelKind::Mlp { obs_dim, agents } => (None, obs_dim * agents),
         };
         let trunk = Trunk::new("", din, cfg.hidden, 1, 1.0, cfg.recurrent, &mut layout);
-        Critic {
-            cfg: cfg.clone(),
-            layout,
-            gnn,
-            trunk,
-        }
+        Critic { cfg: cfg.clone(), layout, gnn, trunk }
     }
     /// The configuration it was built from.
     pub fn config(&self) -> &ModelConfig {
@@ -358,9 +308,7 @@ impl Critic {
         let din = self.trunk.din;
         match &self.gnn {
             Some(g) => {
-                let graph = x
-                    .graph
-                    .expect("SeqInput.graph: required by the InforMARL model");
+                let graph = x.graph.expect("SeqInput.graph: required by the InforMARL model");
                 g.forward(params, graph, &mut cache.gnn);
                 let xa = cache.gnn.out(g);
                 let z = cache.trunk.input(inst, din);
@@ -370,10 +318,7 @@ impl Critic {
                     let zs = &mut z[s * din..(s + 1) * din];
                     zs.fill(0.0);
                     for i in 0..n {
-                        for (a, b) in zs
-                            .iter_mut()
-                            .zip(&xa[(s * n + i) * din..(s * n + i + 1) * din])
-                        {
+                        for (a, b) in zs.iter_mut().zip(&xa[(s * n + i) * din..(s * n + i + 1) * din]) {
                             *a += b;
                         }
                     }
@@ -383,22 +328,14 @@ impl Critic {
             }
             None => cache.trunk.input(inst, din).copy_from_slice(x.obs),
         }
-        self.trunk
-            .forward(params, &mut cache.trunk, x.t, x.c, x.reset, 1, x.h0);
+        self.trunk.forward(params, &mut cache.trunk, x.t, x.c, x.reset, 1, x.h0);
     }
 
     /// Backward of the last forward with this cache from `dvalues [T*C]`;
     /// accumulates into `grads` (length [`Self::num_params`]).
-    pub fn backward(
-        &self,
-        params: &[f32],
-        cache: &mut CriticCache,
-        dvalues: &[f32],
-        grads: &mut [f32],
-    ) {
+    pub fn backward(&self, params: &[f32], cache: &mut CriticCache, dvalues: &[f32], grads: &mut [f32]) {
         assert_eq!(grads.len(), self.num_params(), "critic grads length");
-        self.trunk
-            .backward(params, &mut cache.trunk, dvalues, grads);
+        self.trunk.backward(params, &mut cache.trunk, dvalues, grads);
         if let Some(g) = &self.gnn {
             let (inst, n, hx) = (cache.inst, cache.n, g.out_dim());
             let inv = 1.0 / n as f32;
@@ -406,10 +343,7 @@ impl Critic {
             for s in 0..inst {
                 let dz = &cache.trunk.dz[s * hx..(s + 1) * hx];
                 for i in 0..n {
-                    for (a, b) in dx[(s * n + i) * hx..(s * n + i + 1) * hx]
-                        .iter_mut()
-                        .zip(dz)
-                    {
+                    for (a, b) in dx[(s * n + i) * hx..(s * n + i + 1) * hx].iter_mut().zip(dz) {
                         *a = b * inv;
                     }
                 }
@@ -447,16 +381,7 @@ mod tests {
         }
         let reset = (0..t * c).map(|s| s % 3 == 1).collect();
         let h = if cfg.recurrent { cfg.hidden } else { 0 };
-        Seq {
-            t,
-            c,
-            n,
-            obs,
-            graph,
-            reset,
-            h0a: rand_vec(c * n * h, seed + 2),
-            h0c: rand_vec(c * h, seed + 3),
-        }
+        Seq { t, c, n, obs, graph, reset, h0a: rand_vec(c * n * h, seed + 2), h0c: rand_vec(c * h, seed + 3) }
     }
 
     impl Seq {
@@ -511,25 +436,8 @@ mod tests {
             dot(c2.logits(), &c)
         };
         let n = actor.num_params();
-        fd_check_floor(
-            "actor params",
-            &mut params,
-            &grads,
-            (0..n).step_by(3),
-            1e-3,
-            3e-2,
-            0.05,
-            &mut loss,
-        );
-        fd_check_tensors(
-            "actor tensors",
-            actor.layout(),
-            &mut params,
-            &grads,
-            1e-2,
-            2e-3,
-            &mut loss,
-        );
+        fd_check_floor("actor params", &mut params, &grads, (0..n).step_by(3), 1e-3, 3e-2, 0.05, &mut loss);
+        fd_check_tensors("actor tensors", actor.layout(), &mut params, &grads, 1e-2, 2e-3, &mut loss);
     }
 
     fn check_critic(cfg: ModelConfig, seed: u64) {
@@ -549,91 +457,26 @@ mod tests {
             dot(c2.values(), &c)
         };
         let n = critic.num_params();
-        fd_check_floor(
-            "critic params",
-            &mut params,
-            &grads,
-            (0..n).step_by(3),
-            1e-3,
-            3e-2,
-            0.05,
-            &mut loss,
-        );
-        fd_check_tensors(
-            "critic tensors",
-            critic.layout(),
-            &mut params,
-            &grads,
-            1e-2,
-            2e-3,
-            &mut loss,
-        );
+        fd_check_floor("critic params", &mut params, &grads, (0..n).step_by(3), 1e-3, 3e-2, 0.05, &mut loss);
+        fd_check_tensors("critic tensors", critic.layout(), &mut params, &grads, 1e-2, 2e-3, &mut loss);
     }
 
     #[test]
     fn actor_gradient_matches_finite_differences() {
+        check_actor(small(ModelKind::InforMarl, true, EdgeFeatures::Distance, EntityState0::Zero), 31);
+        check_actor(small(ModelKind::InforMarl, false, EdgeFeatures::RelPosDistance, EntityState0::PerType), 32);
         check_actor(
-            small(
-                ModelKind::InforMarl,
-                true,
-                EdgeFeatures::Distance,
-                EntityState0::Zero,
-            ),
-            31,
-        );
-        check_actor(
-            small(
-                ModelKind::InforMarl,
-                false,
-                EdgeFeatures::RelPosDistance,
-                EntityState0::PerType,
-            ),
-            32,
-        );
-        check_actor(
-            small(
-                ModelKind::Mlp {
-                    obs_dim: 7,
-                    agents: 3,
-                },
-                true,
-                EdgeFeatures::Distance,
-                EntityState0::Zero,
-            ),
+            small(ModelKind::Mlp { obs_dim: 7, agents: 3 }, true, EdgeFeatures::Distance, EntityState0::Zero),
             33,
         );
     }
 
     #[test]
     fn critic_gradient_matches_finite_differences() {
+        check_critic(small(ModelKind::InforMarl, true, EdgeFeatures::Distance, EntityState0::Zero), 34);
+        check_critic(small(ModelKind::InforMarl, true, EdgeFeatures::RelPosDistance, EntityState0::PerType), 35);
         check_critic(
-            small(
-                ModelKind::InforMarl,
-                true,
-                EdgeFeatures::Distance,
-                EntityState0::Zero,
-            ),
-            34,
-        );
-        check_critic(
-            small(
-                ModelKind::InforMarl,
-                true,
-                EdgeFeatures::RelPosDistance,
-                EntityState0::PerType,
-            ),
-            35,
-        );
-        check_critic(
-            small(
-                ModelKind::Mlp {
-                    obs_dim: 7,
-                    agents: 3,
-                },
-                false,
-                EdgeFeatures::Distance,
-                EntityState0::Zero,
-            ),
+            small(ModelKind::Mlp { obs_dim: 7, agents: 3 }, false, EdgeFeatures::Distance, EntityState0::Zero),
             36,
         );
     }
@@ -695,15 +538,7 @@ mod tests {
             let mut g = GraphBatch::with_shape(1, n);
             w.push_graph(1.0, 0, &mut g);
             let (h0a, h0c) = (vec![0.0; n * cfg.hidden], vec![0.0; cfg.hidden]);
-            let x = SeqInput {
-                t: 1,
-                c: 1,
-                n,
-                obs: &obs,
-                graph: Some(&g),
-                reset: &[true],
-                h0: &h0a,
-            };
+            let x = SeqInput { t: 1, c: 1, n, obs: &obs, graph: Some(&g), reset: &[true], h0: &h0a };
             let (mut ca, mut cc) = (ActorCache::default(), CriticCache::default());
             actor.forward(&pa, &mut ca, &x);
             critic.forward(&pc, &mut cc, &SeqInput { h0: &h0c, ..x });
@@ -725,32 +560,14 @@ mod tests {
         let s = seq(&cfg, 1, 2, 3, 60);
         let mut obs = s.obs.clone();
         obs[4] = f32::NAN;
-        let x = SeqInput {
-            obs: &obs,
-            ..s.input(false)
-        };
+        let x = SeqInput { obs: &obs, ..s.input(false) };
         assert!(x.validate(&cfg, false).unwrap_err().contains("obs[4]"));
-        let x = SeqInput {
-            reset: &[true],
-            ..s.input(false)
-        };
+        let x = SeqInput { reset: &[true], ..s.input(false) };
         assert!(x.validate(&cfg, false).unwrap_err().contains("reset"));
-        let x = SeqInput {
-            graph: None,
-            ..s.input(false)
-        };
+        let x = SeqInput { graph: None, ..s.input(false) };
         assert!(x.validate(&cfg, false).unwrap_err().contains("graph"));
-        let x = SeqInput {
-            n: 0,
-            ..s.input(false)
-        };
+        let x = SeqInput { n: 0, ..s.input(false) };
         assert!(x.validate(&cfg, false).is_err());
-        assert!(ModelConfig {
-            hidden: 0,
-            ..cfg.clone()
-        }
-        .validate()
-        .unwrap_err()
-        .contains("hidden"));
+        assert!(ModelConfig { hidden: 0, ..cfg.clone() }.validate().unwrap_err().contains("hidden"));
     }
 }

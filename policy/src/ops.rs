@@ -25,12 +25,7 @@ pub fn record_shapes(on: bool) {
 
 /// The matmul shapes `[m, k, n]` recorded since [`record_shapes`]`(true)`; keeps recording.
 pub fn take_shapes() -> Vec<[usize; 3]> {
-    SHAPES.with(|s| {
-        s.borrow_mut()
-            .as_mut()
-            .map(std::mem::take)
-            .unwrap_or_default()
-    })
+    SHAPES.with(|s| s.borrow_mut().as_mut().map(std::mem::take).unwrap_or_default())
 }
 
 #[inline]
@@ -71,12 +66,7 @@ pub fn view_strided(buf: &[f32], width: usize, rows: usize, stride: usize) -> Ma
     if rows == 0 {
         return MatRef::from_column_major_slice(&[], width, 0);
     }
-    MatRef::from_column_major_slice_with_stride(
-        &buf[..(rows - 1) * stride + width],
-        width,
-        rows,
-        stride,
-    )
+    MatRef::from_column_major_slice_with_stride(&buf[..(rows - 1) * stride + width], width, rows, stride)
 }
 
 /// Linear layer forward. Shapes: `x [rows, din]`, `w [dout, din]`, `b [dout]`, `y [rows, dout]`.
@@ -86,14 +76,7 @@ pub fn linear_fwd(x: MatRef<'_, f32>, w: &[f32], b: Option<&[f32]>, y: &mut [f32
     let dout = w.len() / din.max(1);
     debug_assert_eq!(w.len(), dout * din);
     let wv = MatRef::from_row_major_slice(w, dout, din);
-    matmul(
-        view_mut(y, dout, rows),
-        Accum::Replace,
-        wv,
-        x,
-        1.0f32,
-        Par::Seq,
-    );
+    matmul(view_mut(y, dout, rows), Accum::Replace, wv, x, 1.0f32, Par::Seq);
     flops_add(2 * rows * din * dout);
     note(dout, din, rows);
     if let Some(b) = b {
@@ -157,15 +140,7 @@ pub const LN_EPS: f32 = 1e-5;
 
 /// LayerNorm over the last dimension. Shapes: `x, y, xhat [rows, w]`, `rstd [rows]`, `g, b [w]`.
 /// Keeps `xhat` and `rstd` for the backward pass.
-pub fn layernorm_fwd(
-    x: &[f32],
-    w: usize,
-    g: &[f32],
-    b: &[f32],
-    y: &mut [f32],
-    xhat: &mut [f32],
-    rstd: &mut [f32],
-) {
+pub fn layernorm_fwd(x: &[f32], w: usize, g: &[f32], b: &[f32], y: &mut [f32], xhat: &mut [f32], rstd: &mut [f32]) {
     let rows = rstd.len();
     for r in 0..rows {
         let xr = &x[r * w..(r + 1) * w];
@@ -185,6 +160,7 @@ pub fn layernorm_fwd(
 
 /// LayerNorm backward. Shapes as [`layernorm_fwd`]; `dy [rows, w]`; writes `dx`,
 /// accumulates `dg`, `db`.
+#[allow(clippy::too_many_arguments)]
 pub fn layernorm_bwd(
     dy: &[f32],
     w: usize,
@@ -263,10 +239,8 @@ pub fn exp(x: f32) -> f32 {
     let x = x.clamp(-87.0, 88.0);
     let n = (x * LOG2E + ROUND) - ROUND;
     let r = x - n * LN2_HI - n * LN2_LO;
-    let y = ((((1.987_569_1e-4 * r + 1.398_2e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r
-        + 1.666_666_5e-1)
-        * r
-        + 5.000_000_1e-1;
+    let y =
+        ((((1.987_569_1e-4 * r + 1.398_2e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2) * r + 1.666_666_5e-1) * r + 0.5;
     let y = y * r * r + r + 1.0;
     y * f32::from_bits(((n as i32 + 127) as u32) << 23)
 }
@@ -327,10 +301,7 @@ pub(crate) mod testutil {
             let an = analytic[k] as f64;
             let err = (fd - an).abs() / floor.max(fd.abs().max(an.abs()));
             worst = worst.max(err);
-            assert!(
-                err < tol,
-                "{name}[{k}]: finite difference {fd:.6} vs analytic {an:.6} (rel err {err:.2e})"
-            );
+            assert!(err < tol, "{name}[{k}]: finite difference {fd:.6} vs analytic {an:.6} (rel err {err:.2e})");
             n += 1;
         }
         assert!(n > 0, "{name}: nothing checked");
@@ -358,12 +329,7 @@ pub(crate) mod testutil {
             let d = rand_vec(e.len(), 1000 + ti as u64);
             let norm = d.iter().map(|v| (*v as f64).powi(2)).sum::<f64>().sqrt();
             let x0: Vec<f32> = x[e.range()].to_vec();
-            let an: f64 = e
-                .range()
-                .zip(&d)
-                .map(|(k, v)| analytic[k] as f64 * *v as f64)
-                .sum::<f64>()
-                / norm;
+            let an: f64 = e.range().zip(&d).map(|(k, v)| analytic[k] as f64 * *v as f64).sum::<f64>() / norm;
             let mut best = (f64::INFINITY, 0.0);
             for step in [eps, eps / 3.0, eps / 10.0, eps / 30.0] {
                 let mut eval = |sign: f32, x: &mut [f32]| {
@@ -392,12 +358,7 @@ pub(crate) mod testutil {
                 best.0
             );
         }
-        eprintln!(
-            "{name}: {} tensors, worst rel err {:.2e} ({})",
-            layout.entries().len(),
-            worst.0,
-            worst.1
-        );
+        eprintln!("{name}: {} tensors, worst rel err {:.2e} ({})", layout.entries().len(), worst.0, worst.1);
     }
 
     /// Deterministic pseudo-random values in [-1, 1).
@@ -430,11 +391,7 @@ mod tests {
             linear_fwd(view(x, din, rows), w, Some(b), &mut y);
             dot(&y, &c)
         };
-        let (mut dw, mut db, mut dx) = (
-            vec![0.0; dout * din],
-            vec![0.0; dout],
-            vec![0.0; rows * din],
-        );
+        let (mut dw, mut db, mut dx) = (vec![0.0; dout * din], vec![0.0; dout], vec![0.0; rows * din]);
         linear_bwd(
             view(&x, din, rows),
             &w,
@@ -444,16 +401,10 @@ mod tests {
             Some((&mut dx, Accum::Replace)),
         );
         let (w0, b0) = (w.clone(), b.clone());
-        fd_check("linear dx", &mut x, &dx, 0..rows * din, 1e-2, 1e-3, |x| {
-            fwd(x, &w0, &b0)
-        });
+        fd_check("linear dx", &mut x, &dx, 0..rows * din, 1e-2, 1e-3, |x| fwd(x, &w0, &b0));
         let x0 = x.clone();
-        fd_check("linear dw", &mut w, &dw, 0..dout * din, 1e-2, 1e-3, |w| {
-            fwd(&x0, w, &b0)
-        });
-        fd_check("linear db", &mut b, &db, 0..dout, 1e-2, 1e-3, |b| {
-            fwd(&x0, &w0, b)
-        });
+        fd_check("linear dw", &mut w, &dw, 0..dout * din, 1e-2, 1e-3, |w| fwd(&x0, w, &b0));
+        fd_check("linear db", &mut b, &db, 0..dout, 1e-2, 1e-3, |b| fwd(&x0, &w0, b));
     }
 
     #[test]
@@ -473,35 +424,21 @@ mod tests {
         let (mut dx, mut dg, mut db) = (vec![0.0; rows * w], vec![0.0; w], vec![0.0; w]);
         layernorm_bwd(&c, w, &g, &h, &r, &mut dx, &mut dg, &mut db);
         let (g0, b0) = (g.clone(), b.clone());
-        fd_check("layernorm dx", &mut x, &dx, 0..rows * w, 1e-3, 5e-3, |x| {
-            fwd(x, &g0, &b0)
-        });
+        fd_check("layernorm dx", &mut x, &dx, 0..rows * w, 1e-3, 5e-3, |x| fwd(x, &g0, &b0));
         let x0 = x.clone();
-        fd_check("layernorm dg", &mut g, &dg, 0..w, 1e-3, 5e-3, |g| {
-            fwd(&x0, g, &b0)
-        });
-        fd_check("layernorm db", &mut b, &db, 0..w, 1e-3, 5e-3, |b| {
-            fwd(&x0, &g0, b)
-        });
+        fd_check("layernorm dg", &mut g, &dg, 0..w, 1e-3, 5e-3, |g| fwd(&x0, g, &b0));
+        fd_check("layernorm db", &mut b, &db, 0..w, 1e-3, 5e-3, |b| fwd(&x0, &g0, b));
     }
 
     #[test]
     fn activations_backward_match_finite_differences() {
         let n = 40;
         let c = rand_vec(n, 9);
-        for (name, f, bw) in [
-            (
-                "relu",
-                relu_fwd as fn(&mut [f32]),
-                relu_bwd as fn(&mut [f32], &[f32]),
-            ),
-            ("tanh", tanh_fwd, tanh_bwd),
-        ] {
+        for (name, f, bw) in
+            [("relu", relu_fwd as fn(&mut [f32]), relu_bwd as fn(&mut [f32], &[f32])), ("tanh", tanh_fwd, tanh_bwd)]
+        {
             // keep inputs away from the ReLU kink
-            let mut x: Vec<f32> = rand_vec(n, 10)
-                .iter()
-                .map(|v| if v.abs() < 0.05 { 0.3 } else { *v })
-                .collect();
+            let mut x: Vec<f32> = rand_vec(n, 10).iter().map(|v| if v.abs() < 0.05 { 0.3 } else { *v }).collect();
             let mut y = x.clone();
             f(&mut y);
             let mut d = c.clone();
@@ -530,12 +467,7 @@ mod tests {
             "exp rel {e_rel:e} tanh abs {t_abs:e} sigmoid abs {s_abs:e}"
         );
         assert_eq!(tanh(0.0), 0.0);
-        assert!(
-            exp(-1000.0) > 0.0
-                && exp(1000.0).is_finite()
-                && tanh(1000.0) == 1.0
-                && tanh(-1000.0) == -1.0
-        );
+        assert!(exp(-1000.0) > 0.0 && exp(1000.0).is_finite() && tanh(1000.0) == 1.0 && tanh(-1000.0) == -1.0);
     }
 
     #[test]

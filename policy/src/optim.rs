@@ -23,23 +23,12 @@ pub struct Adam {
 impl Adam {
     /// Fresh state for `n` parameters.
     pub fn new(n: usize, lr: f32, eps: f32) -> Self {
-        Adam {
-            lr,
-            beta1: 0.9,
-            beta2: 0.999,
-            eps,
-            t: 0,
-            m: vec![0.0; n],
-            v: vec![0.0; n],
-        }
+        Adam { lr, beta1: 0.9, beta2: 0.999, eps, t: 0, m: vec![0.0; n], v: vec![0.0; n] }
     }
 
     /// One update `params -= lr * m_hat / (sqrt(v_hat) + eps)` from `grads`.
     pub fn step(&mut self, params: &mut [f32], grads: &[f32]) {
-        assert!(
-            params.len() == self.m.len() && grads.len() == self.m.len(),
-            "Adam::step: buffer lengths"
-        );
+        assert!(params.len() == self.m.len() && grads.len() == self.m.len(), "Adam::step: buffer lengths");
         self.t += 1;
         let bc1 = 1.0 - (self.beta1 as f64).powi(self.t as i32);
         let bc2 = 1.0 - (self.beta2 as f64).powi(self.t as i32);
@@ -62,11 +51,7 @@ impl Adam {
 /// before clipping. A non-finite norm leaves `grads` untouched and is returned as is,
 /// for the caller to report.
 pub fn clip_grad_norm(grads: &mut [f32], max: f32) -> f32 {
-    let norm = grads
-        .iter()
-        .map(|&g| g as f64 * g as f64)
-        .sum::<f64>()
-        .sqrt() as f32;
+    let norm = grads.iter().map(|&g| g as f64 * g as f64).sum::<f64>().sqrt() as f32;
     if norm.is_finite() && norm > max {
         let s = max / (norm + 1e-6);
         grads.iter_mut().for_each(|g| *g *= s);
@@ -98,10 +83,7 @@ mod tests {
         let mut x = vec![0.0f32; 2];
         let mut adam = Adam::new(2, 0.1, 1e-8);
         adam.step(&mut x, &[3.0, -0.2]);
-        assert!(
-            (x[0] + 0.1).abs() < 1e-5 && (x[1] - 0.1).abs() < 1e-5,
-            "{x:?}"
-        );
+        assert!((x[0] + 0.1).abs() < 1e-5 && (x[1] - 0.1).abs() < 1e-5, "{x:?}");
     }
 
     #[test]

@@ -64,27 +64,14 @@ impl RandomWorld {
                     g.push_edge(
                         src,
                         ty,
-                        [
-                            v[0] - vi[0],
-                            v[1] - vi[1],
-                            d[0],
-                            d[1],
-                            goal[0] - pi[0],
-                            goal[1] - pi[1],
-                        ],
+                        [v[0] - vi[0], v[1] - vi[1], d[0], d[1], goal[0] - pi[0], goal[1] - pi[1]],
                         dist,
                     );
                 }
             };
             for j in 0..n {
                 if j != i {
-                    add(
-                        (instance * n + j) as u32,
-                        TYPE_AGENT,
-                        self.agent_pos[j],
-                        self.agent_vel[j],
-                        self.goal_pos[j],
-                    );
+                    add((instance * n + j) as u32, TYPE_AGENT, self.agent_pos[j], self.agent_vel[j], self.goal_pos[j]);
                 }
             }
             for &p in &self.goal_pos {
@@ -127,11 +114,7 @@ mod tests {
         let (obs, g) = random_batch(&mut rng, 20, 3, 3, 1.0);
         g.validate().unwrap();
         assert_eq!(obs.len(), 20 * 3 * 6);
-        assert!(
-            g.edges() > 20 * 3,
-            "expected a few edges per agent, got {}",
-            g.edges()
-        );
+        assert!(g.edges() > 20 * 3, "expected a few edges per agent, got {}", g.edges());
         for k in 0..g.edges() {
             let f = g.feat[k];
             assert!((f[2].hypot(f[3]) - g.dist[k]).abs() < 1e-6 && g.dist[k] < 1.0);

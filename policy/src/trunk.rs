@@ -110,19 +110,11 @@ impl Trunk {
         let p = |s: &str| format!("{prefix}{s}");
         let o_g0 = layout.add(p("base.norm0.weight"), &[din], Init::Ones);
         layout.add(p("base.norm0.bias"), &[din], Init::Zeros);
-        let o_w1 = layout.add(
-            p("base.fc1.weight"),
-            &[hid, din],
-            Init::Orthogonal(HIDDEN_GAIN),
-        );
+        let o_w1 = layout.add(p("base.fc1.weight"), &[hid, din], Init::Orthogonal(HIDDEN_GAIN));
         layout.add(p("base.fc1.bias"), &[hid], Init::Zeros);
         let o_g1 = layout.add(p("base.norm1.weight"), &[hid], Init::Ones);
         layout.add(p("base.norm1.bias"), &[hid], Init::Zeros);
-        let o_w2 = layout.add(
-            p("base.fc2.weight"),
-            &[hid, hid],
-            Init::Orthogonal(HIDDEN_GAIN),
-        );
+        let o_w2 = layout.add(p("base.fc2.weight"), &[hid, hid], Init::Orthogonal(HIDDEN_GAIN));
         layout.add(p("base.fc2.bias"), &[hid], Init::Zeros);
         let o_g2 = layout.add(p("base.norm2.weight"), &[hid], Init::Ones);
         layout.add(p("base.norm2.bias"), &[hid], Init::Zeros);
@@ -137,26 +129,13 @@ impl Trunk {
         }
         let o_wo = layout.add(p("head.weight"), &[dout, hid], Init::Orthogonal(out_gain));
         layout.add(p("head.bias"), &[dout], Init::Zeros);
-        Trunk {
-            din,
-            hid,
-            dout,
-            recurrent,
-            o_g0,
-            o_w1,
-            o_g1,
-            o_w2,
-            o_g2,
-            o_wih,
-            o_whh,
-            o_g3,
-            o_wo,
-        }
+        Trunk { din, hid, dout, recurrent, o_g0, o_w1, o_g1, o_w2, o_g2, o_wih, o_whh, o_g3, o_wo }
     }
 
     /// Forward over `t` steps of `b` sequences; the input `[t * b, din]` must already be in
     /// `c.z` (see [`TrunkCache::input`]). `reset` has one flag per `group` rows of a step;
     /// `h0 [b, hidden]` is the state before step 0 (ignored when not recurrent).
+    #[allow(clippy::too_many_arguments)]
     pub fn forward(
         &self,
         params: &[f32],
@@ -175,85 +154,24 @@ impl Trunk {
         c.group = group;
         c.reset.clear();
         c.reset.extend_from_slice(reset);
-        assert!(
-            group > 0 && b % group == 0 && reset.len() == t * (b / group),
-            "trunk: reset flags shape"
-        );
+        assert!(group > 0 && b / group * group == b && reset.len() == t * (b / group), "trunk: reset flags shape");
         c.h_len = if self.recurrent { b * hid } else { 0 };
-        let (x0, xh0, rs0) = (
-            grow(&mut c.x0, rows * din),
-            grow(&mut c.xh0, rows * din),
-            grow(&mut c.rs0, rows),
-        );
-        ops::layernorm_fwd(
-            &c.z,
-            din,
-            pr(self.o_g0, din),
-            pr(self.o_g0 + din, din),
-            x0,
-            xh0,
-            rs0,
-        );
+        let (x0, xh0, rs0) = (grow(&mut c.x0, rows * din), grow(&mut c.xh0, rows * din), grow(&mut c.rs0, rows));
+        ops::layernorm_fwd(&c.z, din, pr(self.o_g0, din), pr(self.o_g0 + din, din), x0, xh0, rs0);
         let a1 = grow(&mut c.a1, rows * hid);
-        ops::linear_fwd(
-            view(&c.x0, din, rows),
-            pr(self.o_w1, hid * din),
-            Some(pr(self.o_w1 + hid * din, hid)),
-            a1,
-        );
+        ops::linear_fwd(view(&c.x0, din, rows), pr(self.o_w1, hid * din), Some(pr(self.o_w1 + hid * din, hid)), a1);
         ops::tanh_fwd(a1);
-        let (x1, xh1, rs1) = (
-            grow(&mut c.x1, rows * hid),
-            grow(&mut c.xh1, rows * hid),
-            grow(&mut c.rs1, rows),
-        );
-        ops::layernorm_fwd(
-            &c.a1,
-            hid,
-            pr(self.o_g1, hid),
-            pr(self.o_g1 + hid, hid),
-            x1,
-            xh1,
-            rs1,
-        );
+        let (x1, xh1, rs1) = (grow(&mut c.x1, rows * hid), grow(&mut c.xh1, rows * hid), grow(&mut c.rs1, rows));
+        ops::layernorm_fwd(&c.a1, hid, pr(self.o_g1, hid), pr(self.o_g1 + hid, hid), x1, xh1, rs1);
         let a2 = grow(&mut c.a2, rows * hid);
-        ops::linear_fwd(
-            view(&c.x1, hid, rows),
-            pr(self.o_w2, hid * hid),
-            Some(pr(self.o_w2 + hid * hid, hid)),
-            a2,
-        );
+        ops::linear_fwd(view(&c.x1, hid, rows), pr(self.o_w2, hid * hid), Some(pr(self.o_w2 + hid * hid, hid)), a2);
         ops::tanh_fwd(a2);
-        let (x2, xh2, rs2) = (
-            grow(&mut c.x2, rows * hid),
-            grow(&mut c.xh2, rows * hid),
-            grow(&mut c.rs2, rows),
-        );
-        ops::layernorm_fwd(
-            &c.a2,
-            hid,
-            pr(self.o_g2, hid),
-            pr(self.o_g2 + hid, hid),
-            x2,
-            xh2,
-            rs2,
-        );
+        let (x2, xh2, rs2) = (grow(&mut c.x2, rows * hid), grow(&mut c.xh2, rows * hid), grow(&mut c.rs2, rows));
+        ops::layernorm_fwd(&c.a2, hid, pr(self.o_g2, hid), pr(self.o_g2 + hid, hid), x2, xh2, rs2);
         let head_in: &[f32] = if self.recurrent {
             self.gru_fwd(params, c, h0);
-            let (x3, xh3, rs3) = (
-                grow(&mut c.x3, rows * hid),
-                grow(&mut c.xh3, rows * hid),
-                grow(&mut c.rs3, rows),
-            );
-            ops::layernorm_fwd(
-                &c.hs,
-                hid,
-                pr(self.o_g3, hid),
-                pr(self.o_g3 + hid, hid),
-                x3,
-                xh3,
-                rs3,
-            );
+            let (x3, xh3, rs3) = (grow(&mut c.x3, rows * hid), grow(&mut c.xh3, rows * hid), grow(&mut c.rs3, rows));
+            ops::layernorm_fwd(&c.hs, hid, pr(self.o_g3, hid), pr(self.o_g3 + hid, hid), x3, xh3, rs3);
             &c.x3
         } else {
             &c.x2
@@ -278,11 +196,7 @@ impl Trunk {
     fn gru_fwd(&self, params: &[f32], c: &mut TrunkCache, h0: &[f32]) {
         let (hid, rows, t, b) = (self.hid, c.rows, c.t, c.b);
         let g = 3 * hid;
-        assert_eq!(
-            h0.len(),
-            b * hid,
-            "recurrent state h0 length: expected [{b}, {hid}]"
-        );
+        assert_eq!(h0.len(), b * hid, "recurrent state h0 length: expected [{b}, {hid}]");
         let wih = &params[self.o_wih..self.o_wih + g * hid];
         let bih = &params[self.o_wih + g * hid..self.o_wih + g * hid + g];
         let whh = &params[self.o_whh..self.o_whh + g * hid];
@@ -306,12 +220,7 @@ impl Trunk {
                     dst.copy_from_slice(&c.hs[(r0 - b + bb) * hid..(r0 - b + bb + 1) * hid]);
                 }
             }
-            ops::linear_fwd(
-                view(&c.hp[r0 * hid..], hid, b),
-                whh,
-                Some(bhh),
-                &mut c.gh[r0 * g..(r0 + b) * g],
-            );
+            ops::linear_fwd(view(&c.hp[r0 * hid..], hid, b), whh, Some(bhh), &mut c.gh[r0 * g..(r0 + b) * g]);
             for row in r0..r0 + b {
                 let (gir, ghr) = (&c.gi[row * g..(row + 1) * g], &c.gh[row * g..(row + 1) * g]);
                 let gates = &mut c.gates[row * g..(row + 1) * g];
@@ -341,11 +250,7 @@ impl Trunk {
     /// `[R, din]` in `c.dz`.
     pub fn backward(&self, params: &[f32], c: &mut TrunkCache, dout: &[f32], grads: &mut [f32]) {
         let (din, hid, rows, dn) = (self.din, self.hid, c.rows, self.dout);
-        assert_eq!(
-            dout.len(),
-            rows * dn,
-            "trunk backward: output gradient length"
-        );
+        assert_eq!(dout.len(), rows * dn, "trunk backward: output gradient length");
         let pr = |o: usize, n: usize| &params[o..o + n];
         let head_in: &[f32] = if self.recurrent { &c.x3 } else { &c.x2 };
         {
@@ -364,31 +269,13 @@ impl Trunk {
         if self.recurrent {
             let dhs = grow(&mut c.d2, rows * hid);
             let (dg, db) = wb_mut(grads, self.o_g3, hid, hid);
-            ops::layernorm_bwd(
-                &c.d1[..rows * hid],
-                hid,
-                pr(self.o_g3, hid),
-                &c.xh3,
-                &c.rs3[..rows],
-                dhs,
-                dg,
-                db,
-            );
+            ops::layernorm_bwd(&c.d1[..rows * hid], hid, pr(self.o_g3, hid), &c.xh3, &c.rs3[..rows], dhs, dg, db);
             self.gru_bwd(params, c, grads);
         }
         let da2 = grow(&mut c.d2, rows * hid);
         {
             let (dg, db) = wb_mut(grads, self.o_g2, hid, hid);
-            ops::layernorm_bwd(
-                &c.d1[..rows * hid],
-                hid,
-                pr(self.o_g2, hid),
-                &c.xh2,
-                &c.rs2[..rows],
-                da2,
-                dg,
-                db,
-            );
+            ops::layernorm_bwd(&c.d1[..rows * hid], hid, pr(self.o_g2, hid), &c.xh2, &c.rs2[..rows], da2, dg, db);
         }
         ops::tanh_bwd(da2, &c.a2[..rows * hid]);
         {
@@ -406,16 +293,7 @@ impl Trunk {
         let da1 = grow(&mut c.d2, rows * hid);
         {
             let (dg, db) = wb_mut(grads, self.o_g1, hid, hid);
-            ops::layernorm_bwd(
-                &c.d1[..rows * hid],
-                hid,
-                pr(self.o_g1, hid),
-                &c.xh1,
-                &c.rs1[..rows],
-                da1,
-                dg,
-                db,
-            );
+            ops::layernorm_bwd(&c.d1[..rows * hid], hid, pr(self.o_g1, hid), &c.xh1, &c.rs1[..rows], da1, dg, db);
         }
         ops::tanh_bwd(da1, &c.a1[..rows * hid]);
         let dx0 = grow(&mut c.d1, rows * din);
@@ -432,16 +310,7 @@ impl Trunk {
         }
         let dz = grow(&mut c.dz, rows * din);
         let (dg, db) = wb_mut(grads, self.o_g0, din, din);
-        ops::layernorm_bwd(
-            &c.d1[..rows * din],
-            din,
-            pr(self.o_g0, din),
-            &c.xh0,
-            &c.rs0[..rows],
-            dz,
-            dg,
-            db,
-        );
+        ops::layernorm_bwd(&c.d1[..rows * din], din, pr(self.o_g0, din), &c.xh0, &c.rs0[..rows], dz, dg, db);
     }
 
     /// GRU backward through time: reads `c.d2 = dL/dhs [R, H]`, writes `c.d1 = dL/dx2 [R, H]`.
@@ -462,10 +331,7 @@ impl Trunk {
                 let hp = &c.hp[row * hid..(row + 1) * hid];
                 let dhs = &c.d2[row * hid..(row + 1) * hid];
                 let cr = &mut carry[bb * hid..(bb + 1) * hid];
-                let (dgir, dghr) = (
-                    &mut dgi[row * g..(row + 1) * g],
-                    &mut dgh[row * g..(row + 1) * g],
-                );
+                let (dgir, dghr) = (&mut dgi[row * g..(row + 1) * g], &mut dgh[row * g..(row + 1) * g]);
                 for j in 0..hid {
                     let (r, z, n) = (gates[j], gates[hid + j], gates[2 * hid + j]);
                     let dh = dhs[j] + cr[j];
@@ -485,13 +351,7 @@ impl Trunk {
                 }
             }
             // carry += dgh_t W_hh; rows whose state was reset do not reach h_{t-1}.
-            ops::linear_dx(
-                whh,
-                hid,
-                view(&dgh[r0 * g..(r0 + b) * g], g, b),
-                carry,
-                Accum::Add,
-            );
+            ops::linear_dx(whh, hid, view(&dgh[r0 * g..(r0 + b) * g], g, b), carry, Accum::Add);
             for bb in 0..b {
                 if Self::is_reset(&c.reset, b, c.group, tt, bb) {
                     carry[bb * hid..(bb + 1) * hid].fill(0.0);
@@ -501,25 +361,11 @@ impl Trunk {
         flops_add(rows * hid * 25);
         {
             let (dw, db) = wb_mut(grads, self.o_whh, g * hid, g);
-            ops::linear_bwd(
-                view(&c.hp, hid, rows),
-                whh,
-                view(&c.dgh, g, rows),
-                dw,
-                Some(db),
-                None,
-            );
+            ops::linear_bwd(view(&c.hp, hid, rows), whh, view(&c.dgh, g, rows), dw, Some(db), None);
         }
         let dx2 = grow(&mut c.d1, rows * hid);
         let (dw, db) = wb_mut(grads, self.o_wih, g * hid, g);
-        ops::linear_bwd(
-            view(&c.x2, hid, rows),
-            wih,
-            view(&c.dgi, g, rows),
-            dw,
-            Some(db),
-            Some((dx2, Accum::Replace)),
-        );
+        ops::linear_bwd(view(&c.x2, hid, rows), wih, view(&c.dgi, g, rows), dw, Some(db), Some((dx2, Accum::Replace)));
     }
 }
 
@@ -543,11 +389,7 @@ mod tests {
         let mut z = rand_vec(rows * din, seed + 2);
         // one flag per group of 2 rows; a reset inside the sequence and one at its start
         let reset: Vec<bool> = (0..t * (b / group)).map(|k| k == 0 || k == 5).collect();
-        let h0 = if recurrent {
-            rand_vec(b * hid, seed + 3)
-        } else {
-            vec![]
-        };
+        let h0 = if recurrent { rand_vec(b * hid, seed + 3) } else { vec![] };
         let c = rand_vec(rows * dout, seed + 4);
         let mut cache = TrunkCache::default();
         cache.input(rows, din).copy_from_slice(&z);
@@ -562,28 +404,10 @@ mod tests {
             dot(&c2.out[..rows * dout], &c)
         };
         let z0 = z.clone();
-        fd_check(
-            "trunk params",
-            &mut params,
-            &grads,
-            0..layout.len(),
-            1e-3,
-            5e-3,
-            |p| loss(p, &z0),
-        );
-        fd_check_tensors(
-            "trunk tensors",
-            &layout,
-            &mut params,
-            &grads,
-            1e-2,
-            2e-3,
-            |p| loss(p, &z0),
-        );
+        fd_check("trunk params", &mut params, &grads, 0..layout.len(), 1e-3, 5e-3, |p| loss(p, &z0));
+        fd_check_tensors("trunk tensors", &layout, &mut params, &grads, 1e-2, 2e-3, |p| loss(p, &z0));
         let p0 = params.clone();
-        fd_check("trunk input", &mut z, &dz, 0..rows * din, 1e-3, 5e-3, |z| {
-            loss(&p0, z)
-        });
+        fd_check("trunk input", &mut z, &dz, 0..rows * din, 1e-3, 5e-3, |z| loss(&p0, z));
     }
 
     #[test]
@@ -612,10 +436,7 @@ mod tests {
             c.out[..t * b * 2].to_vec()
         };
         let (ha, hb) = (rand_vec(b * hid, 7), rand_vec(b * hid, 8));
-        assert_eq!(
-            run(&ha, &[true, true, false, false]),
-            run(&hb, &[true, true, false, false])
-        );
+        assert_eq!(run(&ha, &[true, true, false, false]), run(&hb, &[true, true, false, false]));
         assert_ne!(run(&ha, &[false; 4]), run(&hb, &[false; 4]));
     }
 }
