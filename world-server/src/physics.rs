@@ -39,6 +39,9 @@ pub const COLLISION_PENALTY: f32 = 5.0;
 /// velocity here, so such pairs are skipped.
 pub const SOFTPLUS_CUTOFF: f32 = 40.0;
 
+/// Centre distance below which the contact direction is undefined.
+pub const MIN_CONTACT_DIST: f32 = 1e-9;
+
 /// Unit action vectors: 0 no-op, 1 +x, 2 -x, 3 +y, 4 -y.
 pub const ACTION_DIRS: [[f32; 2]; shm_types::NUM_ACTIONS] =
     [[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]];
@@ -61,12 +64,13 @@ pub fn contact_penetration(d: f32, dmin: f32) -> f32 {
 }
 
 /// Contact force on `a` from `b` given `delta = p_a - p_b` and `d = |delta|`
-/// (b receives the opposite). Zero when the centres coincide (the reference
-/// would produce NaN there).
+/// (b receives the opposite). Zero when the centres (nearly) coincide,
+/// `d < MIN_CONTACT_DIST`: the reference divides by zero there, and f32
+/// would overflow to a non-finite force.
 #[inline]
 pub fn contact_force(dx: f32, dy: f32, d: f32, dmin: f32) -> (f32, f32) {
     let pen = contact_penetration(d, dmin);
-    if pen == 0.0 || d <= 0.0 {
+    if pen == 0.0 || d < MIN_CONTACT_DIST {
         return (0.0, 0.0);
     }
     let s = CONTACT_FORCE * pen / d;
