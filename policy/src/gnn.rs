@@ -285,12 +285,14 @@ impl Gnn {
                 None => (&c.h0[..r * hid], &c.h0t[..ENTITY_ROWS * hid]),
                 Some(p) => (&p.out[..r * hid], &p.out_t[..ENTITY_ROWS * hid]),
             };
-            self.conv_fwd(l, params, x, xt, &c.ef, &c.offsets, &c.src, &c.ty, e, &mut rest[0]);
+            let cc = &mut rest[0];
+            crate::with_avx2!(self.conv_fwd(l, params, x, xt, &c.ef, &c.offsets, &c.src, &c.ty, e, cc));
         }
     }
 
     /// One TransformerConv layer forward. `x [R, D]`, `xt [2, D]`, `ef [E, de]`.
     #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
     fn conv_fwd(
         &self,
         l: usize,
@@ -403,7 +405,7 @@ impl Gnn {
         grow(&mut c.dh, r * hid).copy_from_slice(dout);
         zeroed(&mut c.dht, ENTITY_ROWS * hid);
         for l in (0..self.convs.len()).rev() {
-            self.conv_bwd(l, params, c, grads);
+            crate::with_avx2!(self.conv_bwd(l, params, c, grads));
             std::mem::swap(&mut c.dh, &mut c.dh2);
             std::mem::swap(&mut c.dht, &mut c.dht2);
         }
@@ -474,6 +476,7 @@ impl Gnn {
 
     /// TransformerConv layer `l` backward: reads `c.dh [R, C]`, `c.dht [2, C]` (output
     /// gradients), writes the input gradients to `c.dh2 [R, D]`, `c.dht2 [2, D]`.
+    #[inline(always)]
     fn conv_bwd(&self, l: usize, params: &[f32], c: &mut GnnCache, grads: &mut [f32]) {
         let (r, e, hid, h, de, pw) = (c.r, c.e, self.hid, self.heads, self.de(), self.pw());
         let hc = h * hid;

@@ -37,6 +37,45 @@ fn note(m: usize, k: usize, n: usize) {
     });
 }
 
+/// True when the CPU has AVX2 and FMA (checked once, then cached by std).
+#[inline]
+pub fn has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Evaluates an expression compiled for AVX2 when the CPU has it (runtime dispatch),
+/// else as is. The build targets baseline x86-64 (SSE2); this lets the elementwise loops
+/// use 8-wide vectors. No FMA contraction happens implicitly, so results are identical.
+#[macro_export]
+macro_rules! with_avx2 {
+    ($body:expr) => {{
+        #[cfg(target_arch = "x86_64")]
+        {
+            #[target_feature(enable = "avx2,fma")]
+            unsafe fn run<R>(f: impl FnOnce() -> R) -> R {
+                f()
+            }
+            if $crate::ops::has_avx2() {
+                // SAFETY: the CPU supports the features `run` was compiled for.
+                unsafe { run(|| $body) }
+            } else {
+                $body
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            $body
+        }
+    }};
+}
+
 /// Adds `n` floating-point operations to this thread's counter.
 #[inline]
 pub fn flops_add(n: usize) {
@@ -141,6 +180,11 @@ pub const LN_EPS: f32 = 1e-5;
 /// LayerNorm over the last dimension. Shapes: `x, y, xhat [rows, w]`, `rstd [rows]`, `g, b [w]`.
 /// Keeps `xhat` and `rstd` for the backward pass.
 pub fn layernorm_fwd(x: &[f32], w: usize, g: &[f32], b: &[f32], y: &mut [f32], xhat: &mut [f32], rstd: &mut [f32]) {
+    crate::with_avx2!(layernorm_fwd_impl(x, w, g, b, y, xhat, rstd))
+}
+
+#[inline(always)]
+fn layernorm_fwd_impl(x: &[f32], w: usize, g: &[f32], b: &[f32], y: &mut [f32], xhat: &mut [f32], rstd: &mut [f32]) {
     let rows = rstd.len();
     for r in 0..rows {
         let xr = &x[r * w..(r + 1) * w];
@@ -162,6 +206,21 @@ pub fn layernorm_fwd(x: &[f32], w: usize, g: &[f32], b: &[f32], y: &mut [f32], x
 /// accumulates `dg`, `db`.
 #[allow(clippy::too_many_arguments)]
 pub fn layernorm_bwd(
+    dy: &[f32],
+    w: usize,
+    g: &[f32],
+    xhat: &[f32],
+    rstd: &[f32],
+    dx: &mut [f32],
+    dg: &mut [f32],
+    db: &mut [f32],
+) {
+    crate::with_avx2!(layernorm_bwd_impl(dy, w, g, xhat, rstd, dx, dg, db))
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn layernorm_bwd_impl(
     dy: &[f32],
     w: usize,
     g: &[f32],
@@ -212,9 +271,7 @@ pub fn relu_bwd(dy: &mut [f32], y: &[f32]) {
 
 /// In-place tanh.
 pub fn tanh_fwd(x: &mut [f32]) {
-    for v in x.iter_mut() {
-        *v = tanh(*v);
-    }
+    crate::with_avx2!(x.iter_mut().for_each(|v| *v = tanh(*v)));
     flops_add(x.len() * 10);
 }
 

@@ -169,7 +169,7 @@ impl Trunk {
         let (x2, xh2, rs2) = (grow(&mut c.x2, rows * hid), grow(&mut c.xh2, rows * hid), grow(&mut c.rs2, rows));
         ops::layernorm_fwd(&c.a2, hid, pr(self.o_g2, hid), pr(self.o_g2 + hid, hid), x2, xh2, rs2);
         let head_in: &[f32] = if self.recurrent {
-            self.gru_fwd(params, c, h0);
+            crate::with_avx2!(self.gru_fwd(params, c, h0));
             let (x3, xh3, rs3) = (grow(&mut c.x3, rows * hid), grow(&mut c.xh3, rows * hid), grow(&mut c.rs3, rows));
             ops::layernorm_fwd(&c.hs, hid, pr(self.o_g3, hid), pr(self.o_g3 + hid, hid), x3, xh3, rs3);
             &c.x3
@@ -193,6 +193,7 @@ impl Trunk {
     }
 
     /// GRU through time (PyTorch equations) from `c.x2`, state `h0 [B, H]`.
+    #[inline(always)]
     fn gru_fwd(&self, params: &[f32], c: &mut TrunkCache, h0: &[f32]) {
         let (hid, rows, t, b) = (self.hid, c.rows, c.t, c.b);
         let g = 3 * hid;
@@ -270,7 +271,7 @@ impl Trunk {
             let dhs = grow(&mut c.d2, rows * hid);
             let (dg, db) = wb_mut(grads, self.o_g3, hid, hid);
             ops::layernorm_bwd(&c.d1[..rows * hid], hid, pr(self.o_g3, hid), &c.xh3, &c.rs3[..rows], dhs, dg, db);
-            self.gru_bwd(params, c, grads);
+            crate::with_avx2!(self.gru_bwd(params, c, grads));
         }
         let da2 = grow(&mut c.d2, rows * hid);
         {
@@ -314,6 +315,7 @@ impl Trunk {
     }
 
     /// GRU backward through time: reads `c.d2 = dL/dhs [R, H]`, writes `c.d1 = dL/dx2 [R, H]`.
+    #[inline(always)]
     fn gru_bwd(&self, params: &[f32], c: &mut TrunkCache, grads: &mut [f32]) {
         let (hid, rows, t, b) = (self.hid, c.rows, c.t, c.b);
         let g = 3 * hid;
