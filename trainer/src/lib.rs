@@ -1,1 +1,26 @@
-//! MAPPO training.
+//! MAPPO training of the shared InforMARL policy (and the paper's RMAPPO
+//! baselines), read top to bottom:
+//!
+//! - [`config`]: the one config struct, authors' defaults;
+//! - [`rollout`]: in-process collection over K worlds on both cores;
+//! - [`gae`], [`valuenorm`]: advantages, returns, value-target normalisation;
+//! - [`loss`]: clipped surrogate, entropy, clipped Huber value loss, their gradients;
+//! - [`ppo`]: the update (epochs of recurrent minibatches, clip, Adam);
+//! - [`run`]: a training run with metrics, checkpoints and resume; [`ckpt`] its files;
+//! - [`eval`]: greedy evaluation and the paper's table; [`plot`]: learning curves;
+//! - [`bench`]: training throughput.
+//!
+//! Every implementation detail and its source is listed in `trainer/DETAILS.md`.
+
+pub mod bench;
+pub mod ckpt;
+pub mod config;
+pub mod eval;
+pub mod gae;
+pub mod loss;
+pub mod model;
+pub mod plot;
+pub mod ppo;
+pub mod rollout;
+pub mod run;
+pub mod valuenorm;

@@ -1,4 +1,402 @@
-fn main() {
-    eprintln!("trainer: not built yet");
-    std::process::exit(2);
+//! `trainer`: train InforMARL with MAPPO, evaluate, plot, benchmark.
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use trainer::config::TrainConfig;
+use trainer::eval::{evaluate, EvalReport};
+use trainer::gae::TimeLimit;
+use trainer::model::ObsSource;
+use trainer::run::{train, RunOptions, RunSpec, TrainError};
+use world_server::{EnvConfig, ObsMode, Task};
+
+#[derive(Parser)]
+#[command(name = "trainer", version, about = "Train, evaluate and benchmark InforMARL (MAPPO over a shared GNN policy)")]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
 }
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Train a policy in-process over K worlds, then print the evaluation table.
+    Train(TrainArgs),
+    /// Evaluate a checkpoint with greedy actions: reward, T, #col, S% (the paper's table).
+    Eval(EvalArgs),
+    /// Plot learning curves (reward and success vs env-steps) of one or more runs as a PNG.
+    Plot(PlotArgs),
+    /// Benchmarks that print their figures.
+    Bench {
+        #[command(subcommand)]
+        what: BenchCmd,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchCmd {
+    /// Forward+backward samples/s and GFLOP/s of the network on a real minibatch, next to faer's matmul.
+    Network {
+        /// Print one JSON object instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Training env-steps/s at the authors' settings, split into rollout and update time.
+    Train {
+        /// Agents (obstacles = agents).
+        #[arg(long, default_value_t = 3)]
+        agents: usize,
+        /// Iterations to time after one warm-up.
+        #[arg(long, default_value_t = 3)]
+        iterations: usize,
+        /// Worker threads.
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        /// Print one JSON object instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// Network family.
+#[derive(Clone, Copy, ValueEnum, PartialEq)]
+enum ModelArg {
+    /// The paper's method: GNN over the agent-entity graph.
+    Informarl,
+    /// RMAPPO baseline: MLP/GRU over a flat observation (see --obs-mode).
+    Rmappo,
+}
+
+/// Flat observation mode of the RMAPPO baseline.
+#[derive(Clone, Copy, ValueEnum)]
+enum ObsModeArg {
+    Local,
+    Global,
+    Nbd,
+}
+
+#[derive(Args)]
+struct WorldArgs {
+    /// Task: target, coverage, formation or line.
+    #[arg(long, default_value = "target")]
+    task: String,
+    /// Agents per world.
+    #[arg(long, default_value_t = 3)]
+    agents: usize,
+    /// Obstacles per world: a count `M`, or an inclusive range `A..B` drawn per episode (default 3, as the authors).
+    #[arg(long)]
+    obstacles: Option<String>,
+    /// Sensing radius rho.
+    #[arg(long)]
+    sensing_radius: Option<f32>,
+}
+
+#[derive(Args)]
+struct TrainArgs {
+    #[command(flatten)]
+    world: WorldArgs,
+    /// Environment-step budget (default: the authors' 2e6 for N <= 3, 5e6 above).
+    #[arg(long)]
+    env_steps: Option<u64>,
+    /// Parallel worlds per rollout.
+    #[arg(long, default_value_t = 128)]
+    worlds: usize,
+    /// Seed of the run.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Run folder (default: runs/<task>-n<agents>-s<seed>, numbered if it exists).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Continue the run in --out from its latest checkpoint.
+    #[arg(long)]
+    resume: bool,
+    /// Network family.
+    #[arg(long, value_enum, default_value_t = ModelArg::Informarl)]
+    model: ModelArg,
+    /// Observation mode of the RMAPPO baseline.
+    #[arg(long, value_enum, default_value_t = ObsModeArg::Global)]
+    obs_mode: ObsModeArg,
+    /// Actor learning rate.
+    #[arg(long)]
+    lr: Option<f32>,
+    /// Critic learning rate.
+    #[arg(long)]
+    critic_lr: Option<f32>,
+    /// PPO epochs per rollout.
+    #[arg(long)]
+    ppo_epochs: Option<usize>,
+    /// Minibatches per epoch.
+    #[arg(long)]
+    num_mini_batch: Option<usize>,
+    /// Time-limit handling in GAE.
+    #[arg(long, value_enum)]
+    time_limit: Option<TimeLimit>,
+    /// Use the edge feature [p_j - p_i, |p_j - p_i|] instead of the distance alone.
+    #[arg(long)]
+    rel_pos_edges: bool,
+    /// Give goals and obstacles a learned per-type layer-0 state.
+    #[arg(long)]
+    per_type_state: bool,
+    /// Worker threads.
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    /// Iterations between checkpoints.
+    #[arg(long)]
+    checkpoint_every: Option<usize>,
+    /// Iterations between greedy evaluations logged to metrics.jsonl (0: none).
+    #[arg(long)]
+    eval_every: Option<usize>,
+    /// Episodes of the final evaluation.
+    #[arg(long, default_value_t = 100)]
+    eval_episodes: usize,
+    /// Stop after this many iterations of this invocation (the budget still sets the schedule).
+    #[arg(long, hide = true)]
+    max_iterations: Option<u64>,
+    /// No progress output.
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(Args)]
+struct EvalArgs {
+    /// A checkpoint file, or a run folder (its latest checkpoint).
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// Agents per world (default: as trained).
+    #[arg(long)]
+    agents: Option<usize>,
+    /// Obstacles: a count `M` or an inclusive range `A..B` drawn per episode (default: as trained).
+    #[arg(long)]
+    obstacles: Option<String>,
+    /// Episodes.
+    #[arg(long, default_value_t = 100)]
+    episodes: usize,
+    /// Seed of the evaluation worlds.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Worker threads.
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    /// Print one JSON object {reward, T, col, S} instead of the table.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct PlotArgs {
+    /// Run folders (several: the curves are their mean and spread).
+    #[arg(required = true)]
+    runs: Vec<PathBuf>,
+    /// Output PNG.
+    #[arg(long, default_value = "learning-curves.png")]
+    out: PathBuf,
+}
+
+/// A user error: printed, exit status 2.
+struct Usage(String);
+
+fn parse_obstacles(s: &str) -> Result<(usize, usize), Usage> {
+    let bad = || Usage(format!("--obstacles {s:?}: expected a count like 3 or an inclusive range like 0..10"));
+    if let Some((a, b)) = s.split_once("..") {
+        let a: usize = a.trim().parse().map_err(|_| bad())?;
+        let b: usize = b.trim_start_matches('=').trim().parse().map_err(|_| bad())?;
+        if a > b {
+            return Err(Usage(format!("--obstacles {s:?}: the range is empty ({a} > {b})")));
+        }
+        Ok((a, b))
+    } else {
+        let m: usize = s.trim().parse().map_err(|_| bad())?;
+        Ok((m, m))
+    }
+}
+
+fn env_config(w: &WorldArgs) -> Result<EnvConfig, Usage> {
+    let task: Task = w.task.parse().map_err(|e| Usage(format!("--task {:?}: {e}", w.task)))?;
+    let mut env = EnvConfig { task, agents: w.agents, ..EnvConfig::default() };
+    let (a, b) = match &w.obstacles {
+        Some(s) => parse_obstacles(s)?,
+        None => (env.obstacles_min, env.obstacles_max),
+    };
+    env.obstacles_min = a;
+    env.obstacles_max = b;
+    if let Some(r) = w.sensing_radius {
+        env.sensing_radius = r;
+    }
+    env.validate().map_err(|e| Usage(e.to_string()))?;
+    Ok(env)
+}
+
+fn default_out(task: &str, agents: usize, seed: u64) -> PathBuf {
+    let base = PathBuf::from("runs").join(format!("{task}-n{agents}-s{seed}"));
+    if !base.exists() {
+        return base;
+    }
+    (2..).map(|k| PathBuf::from(format!("{}-{k}", base.display()))).find(|p| !p.exists()).unwrap()
+}
+
+fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
+    let env = env_config(&a.world)?;
+    let mut tc = TrainConfig { seed: a.seed, worlds: a.worlds, threads: a.threads, eval_episodes: a.eval_episodes, ..TrainConfig::default() };
+    tc.env_steps = a.env_steps.unwrap_or(if env.agents <= 3 { 2_000_000 } else { 5_000_000 });
+    if let Some(v) = a.lr {
+        tc.lr_actor = v;
+    }
+    if let Some(v) = a.critic_lr {
+        tc.lr_critic = v;
+    }
+    if let Some(v) = a.ppo_epochs {
+        tc.ppo_epochs = v;
+    }
+    if let Some(v) = a.num_mini_batch {
+        tc.num_mini_batch = v;
+    }
+    if let Some(v) = a.time_limit {
+        tc.time_limit = v;
+    }
+    if let Some(v) = a.checkpoint_every {
+        tc.checkpoint_every = v;
+    }
+    if let Some(v) = a.eval_every {
+        tc.eval_every = v;
+    }
+    tc.validate().map_err(|e| Usage(e.to_string()))?;
+    let (model, source) = match a.model {
+        ModelArg::Informarl => {
+            let mut m = policy::ModelConfig::default();
+            if a.rel_pos_edges {
+                m.edge_features = policy::EdgeFeatures::RelPosDistance;
+            }
+            if a.per_type_state {
+                m.entity_state0 = policy::EntityState0::PerType;
+            }
+            (m, ObsSource::Graph)
+        }
+        ModelArg::Rmappo => {
+            let mode = match a.obs_mode {
+                ObsModeArg::Local => ObsMode::Local,
+                ObsModeArg::Global => ObsMode::Global,
+                ObsModeArg::Nbd => ObsMode::Neighbourhood,
+            };
+            let probe = world_server::VecEnv::new(&env, 0, 0, 1).map_err(|e| Usage(e.to_string()))?;
+            (policy::ModelConfig::mlp(probe.obs_dim(mode), env.agents), ObsSource::Flat(mode))
+        }
+    };
+    let spec = RunSpec { env: env.clone(), model, source, train: tc.clone() };
+    let out = match (&a.out, a.resume) {
+        (Some(o), _) => o.clone(),
+        (None, true) => return Err(Usage("--resume needs --out RUN_FOLDER".into())),
+        (None, false) => default_out(&a.world.task, env.agents, a.seed),
+    };
+    if !a.resume && out.join("checkpoints").read_dir().map(|mut d| d.next().is_some()).unwrap_or(false) {
+        return Err(Usage(format!("{} already holds a run; pass --resume to continue it, or another --out", out.display())));
+    }
+    eprintln!(
+        "training {} on {} with {} agents, obstacles {}..={}, {} worlds, {} env-steps -> {}",
+        if source == ObsSource::Graph { "InforMARL" } else { "RMAPPO" },
+        a.world.task,
+        env.agents,
+        env.obstacles_min,
+        env.obstacles_max,
+        tc.worlds,
+        tc.env_steps,
+        out.display()
+    );
+    let opts = RunOptions { out: out.clone(), resume: a.resume, progress: !a.quiet, max_iterations: a.max_iterations };
+    let done = match train(&spec, &opts) {
+        Ok(d) => d,
+        Err(TrainError::Invalid(m)) => return Err(Usage(m)),
+        Err(e) => {
+            eprintln!("error: {e}");
+            std::process::exit(1);
+        }
+    };
+    eprintln!(
+        "trained {} iterations, {} env-steps in {:.1} s ({:.0} env-steps/s); evaluating {} greedy episodes",
+        done.iterations,
+        done.env_steps,
+        done.seconds,
+        done.env_steps as f64 / done.seconds.max(1e-9),
+        a.eval_episodes
+    );
+    let rep = evaluate(&done.model, &env, a.eval_episodes, a.seed, a.threads).map_err(Usage)?;
+    let _ = trainer::run::write_atomic(&out.join("eval.json"), serde_json::to_string_pretty(&rep).unwrap().as_bytes());
+    println!("{}", EvalReport::header());
+    println!("{}", rep.row(&format!("{} N={} M={}..{}", a.world.task, env.agents, env.obstacles_min, env.obstacles_max)));
+    Ok(())
+}
+
+fn cmd_eval(a: EvalArgs) -> Result<(), Usage> {
+    let path = trainer::ckpt::resolve(&a.checkpoint).map_err(Usage)?;
+    let (spec, model) = trainer::ckpt::load_model(&path).map_err(Usage)?;
+    let mut env = spec.env.clone();
+    if let Some(n) = a.agents {
+        env.agents = n;
+    }
+    if let Some(s) = &a.obstacles {
+        let (lo, hi) = parse_obstacles(s)?;
+        env.obstacles_min = lo;
+        env.obstacles_max = hi;
+    }
+    env.validate().map_err(|e| Usage(e.to_string()))?;
+    if a.episodes == 0 {
+        return Err(Usage("--episodes must be at least 1".into()));
+    }
+    if !model.uses_graph() && env.agents != spec.env.agents {
+        return Err(Usage(format!(
+            "this RMAPPO checkpoint was trained with {} agents and its critic and global observation fix that number; only InforMARL transfers to other N",
+            spec.env.agents
+        )));
+    }
+    let rep = evaluate(&model, &env, a.episodes, a.seed, a.threads).map_err(Usage)?;
+    if a.json {
+        println!("{}", serde_json::json!({"reward": rep.reward, "T": rep.t, "col": rep.col, "S": rep.s}));
+    } else {
+        println!("{}", EvalReport::header());
+        println!("{}", rep.row(&format!("{:?} N={} M={}..{}", env.task, env.agents, env.obstacles_min, env.obstacles_max).to_lowercase()));
+    }
+    Ok(())
+}
+
+fn cmd_bench(b: BenchCmd) -> Result<(), Usage> {
+    match b {
+        BenchCmd::Network { json } => {
+            let r = policy::bench::network(&policy::bench::NetworkBenchOpts::default());
+            if json {
+                println!("{}", serde_json::to_string(&r).unwrap());
+            } else {
+                println!("{}", serde_json::to_string_pretty(&r).unwrap());
+            }
+        }
+        BenchCmd::Train { agents, iterations, threads, json } => {
+            let env = EnvConfig { agents, obstacles_min: agents, obstacles_max: agents, ..EnvConfig::default() };
+            let cfg = TrainConfig { threads, ..TrainConfig::default() };
+            let r = trainer::bench::train_bench(&env, &cfg, iterations.max(1)).map_err(Usage)?;
+            if json {
+                println!("{}", serde_json::to_string(&r).unwrap());
+            } else {
+                println!(
+                    "train bench: N={} K={} epochs={} minibatches={} threads={} (median of {} iterations)\n  env-steps/s {:.0}\n  rollout     {:.3} s\n  update      {:.3} s",
+                    r.agents, r.worlds, r.ppo_epochs, r.num_mini_batch, r.threads, r.iterations, r.env_steps_per_s, r.rollout_s, r.update_s
+                );
+            }
+        }
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let res = match cli.cmd {
+        Cmd::Train(a) => cmd_train(a),
+        Cmd::Eval(a) => cmd_eval(a),
+        Cmd::Plot(a) => trainer::plot::plot(&a.runs, &a.out).map(|_| println!("wrote {}", a.out.display())).map_err(Usage),
+        Cmd::Bench { what } => cmd_bench(what),
+    };
+    match res {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(Usage(m)) => {
+            eprintln!("error: {m}");
+            ExitCode::from(2)
+        }
+    }
+}
+

@@ -1,0 +1,200 @@
+//! One config struct for a training run. Every field has the authors' value
+//! as its default (REFERENCE.md "Training as the code runs it"), unless the
+//! doc line says otherwise.
+
+use crate::gae::TimeLimit;
+use serde::{Deserialize, Serialize};
+
+/// Everything that defines a MAPPO training run (the environment and model
+/// configs travel beside it in the checkpoint).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Seed of everything random in the run (worlds, initial weights, action sampling, minibatch order).
+    pub seed: u64,
+    /// Parallel worlds stepped per rollout (authors: 128 `n_rollout_threads`).
+    pub worlds: usize,
+    /// Steps per rollout (authors: 25 `episode_length`, equal to the episode length).
+    pub rollout_len: usize,
+    /// Total environment steps (world steps) to train for (authors: 2e6 for N=3, 5e6 for N=7, 10).
+    pub env_steps: u64,
+    /// Adam learning rate of the actor (authors: 7e-4).
+    pub lr_actor: f32,
+    /// Adam learning rate of the critic (authors: 7e-4).
+    pub lr_critic: f32,
+    /// Adam epsilon (authors: 1e-5).
+    pub adam_eps: f32,
+    /// PPO epochs per rollout (authors: 10).
+    pub ppo_epochs: usize,
+    /// Minibatches per epoch (authors' `num_mini_batch`; 80 gives their 12 agent-chunks of 10 steps at N=3, K=128).
+    pub num_mini_batch: usize,
+    /// Length of the recurrent data chunks (authors: 10).
+    pub chunk_len: usize,
+    /// PPO clip range of the ratio and of the value change (authors: 0.2).
+    pub clip: f32,
+    /// Entropy bonus coefficient (authors: 0.01).
+    pub entropy_coef: f32,
+    /// Value loss coefficient (authors: 1).
+    pub value_loss_coef: f32,
+    /// Huber threshold of the value loss (authors: 10).
+    pub huber_delta: f32,
+    /// Global gradient-norm clip, per network (authors: 10).
+    pub max_grad_norm: f32,
+    /// Discount (authors: 0.99).
+    pub gamma: f32,
+    /// GAE lambda (authors: 0.95).
+    pub gae_lambda: f32,
+    /// How the 25-step time limit enters GAE (authors: terminal).
+    pub time_limit: TimeLimit,
+    /// Normalise value targets with running moments (authors: on, ValueNorm).
+    pub value_norm: bool,
+    /// Worker threads for rollouts and updates (this machine: 2). Results do not depend on it.
+    pub threads: usize,
+    /// Rollout iterations between checkpoints.
+    pub checkpoint_every: usize,
+    /// Rollout iterations between evaluations logged to the metrics file (0: never during training).
+    pub eval_every: usize,
+    /// Episodes per evaluation (during training, and of the final table).
+    pub eval_episodes: usize,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            seed: 1,
+            worlds: 128,
+            rollout_len: 25,
+            env_steps: 2_000_000,
+            lr_actor: 7e-4,
+            lr_critic: 7e-4,
+            adam_eps: 1e-5,
+            ppo_epochs: 10,
+            num_mini_batch: 80,
+            chunk_len: 10,
+            clip: 0.2,
+            entropy_coef: 0.01,
+            value_loss_coef: 1.0,
+            huber_delta: 10.0,
+            max_grad_norm: 10.0,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            time_limit: TimeLimit::Terminal,
+            value_norm: true,
+            threads: 2,
+            checkpoint_every: 10,
+            eval_every: 25,
+            eval_episodes: 100,
+        }
+    }
+}
+
+/// A config that cannot run, naming the field and what to do.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConfigError(pub String);
+
+impl std::fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+impl std::error::Error for ConfigError {}
+
+impl TrainConfig {
+    /// World-steps in one rollout (`worlds * rollout_len`).
+    pub fn batch_world_steps(&self) -> usize {
+        self.worlds * self.rollout_len
+    }
+
+    /// Recurrent chunks in one rollout.
+    pub fn chunks(&self) -> usize {
+        self.batch_world_steps() / self.chunk_len.max(1)
+    }
+
+    /// Checks that the run is possible; the error names the field.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let e = |m: String| Err(ConfigError(m));
+        let pos = [
+            ("worlds", self.worlds),
+            ("rollout_len", self.rollout_len),
+            ("ppo_epochs", self.ppo_epochs),
+            ("num_mini_batch", self.num_mini_batch),
+            ("chunk_len", self.chunk_len),
+            ("threads", self.threads),
+            ("checkpoint_every", self.checkpoint_every),
+            ("eval_episodes", self.eval_episodes),
+        ];
+        for (name, v) in pos {
+            if v == 0 {
+                return e(format!("{name} must be at least 1"));
+            }
+        }
+        let fin = [
+            ("lr_actor", self.lr_actor),
+            ("lr_critic", self.lr_critic),
+            ("adam_eps", self.adam_eps),
+            ("clip", self.clip),
+            ("entropy_coef", self.entropy_coef),
+            ("value_loss_coef", self.value_loss_coef),
+            ("huber_delta", self.huber_delta),
+            ("max_grad_norm", self.max_grad_norm),
+            ("gamma", self.gamma),
+            ("gae_lambda", self.gae_lambda),
+        ];
+        for (name, v) in fin {
+            if !v.is_finite() || v < 0.0 {
+                return e(format!("{name} = {v}: must be a finite non-negative number"));
+            }
+        }
+        if self.lr_actor == 0.0 || self.lr_critic == 0.0 || self.huber_delta == 0.0 {
+            return e("lr_actor, lr_critic and huber_delta must be positive".into());
+        }
+        if self.gamma > 1.0 || self.gae_lambda > 1.0 {
+            return e("gamma and gae_lambda must lie in [0, 1]".into());
+        }
+        let steps = self.batch_world_steps();
+        if steps % self.chunk_len != 0 {
+            return e(format!(
+                "impossible batch split: worlds * rollout_len = {steps} is not a multiple of chunk_len = {}",
+                self.chunk_len
+            ));
+        }
+        if self.chunks() % self.num_mini_batch != 0 {
+            return e(format!(
+                "impossible batch split: {} chunks of {} steps do not divide into num_mini_batch = {} equal minibatches (choose a divisor of {})",
+                self.chunks(),
+                self.chunk_len,
+                self.num_mini_batch,
+                self.chunks()
+            ));
+        }
+        if self.env_steps < steps as u64 {
+            return e(format!("env_steps = {} is less than one rollout ({steps} world-steps)", self.env_steps));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid_and_match_the_authors_batch() {
+        let c = TrainConfig::default();
+        c.validate().unwrap();
+        assert_eq!(c.chunks(), 320);
+        // 320 world-chunks / 80 minibatches = 4 world-chunks = 12 agent-chunks at N = 3.
+        assert_eq!(c.chunks() / c.num_mini_batch * 3, 12);
+    }
+
+    #[test]
+    fn impossible_split_names_the_field() {
+        let c = TrainConfig { num_mini_batch: 7, ..Default::default() };
+        let err = c.validate().unwrap_err().to_string();
+        assert!(err.contains("num_mini_batch"), "{err}");
+        let c = TrainConfig { chunk_len: 7, ..Default::default() };
+        assert!(c.validate().unwrap_err().to_string().contains("chunk_len"));
+        let c = TrainConfig { gamma: f32::NAN, ..Default::default() };
+        assert!(c.validate().unwrap_err().to_string().contains("gamma"));
+    }
+}

@@ -1,0 +1,112 @@
+//! Learning curves as a PNG: team reward and success rate against
+//! environment steps, mean over the given runs (seeds) with a min-max band.
+
+use crate::run::MetricsLine;
+use plotters::prelude::*;
+use std::path::{Path, PathBuf};
+
+static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+
+/// Reads a run folder's `metrics.jsonl`.
+pub fn read_metrics(run: &Path) -> Result<Vec<MetricsLine>, String> {
+    let p = if run.is_dir() { run.join("metrics.jsonl") } else { run.to_path_buf() };
+    let text = std::fs::read_to_string(&p).map_err(|e| format!("{}: {e}", p.display()))?;
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| serde_json::from_str(l).map_err(|e| format!("{} line {}: {e}", p.display(), i + 1)))
+        .collect()
+}
+
+/// One curve: mean, min and max over runs at each env-step count present in all runs.
+pub struct Curve {
+    /// Environment steps.
+    pub x: Vec<f64>,
+    /// Mean over runs.
+    pub mean: Vec<f64>,
+    /// Minimum over runs.
+    pub lo: Vec<f64>,
+    /// Maximum over runs.
+    pub hi: Vec<f64>,
+}
+
+/// Aggregates `value` of each line over runs, aligned by position (runs of one spec log the same steps).
+pub fn curve(runs: &[Vec<MetricsLine>], value: impl Fn(&MetricsLine) -> Option<f64>) -> Curve {
+    let per_run: Vec<Vec<(f64, f64)>> =
+        runs.iter().map(|r| r.iter().filter_map(|l| value(l).map(|v| (l.env_steps as f64, v))).collect()).collect();
+    let len = per_run.iter().map(|r| r.len()).min().unwrap_or(0);
+    let mut c = Curve { x: vec![], mean: vec![], lo: vec![], hi: vec![] };
+    for k in 0..len {
+        let vs: Vec<f64> = per_run.iter().map(|r| r[k].1).collect();
+        c.x.push(per_run[0][k].0);
+        c.mean.push(vs.iter().sum::<f64>() / vs.len() as f64);
+        c.lo.push(vs.iter().cloned().fold(f64::INFINITY, f64::min));
+        c.hi.push(vs.iter().cloned().fold(f64::NEG_INFINITY, f64::max));
+    }
+    c
+}
+
+fn draw_panel(area: &DrawingArea<BitMapBackend, plotters::coord::Shift>, title: &str, y_label: &str, curves: &[(&str, Curve, RGBColor)]) -> Result<(), String> {
+    let e = |e: &dyn std::fmt::Display| e.to_string();
+    let xmax = curves.iter().flat_map(|c| c.1.x.last().cloned()).fold(1.0, f64::max);
+    let (ymin, ymax) = curves.iter().flat_map(|c| c.1.lo.iter().chain(&c.1.hi)).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+    let (ymin, ymax) = if ymin.is_finite() { (ymin, ymax.max(ymin + 1e-6)) } else { (0.0, 1.0) };
+    let pad = (ymax - ymin) * 0.05;
+    let mut chart = ChartBuilder::on(area)
+        .caption(title, ("sans-serif", 22))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..xmax, (ymin - pad)..(ymax + pad))
+        .map_err(|x| e(&x))?;
+    chart
+        .configure_mesh()
+        .x_desc("environment steps")
+        .y_desc(y_label)
+        .x_label_formatter(&|v| if *v >= 1e6 { format!("{:.1}M", v / 1e6) } else { format!("{:.0}k", v / 1e3) })
+        .draw()
+        .map_err(|x| e(&x))?;
+    for (name, c, color) in curves {
+        let band: Vec<(f64, f64)> = c.x.iter().zip(&c.hi).map(|(&x, &y)| (x, y)).chain(c.x.iter().zip(&c.lo).rev().map(|(&x, &y)| (x, y))).collect();
+        if band.len() > 2 {
+            chart.draw_series(std::iter::once(Polygon::new(band, color.mix(0.2)))).map_err(|x| e(&x))?;
+        }
+        chart
+            .draw_series(LineSeries::new(c.x.iter().cloned().zip(c.mean.iter().cloned()), color.stroke_width(2)))
+            .map_err(|x| e(&x))?
+            .label(*name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+    }
+    chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(|x| e(&x))?;
+    Ok(())
+}
+
+/// Writes the learning curves of `runs` (run folders; several = several seeds) to `out` (PNG).
+pub fn plot(runs: &[PathBuf], out: &Path) -> Result<(), String> {
+    if runs.is_empty() {
+        return Err("plot: give at least one run folder".into());
+    }
+    let data: Vec<Vec<MetricsLine>> = runs.iter().map(|r| read_metrics(r)).collect::<Result<_, _>>()?;
+    if data.iter().any(|d| d.is_empty()) {
+        return Err("plot: a run has no metrics yet".into());
+    }
+    plotters::style::register_font("sans-serif", FontStyle::Normal, FONT).map_err(|_| "plot: cannot load the built-in font".to_string())?;
+    let root = BitMapBackend::new(out, (1200, 500)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let (left, right) = root.split_horizontally(600);
+    let label = format!("{} run(s): mean, min-max band", runs.len());
+    let train_r = curve(&data, |l| Some(l.train_reward as f64));
+    let eval_r = curve(&data, |l| l.eval.map(|e| e.reward as f64));
+    let train_s = curve(&data, |l| Some(l.train_success as f64));
+    let eval_s = curve(&data, |l| l.eval.map(|e| e.s as f64));
+    let mut rc = vec![("training (sampled)", train_r, BLUE)];
+    let mut sc = vec![("training (sampled)", train_s, BLUE)];
+    if !eval_r.x.is_empty() {
+        rc.push(("evaluation (greedy)", eval_r, RED));
+        sc.push(("evaluation (greedy)", eval_s, RED));
+    }
+    draw_panel(&left, &format!("team reward ({label})"), "episode team reward", &rc)?;
+    draw_panel(&right, "success rate", "S %", &sc)?;
+    root.present().map_err(|e| format!("{}: {e}", out.display()))?;
+    Ok(())
+}

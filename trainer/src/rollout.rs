@@ -1,0 +1,432 @@
+//! Rollout storage and the in-process collector.
+//!
+//! The K worlds of a run are split into a fixed number of shards (at most
+//! [`SHARDS`], independent of the thread count); each shard owns a `VecEnv`
+//! over its world range and runs its whole rollout on one thread with its own
+//! network caches. Action sampling draws from a stream per (seed, iteration,
+//! world), so a rollout is the same whatever the thread count.
+//!
+//! Storage is world-major: entry `(w, t)` of a `[K, T, ...]` array sits at
+//! `w * T + t`.
+
+use crate::model::{Model, ObsSource};
+use policy::{ActorCache, CriticCache, SeqInput};
+use rand::{Rng, SeedableRng};
+use shm_types::{GraphBatch, NUM_ACTIONS};
+use world_server::{EnvConfig, EpisodeMetrics, VecEnv};
+
+/// Number of world shards a rollout is split into (and so the parallelism of collection).
+pub const SHARDS: usize = 2;
+
+/// Seeds the action-sampling stream of one world in one iteration.
+pub fn action_rng(seed: u64, iteration: u64, world: usize) -> rand_pcg::Pcg64Mcg {
+    let mix = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ iteration.wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
+        ^ (world as u64).wrapping_mul(0x1656_67B1_9E37_79F9)
+        ^ 0xA5A5_5A5A_DEAD_BEEF;
+    rand_pcg::Pcg64Mcg::seed_from_u64(mix)
+}
+
+/// Samples an action from logits (5) with one uniform draw (inverse CDF); returns (action, log-prob).
+pub fn sample_action(logits: &[f32], rng: &mut impl Rng) -> (u8, f32) {
+    let mut lp = [0.0f32; NUM_ACTIONS];
+    crate::loss::log_softmax(logits, &mut lp);
+    let u: f32 = rng.random();
+    let mut acc = 0.0;
+    for (k, &l) in lp.iter().enumerate() {
+        acc += l.exp();
+        if u < acc {
+            return (k as u8, l);
+        }
+    }
+    // Rounding left `acc` just under 1: take the last action with positive mass.
+    let k = (0..NUM_ACTIONS).rev().find(|&k| lp[k] > f32::NEG_INFINITY).unwrap_or(0);
+    (k as u8, lp[k])
+}
+
+/// The greedy action and its log-prob.
+pub fn greedy_action(logits: &[f32]) -> (u8, f32) {
+    let mut lp = [0.0f32; NUM_ACTIONS];
+    crate::loss::log_softmax(logits, &mut lp);
+    let mut best = 0;
+    for k in 1..NUM_ACTIONS {
+        if lp[k] > lp[best] {
+            best = k;
+        }
+    }
+    (best as u8, lp[best])
+}
+
+/// One rollout of `worlds` worlds over `t` steps (world-major arrays).
+#[derive(Clone, Debug, Default)]
+pub struct Rollout {
+    /// Worlds (K).
+    pub worlds: usize,
+    /// Steps (T).
+    pub t: usize,
+    /// Agents per world (N).
+    pub n: usize,
+    /// Width of one agent's observation.
+    pub obs_dim: usize,
+    /// Recurrent width of the actor and the critic.
+    pub hidden: usize,
+    /// `[K, T, N, obs_dim]` observations the actor saw.
+    pub obs: Vec<f32>,
+    /// `[K, T, N]` actions taken.
+    pub actions: Vec<u8>,
+    /// `[K, T, N]` log-probabilities of the actions under the behaviour policy.
+    pub logp: Vec<f32>,
+    /// `[K, T]` critic outputs (normalised units when value normalisation is on).
+    pub values: Vec<f32>,
+    /// `[K, T]` team reward received after the step.
+    pub rewards: Vec<f32>,
+    /// `[K, T]` an episode starts at this step (recurrent state reset before it).
+    pub starts: Vec<bool>,
+    /// `[K, T]` an episode ended (time limit) after this step.
+    pub ends: Vec<bool>,
+    /// `[K, T]` critic output for the state reached when `ends` (bootstrap mode only).
+    pub end_values: Vec<f32>,
+    /// `[K, T, N, H]` actor recurrent state fed into the step.
+    pub h_actor: Vec<f32>,
+    /// `[K, T, H]` critic recurrent state fed into the step.
+    pub h_critic: Vec<f32>,
+    /// Per shard, per step: the graphs of the shard's worlds (InforMARL only).
+    pub graphs: Vec<Vec<GraphBatch>>,
+    /// First global world of each shard.
+    pub shard_first: Vec<usize>,
+    /// `[K, T]` advantages (filled by GAE).
+    pub adv: Vec<f32>,
+    /// `[K, T]` returns (filled by GAE; denormalised units).
+    pub ret: Vec<f32>,
+    /// Metrics of the episodes that ended in this rollout.
+    pub episodes: Vec<EpisodeMetrics>,
+}
+
+impl Rollout {
+    /// Which shard holds global world `w`, and its index there.
+    pub fn locate(&self, w: usize) -> (usize, usize) {
+        let s = self.shard_first.partition_point(|&f| f <= w) - 1;
+        (s, w - self.shard_first[s])
+    }
+
+    /// The graph batch of step `t` holding world `w`, and `w`'s index in it.
+    pub fn graph_of(&self, w: usize, t: usize) -> (&GraphBatch, usize) {
+        let (s, lw) = self.locate(w);
+        (&self.graphs[s][t], lw)
+    }
+}
+
+/// One shard's persistent collection state: its worlds and its scratch.
+pub struct Shard {
+    /// First global world index.
+    pub first: usize,
+    /// The worlds.
+    pub env: VecEnv,
+    /// Actor scratch.
+    pub actor_cache: ActorCache,
+    /// Critic scratch.
+    pub critic_cache: CriticCache,
+    /// Current step's observations `[W, N, obs_dim]`.
+    obs: Vec<f32>,
+    /// Current step's graph.
+    graph: GraphBatch,
+    /// Rewards of the last step `[W, N]`.
+    rewards: Vec<f32>,
+    /// Actions `[W, N]`.
+    actions: Vec<u8>,
+    /// Actor recurrent state `[W, N, H]`.
+    h_actor: Vec<f32>,
+    /// Critic recurrent state `[W, H]`.
+    h_critic: Vec<f32>,
+    /// Reset flags of the current step `[W]`.
+    reset: Vec<bool>,
+}
+
+/// Output of one shard's rollout, in its own world-major layout.
+struct ShardOut {
+    obs: Vec<f32>,
+    actions: Vec<u8>,
+    logp: Vec<f32>,
+    values: Vec<f32>,
+    rewards: Vec<f32>,
+    starts: Vec<bool>,
+    ends: Vec<bool>,
+    end_values: Vec<f32>,
+    h_actor: Vec<f32>,
+    h_critic: Vec<f32>,
+    graphs: Vec<GraphBatch>,
+    episodes: Vec<EpisodeMetrics>,
+}
+
+impl Shard {
+    /// A shard over global worlds `[first, first + count)`.
+    pub fn new(env_cfg: &EnvConfig, seed: u64, first: usize, count: usize, model: &Model) -> Result<Self, String> {
+        let env = VecEnv::new(env_cfg, seed, first, count).map_err(|e| e.to_string())?;
+        let n = env.agents();
+        let h = model.hidden();
+        Ok(Shard {
+            first,
+            actor_cache: ActorCache::default(),
+            critic_cache: CriticCache::default(),
+            obs: vec![0.0; count * n * model.obs_dim(&env)],
+            graph: GraphBatch::with_shape(count, n),
+            rewards: vec![0.0; count * n],
+            actions: vec![0; count * n],
+            h_actor: vec![0.0; count * n * h],
+            h_critic: vec![0.0; count * h],
+            reset: vec![true; count],
+            env,
+        })
+    }
+
+    /// Fills this step's observation (and graph when the model uses one).
+    fn observe(&mut self, model: &Model) {
+        match model.source {
+            ObsSource::Graph => {
+                self.env.local_obs(&mut self.obs);
+                self.env.build_graph(&mut self.graph);
+            }
+            ObsSource::Flat(mode) => self.env.obs(mode, &mut self.obs),
+        }
+    }
+
+    /// Critic values `[W]` of the current observation given the current recurrent state.
+    fn critic_values(&mut self, model: &Model) -> &[f32] {
+        let w = self.env.worlds();
+        let n = self.env.agents();
+        let x = SeqInput {
+            t: 1,
+            c: w,
+            n,
+            obs: &self.obs,
+            graph: model.uses_graph().then_some(&self.graph),
+            reset: &self.reset,
+            h0: &self.h_critic,
+        };
+        model.critic.forward(&model.critic_params, &mut self.critic_cache, &x);
+        self.critic_cache.values()
+    }
+
+    /// Runs `t_len` steps starting with fresh episodes in every world.
+    fn collect(&mut self, model: &Model, seed: u64, iteration: u64, t_len: usize, ep_len: usize, bootstrap: bool, greedy: bool) -> ShardOut {
+        let w_n = self.env.worlds();
+        let n = self.env.agents();
+        let h = model.hidden();
+        let od = self.obs.len() / (w_n * n);
+        let mut out = ShardOut {
+            obs: vec![0.0; w_n * t_len * n * od],
+            actions: vec![0; w_n * t_len * n],
+            logp: vec![0.0; w_n * t_len * n],
+            values: vec![0.0; w_n * t_len],
+            rewards: vec![0.0; w_n * t_len],
+            starts: vec![false; w_n * t_len],
+            ends: vec![false; w_n * t_len],
+            end_values: vec![0.0; w_n * t_len],
+            h_actor: vec![0.0; w_n * t_len * n * h],
+            h_critic: vec![0.0; w_n * t_len * h],
+            graphs: Vec::with_capacity(t_len),
+            episodes: Vec::new(),
+        };
+        let mut rngs: Vec<_> = (0..w_n).map(|w| action_rng(seed, iteration, self.first + w)).collect();
+        self.env.reset_all();
+        self.reset.iter_mut().for_each(|r| *r = true);
+        for t in 0..t_len {
+            self.observe(model);
+            // Zero the recurrent state of worlds starting an episode (the network does so too
+            // through `reset`; storing zeros keeps the stored inputs honest).
+            for w in 0..w_n {
+                if self.reset[w] {
+                    self.h_actor[w * n * h..(w + 1) * n * h].fill(0.0);
+                    self.h_critic[w * h..(w + 1) * h].fill(0.0);
+                }
+                let e = w * t_len + t;
+                out.starts[e] = self.reset[w];
+                out.obs[e * n * od..(e + 1) * n * od].copy_from_slice(&self.obs[w * n * od..(w + 1) * n * od]);
+                out.h_actor[e * n * h..(e + 1) * n * h].copy_from_slice(&self.h_actor[w * n * h..(w + 1) * n * h]);
+                out.h_critic[e * h..(e + 1) * h].copy_from_slice(&self.h_critic[w * h..(w + 1) * h]);
+            }
+            if model.uses_graph() {
+                out.graphs.push(self.graph.clone());
+            }
+            // Actor.
+            let x = SeqInput {
+                t: 1,
+                c: w_n,
+                n,
+                obs: &self.obs,
+                graph: model.uses_graph().then_some(&self.graph),
+                reset: &self.reset,
+                h0: &self.h_actor,
+            };
+            model.actor.forward(&model.actor_params, &mut self.actor_cache, &x);
+            let logits = self.actor_cache.logits();
+            for w in 0..w_n {
+                for i in 0..n {
+                    let r = w * n + i;
+                    let z = &logits[r * NUM_ACTIONS..(r + 1) * NUM_ACTIONS];
+                    let (a, lp) = if greedy { greedy_action(z) } else { sample_action(z, &mut rngs[w]) };
+                    self.actions[r] = a;
+                    let e = (w * t_len + t) * n + i;
+                    out.actions[e] = a;
+                    out.logp[e] = lp;
+                }
+            }
+            self.h_actor.copy_from_slice(self.actor_cache.h_last());
+            // Critic (skipped in evaluation).
+            if !greedy {
+                let v = self.critic_values(model).to_vec();
+                for w in 0..w_n {
+                    out.values[w * t_len + t] = v[w];
+                }
+                self.h_critic.copy_from_slice(self.critic_cache.h_last());
+            }
+            // World.
+            self.env.step(&self.actions, &mut self.rewards);
+            self.reset.iter_mut().for_each(|r| *r = false);
+            let mut any_end = false;
+            for w in 0..w_n {
+                let e = w * t_len + t;
+                out.rewards[e] = self.rewards[w * n];
+                if self.env.steps_done(w) >= ep_len {
+                    out.ends[e] = true;
+                    any_end = true;
+                }
+            }
+            if any_end {
+                if bootstrap && !greedy {
+                    // Value of the state reached at the time limit, before the reset.
+                    self.observe(model);
+                    let v = self.critic_values(model).to_vec();
+                    for w in 0..w_n {
+                        let e = w * t_len + t;
+                        if out.ends[e] {
+                            out.end_values[e] = v[w];
+                        }
+                    }
+                }
+                for w in 0..w_n {
+                    if out.ends[w * t_len + t] {
+                        out.episodes.push(self.env.episode_metrics(w));
+                        if t + 1 < t_len {
+                            self.env.reset_world(w);
+                        }
+                        self.reset[w] = true;
+                    }
+                }
+            }
+        }
+        out
+    }
+}
+
+/// The in-process collector: all shards of a run.
+pub struct Collector {
+    /// The shards, in world order.
+    pub shards: Vec<Shard>,
+    /// Episode length of the worlds.
+    pub episode_len: usize,
+}
+
+impl Collector {
+    /// Splits `worlds` worlds into at most [`SHARDS`] shards.
+    pub fn new(env_cfg: &EnvConfig, seed: u64, worlds: usize, model: &Model) -> Result<Self, String> {
+        let shards = SHARDS.min(worlds).max(1);
+        let mut v = Vec::new();
+        let mut first = 0;
+        for s in 0..shards {
+            let count = worlds / shards + usize::from(s < worlds % shards);
+            v.push(Shard::new(env_cfg, seed, first, count, model)?);
+            first += count;
+        }
+        Ok(Collector { shards: v, episode_len: env_cfg.episode_len })
+    }
+
+    /// Moves every world to episode `e` (the next rollout starts episode `e + 1`), as after `e` rollouts.
+    pub fn seek_episodes(&mut self, e: u64) {
+        for s in &mut self.shards {
+            for w in 0..s.env.worlds() {
+                while s.env.episode(w) < e {
+                    s.env.reset_world(w);
+                }
+            }
+        }
+    }
+
+    /// Total worlds.
+    pub fn worlds(&self) -> usize {
+        self.shards.iter().map(|s| s.env.worlds()).sum()
+    }
+
+    /// Collects one rollout of `t_len` steps on up to `threads` threads.
+    /// `greedy` takes the most likely action and skips the critic (evaluation).
+    #[allow(clippy::too_many_arguments)]
+    pub fn collect(&mut self, model: &Model, seed: u64, iteration: u64, t_len: usize, bootstrap: bool, greedy: bool, threads: usize) -> Rollout {
+        let ep_len = self.episode_len;
+        let outs: Vec<ShardOut> = if threads > 1 && self.shards.len() > 1 {
+            std::thread::scope(|sc| {
+                let hs: Vec<_> = self
+                    .shards
+                    .iter_mut()
+                    .map(|s| sc.spawn(move || s.collect(model, seed, iteration, t_len, ep_len, bootstrap, greedy)))
+                    .collect();
+                hs.into_iter().map(|h| h.join().expect("rollout thread panicked")).collect()
+            })
+        } else {
+            self.shards.iter_mut().map(|s| s.collect(model, seed, iteration, t_len, ep_len, bootstrap, greedy)).collect()
+        };
+        let n = self.shards[0].env.agents();
+        let k = self.worlds();
+        let mut r = Rollout {
+            worlds: k,
+            t: t_len,
+            n,
+            obs_dim: outs[0].obs.len() / (self.shards[0].env.worlds() * t_len * n),
+            hidden: model.hidden(),
+            shard_first: self.shards.iter().map(|s| s.first).collect(),
+            adv: vec![0.0; k * t_len],
+            ret: vec![0.0; k * t_len],
+            ..Default::default()
+        };
+        for o in outs {
+            r.obs.extend_from_slice(&o.obs);
+            r.actions.extend_from_slice(&o.actions);
+            r.logp.extend_from_slice(&o.logp);
+            r.values.extend_from_slice(&o.values);
+            r.rewards.extend_from_slice(&o.rewards);
+            r.starts.extend_from_slice(&o.starts);
+            r.ends.extend_from_slice(&o.ends);
+            r.end_values.extend_from_slice(&o.end_values);
+            r.h_actor.extend_from_slice(&o.h_actor);
+            r.h_critic.extend_from_slice(&o.h_critic);
+            r.graphs.push(o.graphs);
+            r.episodes.extend(o.episodes);
+        }
+        r
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sampling_follows_the_distribution() {
+        let logits = [0.0f32, 1.0, 2.0, -1.0, 0.5];
+        let mut lp = [0.0; 5];
+        crate::loss::log_softmax(&logits, &mut lp);
+        let mut rng = action_rng(1, 2, 3);
+        let mut counts = [0usize; 5];
+        let draws = 200_000;
+        for _ in 0..draws {
+            let (a, l) = sample_action(&logits, &mut rng);
+            assert_eq!(l, lp[a as usize]);
+            counts[a as usize] += 1;
+        }
+        for k in 0..5 {
+            let p = lp[k].exp() as f64;
+            let f = counts[k] as f64 / draws as f64;
+            assert!((f - p).abs() < 4.0 * (p * (1.0 - p) / draws as f64).sqrt() + 1e-3, "action {k}: {f} vs {p}");
+        }
+        assert_eq!(greedy_action(&logits).0, 2);
+    }
+}

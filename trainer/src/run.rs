@@ -1,0 +1,277 @@
+//! A training run end to end: set up or resume, then per iteration
+//! collect -> update -> log -> checkpoint, then the final evaluation.
+//!
+//! Everything of a run lives in its folder: `spec.json` (what was asked),
+//! `metrics.jsonl` (one line per iteration, fixed names), `checkpoints/`
+//! (`iter-NNNNNN.safetensors`, written atomically), `eval.json` (final table).
+
+use crate::ckpt::{self, RunState};
+use crate::config::TrainConfig;
+use crate::eval::{evaluate, EvalReport};
+use crate::gae::TimeLimit;
+use crate::model::{Model, ObsSource};
+use crate::ppo::{Learner, UpdateStats};
+use crate::rollout::Collector;
+use policy::ModelConfig;
+use serde::{Deserialize, Serialize};
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use world_server::EnvConfig;
+
+/// What a run is: the world, the network, the algorithm.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct RunSpec {
+    /// The worlds trained in.
+    pub env: EnvConfig,
+    /// The network.
+    pub model: ModelConfig,
+    /// Where the actor's observations come from.
+    pub source: ObsSource,
+    /// MAPPO settings.
+    pub train: TrainConfig,
+}
+
+/// One line of `metrics.jsonl`.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct MetricsLine {
+    /// Iterations done (rollout + update).
+    pub iteration: u64,
+    /// Environment steps (world steps) done.
+    pub env_steps: u64,
+    /// Wall-clock seconds since the run (or its resumption) started.
+    pub time_s: f64,
+    /// Environment steps per second of this iteration.
+    pub env_steps_per_s: f64,
+    /// Seconds spent collecting this iteration's rollout.
+    pub rollout_s: f64,
+    /// Seconds spent in this iteration's update.
+    pub update_s: f64,
+    /// Mean team return of the rollout's episodes (sampled actions).
+    pub train_reward: f32,
+    /// Percent of the rollout's episodes in which every agent reached its goal.
+    pub train_success: f32,
+    /// Mean collisions of the rollout's episodes.
+    pub train_col: f32,
+    /// Update statistics.
+    #[serde(flatten)]
+    pub update: UpdateStats,
+    /// Greedy evaluation, when one ran at this iteration.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub eval: Option<EvalReport>,
+}
+
+/// Why a run stopped early.
+#[derive(Debug)]
+pub enum TrainError {
+    /// The request cannot run (bad config, mismatched checkpoint): exit 2.
+    Invalid(String),
+    /// Reading or writing the run folder failed.
+    Io(String),
+    /// A non-finite number appeared; names the term.
+    Numeric(String),
+}
+
+impl std::fmt::Display for TrainError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            TrainError::Invalid(m) | TrainError::Io(m) | TrainError::Numeric(m) => f.write_str(m),
+        }
+    }
+}
+
+/// The outcome of a completed run.
+pub struct TrainOutcome {
+    /// The trained model.
+    pub model: Model,
+    /// Iterations done.
+    pub iterations: u64,
+    /// Environment steps done.
+    pub env_steps: u64,
+    /// Wall-clock seconds of this invocation.
+    pub seconds: f64,
+}
+
+fn io(e: impl std::fmt::Display, what: &Path) -> TrainError {
+    TrainError::Io(format!("{}: {e}", what.display()))
+}
+
+/// Options of one invocation that do not change what is computed.
+pub struct RunOptions {
+    /// Run folder.
+    pub out: PathBuf,
+    /// Continue from the latest checkpoint in `out`.
+    pub resume: bool,
+    /// Show a progress bar (else a line every few iterations when stderr is not a terminal).
+    pub progress: bool,
+    /// Stop after this many iterations of this invocation (tests; None: run to the budget).
+    pub max_iterations: Option<u64>,
+}
+
+/// Trains `spec` into `opts.out`.
+pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainError> {
+    spec.env.validate().map_err(|e| TrainError::Invalid(format!("environment config: {e}")))?;
+    spec.train.validate().map_err(|e| TrainError::Invalid(format!("training config: {e}")))?;
+    if spec.train.rollout_len % spec.env.episode_len != 0 {
+        return Err(TrainError::Invalid(format!(
+            "training config: rollout_len = {} must be a multiple of the episode length {}",
+            spec.train.rollout_len, spec.env.episode_len
+        )));
+    }
+    let cfg = &spec.train;
+    let out = &opts.out;
+    std::fs::create_dir_all(out.join("checkpoints")).map_err(|e| io(e, out))?;
+    let spec_path = out.join("spec.json");
+
+    // Set up, or resume from the latest checkpoint.
+    let (mut model, mut learner, mut iteration) = if opts.resume {
+        let saved: RunSpec = serde_json::from_str(&std::fs::read_to_string(&spec_path).map_err(|e| io(e, &spec_path))?)
+            .map_err(|e| TrainError::Invalid(format!("{}: {e}", spec_path.display())))?;
+        if saved.env != spec.env || saved.model != spec.model || saved.source != spec.source || !same_algorithm(&saved.train, cfg) {
+            return Err(TrainError::Invalid(format!(
+                "--resume: the run in {} was started with other settings; pass the same ones (see spec.json) or use a new --out",
+                out.display()
+            )));
+        }
+        match ckpt::latest(out).map_err(TrainError::Invalid)? {
+            Some(path) => {
+                let st = ckpt::load(&path).map_err(TrainError::Invalid)?;
+                let (model, learner, it) = st.into_parts(spec, cfg)?;
+                eprintln!("resuming from {} (iteration {it})", path.display());
+                (model, learner, it)
+            }
+            None => {
+                let model = Model::new(spec.model.clone(), spec.source, cfg.seed).map_err(TrainError::Invalid)?;
+                let learner = Learner::new(&model, cfg);
+                (model, learner, 0)
+            }
+        }
+    } else {
+        let model = Model::new(spec.model.clone(), spec.source, cfg.seed).map_err(TrainError::Invalid)?;
+        let learner = Learner::new(&model, cfg);
+        (model, learner, 0)
+    };
+    write_atomic(&spec_path, serde_json::to_string_pretty(spec).unwrap().as_bytes())?;
+    let metrics_path = out.join("metrics.jsonl");
+    truncate_metrics(&metrics_path, iteration)?;
+    let mut metrics = std::fs::OpenOptions::new().create(true).append(true).open(&metrics_path).map_err(|e| io(e, &metrics_path))?;
+
+    let mut collector = Collector::new(&spec.env, cfg.seed, cfg.worlds, &model).map_err(TrainError::Invalid)?;
+    // World episodes continue where the checkpoint left them: episode e of every world is drawn from (seed, world, e).
+    let episodes_per_iter = (cfg.rollout_len / spec.env.episode_len) as u64;
+    collector.seek_episodes(iteration * episodes_per_iter);
+
+    let per_iter = cfg.batch_world_steps() as u64;
+    let total_iters = cfg.env_steps / per_iter;
+    let start = Instant::now();
+    let start_iter = iteration;
+    let bar = progress_bar(opts.progress, total_iters, iteration);
+    let bootstrap = cfg.time_limit == TimeLimit::Bootstrap;
+    while iteration < total_iters {
+        if let Some(max) = opts.max_iterations {
+            if iteration - start_iter >= max {
+                break;
+            }
+        }
+        let t0 = Instant::now();
+        let mut ro = collector.collect(&model, cfg.seed, iteration, cfg.rollout_len, bootstrap, false, cfg.threads);
+        let rollout_s = t0.elapsed().as_secs_f64();
+        let t1 = Instant::now();
+        let stats = learner.update(&mut model, &mut ro, cfg, iteration).map_err(|e| TrainError::Numeric(e.to_string()))?;
+        let update_s = t1.elapsed().as_secs_f64();
+        iteration += 1;
+        let train = EvalReport::from_episodes(&ro.episodes);
+        let mut line = MetricsLine {
+            iteration,
+            env_steps: iteration * per_iter,
+            time_s: start.elapsed().as_secs_f64(),
+            env_steps_per_s: per_iter as f64 / (rollout_s + update_s),
+            rollout_s,
+            update_s,
+            train_reward: train.reward,
+            train_success: train.s,
+            train_col: train.col,
+            update: stats,
+            eval: None,
+        };
+        if cfg.eval_every > 0 && iteration % cfg.eval_every as u64 == 0 {
+            line.eval = Some(evaluate(&model, &spec.env, cfg.eval_episodes, cfg.seed, cfg.threads).map_err(TrainError::Invalid)?);
+        }
+        writeln!(metrics, "{}", serde_json::to_string(&line).unwrap()).map_err(|e| io(e, &metrics_path))?;
+        if iteration % cfg.checkpoint_every as u64 == 0 || iteration == total_iters {
+            metrics.flush().map_err(|e| io(e, &metrics_path))?;
+            ckpt::save(out, &RunState::capture(&model, &learner, iteration, iteration * per_iter))?;
+        }
+        report_progress(&bar, &line, total_iters, start.elapsed().as_secs_f64(), iteration - start_iter);
+    }
+    if let Some(b) = &bar {
+        b.finish_and_clear();
+    }
+    Ok(TrainOutcome { model, iterations: iteration, env_steps: iteration * per_iter, seconds: start.elapsed().as_secs_f64() })
+}
+
+/// Whether two training configs compute the same run (bookkeeping fields may differ).
+fn same_algorithm(a: &TrainConfig, b: &TrainConfig) -> bool {
+    let strip = |c: &TrainConfig| TrainConfig { env_steps: 0, threads: 0, checkpoint_every: 0, eval_every: 0, eval_episodes: 0, ..c.clone() };
+    strip(a) == strip(b)
+}
+
+/// Drops metrics lines past `iteration` (work lost since the last checkpoint of a killed run).
+fn truncate_metrics(path: &Path, iteration: u64) -> Result<(), TrainError> {
+    let Ok(text) = std::fs::read_to_string(path) else { return Ok(()) };
+    let kept: Vec<&str> = text
+        .lines()
+        .filter(|l| serde_json::from_str::<MetricsLine>(l).map(|m| m.iteration <= iteration).unwrap_or(false))
+        .collect();
+    let mut s = kept.join("\n");
+    if !s.is_empty() {
+        s.push('\n');
+    }
+    write_atomic(path, s.as_bytes())
+}
+
+/// Writes `bytes` to `path` through a temporary file and a rename, so a kill leaves the old or the new file.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
+    let tmp = path.with_extension("tmp");
+    let mut f = std::fs::File::create(&tmp).map_err(|e| io(e, &tmp))?;
+    f.write_all(bytes).map_err(|e| io(e, &tmp))?;
+    f.sync_all().map_err(|e| io(e, &tmp))?;
+    std::fs::rename(&tmp, path).map_err(|e| io(e, path))
+}
+
+fn progress_bar(enabled: bool, total: u64, pos: u64) -> Option<indicatif::ProgressBar> {
+    if !enabled || !std::io::stderr().is_terminal() {
+        return None;
+    }
+    let b = indicatif::ProgressBar::new(total);
+    b.set_style(
+        indicatif::ProgressStyle::with_template("{bar:30} it {pos}/{len} | {msg} | left {eta}")
+            .expect("static template")
+            .progress_chars("=> "),
+    );
+    b.set_position(pos);
+    Some(b)
+}
+
+fn report_progress(bar: &Option<indicatif::ProgressBar>, l: &MetricsLine, total: u64, elapsed: f64, done_here: u64) {
+    let msg = format!(
+        "steps {} | {:.0} steps/s | reward {:.1} | S {:.0}%{}",
+        l.env_steps,
+        l.env_steps_per_s,
+        l.train_reward,
+        l.train_success,
+        l.eval.map(|e| format!(" | eval S {:.0}%", e.s)).unwrap_or_default()
+    );
+    match bar {
+        Some(b) => {
+            b.set_position(l.iteration);
+            b.set_message(msg);
+        }
+        None => {
+            if l.iteration % 10 == 0 || l.iteration == total || l.eval.is_some() {
+                let left = elapsed / done_here.max(1) as f64 * (total - l.iteration) as f64;
+                eprintln!("it {}/{} | {msg} | left {:.0}s", l.iteration, total, left);
+            }
+        }
+    }
+}

@@ -1,0 +1,82 @@
+//! The `trainer` binary: bad input exits 2 with a message naming the problem;
+//! a tiny train -> eval round trip prints the table and the JSON keys.
+
+use std::process::Command;
+
+fn trainer() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_trainer"))
+}
+
+fn tmp(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("informarl-cli-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn run_err(args: &[&str]) -> (i32, String) {
+    let o = trainer().args(args).output().unwrap();
+    (o.status.code().unwrap_or(-1), String::from_utf8_lossy(&o.stderr).to_string())
+}
+
+#[test]
+fn bad_input_exits_2_naming_the_problem() {
+    let out = tmp("bad");
+    let o = out.to_str().unwrap();
+    let (c, e) = run_err(&["train", "--task", "maze", "--out", o]);
+    assert_eq!(c, 2, "{e}");
+    assert!(e.contains("maze"), "{e}");
+    let (c, e) = run_err(&["train", "--agents", "0", "--out", o]);
+    assert_eq!(c, 2, "{e}");
+    assert!(e.contains("agents"), "{e}");
+    let (c, e) = run_err(&["train", "--num-mini-batch", "7", "--out", o]);
+    assert_eq!(c, 2, "{e}");
+    assert!(e.contains("num_mini_batch"), "{e}");
+    let (c, e) = run_err(&["train", "--obstacles", "5..2", "--out", o]);
+    assert_eq!(c, 2, "{e}");
+    assert!(e.contains("obstacles"), "{e}");
+    assert!(!e.contains("panicked"), "{e}");
+
+    std::fs::create_dir_all(&out).unwrap();
+    let bogus = out.join("bogus.safetensors");
+    std::fs::write(&bogus, b"definitely not a checkpoint").unwrap();
+    let (c, e) = run_err(&["eval", "--checkpoint", bogus.to_str().unwrap()]);
+    assert_eq!(c, 2, "{e}");
+    assert!(e.contains("bogus.safetensors"), "{e}");
+    let (c, e) = run_err(&["eval", "--checkpoint", out.join("missing").to_str().unwrap()]);
+    assert_eq!(c, 2, "{e}");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn train_then_eval_round_trip() {
+    let out = tmp("roundtrip");
+    let o = out.to_str().unwrap();
+    let t = trainer()
+        .args(["train", "--agents", "2", "--obstacles", "1", "--worlds", "8", "--env-steps", "400", "--num-mini-batch", "2", "--ppo-epochs", "2", "--eval-episodes", "4", "--checkpoint-every", "1", "--quiet", "--out", o])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&t.stdout);
+    assert!(t.status.success(), "{}", String::from_utf8_lossy(&t.stderr));
+    assert!(stdout.contains("reward") && stdout.contains("S%"), "{stdout}");
+    // Re-using the folder without --resume would overwrite saved work: refused.
+    let again = trainer().args(["train", "--agents", "2", "--out", o]).output().unwrap();
+    assert_eq!(again.status.code(), Some(2));
+
+    let e = trainer().args(["eval", "--checkpoint", o, "--agents", "5", "--obstacles", "0..4", "--episodes", "6", "--json"]).output().unwrap();
+    assert!(e.status.success(), "{}", String::from_utf8_lossy(&e.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&e.stdout).expect("one JSON object");
+    for k in ["reward", "T", "col", "S"] {
+        assert!(v.get(k).and_then(|x| x.as_f64()).is_some(), "key {k} missing in {v}");
+    }
+    let s = v["S"].as_f64().unwrap();
+    assert!((0.0..=100.0).contains(&s));
+    let t_ = v["T"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&t_));
+
+    let png = out.join("curves.png");
+    let p = trainer().args(["plot", o, "--out", png.to_str().unwrap()]).output().unwrap();
+    assert!(p.status.success(), "{}", String::from_utf8_lossy(&p.stderr));
+    let bytes = std::fs::read(&png).unwrap();
+    assert_eq!(&bytes[1..4], b"PNG");
+    let _ = std::fs::remove_dir_all(&out);
+}

@@ -1,0 +1,121 @@
+//! Training behaviour on tiny configurations: the loss falls, the policy
+//! beats random, and a resumed run continues bit for bit.
+
+use std::path::PathBuf;
+use trainer::config::TrainConfig;
+use trainer::eval::evaluate;
+use trainer::model::{Model, ObsSource};
+use trainer::run::{train, RunOptions, RunSpec};
+use world_server::EnvConfig;
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("informarl-test-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// One agent, no obstacles: the easiest world there is.
+fn easy_spec(iters: u64) -> RunSpec {
+    let env = EnvConfig { agents: 1, obstacles_min: 0, obstacles_max: 0, ..EnvConfig::default() };
+    let train = TrainConfig {
+        worlds: 32,
+        env_steps: iters * 32 * 25,
+        ppo_epochs: 4,
+        num_mini_batch: 4,
+        lr_actor: 2e-3,
+        lr_critic: 2e-3,
+        checkpoint_every: 5,
+        eval_every: 0,
+        ..TrainConfig::default()
+    };
+    RunSpec { env, model: policy::ModelConfig::default(), source: ObsSource::Graph, train }
+}
+
+#[test]
+fn a_tiny_run_lowers_the_value_loss_and_beats_random() {
+    let spec = easy_spec(40);
+    let out = tmp("learn");
+    let opts = RunOptions { out: out.clone(), resume: false, progress: false, max_iterations: None };
+    let done = train(&spec, &opts).expect("training runs");
+    let lines = trainer::plot::read_metrics(&out).unwrap();
+    assert_eq!(lines.len(), 40);
+    let early: f32 = lines[..5].iter().map(|l| l.update.value_loss).sum::<f32>() / 5.0;
+    let late: f32 = lines[35..].iter().map(|l| l.update.value_loss).sum::<f32>() / 5.0;
+    assert!(late < early, "value loss did not fall: {early} -> {late}");
+
+    let random = Model::new(spec.model.clone(), spec.source, 99).unwrap();
+    let r0 = evaluate(&random, &spec.env, 64, 5, 2).unwrap();
+    let r1 = evaluate(&done.model, &spec.env, 64, 5, 2).unwrap();
+    // The untrained policy barely moves; the trained one closes distance to its goal.
+    assert!(r1.reward > r0.reward + 5.0, "trained {:?} vs untrained {:?}", r1, r0);
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn resume_continues_bit_for_bit() {
+    let spec = easy_spec(6);
+    let a = tmp("resume-a");
+    let b = tmp("resume-b");
+    let mut spec_b = spec.clone();
+    spec_b.train.checkpoint_every = 3;
+    let mut spec_a = spec.clone();
+    spec_a.train.checkpoint_every = 3;
+    train(&spec_a, &RunOptions { out: a.clone(), resume: false, progress: false, max_iterations: None }).unwrap();
+    // Run B stops after 3 iterations (as if killed right after its checkpoint), then resumes.
+    train(&spec_b, &RunOptions { out: b.clone(), resume: false, progress: false, max_iterations: Some(3) }).unwrap();
+    train(&spec_b, &RunOptions { out: b.clone(), resume: true, progress: false, max_iterations: None }).unwrap();
+    let sa = trainer::ckpt::load(&trainer::ckpt::path_for(&a, 6)).unwrap();
+    let sb = trainer::ckpt::load(&trainer::ckpt::path_for(&b, 6)).unwrap();
+    // (assert! rather than assert_eq!: a failure should not print 40,000 numbers.)
+    assert!(sa.actor == sb.actor, "actor weights differ after resume");
+    assert!(sa.critic == sb.critic, "critic weights differ after resume");
+    assert!(sa.actor_adam == sb.actor_adam && sa.critic_adam == sb.critic_adam, "Adam state differs after resume");
+    assert_eq!(sa.value_norm, sb.value_norm);
+    assert_eq!((sa.iteration, sa.env_steps), (sb.iteration, sb.env_steps));
+    let la = trainer::plot::read_metrics(&a).unwrap();
+    let lb = trainer::plot::read_metrics(&b).unwrap();
+    assert_eq!(la.len(), 6);
+    assert_eq!(lb.len(), 6);
+    for (x, y) in la.iter().zip(&lb) {
+        assert_eq!(x.train_reward, y.train_reward);
+        assert_eq!(x.update.policy_loss, y.update.policy_loss);
+    }
+    let _ = std::fs::remove_dir_all(&a);
+    let _ = std::fs::remove_dir_all(&b);
+}
+
+#[test]
+fn thread_count_does_not_change_the_result() {
+    let mut s1 = easy_spec(2);
+    s1.train.threads = 1;
+    let mut s2 = easy_spec(2);
+    s2.train.threads = 2;
+    let (a, b) = (tmp("thr-1"), tmp("thr-2"));
+    let m1 = train(&s1, &RunOptions { out: a.clone(), resume: false, progress: false, max_iterations: None }).unwrap().model;
+    let m2 = train(&s2, &RunOptions { out: b.clone(), resume: false, progress: false, max_iterations: None }).unwrap().model;
+    assert!(m1.actor_params == m2.actor_params, "actor differs between 1 and 2 threads");
+    assert!(m1.critic_params == m2.critic_params, "critic differs between 1 and 2 threads");
+    let _ = std::fs::remove_dir_all(&a);
+    let _ = std::fs::remove_dir_all(&b);
+}
+
+#[test]
+fn a_corrupt_checkpoint_is_refused_and_skipped() {
+    let spec = easy_spec(2);
+    let out = tmp("corrupt");
+    let mut s = spec.clone();
+    s.train.checkpoint_every = 1;
+    train(&s, &RunOptions { out: out.clone(), resume: false, progress: false, max_iterations: None }).unwrap();
+    let p2 = trainer::ckpt::path_for(&out, 2);
+    let mut bytes = std::fs::read(&p2).unwrap();
+    let k = bytes.len() - 10;
+    bytes[k] ^= 0xFF;
+    std::fs::write(&p2, &bytes).unwrap();
+    let err = trainer::ckpt::load(&p2).err().expect("corrupt file must be refused");
+    assert!(err.contains("checksum"), "{err}");
+    // The run folder resolves to the newest checkpoint that loads.
+    assert_eq!(trainer::ckpt::resolve(&out).unwrap(), trainer::ckpt::path_for(&out, 1));
+    std::fs::write(&p2, &bytes[..100]).unwrap();
+    assert!(trainer::ckpt::load(&p2).is_err());
+    let _ = std::fs::remove_dir_all(&out);
+}
