@@ -346,11 +346,8 @@ impl Gnn {
                     let kv = kv_of(k);
                     let ewk = &ew[k * hc..(k + 1) * hc];
                     for hh in 0..h {
-                        let mut s = 0.0f32;
-                        for cidx in hh * hid..(hh + 1) * hid {
-                            s += q[cidx] * (kv[cidx] + ewk[cidx]);
-                        }
-                        att[k * h + hh] = s * scale;
+                        let hs = hh * hid..(hh + 1) * hid;
+                        att[k * h + hh] = ops::dot_sum(&q[hs.clone()], &kv[hs.clone()], &ewk[hs]) * scale;
                     }
                 }
                 // softmax over the receiver's incoming edges, per head
@@ -521,10 +518,7 @@ impl Gnn {
                 let ewk = &ew[k * hc..(k + 1) * hc];
                 for hh in 0..h {
                     let base = hh * hid;
-                    let mut s = 0.0f32;
-                    for cidx in 0..hid {
-                        s += dpre[cidx] * (kv[hc + base + cidx] + ewk[base + cidx]);
-                    }
+                    let s = ops::dot_sum(dpre, &kv[hc + base..hc + base + hid], &ewk[base..base + hid]);
                     dbuf[(k - a) * h + hh] = s * inv_h;
                 }
             }

@@ -108,6 +108,55 @@ pub fn view_strided(buf: &[f32], width: usize, rows: usize, stride: usize) -> Ma
     MatRef::from_column_major_slice_with_stride(&buf[..(rows - 1) * stride + width], width, rows, stride)
 }
 
+/// `sum_k a_k (b_k + c_k)` with 8 independent partial sums (vectorises; the summation
+/// order differs from a sequential loop by rounding only).
+#[inline(always)]
+pub fn dot_sum(a: &[f32], b: &[f32], c: &[f32]) -> f32 {
+    let n = a.len();
+    let (b, c) = (&b[..n], &c[..n]);
+    let m = n / 8 * 8;
+    let mut acc = [0.0f32; 8];
+    for ((x, y), z) in a[..m].chunks_exact(8).zip(b[..m].chunks_exact(8)).zip(c[..m].chunks_exact(8)) {
+        for l in 0..8 {
+            acc[l] += x[l] * (y[l] + z[l]);
+        }
+    }
+    let mut s = ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
+    for k in m..n {
+        s += a[k] * (b[k] + c[k]);
+    }
+    s
+}
+
+/// Mean and (two-pass) variance of one row, with 8 partial sums.
+#[inline(always)]
+fn mean_var(x: &[f32]) -> (f32, f32) {
+    let n = x.len();
+    let m = n / 8 * 8;
+    let mut acc = [0.0f32; 8];
+    for ch in x[..m].chunks_exact(8) {
+        for l in 0..8 {
+            acc[l] += ch[l];
+        }
+    }
+    let mut s = ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
+    for v in &x[m..] {
+        s += v;
+    }
+    let mean = s / n as f32;
+    let mut acc = [0.0f32; 8];
+    for ch in x[..m].chunks_exact(8) {
+        for l in 0..8 {
+            acc[l] += (ch[l] - mean) * (ch[l] - mean);
+        }
+    }
+    let mut v2 = ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
+    for v in &x[m..] {
+        v2 += (v - mean) * (v - mean);
+    }
+    (mean, v2 / n as f32)
+}
+
 /// Linear layer forward. Shapes: `x [rows, din]`, `w [dout, din]`, `b [dout]`, `y [rows, dout]`.
 /// `y = x W^T + b`.
 pub fn linear_fwd(x: MatRef<'_, f32>, w: &[f32], b: Option<&[f32]>, y: &mut [f32]) {
@@ -188,8 +237,7 @@ fn layernorm_fwd_impl(x: &[f32], w: usize, g: &[f32], b: &[f32], y: &mut [f32], 
     let rows = rstd.len();
     for r in 0..rows {
         let xr = &x[r * w..(r + 1) * w];
-        let mean = xr.iter().sum::<f32>() / w as f32;
-        let var = xr.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / w as f32;
+        let (mean, var) = mean_var(xr);
         let rs = 1.0 / (var + LN_EPS).sqrt();
         rstd[r] = rs;
         let (yr, hr) = (&mut y[r * w..(r + 1) * w], &mut xhat[r * w..(r + 1) * w]);
