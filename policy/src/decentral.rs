@@ -381,4 +381,38 @@ mod tests {
         };
         agree(cfg, 3, 2, 10, 71);
     }
+
+    #[test]
+    fn decentralised_head_agrees_with_batched_for_the_mlp_actor() {
+        let cfg = ModelConfig::mlp(9, 4);
+        let actor = Actor::new(&cfg);
+        let mut params = vec![0.0; actor.num_params()];
+        actor.init(&mut params, &mut rand_pcg::Pcg64Mcg::seed_from_u64(72));
+        for p in &mut params[actor.layout().get("head.weight").unwrap().range()] {
+            *p *= 100.0;
+        }
+        let (t, c, n) = (3, 2, 4);
+        let obs = rand_vec(t * c * n * 9, 73);
+        let reset: Vec<bool> = (0..t * c).map(|s| s == 3).collect();
+        let h0 = rand_vec(c * n * cfg.hidden, 74);
+        let mut cache = ActorCache::default();
+        actor.forward(&params, &mut cache, &SeqInput { t, c, n, obs: &obs, graph: None, reset: &reset, h0: &h0 });
+        let mut hidden = h0.clone();
+        let mut s = AgentScratch::default();
+        for tt in 0..t {
+            for b in 0..c * n {
+                let row = tt * c * n + b;
+                let hs = &mut hidden[b * cfg.hidden..(b + 1) * cfg.hidden];
+                if reset[tt * c + b / n] {
+                    hs.fill(0.0);
+                }
+                let mut logits = [0.0; NUM_ACTIONS];
+                act(&actor, &params, &obs[row * 9..(row + 1) * 9], &[], hs, &mut s, &mut logits);
+                for a in 0..NUM_ACTIONS {
+                    assert!((logits[a] - cache.logits()[row * NUM_ACTIONS + a]).abs() < 1e-5);
+                }
+            }
+        }
+        assert!(hidden.iter().zip(cache.h_last()).all(|(a, b)| (a - b).abs() < 1e-5));
+    }
 }

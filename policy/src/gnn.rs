@@ -286,7 +286,18 @@ impl Gnn {
                 Some(p) => (&p.out[..r * hid], &p.out_t[..ENTITY_ROWS * hid]),
             };
             let cc = &mut rest[0];
-            crate::with_avx2!(self.conv_fwd(l, params, x, xt, &c.ef, &c.offsets, &c.src, &c.ty, e, cc));
+            crate::with_avx2!(self.conv_fwd(
+                l,
+                params,
+                x,
+                xt,
+                &c.ef[..e * de],
+                &c.offsets[..r + 1],
+                &c.src[..e],
+                &c.ty[..e],
+                e,
+                cc
+            ));
         }
     }
 
