@@ -555,6 +555,16 @@ mod tests {
     }
 
     #[test]
+    fn models_are_sync_and_caches_send() {
+        fn sync<T: Sync + Send>() {}
+        fn send<T: Send>() {}
+        sync::<Actor>();
+        sync::<Critic>();
+        send::<ActorCache>();
+        send::<CriticCache>();
+    }
+
+    #[test]
     fn validate_names_the_bad_field() {
         let cfg = ModelConfig::default();
         let s = seq(&cfg, 1, 2, 3, 60);
