@@ -57,16 +57,11 @@ const ACTION_POOL_STEPS: usize = 37;
 
 /// Runs `trials` timed trials of at least `min_seconds` each; returns medians.
 pub fn run_case(case: &BenchCase, min_seconds: f64, trials: usize) -> BenchResult {
-    let cfg = EnvConfig {
-        spawn_scale: case.spawn_scale,
-        ..EnvConfig::new(case.task, case.agents, case.obstacles)
-    };
+    let cfg = EnvConfig { spawn_scale: case.spawn_scale, ..EnvConfig::new(case.task, case.agents, case.obstacles) };
     let mut env = VecEnv::new(&cfg, 1, 0, case.worlds).expect("bench config is valid");
     let kn = case.worlds * case.agents;
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(99);
-    let pool: Vec<u8> = (0..ACTION_POOL_STEPS * kn)
-        .map(|_| rng.random_range(0..5u8))
-        .collect();
+    let pool: Vec<u8> = (0..ACTION_POOL_STEPS * kn).map(|_| rng.random_range(0..5u8)).collect();
     let mut rewards = vec![0.0f32; kn];
     let mut graph = GraphBatch::default();
     let mut iter = 0usize;

@@ -55,15 +55,9 @@ impl fmt::Display for Task {
 impl FromStr for Task {
     type Err = ConfigError;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        Task::ALL
-            .into_iter()
-            .find(|t| t.name().eq_ignore_ascii_case(s))
-            .ok_or_else(|| {
-                ConfigError::new(
-                    "task",
-                    format!("unknown task `{s}` (expected target, coverage, formation or line)"),
-                )
-            })
+        Task::ALL.into_iter().find(|t| t.name().eq_ignore_ascii_case(s)).ok_or_else(|| {
+            ConfigError::new("task", format!("unknown task `{s}` (expected target, coverage, formation or line)"))
+        })
     }
 }
 
@@ -79,10 +73,7 @@ pub struct ConfigError {
 impl ConfigError {
     /// An error about `field`.
     pub fn new(field: impl Into<String>, message: impl Into<String>) -> Self {
-        ConfigError {
-            field: field.into(),
-            message: message.into(),
-        }
+        ConfigError { field: field.into(), message: message.into() }
     }
 
     /// Converts a JSON parse error into a `ConfigError` naming the field at which it failed.
@@ -178,10 +169,7 @@ impl Default for EnvConfig {
 
 fn positive_finite(field: &str, v: f32) -> Result<(), ConfigError> {
     if !v.is_finite() {
-        return Err(ConfigError::new(
-            field,
-            format!("must be a finite number, got {v}"),
-        ));
+        return Err(ConfigError::new(field, format!("must be a finite number, got {v}")));
     }
     if v <= 0.0 {
         return Err(ConfigError::new(field, format!("must be > 0, got {v}")));
@@ -192,13 +180,7 @@ fn positive_finite(field: &str, v: f32) -> Result<(), ConfigError> {
 impl EnvConfig {
     /// The paper's configuration for `task` with `agents` agents and `obstacles` obstacles.
     pub fn new(task: Task, agents: usize, obstacles: usize) -> Self {
-        EnvConfig {
-            task,
-            agents,
-            obstacles_min: obstacles,
-            obstacles_max: obstacles,
-            ..Default::default()
-        }
+        EnvConfig { task, agents, obstacles_min: obstacles, obstacles_max: obstacles, ..Default::default() }
     }
 
     /// Checks every field; the error names the first bad one.
@@ -207,10 +189,7 @@ impl EnvConfig {
             return Err(ConfigError::new("agents", "must be at least 1, got 0"));
         }
         if self.agents > MAX_AGENTS {
-            return Err(ConfigError::new(
-                "agents",
-                format!("at most {MAX_AGENTS}, got {}", self.agents),
-            ));
+            return Err(ConfigError::new("agents", format!("at most {MAX_AGENTS}, got {}", self.agents)));
         }
         if self.obstacles_max > MAX_OBSTACLES {
             return Err(ConfigError::new(
@@ -221,10 +200,7 @@ impl EnvConfig {
         if self.obstacles_min > self.obstacles_max {
             return Err(ConfigError::new(
                 "obstacles_min",
-                format!(
-                    "must be <= obstacles_max ({}), got {}",
-                    self.obstacles_max, self.obstacles_min
-                ),
+                format!("must be <= obstacles_max ({}), got {}", self.obstacles_max, self.obstacles_min),
             ));
         }
         positive_finite("sensing_radius", self.sensing_radius)?;
@@ -237,10 +213,7 @@ impl EnvConfig {
         positive_finite("nbd_dist", self.nbd_dist)?;
         positive_finite("spawn_scale", self.spawn_scale)?;
         if self.spawn_scale > 1.0e4 {
-            return Err(ConfigError::new(
-                "spawn_scale",
-                format!("at most 1e4, got {}", self.spawn_scale),
-            ));
+            return Err(ConfigError::new("spawn_scale", format!("at most 1e4, got {}", self.spawn_scale)));
         }
         Ok(())
     }

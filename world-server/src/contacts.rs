@@ -13,14 +13,7 @@ pub const BRUTE_FORCE_PAIRS: usize = 256;
 
 /// Fills `st.cfx/cfy` for world `w`'s agents and `sc.col_a` (other agents
 /// closer than the contact distance), `sc.col_o` (touching any obstacle).
-pub(crate) fn contact_pass(
-    st: &mut State,
-    sc: &mut Scratch,
-    w: usize,
-    n: usize,
-    m_max: usize,
-    ra: f32,
-) {
+pub(crate) fn contact_pass(st: &mut State, sc: &mut Scratch, w: usize, n: usize, m_max: usize, ra: f32) {
     let a0 = w * n;
     let m = st.n_obs[w] as usize;
     let o0 = w * m_max;
@@ -126,16 +119,7 @@ fn agent_pair(
 /// Agent i within contact range of an obstacle (`delta = p_i - p_o`): only the agent moves.
 #[inline]
 #[allow(clippy::too_many_arguments)]
-fn obstacle_pair(
-    i: usize,
-    dx: f32,
-    dy: f32,
-    d2: f32,
-    dmin: f32,
-    cfx: &mut [f32],
-    cfy: &mut [f32],
-    col_o: &mut [bool],
-) {
+fn obstacle_pair(i: usize, dx: f32, dy: f32, d2: f32, dmin: f32, cfx: &mut [f32], cfy: &mut [f32], col_o: &mut [bool]) {
     let d = d2.sqrt();
     if d < dmin {
         col_o[i] = true;

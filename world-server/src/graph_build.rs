@@ -39,17 +39,7 @@ pub(crate) fn build_world(
     let o0 = w * m_max;
     let p = 2 * n + m;
     let r2 = rho * rho;
-    let Scratch {
-        ex,
-        ey,
-        ent,
-        d2,
-        sel,
-        sel_r,
-        sel_d2,
-        grid,
-        ..
-    } = sc;
+    let Scratch { ex, ey, ent, d2, sel, sel_r, sel_d2, grid, .. } = sc;
 
     // Entity table P = 2N + M: agents, goal entities, obstacles.
     ex.clear();
@@ -112,10 +102,7 @@ pub(crate) fn build_world(
     }
     // Pass 2: write the world's edges, one exact-length extend per array.
     let (sel, sel_r) = (&sel[..cnt], &sel_r[..cnt]);
-    out.src_agent.extend(
-        sel.iter()
-            .map(|&e| if e < n32 { base + e } else { NOT_AGENT }),
-    );
+    out.src_agent.extend(sel.iter().map(|&e| if e < n32 { base + e } else { NOT_AGENT }));
     out.src_type.extend(sel.iter().map(|&e| {
         if e < n32 {
             TYPE_AGENT
@@ -127,14 +114,7 @@ pub(crate) fn build_world(
     }));
     out.feat.extend(sel.iter().zip(sel_r).map(|(&e, &i)| {
         let (me, f) = (ent[i as usize], ent[e as usize]);
-        [
-            f[0] - me[0],
-            f[1] - me[1],
-            f[2] - me[2],
-            f[3] - me[3],
-            f[4] - me[2],
-            f[5] - me[3],
-        ]
+        [f[0] - me[0], f[1] - me[1], f[2] - me[2], f[3] - me[3], f[4] - me[2], f[5] - me[3]]
     }));
     out.dist.extend(sel_d2[..cnt].iter().map(|q| q.sqrt()));
 }

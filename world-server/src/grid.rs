@@ -46,9 +46,7 @@ impl Grid {
         let cells = |c: f32| ((w / c).floor() + 1.0) * ((h / c).floor() + 1.0);
         if cells(cell) > max_cells {
             // Smallest cell that fits the cap: w h / c^2 <~ max_cells, then fix up.
-            cell = cell
-                .max(((w * h) / max_cells).sqrt())
-                .max((w.max(h)) / max_cells);
+            cell = cell.max(((w * h) / max_cells).sqrt()).max((w.max(h)) / max_cells);
             while cells(cell) > max_cells {
                 cell *= 1.25;
             }
@@ -110,10 +108,7 @@ impl Grid {
         let mut out: [&[u32]; 3] = [&[], &[], &[]];
         for (k, gy) in (y_lo..=y_hi).enumerate() {
             let row = gy * self.nx;
-            let (a, b) = (
-                self.start[row + x_lo] as usize,
-                self.start[row + x_hi + 1] as usize,
-            );
+            let (a, b) = (self.start[row + x_lo] as usize, self.start[row + x_hi + 1] as usize);
             out[k] = &self.items[a..b];
         }
         out
@@ -215,12 +210,7 @@ mod tests {
     fn finds_exactly_the_brute_force_neighbours() {
         let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(7);
         let mut grid = Grid::default();
-        for &(p, spread, r) in &[
-            (50usize, 1.0f32, 0.3f32),
-            (300, 3.0, 0.14),
-            (5, 0.0, 1.0),
-            (200, 100.0, 0.01),
-        ] {
+        for &(p, spread, r) in &[(50usize, 1.0f32, 0.3f32), (300, 3.0, 0.14), (5, 0.0, 1.0), (200, 100.0, 0.01)] {
             let xs: Vec<f32> = (0..p).map(|_| rng.random_range(-spread..=spread)).collect();
             let ys: Vec<f32> = (0..p).map(|_| rng.random_range(-spread..=spread)).collect();
             grid.build(&xs, &ys, r);
@@ -233,9 +223,8 @@ mod tests {
                     }
                 });
                 got.sort();
-                let want: Vec<usize> = (0..p)
-                    .filter(|&j| (xs[j] - xs[q]).powi(2) + (ys[j] - ys[q]).powi(2) < r * r)
-                    .collect();
+                let want: Vec<usize> =
+                    (0..p).filter(|&j| (xs[j] - xs[q]).powi(2) + (ys[j] - ys[q]).powi(2) < r * r).collect();
                 assert_eq!(got, want, "p={p} spread={spread} q={q}");
             }
         }
@@ -250,13 +239,8 @@ mod tests {
             let mut pts: Vec<(f32, f32)> = Vec::new();
             for _ in 0..400 {
                 // Some queries fall outside the covered square.
-                let (x, y) = (
-                    rng.random_range(-1.2 * half..1.2 * half),
-                    rng.random_range(-1.2 * half..1.2 * half),
-                );
-                let want = pts
-                    .iter()
-                    .any(|&(a, b)| (a - x).powi(2) + (b - y).powi(2) < 0.01);
+                let (x, y) = (rng.random_range(-1.2 * half..1.2 * half), rng.random_range(-1.2 * half..1.2 * half));
+                let want = pts.iter().any(|&(a, b)| (a - x).powi(2) + (b - y).powi(2) < 0.01);
                 assert_eq!(bins.any_within(x, y, 0.1), want);
                 if rng.random::<bool>() {
                     bins.insert(x, y);

@@ -117,29 +117,13 @@ fn run(cmd: Cmd) -> Result<(), ConfigError> {
         Cmd::Replay { file } => {
             let input = ReplayInput::load(&file)?;
             let out = replay::run(&input)?;
-            println!(
-                "{}",
-                serde_json::to_string_pretty(&out).expect("serialising plain data")
-            );
+            println!("{}", serde_json::to_string_pretty(&out).expect("serialising plain data"));
         }
         Cmd::CheckConfig { file } => {
             let cfg = EnvConfig::load(&file)?;
-            println!(
-                "{}",
-                serde_json::to_string_pretty(&cfg).expect("serialising plain data")
-            );
+            println!("{}", serde_json::to_string_pretty(&cfg).expect("serialising plain data"));
         }
-        Cmd::Render {
-            out,
-            config,
-            task,
-            agents,
-            obstacles,
-            seed,
-            size,
-            no_edges,
-            no_sensing,
-        } => {
+        Cmd::Render { out, config, task, agents, obstacles, seed, size, no_edges, no_sensing } => {
             let cfg = match config {
                 Some(p) => EnvConfig::load(&p)?,
                 None => EnvConfig::new(task, agents, obstacles),
@@ -157,15 +141,9 @@ fn run(cmd: Cmd) -> Result<(), ConfigError> {
             }
             env.build_graph(&mut graph);
             frames.push(Frame::capture(&env, 0, Some(&graph)));
-            let opts = RenderOptions {
-                size,
-                show_edges: !no_edges,
-                show_sensing: !no_sensing,
-                ..Default::default()
-            };
-            write_gif(&out, &frames, &opts).map_err(|e| {
-                ConfigError::new("out", format!("cannot write {}: {e}", out.display()))
-            })?;
+            let opts = RenderOptions { size, show_edges: !no_edges, show_sensing: !no_sensing, ..Default::default() };
+            write_gif(&out, &frames, &opts)
+                .map_err(|e| ConfigError::new("out", format!("cannot write {}: {e}", out.display())))?;
             let m = env.episode_metrics(0);
             eprintln!(
                 "wrote {} ({} frames); reward {:.2}, T {:.2}, #col {}, success {}",
@@ -177,19 +155,9 @@ fn run(cmd: Cmd) -> Result<(), ConfigError> {
                 m.success
             );
         }
-        Cmd::Bench {
-            json,
-            seconds,
-            trials,
-            agents,
-            worlds,
-            geometry,
-        } => {
+        Cmd::Bench { json, seconds, trials, agents, worlds, geometry } => {
             if !(seconds.is_finite() && seconds > 0.0) {
-                return Err(ConfigError::new(
-                    "seconds",
-                    "must be a positive finite number",
-                ));
+                return Err(ConfigError::new("seconds", "must be a positive finite number"));
             }
             for &n in &agents {
                 if n == 0 {
@@ -207,19 +175,11 @@ fn run(cmd: Cmd) -> Result<(), ConfigError> {
                         if k == 0 {
                             return Err(ConfigError::new("worlds", "must be at least 1"));
                         }
-                        let case = BenchCase {
-                            task: Task::Target,
-                            agents: n,
-                            obstacles: n,
-                            worlds: k,
-                            spawn_scale: scale,
-                        };
+                        let case =
+                            BenchCase { task: Task::Target, agents: n, obstacles: n, worlds: k, spawn_scale: scale };
                         let r = run_case(&case, seconds, trials);
                         if json {
-                            println!(
-                                "{}",
-                                serde_json::to_string(&r).expect("serialising plain data")
-                            );
+                            println!("{}", serde_json::to_string(&r).expect("serialising plain data"));
                         } else {
                             println!(
                                 "target N={:>3} M={:>3} K={:>3} scale={:.2}: {:>12.0} env-steps/s  {:>7.1} ns/agent-step  {:>6.1} edges/agent  step/graph/reset {:?}",

@@ -47,8 +47,7 @@ impl MetricsSummary {
         if k == 0 {
             return Self::default();
         }
-        let mean =
-            |f: &dyn Fn(&EpisodeMetrics) -> f32| episodes.iter().map(f).sum::<f32>() / k as f32;
+        let mean = |f: &dyn Fn(&EpisodeMetrics) -> f32| episodes.iter().map(f).sum::<f32>() / k as f32;
         MetricsSummary {
             episodes: k,
             reward: mean(&|e| e.reward),

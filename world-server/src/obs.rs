@@ -35,11 +35,7 @@ impl VecEnv {
     pub fn obs(&self, mode: ObsMode, out: &mut [f32]) {
         let dim = self.obs_dim(mode);
         let n = self.n;
-        assert_eq!(
-            out.len(),
-            self.k * n * dim,
-            "VecEnv::obs: out must have worlds * agents * {dim} entries"
-        );
+        assert_eq!(out.len(), self.k * n * dim, "VecEnv::obs: out must have worlds * agents * {dim} entries");
         let st = &self.st;
         for w in 0..self.k {
             let a0 = w * n;
@@ -48,14 +44,7 @@ impl VecEnv {
                 let r = a0 + i;
                 let o = &mut out[r * dim..(r + 1) * dim];
                 let (pix, piy) = (st.px[r], st.py[r]);
-                o[..LOCAL_OBS_DIM].copy_from_slice(&[
-                    st.vx[r],
-                    st.vy[r],
-                    pix,
-                    piy,
-                    st.gx[r] - pix,
-                    st.gy[r] - piy,
-                ]);
+                o[..LOCAL_OBS_DIM].copy_from_slice(&[st.vx[r], st.vy[r], pix, piy, st.gx[r] - pix, st.gy[r] - piy]);
                 if mode == ObsMode::Local {
                     continue;
                 }
@@ -64,11 +53,7 @@ impl VecEnv {
                 let others = (0..n)
                     .filter(|&j| j != i)
                     .map(|j| (st.px[a0 + j], st.py[a0 + j]))
-                    .chain(
-                        (0..n)
-                            .filter(|&k| k != own)
-                            .map(|k| (st.tx[a0 + k], st.ty[a0 + k])),
-                    )
+                    .chain((0..n).filter(|&k| k != own).map(|k| (st.tx[a0 + k], st.ty[a0 + k])))
                     .chain((0..m).map(|q| (st.ox[o0 + q], st.oy[o0 + q])));
                 let rest = &mut o[LOCAL_OBS_DIM..];
                 rest.fill(0.0);
@@ -83,9 +68,8 @@ impl VecEnv {
                         let cap = self.cfg.max_nbd_entities;
                         let lim2 = self.cfg.nbd_dist * self.cfg.nbd_dist;
                         let mut kept = 0usize;
-                        let d2_of = |rest: &[f32], s: usize| {
-                            rest[2 * s] * rest[2 * s] + rest[2 * s + 1] * rest[2 * s + 1]
-                        };
+                        let d2_of =
+                            |rest: &[f32], s: usize| rest[2 * s] * rest[2 * s] + rest[2 * s + 1] * rest[2 * s + 1];
                         for (x, y) in others {
                             let (dx, dy) = (x - pix, y - piy);
                             let d2 = dx * dx + dy * dy;

@@ -67,8 +67,7 @@ impl Frame {
     pub fn capture(env: &VecEnv, w: usize, graph: Option<&GraphBatch>) -> Frame {
         let v = env.world(w);
         let n = env.agents();
-        let pts =
-            |xs: &[f32], ys: &[f32]| xs.iter().zip(ys).map(|(&x, &y)| [x, y]).collect::<Vec<_>>();
+        let pts = |xs: &[f32], ys: &[f32]| xs.iter().zip(ys).map(|(&x, &y)| [x, y]).collect::<Vec<_>>();
         let agents = pts(v.pos_x, v.pos_y);
         let mut edges = Vec::new();
         if let Some(g) = graph {
@@ -77,11 +76,7 @@ impl Frame {
                     let r = w * n + i;
                     for e in g.offsets[r] as usize..g.offsets[r + 1] as usize {
                         let f = g.feat[e];
-                        edges.push(Edge {
-                            from: [to[0] + f[2], to[1] + f[3]],
-                            to,
-                            kind: g.src_type[e],
-                        });
+                        edges.push(Edge { from: [to[0] + f[2], to[1] + f[3]], to, kind: g.src_type[e] });
                     }
                 }
             }
@@ -188,10 +183,7 @@ struct Canvas {
 
 impl Canvas {
     fn to_px(&self, p: [f32; 2]) -> (f32, f32) {
-        (
-            (p[0] + self.half) * self.scale,
-            (self.half - p[1]) * self.scale,
-        )
+        ((p[0] + self.half) * self.scale, (self.half - p[1]) * self.scale)
     }
 
     fn put(&mut self, x: i64, y: i64, c: u8) {
@@ -223,11 +215,7 @@ impl Canvas {
 
     fn line(&mut self, a: [f32; 2], b: [f32; 2], c: u8) {
         let ((x0, y0), (x1, y1)) = (self.to_px(a), self.to_px(b));
-        let steps = (x1 - x0)
-            .abs()
-            .max((y1 - y0).abs())
-            .ceil()
-            .clamp(1.0, 4.0 * self.size as f32) as usize;
+        let steps = (x1 - x0).abs().max((y1 - y0).abs()).ceil().clamp(1.0, 4.0 * self.size as f32) as usize;
         for k in 0..=steps {
             let t = k as f32 / steps as f32;
             self.put((x0 + t * (x1 - x0)) as i64, (y0 + t * (y1 - y0)) as i64, c);
@@ -239,13 +227,7 @@ impl Canvas {
 pub fn fit_half_width(frames: &[Frame]) -> f32 {
     let mut m = 1.0f32;
     for f in frames {
-        for p in f
-            .agents
-            .iter()
-            .chain(&f.goals)
-            .chain(&f.obstacles)
-            .chain(&f.landmarks)
-        {
+        for p in f.agents.iter().chain(&f.goals).chain(&f.obstacles).chain(&f.landmarks) {
             if p[0].is_finite() && p[1].is_finite() {
                 m = m.max(p[0].abs()).max(p[1].abs());
             }
@@ -280,11 +262,7 @@ pub fn rasterize(frame: &Frame, opts: &RenderOptions, half_width: f32) -> Vec<u8
     }
     if opts.show_assignment {
         for (i, &a) in frame.agents.iter().enumerate() {
-            if let Some(&g) = frame
-                .assignment
-                .get(i)
-                .and_then(|&k| frame.goals.get(k as usize))
-            {
+            if let Some(&g) = frame.assignment.get(i).and_then(|&k| frame.goals.get(k as usize)) {
                 cv.line(a, g, colour::ASSIGNMENT);
             }
         }
@@ -318,8 +296,7 @@ pub fn write_gif(path: &Path, frames: &[Frame], opts: &RenderOptions) -> std::io
     let file = std::io::BufWriter::new(std::fs::File::create(path)?);
     let palette: Vec<u8> = PALETTE.iter().flatten().copied().collect();
     let mut enc = gif::Encoder::new(file, size, size, &palette).map_err(std::io::Error::other)?;
-    enc.set_repeat(gif::Repeat::Infinite)
-        .map_err(std::io::Error::other)?;
+    enc.set_repeat(gif::Repeat::Infinite).map_err(std::io::Error::other)?;
     for f in frames {
         let px = rasterize(f, opts, half);
         let frame = gif::Frame {

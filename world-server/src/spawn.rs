@@ -40,9 +40,7 @@ fn uniform2(rng: &mut WorldRng, half: f32) -> (f32, f32) {
 #[inline]
 fn overlaps(x: f32, y: f32, xs: &[f32], ys: &[f32], dmin: f32) -> bool {
     let d2 = dmin * dmin;
-    xs.iter()
-        .zip(ys)
-        .any(|(&a, &b)| (a - x) * (a - x) + (b - y) * (b - y) < d2)
+    xs.iter().zip(ys).any(|(&a, &b)| (a - x) * (a - x) + (b - y) * (b - y) < d2)
 }
 
 /// Worlds with more than this many agents plus obstacles check overlaps
@@ -164,11 +162,7 @@ pub(crate) fn spawn_world(
             st.lm[2 * w] = [x0, y0];
             st.lm[2 * w + 1] = [x1, y1];
             for k in 0..n {
-                let f = if n == 1 {
-                    0.5
-                } else {
-                    k as f32 / (n - 1) as f32
-                };
+                let f = if n == 1 { 0.5 } else { k as f32 / (n - 1) as f32 };
                 st.tx[a0 + k] = x0 + f * (x1 - x0);
                 st.ty[a0 + k] = y0 + f * (y1 - y0);
             }

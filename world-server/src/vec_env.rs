@@ -183,31 +183,16 @@ pub(crate) fn landmark_count(task: Task) -> usize {
 impl VecEnv {
     /// Creates worlds `first_world .. first_world + count` of the run `seed`
     /// and starts episode 0 of each.
-    pub fn new(
-        cfg: &EnvConfig,
-        seed: u64,
-        first_world: usize,
-        count: usize,
-    ) -> Result<Self, ConfigError> {
+    pub fn new(cfg: &EnvConfig, seed: u64, first_world: usize, count: usize) -> Result<Self, ConfigError> {
         cfg.validate()?;
         if count == 0 {
             return Err(ConfigError::new("worlds", "must be at least 1, got 0"));
         }
-        if count
-            .checked_mul(cfg.agents)
-            .is_none_or(|r| r >= u32::MAX as usize)
-        {
-            return Err(ConfigError::new(
-                "worlds",
-                "worlds * agents must stay below 2^32",
-            ));
+        if count.checked_mul(cfg.agents).is_none_or(|r| r >= u32::MAX as usize) {
+            return Err(ConfigError::new("worlds", "worlds * agents must stay below 2^32"));
         }
         let (k, n, m) = (count, cfg.agents, cfg.obstacles_max);
-        let agent_radius = if cfg.task == Task::Line {
-            physics::LINE_AGENT_RADIUS
-        } else {
-            physics::AGENT_RADIUS
-        };
+        let agent_radius = if cfg.task == Task::Line { physics::LINE_AGENT_RADIUS } else { physics::AGENT_RADIUS };
         let z = |len: usize| vec![0.0f32; len];
         let st = State {
             px: z(k * n),
@@ -243,17 +228,7 @@ impl VecEnv {
             cost: vec![0.0; n * n],
             ..Default::default()
         };
-        let mut env = VecEnv {
-            cfg: cfg.clone(),
-            seed,
-            first_world,
-            k,
-            n,
-            m_max: m,
-            agent_radius,
-            st,
-            sc,
-        };
+        let mut env = VecEnv { cfg: cfg.clone(), seed, first_world, k, n, m_max: m, agent_radius, st, sc };
         for w in 0..k {
             env.start_episode(w, 0);
         }
@@ -311,16 +286,8 @@ impl VecEnv {
     fn start_episode(&mut self, w: usize, e: u64) {
         let mut rng = episode_rng(self.seed, (self.first_world + w) as u64, e);
         self.st.episode[w] = e;
-        let overlaps = spawn_world(
-            &mut self.st,
-            &mut self.sc.bins,
-            &self.cfg,
-            w,
-            self.n,
-            self.m_max,
-            self.agent_radius,
-            &mut rng,
-        );
+        let overlaps =
+            spawn_world(&mut self.st, &mut self.sc.bins, &self.cfg, w, self.n, self.m_max, self.agent_radius, &mut rng);
         self.st.spawn_overlaps[w] = overlaps;
         self.begin(w);
     }
@@ -344,43 +311,23 @@ impl VecEnv {
         } else {
             self.update_goals(w);
         }
-        contact_pass(
-            &mut self.st,
-            &mut self.sc,
-            w,
-            n,
-            self.m_max,
-            self.agent_radius,
-        );
+        contact_pass(&mut self.st, &mut self.sc, w, n, self.m_max, self.agent_radius);
     }
 
     /// Sets world `w` to `init` and restarts its episode bookkeeping (step 0).
     /// Keeps the episode number. Agent count must be N, obstacles at most M_max.
     pub fn set_world(&mut self, w: usize, init: &WorldInit) -> Result<(), ConfigError> {
         let n = self.n;
-        for (name, len) in [
-            ("pos", init.pos.len()),
-            ("vel", init.vel.len()),
-            ("goals", init.goals.len()),
-        ] {
+        for (name, len) in [("pos", init.pos.len()), ("vel", init.vel.len()), ("goals", init.goals.len())] {
             if len != n {
-                return Err(ConfigError::new(
-                    name,
-                    format!("expected {n} entries, got {len}"),
-                ));
+                return Err(ConfigError::new(name, format!("expected {n} entries, got {len}")));
             }
         }
         if init.obstacles.len() > self.m_max {
-            return Err(ConfigError::new(
-                "obstacles",
-                format!("at most {}, got {}", self.m_max, init.obstacles.len()),
-            ));
+            return Err(ConfigError::new("obstacles", format!("at most {}, got {}", self.m_max, init.obstacles.len())));
         }
         let check = |name: &str, v: &[[f32; 2]]| -> Result<(), ConfigError> {
-            match v
-                .iter()
-                .position(|p| !p[0].is_finite() || !p[1].is_finite())
-            {
+            match v.iter().position(|p| !p[0].is_finite() || !p[1].is_finite()) {
                 Some(i) => Err(ConfigError::new(format!("{name}[{i}]"), "must be finite")),
                 None => Ok(()),
             }
@@ -445,37 +392,19 @@ impl VecEnv {
     /// If a slice has the wrong length or an action is out of range.
     pub fn step(&mut self, actions: &[u8], rewards: &mut [f32]) {
         let kn = self.k * self.n;
-        assert_eq!(
-            actions.len(),
-            kn,
-            "VecEnv::step: actions must have worlds * agents = {kn} entries"
-        );
-        assert_eq!(
-            rewards.len(),
-            kn,
-            "VecEnv::step: rewards must have worlds * agents = {kn} entries"
-        );
+        assert_eq!(actions.len(), kn, "VecEnv::step: actions must have worlds * agents = {kn} entries");
+        assert_eq!(rewards.len(), kn, "VecEnv::step: rewards must have worlds * agents = {kn} entries");
         // 1. Action force plus the contact force of the start-of-step positions.
         let (fx, fy) = (&mut self.sc.fx[..kn], &mut self.sc.fy[..kn]);
         for r in 0..kn {
             let a = actions[r] as usize;
-            assert!(
-                a < NUM_ACTIONS,
-                "VecEnv::step: action {a} out of range 0..{NUM_ACTIONS}"
-            );
+            assert!(a < NUM_ACTIONS, "VecEnv::step: action {a} out of range 0..{NUM_ACTIONS}");
             let u = ACTION_DIRS[a];
             fx[r] = MASS * ACCEL * u[0] + self.st.cfx[r];
             fy[r] = MASS * ACCEL * u[1] + self.st.cfy[r];
         }
         // 2. Integrate all agents of all worlds in one pass.
-        physics::integrate(
-            &mut self.st.px,
-            &mut self.st.py,
-            &mut self.st.vx,
-            &mut self.st.vy,
-            fx,
-            fy,
-        );
+        physics::integrate(&mut self.st.px, &mut self.st.py, &mut self.st.vx, &mut self.st.vy, fx, fy);
         // 3. Per world: contacts of the new positions, assignment, reward, metrics.
         for w in 0..self.k {
             let team = self.post_step(w);
@@ -486,14 +415,7 @@ impl VecEnv {
     /// Everything after integration for world `w`; returns the team reward.
     fn post_step(&mut self, w: usize) -> f32 {
         let (n, a0) = (self.n, w * self.n);
-        contact_pass(
-            &mut self.st,
-            &mut self.sc,
-            w,
-            n,
-            self.m_max,
-            self.agent_radius,
-        );
+        contact_pass(&mut self.st, &mut self.sc, w, n, self.m_max, self.agent_radius);
         if self.cfg.task.uses_assignment() {
             self.solve_assignment(w);
         }
@@ -519,8 +441,7 @@ impl VecEnv {
             st.obst_cols[r] += co;
             collisions += ca + co;
             // Target: +5 at the goal else -distance; -5 per touching agent; -5 once if on an obstacle.
-            target_reward +=
-                if close { GOAL_REWARD } else { -d } - COLLISION_PENALTY * (ca + co) as f32;
+            target_reward += if close { GOAL_REWARD } else { -d } - COLLISION_PENALTY * (ca + co) as f32;
         }
         if all_close && st.complete[w] == 0 {
             st.complete[w] = step;
@@ -528,12 +449,8 @@ impl VecEnv {
         let nf = n as f32;
         let team = match self.cfg.task {
             Task::Target => target_reward,
-            Task::Coverage => {
-                -sc.dist[..n].iter().sum::<f32>() / nf - COLLISION_PENALTY * collisions as f32
-            }
-            Task::Formation | Task::Line => {
-                -sc.dist[..n].iter().map(|d| d.clamp(0.0, 2.0)).sum::<f32>() / nf
-            }
+            Task::Coverage => -sc.dist[..n].iter().sum::<f32>() / nf - COLLISION_PENALTY * collisions as f32,
+            Task::Formation | Task::Line => -sc.dist[..n].iter().map(|d| d.clamp(0.0, 2.0)).sum::<f32>() / nf,
         };
         st.ret[w] += team;
         team
@@ -550,25 +467,15 @@ impl VecEnv {
                 (s as f32 / len).min(1.0)
             }
         };
-        let col: u32 = (a0..a0 + n)
-            .map(|r| self.st.agent_cols[r] + self.st.obst_cols[r])
-            .sum();
+        let col: u32 = (a0..a0 + n).map(|r| self.st.agent_cols[r] + self.st.obst_cols[r]).sum();
         let (t, success) = match self.cfg.task {
             Task::Target => {
                 let reach = &self.st.first_reach[a0..a0 + n];
-                (
-                    reach.iter().map(|&s| frac(s)).sum::<f32>() / n as f32,
-                    reach.iter().all(|&s| s > 0),
-                )
+                (reach.iter().map(|&s| frac(s)).sum::<f32>() / n as f32, reach.iter().all(|&s| s > 0))
             }
             _ => (frac(self.st.complete[w]), self.st.complete[w] > 0),
         };
-        EpisodeMetrics {
-            reward: self.st.ret[w],
-            t,
-            col: col as f32,
-            success,
-        }
+        EpisodeMetrics { reward: self.st.ret[w], t, col: col as f32, success }
     }
 
     /// Cumulative agent-agent overlaps per agent of world `w` `[N]` (an

@@ -46,12 +46,7 @@ fn replay_refuses_wrong_types_and_shapes() {
     let mut v = fixture_json();
     v["scenario"] = serde_json::json!("formation");
     assert_eq!(replay_error(&v).field, "scenario");
-    assert_eq!(
-        ReplayInput::from_json_str("{\"scenario\": \"target\", ")
-            .unwrap_err()
-            .field,
-        "(file)"
-    );
+    assert_eq!(ReplayInput::from_json_str("{\"scenario\": \"target\", ").unwrap_err().field, "(file)");
 }
 
 #[test]
@@ -61,9 +56,7 @@ fn replay_refuses_non_finite_numbers_and_no_agents() {
     let e = replay_error(&v);
     assert_eq!(e.field, "obstacles[0].pos", "{e}");
     // Literal overflow is refused by the parser, still naming the field.
-    let text = fixture_json()
-        .to_string()
-        .replacen("-0.3954562120707663", "1e999", 1);
+    let text = fixture_json().to_string().replacen("-0.3954562120707663", "1e999", 1);
     let e = ReplayInput::from_json_str(&text).unwrap_err();
     assert!(e.field.starts_with("agents[0].pos"), "{e}");
     let mut v = fixture_json();
@@ -75,31 +68,14 @@ fn replay_refuses_non_finite_numbers_and_no_agents() {
 fn config_refuses_negative_radius_and_zero_agents() {
     let mut v = serde_json::to_value(EnvConfig::default()).unwrap();
     v["sensing_radius"] = serde_json::json!(-0.5);
-    assert_eq!(
-        EnvConfig::from_json_str(&v.to_string()).unwrap_err().field,
-        "sensing_radius"
-    );
+    assert_eq!(EnvConfig::from_json_str(&v.to_string()).unwrap_err().field, "sensing_radius");
     v["sensing_radius"] = serde_json::json!(1.0);
     v["agents"] = serde_json::json!(0);
-    assert_eq!(
-        EnvConfig::from_json_str(&v.to_string()).unwrap_err().field,
-        "agents"
-    );
+    assert_eq!(EnvConfig::from_json_str(&v.to_string()).unwrap_err().field, "agents");
     // The library constructor refuses the same configs.
-    let bad = EnvConfig {
-        nbd_dist: f32::NAN,
-        ..EnvConfig::default()
-    };
-    assert_eq!(
-        world_server::VecEnv::new(&bad, 0, 0, 1).unwrap_err().field,
-        "nbd_dist"
-    );
-    assert_eq!(
-        world_server::VecEnv::new(&EnvConfig::default(), 0, 0, 0)
-            .unwrap_err()
-            .field,
-        "worlds"
-    );
+    let bad = EnvConfig { nbd_dist: f32::NAN, ..EnvConfig::default() };
+    assert_eq!(world_server::VecEnv::new(&bad, 0, 0, 1).unwrap_err().field, "nbd_dist");
+    assert_eq!(world_server::VecEnv::new(&EnvConfig::default(), 0, 0, 0).unwrap_err().field, "worlds");
 }
 
 fn temp_file(name: &str, text: &str) -> PathBuf {
@@ -111,14 +87,8 @@ fn temp_file(name: &str, text: &str) -> PathBuf {
 }
 
 fn run_bin(args: &[&str]) -> (i32, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_world-server"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
+    let out = Command::new(env!("CARGO_BIN_EXE_world-server")).args(args).output().unwrap();
+    (out.status.code().unwrap_or(-1), String::from_utf8_lossy(&out.stderr).into_owned())
 }
 
 #[test]
@@ -128,30 +98,18 @@ fn binary_exits_2_and_names_the_field() {
     let replay = temp_file("bad.input.json", &v.to_string());
     let (code, err) = run_bin(&["replay", replay.to_str().unwrap()]);
     assert_eq!(code, 2, "{err}");
-    assert!(
-        err.contains("agents[0].vel") && !err.contains("panicked"),
-        "{err}"
-    );
+    assert!(err.contains("agents[0].vel") && !err.contains("panicked"), "{err}");
 
     let mut c = serde_json::to_value(EnvConfig::default()).unwrap();
     c["sensing_radius"] = serde_json::json!(-1);
     let cfg = temp_file("bad.config.json", &c.to_string());
     for cmd in [
         vec!["check-config", cfg.to_str().unwrap()],
-        vec![
-            "render",
-            "--config",
-            cfg.to_str().unwrap(),
-            "--out",
-            "/dev/null",
-        ],
+        vec!["render", "--config", cfg.to_str().unwrap(), "--out", "/dev/null"],
     ] {
         let (code, err) = run_bin(&cmd);
         assert_eq!(code, 2, "{cmd:?}: {err}");
-        assert!(
-            err.contains("sensing_radius") && !err.contains("panicked"),
-            "{err}"
-        );
+        assert!(err.contains("sensing_radius") && !err.contains("panicked"), "{err}");
     }
     let (code, err) = run_bin(&["replay", "/nonexistent/file.json"]);
     assert_eq!(code, 2, "{err}");

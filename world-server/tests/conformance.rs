@@ -2,19 +2,13 @@
 //! K-independence (and independence of how worlds are split between
 //! VecEnvs), finite values, graph correctness and metric ranges.
 
-use shm_types::{
-    graph::NOT_AGENT, GraphBatch, LOCAL_OBS_DIM, TYPE_AGENT, TYPE_GOAL, TYPE_OBSTACLE,
-};
+use shm_types::{graph::NOT_AGENT, GraphBatch, LOCAL_OBS_DIM, TYPE_AGENT, TYPE_GOAL, TYPE_OBSTACLE};
 use world_server::{EnvConfig, ObsMode, Task, VecEnv};
 
 const SEED: u64 = 20240611;
 
 fn cfg(task: Task, agents: usize) -> EnvConfig {
-    EnvConfig {
-        obstacles_min: 1,
-        obstacles_max: 4,
-        ..EnvConfig::new(task, agents, 0)
-    }
+    EnvConfig { obstacles_min: 1, obstacles_max: 4, ..EnvConfig::new(task, agents, 0) }
 }
 
 /// Deterministic "random" action of global world `w`, agent `i`, at global step `t`.
@@ -44,13 +38,7 @@ struct Snapshot {
 
 /// Runs `episodes` episodes of `steps` steps on worlds `first..first+count`,
 /// returning the snapshots of local world `watch` (global `first + watch`).
-fn run(
-    cfg: &EnvConfig,
-    first: usize,
-    count: usize,
-    watch: usize,
-    episodes: usize,
-) -> Vec<Snapshot> {
+fn run(cfg: &EnvConfig, first: usize, count: usize, watch: usize, episodes: usize) -> Vec<Snapshot> {
     let mut env = VecEnv::new(cfg, SEED, first, count).unwrap();
     let n = env.agents();
     let mut graph = GraphBatch::default();
@@ -60,9 +48,7 @@ fn run(
     let mut t_global = 0;
     for _ in 0..episodes {
         for _ in 0..cfg.episode_len {
-            let actions: Vec<u8> = (0..count * n)
-                .map(|r| action(first + r / n, r % n, t_global))
-                .collect();
+            let actions: Vec<u8> = (0..count * n).map(|r| action(first + r / n, r % n, t_global)).collect();
             env.step(&actions, &mut rewards);
             t_global += 1;
             env.build_graph(&mut graph);
@@ -82,19 +68,13 @@ fn run(
                 edges.push(
                     e.map(|k| {
                         let s = graph.src_agent[k];
-                        let s = if s == NOT_AGENT {
-                            s
-                        } else {
-                            s - (watch * n) as u32
-                        };
+                        let s = if s == NOT_AGENT { s } else { s - (watch * n) as u32 };
                         (s, graph.src_type[k], graph.feat[k], graph.dist[k])
                     })
                     .collect(),
                 );
             }
-            let pts = |xs: &[f32], ys: &[f32]| {
-                xs.iter().zip(ys).map(|(&x, &y)| [x, y]).collect::<Vec<_>>()
-            };
+            let pts = |xs: &[f32], ys: &[f32]| xs.iter().zip(ys).map(|(&x, &y)| [x, y]).collect::<Vec<_>>();
             out.push(Snapshot {
                 pos: pts(v.pos_x, v.pos_y),
                 vel: pts(v.vel_x, v.vel_y),
@@ -123,56 +103,28 @@ fn reset_starts_clean_episodes() {
                 assert_eq!(env.steps_done(w), 0);
                 assert_eq!(env.episode(w), round);
                 let m = env.episode_metrics(w);
-                assert_eq!(
-                    (m.reward, m.t, m.col, m.success),
-                    (0.0, 1.0, 0.0, false),
-                    "{task}"
-                );
+                assert_eq!((m.reward, m.t, m.col, m.success), (0.0, 1.0, 0.0, false), "{task}");
                 let v = env.world(w);
-                assert!(
-                    (1..=4).contains(&v.obstacle_x.len()),
-                    "{task}: {} obstacles",
-                    v.obstacle_x.len()
-                );
+                assert!((1..=4).contains(&v.obstacle_x.len()), "{task}: {} obstacles", v.obstacle_x.len());
                 assert!(v.vel_x.iter().chain(v.vel_y).all(|&x| x == 0.0));
                 for i in 0..4 {
                     let o = &local[(w * 4 + i) * 6..(w * 4 + i + 1) * 6];
                     assert_eq!(
                         o,
-                        &[
-                            0.0,
-                            0.0,
-                            v.pos_x[i],
-                            v.pos_y[i],
-                            v.goal_x[i] - v.pos_x[i],
-                            v.goal_y[i] - v.pos_y[i]
-                        ]
+                        &[0.0, 0.0, v.pos_x[i], v.pos_y[i], v.goal_x[i] - v.pos_x[i], v.goal_y[i] - v.pos_y[i]]
                     );
-                    assert!(
-                        v.pos_x[i].abs() <= 1.0 && v.pos_y[i].abs() <= 1.0,
-                        "{task}: agents spawn in [-1, 1]^2"
-                    );
+                    assert!(v.pos_x[i].abs() <= 1.0 && v.pos_y[i].abs() <= 1.0, "{task}: agents spawn in [-1, 1]^2");
                     // Agents start apart from obstacles and from each other.
                     for o in 0..v.obstacle_x.len() {
                         let d = (v.pos_x[i] - v.obstacle_x[o]).hypot(v.pos_y[i] - v.obstacle_y[o]);
-                        assert!(
-                            d >= v.agent_radius + v.entity_radius,
-                            "{task}: agent {i} spawned on obstacle {o}"
-                        );
+                        assert!(d >= v.agent_radius + v.entity_radius, "{task}: agent {i} spawned on obstacle {o}");
                     }
                     for j in 0..i {
-                        assert!(
-                            (v.pos_x[i] - v.pos_x[j]).hypot(v.pos_y[i] - v.pos_y[j])
-                                >= 2.0 * v.agent_radius
-                        );
+                        assert!((v.pos_x[i] - v.pos_x[j]).hypot(v.pos_y[i] - v.pos_y[j]) >= 2.0 * v.agent_radius);
                     }
                 }
                 match task {
-                    Task::Target => assert!(v
-                        .assignment
-                        .iter()
-                        .enumerate()
-                        .all(|(i, &a)| a as usize == i)),
+                    Task::Target => assert!(v.assignment.iter().enumerate().all(|(i, &a)| a as usize == i)),
                     _ => {
                         let mut a = v.assignment.to_vec();
                         a.sort();
@@ -201,27 +153,14 @@ fn same_seed_same_trajectory_other_seed_differs() {
 #[test]
 fn world_trajectory_independent_of_k_and_split() {
     for task in Task::ALL {
-        let c = EnvConfig {
-            episode_len: 10,
-            ..cfg(task, 3)
-        };
+        let c = EnvConfig { episode_len: 10, ..cfg(task, 3) };
         for w in [0usize, 5] {
             let alone = run(&c, 0, 1 + w, w, 2);
             let many = run(&c, 0, 128, w, 2);
-            assert_eq!(
-                alone,
-                many,
-                "{task}: world {w} with K = {} vs K = 128",
-                1 + w
-            );
+            assert_eq!(alone, many, "{task}: world {w} with K = {} vs K = 128", 1 + w);
             // The same global world owned by a VecEnv over another range.
             let split = run(&c, w, 3, 0, 2);
-            assert_eq!(
-                alone,
-                split,
-                "{task}: world {w} as local world 0 of [{w}, {})",
-                w + 3
-            );
+            assert_eq!(alone, split, "{task}: world {w} as local world 0 of [{w}, {})", w + 3);
         }
     }
 }
@@ -231,10 +170,7 @@ fn values_finite_graph_exact_and_metrics_in_range() {
     for task in Task::ALL {
         // N = 40 with 40 obstacles exercises the grid paths, N = 3 the brute-force ones.
         for (n, m) in [(3usize, 3usize), (40, 40)] {
-            let c = EnvConfig {
-                spawn_scale: if n > 3 { 2.0 } else { 1.0 },
-                ..EnvConfig::new(task, n, m)
-            };
+            let c = EnvConfig { spawn_scale: if n > 3 { 2.0 } else { 1.0 }, ..EnvConfig::new(task, n, m) };
             let k = 3;
             let mut env = VecEnv::new(&c, SEED, 0, k).unwrap();
             let mut graph = GraphBatch::default();
@@ -245,10 +181,7 @@ fn values_finite_graph_exact_and_metrics_in_range() {
                 assert!(rewards.iter().all(|r| r.is_finite()));
                 for w in 0..k {
                     let per_step = rewards[w * n];
-                    assert!(
-                        rewards[w * n..(w + 1) * n].iter().all(|&r| r == per_step),
-                        "{task}: shared reward"
-                    );
+                    assert!(rewards[w * n..(w + 1) * n].iter().all(|&r| r == per_step), "{task}: shared reward");
                     match task {
                         Task::Target => assert!(per_step <= 5.0 * n as f32),
                         Task::Coverage => assert!(per_step <= 0.0),
@@ -272,17 +205,11 @@ fn values_finite_graph_exact_and_metrics_in_range() {
                 assert!(m.reward.is_finite());
                 assert!((0.0..=1.0).contains(&m.t), "{task}: t = {}", m.t);
                 assert!(m.col >= 0.0 && m.col.fract() == 0.0);
-                let cols: u32 = env.agent_collisions(w).iter().sum::<u32>()
-                    + env.obstacle_collisions(w).iter().sum::<u32>();
+                let cols: u32 =
+                    env.agent_collisions(w).iter().sum::<u32>() + env.obstacle_collisions(w).iter().sum::<u32>();
                 assert_eq!(m.col, cols as f32);
-                assert!(
-                    env.agent_collisions(w).iter().sum::<u32>() % 2 == 0,
-                    "agent contacts count twice"
-                );
-                assert!(env
-                    .obstacle_collisions(w)
-                    .iter()
-                    .all(|&c| c as usize <= c_len(&env)));
+                assert!(env.agent_collisions(w).iter().sum::<u32>() % 2 == 0, "agent contacts count twice");
+                assert!(env.obstacle_collisions(w).iter().all(|&c| c as usize <= c_len(&env)));
                 if m.success {
                     assert!(m.t < 1.0);
                 }
@@ -314,14 +241,7 @@ fn check_graph_world(env: &VecEnv, g: &GraphBatch, w: usize, task: Task) {
                 expected.push((
                     src,
                     typ,
-                    [
-                        vel[0] - vi[0],
-                        vel[1] - vi[1],
-                        p[0] - pi[0],
-                        p[1] - pi[1],
-                        goal[0] - pi[0],
-                        goal[1] - pi[1],
-                    ],
+                    [vel[0] - vi[0], vel[1] - vi[1], p[0] - pi[0], p[1] - pi[1], goal[0] - pi[0], goal[1] - pi[1]],
                 ));
             }
         };
@@ -343,10 +263,7 @@ fn check_graph_world(env: &VecEnv, g: &GraphBatch, w: usize, task: Task) {
             push(NOT_AGENT, TYPE_OBSTACLE, p, [0.0; 2], p);
         }
         let range = g.offsets[r] as usize..g.offsets[r + 1] as usize;
-        let mut got: Vec<_> = range
-            .clone()
-            .map(|k| (g.src_agent[k], g.src_type[k], g.feat[k]))
-            .collect();
+        let mut got: Vec<_> = range.clone().map(|k| (g.src_agent[k], g.src_type[k], g.feat[k])).collect();
         for k in range {
             assert!((g.dist[k] - g.feat[k][2].hypot(g.feat[k][3])).abs() < 1e-5);
         }

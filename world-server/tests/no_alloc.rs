@@ -32,12 +32,8 @@ static GLOBAL: Counting = Counting;
 fn target_hot_loop_does_not_allocate() {
     // Small worlds (brute-force paths) and large ones (grid paths).
     for (n, m, k, scale) in [(3usize, 3usize, 16usize, 1.0f32), (60, 60, 2, 3.0)] {
-        let cfg = EnvConfig {
-            obstacles_min: 0,
-            obstacles_max: m,
-            spawn_scale: scale,
-            ..EnvConfig::new(Task::Target, n, m)
-        };
+        let cfg =
+            EnvConfig { obstacles_min: 0, obstacles_max: m, spawn_scale: scale, ..EnvConfig::new(Task::Target, n, m) };
         let mut env = VecEnv::new(&cfg, 9, 0, k).unwrap();
         let mut graph = GraphBatch::default();
         let mut rewards = vec![0.0; k * n];
@@ -62,10 +58,6 @@ fn target_hot_loop_does_not_allocate() {
         run(&mut env, 4);
         let after = ALLOCS.load(Ordering::Relaxed);
         // The graph may still grow when a later step has more edges than any before.
-        assert!(
-            after - before <= 4,
-            "N={n}: {} allocations in 100 steps",
-            after - before
-        );
+        assert!(after - before <= 4, "N={n}: {} allocations in 100 steps", after - before);
     }
 }

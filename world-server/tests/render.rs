@@ -26,10 +26,7 @@ fn capture_takes_the_worlds_edges() {
     env.build_graph(&mut graph);
     let f = Frame::capture(&env, 2, Some(&graph));
     let n = env.agents();
-    assert_eq!(
-        f.edges.len(),
-        (graph.offsets[3 * n] - graph.offsets[2 * n]) as usize
-    );
+    assert_eq!(f.edges.len(), (graph.offsets[3 * n] - graph.offsets[2 * n]) as usize);
     for e in &f.edges {
         assert!(f.agents.contains(&e.to));
         let d = (e.from[0] - e.to[0]).hypot(e.from[1] - e.to[1]);
@@ -43,31 +40,14 @@ fn raster_shows_every_kind_of_thing() {
     let fs = frames(Task::Target, 2);
     let px = rasterize(&fs[0], &RenderOptions::default(), 1.2);
     assert_eq!(px.len(), 480 * 480);
-    for c in [
-        colour::BACKGROUND,
-        colour::SENSING,
-        colour::AGENT,
-        colour::GOAL,
-        colour::OBSTACLE,
-        colour::ASSIGNMENT,
-    ] {
+    for c in [colour::BACKGROUND, colour::SENSING, colour::AGENT, colour::GOAL, colour::OBSTACLE, colour::ASSIGNMENT] {
         assert!(px.contains(&c), "colour {c} missing");
     }
     assert!(fs[0].edges.iter().any(|e| e.kind == shm_types::TYPE_GOAL));
-    let no_extras = RenderOptions {
-        show_sensing: false,
-        show_edges: false,
-        show_assignment: false,
-        ..Default::default()
-    };
+    let no_extras =
+        RenderOptions { show_sensing: false, show_edges: false, show_assignment: false, ..Default::default() };
     let px = rasterize(&fs[0], &no_extras, 1.2);
-    for c in [
-        colour::SENSING,
-        colour::EDGE_AGENT,
-        colour::EDGE_GOAL,
-        colour::EDGE_OBSTACLE,
-        colour::ASSIGNMENT,
-    ] {
+    for c in [colour::SENSING, colour::EDGE_AGENT, colour::EDGE_GOAL, colour::EDGE_OBSTACLE, colour::ASSIGNMENT] {
         assert!(!px.contains(&c), "colour {c} drawn although disabled");
     }
 }
@@ -79,10 +59,7 @@ fn gif_has_one_frame_per_snapshot() {
     for task in Task::ALL {
         let fs = frames(task, 6);
         let path = dir.join(format!("{task}.gif"));
-        let opts = RenderOptions {
-            size: 160,
-            ..Default::default()
-        };
+        let opts = RenderOptions { size: 160, ..Default::default() };
         write_gif(&path, &fs, &opts).unwrap();
         let mut dec = gif::DecodeOptions::new();
         dec.set_color_output(gif::ColorOutput::Indexed);
@@ -99,23 +76,9 @@ fn gif_has_one_frame_per_snapshot() {
     // The binary renders too.
     let out = dir.join("cli.gif");
     let status = std::process::Command::new(env!("CARGO_BIN_EXE_world-server"))
-        .args([
-            "render",
-            "--task",
-            "line",
-            "--agents",
-            "5",
-            "--size",
-            "120",
-            "--out",
-            out.to_str().unwrap(),
-        ])
+        .args(["render", "--task", "line", "--agents", "5", "--size", "120", "--out", out.to_str().unwrap()])
         .output()
         .unwrap();
-    assert!(
-        status.status.success(),
-        "{}",
-        String::from_utf8_lossy(&status.stderr)
-    );
+    assert!(status.status.success(), "{}", String::from_utf8_lossy(&status.stderr));
     assert!(std::fs::metadata(&out).unwrap().len() > 1000);
 }

@@ -4,14 +4,11 @@ use std::path::PathBuf;
 use world_server::replay::{self, ReplayInput, ReplayOutput};
 
 fn fixture(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures")
-        .join(name)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures").join(name)
 }
 
 fn expected() -> ReplayOutput {
-    serde_json::from_str(&std::fs::read_to_string(fixture("target_n4.expected.json")).unwrap())
-        .unwrap()
+    serde_json::from_str(&std::fs::read_to_string(fixture("target_n4.expected.json")).unwrap()).unwrap()
 }
 
 #[test]
@@ -19,12 +16,15 @@ fn library_replay_matches_reference_environment() {
     let input = ReplayInput::load(&fixture("target_n4.input.json")).unwrap();
     let got = replay::run(&input).unwrap();
     let bad = replay::compare(&got, &expected());
-    assert!(
-        bad.is_empty(),
-        "{} mismatches:\n{}",
-        bad.len(),
-        bad.join("\n")
-    );
+    assert!(bad.is_empty(), "{} mismatches:\n{}", bad.len(), bad.join("\n"));
+}
+
+#[test]
+fn f32_worlds_replay_the_fixture_too() {
+    let input = ReplayInput::load(&fixture("target_n4.input.json")).unwrap();
+    let got = replay::run_f32(&input).unwrap();
+    let bad = replay::compare(&got, &expected());
+    assert!(bad.is_empty(), "{}", bad.join("\n"));
 }
 
 #[test]
@@ -34,11 +34,7 @@ fn binary_replay_prints_the_expected_layout() {
         .arg(fixture("target_n4.input.json"))
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "stderr: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "stderr: {}", String::from_utf8_lossy(&out.stderr));
     let got: ReplayOutput = serde_json::from_slice(&out.stdout).unwrap();
     let bad = replay::compare(&got, &expected());
     assert!(bad.is_empty(), "{}", bad.join("\n"));

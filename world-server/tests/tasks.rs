@@ -63,16 +63,9 @@ fn expected_reward(env: &VecEnv, task: Task) -> f32 {
                 .iter()
                 .map(|p| (0..n).map(|i| dist(agents[i], goals[p[i]])).sum::<f32>())
                 .fold(f32::INFINITY, f32::min);
-            let got: f32 = (0..n)
-                .map(|i| dist(agents[i], goals[v.assignment[i] as usize]))
-                .sum();
-            assert!(
-                (got - best).abs() < 1e-4,
-                "{task}: assignment cost {got} vs optimum {best}"
-            );
-            let d: Vec<f32> = (0..n)
-                .map(|i| dist(agents[i], goals[v.assignment[i] as usize]))
-                .collect();
+            let got: f32 = (0..n).map(|i| dist(agents[i], goals[v.assignment[i] as usize])).sum();
+            assert!((got - best).abs() < 1e-4, "{task}: assignment cost {got} vs optimum {best}");
+            let d: Vec<f32> = (0..n).map(|i| dist(agents[i], goals[v.assignment[i] as usize])).collect();
             match task {
                 Task::Coverage => -d.iter().sum::<f32>() / n as f32 - 5.0 * collisions,
                 _ => -d.iter().map(|x| x.clamp(0.0, 2.0)).sum::<f32>() / n as f32,
@@ -91,22 +84,10 @@ fn rewards_match_the_reference_formulas() {
         let mut checked = 0;
         for _trial in 0..40 {
             // Crowded random states so that contacts and goal hits happen.
-            let p = |rng: &mut rand_pcg::Pcg64Mcg| {
-                [
-                    rng.random_range(-0.3f32..0.3),
-                    rng.random_range(-0.3f32..0.3),
-                ]
-            };
+            let p = |rng: &mut rand_pcg::Pcg64Mcg| [rng.random_range(-0.3f32..0.3), rng.random_range(-0.3f32..0.3)];
             let mut init = WorldInit {
                 pos: (0..4).map(|_| p(&mut rng)).collect(),
-                vel: (0..4)
-                    .map(|_| {
-                        [
-                            rng.random_range(-1.0f32..1.0),
-                            rng.random_range(-1.0f32..1.0),
-                        ]
-                    })
-                    .collect(),
+                vel: (0..4).map(|_| [rng.random_range(-1.0f32..1.0), rng.random_range(-1.0f32..1.0)]).collect(),
                 goals: (0..4).map(|_| p(&mut rng)).collect(),
                 obstacles: (0..3).map(|_| p(&mut rng)).collect(),
             };
@@ -119,11 +100,7 @@ fn rewards_match_the_reference_formulas() {
                 let actions: Vec<u8> = (0..4).map(|_| rng.random_range(0..5)).collect();
                 env.step(&actions, &mut rewards);
                 let want = expected_reward(&env, task);
-                assert!(
-                    (rewards[0] - want).abs() < 1e-4,
-                    "{task}: reward {} vs {want}",
-                    rewards[0]
-                );
+                assert!((rewards[0] - want).abs() < 1e-4, "{task}: reward {} vs {want}", rewards[0]);
                 checked += 1;
             }
         }
@@ -174,10 +151,7 @@ fn contacts_conserve_momentum_and_count_both_agents() {
     let mut r = vec![0.0; 2];
     env.step(&[0, 0], &mut r);
     let v = env.world(0);
-    assert!(
-        v.vel_x[0] < 0.0 && v.vel_x[1] > 0.0,
-        "overlapping agents push apart"
-    );
+    assert!(v.vel_x[0] < 0.0 && v.vel_x[1] > 0.0, "overlapping agents push apart");
     assert!((v.vel_x[0] + v.vel_x[1]).abs() < 1e-6 && v.vel_y[0].abs() < 1e-9);
     assert!(v.pos_x[1] - v.pos_x[0] > 0.08);
     // Agents driven into each other touch for several steps; both count every one.
@@ -207,11 +181,7 @@ fn contacts_conserve_momentum_and_count_both_agents() {
     env.step(&[0, 0], &mut r);
     let v = env.world(0);
     assert!(v.vel_x[0].abs() < 1e-9 && v.vel_y[0] < 0.0);
-    assert!(
-        (v.vel_y[0] + 100.0 * 0.03 * 0.1).abs() < 2e-3,
-        "{}",
-        v.vel_y[0]
-    );
+    assert!((v.vel_y[0] + 100.0 * 0.03 * 0.1).abs() < 2e-3, "{}", v.vel_y[0]);
     assert_eq!(v.obstacle_y, &[0.07]);
 }
 
@@ -244,11 +214,7 @@ fn formation_and_line_slots_have_the_published_geometry() {
 
 #[test]
 fn observation_modes_have_the_documented_layout() {
-    let cfg = EnvConfig {
-        nbd_dist: 1.0,
-        max_nbd_entities: 3,
-        ..EnvConfig::new(Task::Target, 3, 2)
-    };
+    let cfg = EnvConfig { nbd_dist: 1.0, max_nbd_entities: 3, ..EnvConfig::new(Task::Target, 3, 2) };
     let mut env = VecEnv::new(&cfg, 0, 0, 1).unwrap();
     let init = WorldInit {
         pos: vec![[0.0, 0.0], [0.5, 0.0], [3.0, 0.0]],
@@ -262,39 +228,23 @@ fn observation_modes_have_the_documented_layout() {
     assert_eq!(env.obs_dim(ObsMode::Neighbourhood), 6 + 6);
     let mut g = vec![0.0; 3 * 18];
     env.obs(ObsMode::Global, &mut g);
-    let approx = |a: &[f32], b: &[f32]| {
-        a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-6)
-    };
+    let approx = |a: &[f32], b: &[f32]| a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-6);
     // Agent 0: local, other agents, other goals, obstacles.
-    let want0 = [
-        0.1, 0.2, 0.0, 0.0, 0.0, 0.3, 0.5, 0.0, 3.0, 0.0, 0.0, -2.0, 3.0, 0.9, 0.0, -0.2, -5.0, 0.0,
-    ];
+    let want0 = [0.1, 0.2, 0.0, 0.0, 0.0, 0.3, 0.5, 0.0, 3.0, 0.0, 0.0, -2.0, 3.0, 0.9, 0.0, -0.2, -5.0, 0.0];
     assert!(approx(&g[..18], &want0), "{:?}", &g[..18]);
     let mut nb = vec![0.0; 3 * 12];
     env.obs(ObsMode::Neighbourhood, &mut nb);
     // Agent 0 within 1.0: obstacle (0.2), agent 1 (0.5); nothing else: zero padded.
-    assert!(
-        approx(&nb[6..12], &[0.0, -0.2, 0.5, 0.0, 0.0, 0.0]),
-        "{:?}",
-        &nb[6..12]
-    );
+    assert!(approx(&nb[6..12], &[0.0, -0.2, 0.5, 0.0, 0.0, 0.0]), "{:?}", &nb[6..12]);
     // Agent 2 senses only its goal... which is its own, so excluded: all zero.
     assert!(approx(&nb[24 + 6..36], &[0.0; 6]), "{:?}", &nb[30..36]);
     // Agent 1 within 1.0: agent 0 (0.5), obstacle (0.54), goal 0 (0.58); cap 3 drops nothing closer.
-    assert!(
-        approx(&nb[12 + 6..24], &[-0.5, 0.0, -0.5, -0.2, -0.5, 0.3]),
-        "{:?}",
-        &nb[18..24]
-    );
+    assert!(approx(&nb[12 + 6..24], &[-0.5, 0.0, -0.5, -0.2, -0.5, 0.3]), "{:?}", &nb[18..24]);
 }
 
 #[test]
 fn obstacle_count_is_drawn_per_episode_over_the_whole_range() {
-    let cfg = EnvConfig {
-        obstacles_min: 0,
-        obstacles_max: 10,
-        ..EnvConfig::default()
-    };
+    let cfg = EnvConfig { obstacles_min: 0, obstacles_max: 10, ..EnvConfig::default() };
     let mut env = VecEnv::new(&cfg, 3, 0, 8).unwrap();
     let mut seen = [0usize; 11];
     for _ in 0..40 {
@@ -304,10 +254,7 @@ fn obstacle_count_is_drawn_per_episode_over_the_whole_range() {
         }
         env.reset_all();
     }
-    assert!(
-        seen.iter().all(|&c| c > 0),
-        "every count 0..=10 appears: {seen:?}"
-    );
+    assert!(seen.iter().all(|&c| c > 0), "every count 0..=10 appears: {seen:?}");
 }
 
 #[test]
@@ -321,10 +268,7 @@ fn crowded_worlds_spawn_in_bounded_time() {
         assert!(v.pos_x.iter().chain(v.target_x).all(|x| x.is_finite()));
         assert!(env.spawn_overlaps(w) < 100);
     }
-    let spread = EnvConfig {
-        spawn_scale: (100.0f32 / 3.0).sqrt(),
-        ..cfg
-    };
+    let spread = EnvConfig { spawn_scale: (100.0f32 / 3.0).sqrt(), ..cfg };
     let env = VecEnv::new(&spread, 0, 0, 2).unwrap();
     assert_eq!(env.spawn_overlaps(0) + env.spawn_overlaps(1), 0);
 }
