@@ -199,8 +199,8 @@ impl ExactWorld {
                 f[a] = [f[a][0] + fx, f[a][1] + fy];
             }
         }
-        for i in 0..n {
-            integrate_one(&mut self.p[i], &mut self.v[i], f[i]);
+        for ((p, v), &fi) in self.p.iter_mut().zip(self.v.iter_mut()).zip(&f) {
+            integrate_one(p, v, fi);
         }
         let dist = |a: [f64; 2], b: [f64; 2]| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
         let mut team = 0.0;
