@@ -1,8 +1,10 @@
-//! Run checkpoints: one safetensors file per checkpoint holding the actor
-//! and critic weights (tensors `actor`, `critic`, readable by any
-//! safetensors tool) plus everything a bit-for-bit resume needs (Adam moments,
-//! value-normaliser state, iteration), the run's spec as JSON metadata, a
-//! format version, and a checksum of the tensor bytes.
+//! Run checkpoints: one `policy::checkpoint` file (safetensors) per
+//! checkpoint. The actor and critic weights are stored under their layer
+//! names, readable by any safetensors tool and loadable by `agent-proc`;
+//! the extra tensors and metadata hold everything a bit-for-bit resume
+//! needs (Adam moments, value-normaliser state, iteration) and the run's
+//! spec, with a checksum of all tensor values (so that flipped bits in the
+//! data are caught, not only a broken structure).
 //!
 //! Files are written to a temporary name and renamed, so a kill at any
 //! moment leaves every earlier checkpoint intact.
@@ -10,17 +12,15 @@
 use crate::config::TrainConfig;
 use crate::model::Model;
 use crate::ppo::Learner;
-use crate::run::{write_atomic, RunSpec, TrainError};
+use crate::run::{RunSpec, TrainError};
 use crate::valuenorm::ValueNorm;
-use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use policy::checkpoint::{Checkpoint, Tensor};
 use serde::{Deserialize, Serialize};
-use std::collections::HashMap;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-/// Value of the `format` metadata key.
-pub const FORMAT: &str = "informarl-run-checkpoint";
-/// Version of this layout; bumped on any incompatible change.
-pub const FORMAT_VERSION: u32 = 1;
+/// Version of the run state kept in a checkpoint's metadata (`meta.run_version`).
+pub const RUN_VERSION: u32 = 1;
 
 /// Scalar state stored as JSON metadata.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -34,7 +34,7 @@ struct Scalars {
 
 /// Everything a checkpoint holds.
 pub struct RunState {
-    /// The run's spec.
+    /// The run's spec (set by [`load`]).
     pub spec: Option<RunSpec>,
     /// Iterations done.
     pub iteration: u64,
@@ -53,7 +53,7 @@ pub struct RunState {
 }
 
 impl RunState {
-    /// Snapshot of a run in progress (the spec is added by [`save`]'s caller through `spec.json`; see [`save_with_spec`]).
+    /// Snapshot of a run in progress.
     pub fn capture(model: &Model, learner: &Learner, iteration: u64, env_steps: u64) -> Self {
         let (a, c) = (&learner.actor_adam, &learner.critic_adam);
         RunState {
@@ -82,7 +82,11 @@ impl RunState {
 /// Puts saved Adam moments back, checking their sizes.
 fn restore_adam(adam: &mut policy::Adam, (m, v, t): (Vec<f32>, Vec<f32>, u64), which: &str) -> Result<(), TrainError> {
     if m.len() != adam.m.len() || v.len() != adam.v.len() {
-        return Err(TrainError::Invalid(format!("checkpoint: the {which}'s optimiser state has {} entries, the network {}", m.len(), adam.m.len())));
+        return Err(TrainError::Invalid(format!(
+            "checkpoint: the {which}'s optimiser state has {} entries, the network {}",
+            m.len(),
+            adam.m.len()
+        )));
     }
     adam.m = m;
     adam.v = v;
@@ -90,11 +94,11 @@ fn restore_adam(adam: &mut policy::Adam, (m, v, t): (Vec<f32>, Vec<f32>, u64), w
     Ok(())
 }
 
-/// FNV-1a over the tensor bytes, in name order.
-fn checksum(parts: &[(&str, &[f32])]) -> String {
+/// FNV-1a over the values of the named tensors, in order.
+fn checksum<'a>(parts: impl IntoIterator<Item = (&'a str, &'a [f32])>) -> String {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     for (name, data) in parts {
-        for b in name.bytes().chain(bytemuck_bytes(data).iter().copied()) {
+        for b in name.bytes().chain(data.iter().flat_map(|x| x.to_le_bytes())) {
             h ^= b as u64;
             h = h.wrapping_mul(0x0100_0000_01b3);
         }
@@ -102,30 +106,18 @@ fn checksum(parts: &[(&str, &[f32])]) -> String {
     format!("{h:016x}")
 }
 
-fn bytemuck_bytes(v: &[f32]) -> &[u8] {
-    // SAFETY: f32 has no padding and any byte pattern is a valid u8.
-    unsafe { std::slice::from_raw_parts(v.as_ptr() as *const u8, std::mem::size_of_val(v)) }
+fn checksum_of(ck: &Checkpoint) -> String {
+    let fixed = [("actor", ck.actor.as_slice()), ("critic", ck.critic.as_slice())];
+    checksum(fixed.into_iter().chain(ck.extra.iter().map(|(k, t)| (k.as_str(), t.data.as_slice()))))
 }
 
-fn to_f32(bytes: &[u8]) -> Vec<f32> {
-    bytes.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
-}
-
-/// Path of the checkpoint of `iteration` in run folder `out`.
-pub fn path_for(out: &Path, iteration: u64) -> PathBuf {
-    out.join("checkpoints").join(format!("iter-{iteration:06}.safetensors"))
-}
-
-/// Serialises a state (with its spec) to bytes.
-pub fn to_bytes(spec: &RunSpec, st: &RunState) -> Result<Vec<u8>, String> {
-    let names: [(&str, &[f32]); 6] = [
-        ("actor", &st.actor),
-        ("actor.adam.m", &st.actor_adam.0),
-        ("actor.adam.v", &st.actor_adam.1),
-        ("critic", &st.critic),
-        ("critic.adam.m", &st.critic_adam.0),
-        ("critic.adam.v", &st.critic_adam.1),
-    ];
+/// The `policy` checkpoint of a state (with its spec).
+pub fn to_checkpoint(spec: &RunSpec, st: &RunState) -> Checkpoint {
+    let mut extra = BTreeMap::new();
+    extra.insert("actor.adam.m".to_string(), Tensor::vector(st.actor_adam.0.clone()));
+    extra.insert("actor.adam.v".to_string(), Tensor::vector(st.actor_adam.1.clone()));
+    extra.insert("critic.adam.m".to_string(), Tensor::vector(st.critic_adam.0.clone()));
+    extra.insert("critic.adam.v".to_string(), Tensor::vector(st.critic_adam.1.clone()));
     let scalars = Scalars {
         iteration: st.iteration,
         env_steps: st.env_steps,
@@ -133,57 +125,47 @@ pub fn to_bytes(spec: &RunSpec, st: &RunState) -> Result<Vec<u8>, String> {
         actor_adam_t: st.actor_adam.2,
         critic_adam_t: st.critic_adam.2,
     };
-    let mut meta = HashMap::new();
-    meta.insert("format".to_string(), FORMAT.to_string());
-    meta.insert("format_version".to_string(), FORMAT_VERSION.to_string());
-    meta.insert("spec".to_string(), serde_json::to_string(spec).unwrap());
-    meta.insert("model_config".to_string(), serde_json::to_string(&spec.model).unwrap());
-    meta.insert("state".to_string(), serde_json::to_string(&scalars).unwrap());
-    meta.insert("checksum".to_string(), checksum(&names));
-    let views: Vec<(String, TensorView)> = names
-        .iter()
-        .map(|(n, d)| (n.to_string(), TensorView::new(Dtype::F32, vec![d.len()], bytemuck_bytes(d)).expect("shape matches data")))
-        .collect();
-    safetensors::serialize(views, Some(meta)).map_err(|e| e.to_string())
+    let mut ck = Checkpoint {
+        config: spec.model.clone(),
+        actor: st.actor.clone(),
+        critic: st.critic.clone(),
+        extra,
+        meta: serde_json::Value::Null,
+    };
+    ck.meta = serde_json::json!({
+        "run_version": RUN_VERSION,
+        "spec": spec,
+        "state": scalars,
+        "checksum": checksum_of(&ck),
+    });
+    ck
 }
 
-/// Parses checkpoint bytes; every failure is a message naming what is wrong.
-pub fn from_bytes(bytes: &[u8], what: &str) -> Result<(RunSpec, RunState), String> {
-    let bad = |m: String| format!("{what}: not a usable checkpoint: {m}");
-    let st = SafeTensors::deserialize(bytes).map_err(|e| bad(format!("{e}")))?;
-    let (_, md) = SafeTensors::read_metadata(bytes).map_err(|e| bad(format!("{e}")))?;
-    let meta = md.metadata().clone().ok_or_else(|| bad("no metadata".into()))?;
-    let get = |k: &str| meta.get(k).cloned().ok_or_else(|| bad(format!("metadata key {k:?} missing")));
-    if get("format")? != FORMAT {
-        return Err(bad(format!("format is {:?}, expected {FORMAT:?}", get("format")?)));
+/// The run state of a `policy` checkpoint; `what` names the file in messages.
+pub fn from_checkpoint(mut ck: Checkpoint, what: &str) -> Result<(RunSpec, RunState), String> {
+    let bad = |m: String| format!("{what}: not a usable run checkpoint: {m}");
+    let meta = &ck.meta;
+    let ver = meta.get("run_version").and_then(|v| v.as_u64()).ok_or_else(|| bad("no run_version in its metadata".into()))?;
+    if ver != RUN_VERSION as u64 {
+        return Err(bad(format!("run state version {ver}, this build reads version {RUN_VERSION}")));
     }
-    let ver: u32 = get("format_version")?.parse().map_err(|_| bad("format_version is not a number".into()))?;
-    if ver != FORMAT_VERSION {
-        return Err(bad(format!("format version {ver}, this build reads version {FORMAT_VERSION}")));
-    }
-    let spec: RunSpec = serde_json::from_str(&get("spec")?).map_err(|e| bad(format!("spec: {e}")))?;
-    let sc: Scalars = serde_json::from_str(&get("state")?).map_err(|e| bad(format!("state: {e}")))?;
-    let t = |n: &str| -> Result<Vec<f32>, String> {
-        let v = st.tensor(n).map_err(|e| bad(format!("tensor {n:?}: {e}")))?;
-        if v.dtype() != Dtype::F32 {
-            return Err(bad(format!("tensor {n:?} is not f32")));
-        }
-        Ok(to_f32(v.data()))
-    };
-    let actor = t("actor")?;
-    let (am, av) = (t("actor.adam.m")?, t("actor.adam.v")?);
-    let critic = t("critic")?;
-    let (cm, cv) = (t("critic.adam.m")?, t("critic.adam.v")?);
-    let sum = checksum(&[("actor", &actor), ("actor.adam.m", &am), ("actor.adam.v", &av), ("critic", &critic), ("critic.adam.m", &cm), ("critic.adam.v", &cv)]);
-    if sum != get("checksum")? {
+    let spec: RunSpec = serde_json::from_value(meta.get("spec").cloned().unwrap_or_default()).map_err(|e| bad(format!("spec: {e}")))?;
+    let sc: Scalars = serde_json::from_value(meta.get("state").cloned().unwrap_or_default()).map_err(|e| bad(format!("state: {e}")))?;
+    let sum = meta.get("checksum").and_then(|v| v.as_str()).unwrap_or_default().to_string();
+    if sum != checksum_of(&ck) {
         return Err(bad("checksum mismatch: the file is corrupt".into()));
     }
+    if spec.model != ck.config {
+        return Err(bad("the spec's model does not match the stored architecture".into()));
+    }
+    let mut take = |k: &str| ck.extra.remove(k).map(|t| t.data).ok_or_else(|| bad(format!("tensor extra.{k} missing")));
+    let (am, av, cm, cv) = (take("actor.adam.m")?, take("actor.adam.v")?, take("critic.adam.m")?, take("critic.adam.v")?);
     let state = RunState {
         spec: None,
         iteration: sc.iteration,
         env_steps: sc.env_steps,
-        actor,
-        critic,
+        actor: ck.actor,
+        critic: ck.critic,
         actor_adam: (am, av, sc.actor_adam_t),
         critic_adam: (cm, cv, sc.critic_adam_t),
         value_norm: sc.value_norm,
@@ -191,19 +173,23 @@ pub fn from_bytes(bytes: &[u8], what: &str) -> Result<(RunSpec, RunState), Strin
     Ok((spec, state))
 }
 
+/// Path of the checkpoint of `iteration` in run folder `out`.
+pub fn path_for(out: &Path, iteration: u64) -> PathBuf {
+    out.join("checkpoints").join(format!("iter-{iteration:06}.safetensors"))
+}
+
 /// Writes the checkpoint of `st` into run folder `out` (its spec read from `out/spec.json`).
 pub fn save(out: &Path, st: &RunState) -> Result<(), TrainError> {
     let sp = out.join("spec.json");
     let spec: RunSpec = serde_json::from_str(&std::fs::read_to_string(&sp).map_err(|e| TrainError::Io(format!("{}: {e}", sp.display())))?)
         .map_err(|e| TrainError::Io(format!("{}: {e}", sp.display())))?;
-    let bytes = to_bytes(&spec, st).map_err(TrainError::Io)?;
-    write_atomic(&path_for(out, st.iteration), &bytes)
+    policy::checkpoint::save(&path_for(out, st.iteration), &to_checkpoint(&spec, st)).map_err(|e| TrainError::Io(e.to_string()))
 }
 
 /// Loads a checkpoint file.
 pub fn load(path: &Path) -> Result<RunState, String> {
-    let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let (spec, mut st) = from_bytes(&bytes, &path.display().to_string())?;
+    let ck = policy::checkpoint::load(path).map_err(|e| e.to_string())?;
+    let (spec, mut st) = from_checkpoint(ck, &path.display().to_string())?;
     st.spec = Some(spec);
     Ok(st)
 }
