@@ -11,6 +11,10 @@ use crate::vec_env::{Scratch, State};
 /// pair by pair; larger ones go through the spatial grid.
 pub const BRUTE_FORCE_PAIRS: usize = 256;
 
+/// Cell budget of the contact grid: contacts are short range (0.14), so
+/// many small cells pay off in spread-out worlds.
+pub const CONTACT_CELLS_PER_POINT: usize = 16;
+
 /// Fills `st.cfx/cfy` for world `w`'s agents and `sc.col_a` (other agents
 /// closer than the contact distance), `sc.col_o` (touching any obstacle).
 pub(crate) fn contact_pass(st: &mut State, sc: &mut Scratch, w: usize, n: usize, m_max: usize, ra: f32) {
@@ -63,12 +67,12 @@ pub(crate) fn contact_pass(st: &mut State, sc: &mut Scratch, w: usize, n: usize,
     sc.ex.extend_from_slice(ox);
     sc.ey.extend_from_slice(py);
     sc.ey.extend_from_slice(oy);
-    sc.grid.build(&sc.ex, &sc.ey, range_aa.max(range_ao));
+    sc.grid.build_capped(&sc.ex, &sc.ey, range_aa.max(range_ao), CONTACT_CELLS_PER_POINT);
     for i in 0..n {
         let (pix, piy) = (px[i], py[i]);
         // Branch-free test first (in-range pairs are rare), dispatch after.
         let r2_max = r2_aa.max(r2_ao);
-        let (ex, ey) = (&sc.ex, &sc.ey);
+        let (ex, ey) = (&sc.ex[..n + m], &sc.ey[..n + m]);
         for row in sc.grid.near(pix, piy) {
             for &e in row {
                 let e = e as usize;

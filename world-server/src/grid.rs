@@ -28,6 +28,12 @@ impl Grid {
     /// Bins points `(xs[p], ys[p])` (shape `[P]`) into cells at least
     /// `min_cell` wide. Non-finite coordinates land in a border cell.
     pub fn build(&mut self, xs: &[f32], ys: &[f32], min_cell: f32) {
+        self.build_capped(xs, ys, min_cell, 2);
+    }
+
+    /// [`Grid::build`] with at most about `cells_per_point` cells per point
+    /// (more cells: fewer candidates per query, a longer prefix sum).
+    pub fn build_capped(&mut self, xs: &[f32], ys: &[f32], min_cell: f32, cells_per_point: usize) {
         let p = xs.len();
         debug_assert_eq!(ys.len(), p);
         let (mut xmin, mut xmax, mut ymin, mut ymax) = (f32::MAX, f32::MIN, f32::MAX, f32::MIN);
@@ -40,7 +46,7 @@ impl Grid {
         if p == 0 || !(xmax - xmin).is_finite() || !(ymax - ymin).is_finite() {
             (xmin, xmax, ymin, ymax) = (0.0, 0.0, 0.0, 0.0);
         }
-        let max_cells = (2 * p).max(16) as f32;
+        let max_cells = (cells_per_point.max(1) * p).max(16) as f32;
         let (w, h) = ((xmax - xmin).max(0.0), (ymax - ymin).max(0.0));
         let mut cell = min_cell.max(1e-6);
         let cells = |c: f32| ((w / c).floor() + 1.0) * ((h / c).floor() + 1.0);
