@@ -30,11 +30,15 @@ pub fn argmax(logits: &[f32]) -> usize {
 
 /// Samples an action with probabilities `softmax(logits)` and returns it with its log-probability.
 pub fn sample(logits: &[f32], rng: &mut impl Rng) -> (usize, f32) {
+    sample_with(logits, rng.random::<f32>())
+}
+
+/// Samples by inverse CDF from the uniform draw `u` in `[0, 1)`; returns the action and its log-probability.
+pub fn sample_with(logits: &[f32], u: f32) -> (usize, f32) {
     let mut lp = [0.0f32; 16];
     assert!(logits.len() <= lp.len(), "categorical::sample: at most 16 actions");
     let lp = &mut lp[..logits.len()];
     log_softmax(logits, lp);
-    let u: f32 = rng.random::<f32>();
     let mut acc = 0.0;
     for (i, &l) in lp.iter().enumerate() {
         acc += l.exp();
@@ -44,6 +48,26 @@ pub fn sample(logits: &[f32], rng: &mut impl Rng) -> (usize, f32) {
     }
     let last = logits.len() - 1;
     (last, lp[last])
+}
+
+/// The uniform draw in `[0, 1)` behind the sampled action of `agent` in `world` at
+/// `step` of rollout `iteration` of run `seed`: a counter-based hash (SplitMix64
+/// finaliser) of the five keys, so that the in-process collector and every agent
+/// process draw exactly the same action without sharing a random stream.
+pub fn action_uniform(seed: u64, iteration: u64, world: u64, agent: u64, step: u64) -> f32 {
+    let mut h = seed ^ 0x6A09_E667_F3BC_C909;
+    for k in [iteration, world, agent, step] {
+        h = splitmix(h ^ k.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+    }
+    // 24 random bits -> exactly representable f32 in [0, 1).
+    (splitmix(h) >> 40) as f32 * (1.0 / (1u64 << 24) as f32)
+}
+
+fn splitmix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
 }
 
 /// Log-probability of action `a`.
@@ -114,5 +138,23 @@ mod tests {
         let mut d = vec![0.0; 5];
         log_prob_grad(&logits, 2, 1.0, &mut d);
         fd_check("log_prob", &mut logits, &d, 0..5, 1e-3, 1e-3, |l| log_prob(l, 2) as f64);
+    }
+
+    #[test]
+    fn action_uniform_is_uniform_and_key_sensitive() {
+        let n = 100_000u64;
+        let mut buckets = [0u32; 10];
+        for k in 0..n {
+            let u = action_uniform(7, k / 1000, k % 1000, 2, 3);
+            assert!((0.0..1.0).contains(&u));
+            buckets[(u * 10.0) as usize] += 1;
+        }
+        for b in buckets {
+            assert!((b as f64 - 10_000.0).abs() < 500.0, "{buckets:?}");
+        }
+        let base = action_uniform(1, 2, 3, 4, 5);
+        for other in [action_uniform(0, 2, 3, 4, 5), action_uniform(1, 0, 3, 4, 5), action_uniform(1, 2, 0, 4, 5), action_uniform(1, 2, 3, 0, 5), action_uniform(1, 2, 3, 4, 0)] {
+            assert_ne!(base, other);
+        }
     }
 }

@@ -208,6 +208,33 @@ pub fn from_bytes(bytes: &[u8]) -> Result<Checkpoint, String> {
     Ok(Checkpoint { config, actor, critic, extra, meta })
 }
 
+/// A checkpoint file as given, or for a folder the newest `*.safetensors` (by name) in
+/// it or in its `checkpoints/` subfolder that loads; broken files are skipped with a
+/// warning on stderr, so a run folder whose last write was interrupted still resolves.
+pub fn resolve(path: &Path) -> Result<PathBuf, CheckpointError> {
+    if !path.is_dir() {
+        if path.exists() {
+            return Ok(path.to_path_buf());
+        }
+        return Err(CheckpointError::Invalid(path.to_path_buf(), "no such checkpoint file or run folder".into()));
+    }
+    let sub = path.join("checkpoints");
+    let dir = if sub.is_dir() { sub } else { path.to_path_buf() };
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .map_err(|e| CheckpointError::Io(dir.clone(), e))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "safetensors"))
+        .collect();
+    files.sort();
+    while let Some(p) = files.pop() {
+        match load(&p) {
+            Ok(_) => return Ok(p),
+            Err(e) => eprintln!("warning: skipping {e}"),
+        }
+    }
+    Err(CheckpointError::Invalid(path.to_path_buf(), "no usable checkpoint in this folder".into()))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -24,5 +24,5 @@ pub mod trunk;
 
 pub use config::{EdgeFeatures, EntityState0, ModelConfig, ModelKind};
 pub use layout::{Init, ParamEntry, ParamLayout};
-pub use model::{Actor, ActorCache, Critic, CriticCache, SeqInput};
+pub use model::{init_params, Actor, ActorCache, Critic, CriticCache, SeqInput};
 pub use optim::{clip_grad_norm, Adam};

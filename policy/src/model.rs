@@ -581,3 +581,17 @@ mod tests {
         assert!(ModelConfig { hidden: 0, ..cfg.clone() }.validate().unwrap_err().contains("hidden"));
     }
 }
+
+/// Freshly initialised actor and critic parameters of `cfg` for run `seed`: the one
+/// initialisation every process uses (trainer, agent processes), so that "no checkpoint"
+/// means the same policy everywhere.
+pub fn init_params(cfg: &ModelConfig, seed: u64) -> (Vec<f32>, Vec<f32>) {
+    use rand::SeedableRng;
+    let (actor, critic) = (Actor::new(cfg), Critic::new(cfg));
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed ^ 0x1A17_1A17);
+    let mut pa = vec![0.0; actor.num_params()];
+    let mut pc = vec![0.0; critic.num_params()];
+    actor.init(&mut pa, &mut rng);
+    critic.init(&mut pc, &mut rng);
+    (pa, pc)
+}

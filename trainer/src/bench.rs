@@ -48,7 +48,7 @@ pub fn train_bench(env: &EnvConfig, cfg: &TrainConfig, iterations: usize) -> Res
     let (mut ro_t, mut up_t) = (vec![], vec![]);
     for it in 0..=iterations {
         let t0 = Instant::now();
-        let mut ro = col.collect(&model, cfg.seed, it as u64, cfg.rollout_len, false, false, cfg.threads);
+        let mut ro = col.collect(&model, cfg.seed, cfg.rollout_len, false, false, cfg.threads);
         let t1 = Instant::now();
         learner.update(&mut model, &mut ro, cfg, it as u64).map_err(|e| e.to_string())?;
         let t2 = Instant::now();

@@ -209,14 +209,13 @@ pub fn latest(out: &Path) -> Result<Option<PathBuf>, String> {
     Ok(None)
 }
 
-/// A checkpoint file, or a run folder's latest checkpoint.
+/// A checkpoint file, or a run folder's latest checkpoint that loads as a run
+/// checkpoint (checksum included).
 pub fn resolve(p: &Path) -> Result<PathBuf, String> {
     if p.is_dir() {
         latest(p)?.ok_or_else(|| format!("{}: no usable checkpoint in this run folder", p.display()))
-    } else if p.exists() {
-        Ok(p.to_path_buf())
     } else {
-        Err(format!("{}: no such checkpoint file or run folder", p.display()))
+        policy::checkpoint::resolve(p).map_err(|e| e.to_string())
     }
 }
 

@@ -53,6 +53,6 @@ impl EvalReport {
 /// Runs `episodes` greedy episodes (one per world, in parallel) and reports their means.
 pub fn evaluate(model: &Model, env: &EnvConfig, episodes: usize, seed: u64, threads: usize) -> Result<EvalReport, String> {
     let mut col = Collector::new(env, seed.wrapping_add(EVAL_SEED_OFFSET), episodes, model)?;
-    let ro = col.collect(model, seed, u64::MAX, env.episode_len, false, true, threads);
+    let ro = col.collect(model, seed, env.episode_len, false, true, threads);
     Ok(EvalReport::from_episodes(&ro.episodes))
 }

@@ -2,7 +2,6 @@
 //! observations come from, and the actor's and critic's flat parameters.
 
 use policy::{Actor, Critic, ModelConfig, ModelKind};
-use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 use world_server::{ObsMode, VecEnv};
 
@@ -35,13 +34,8 @@ impl Model {
     /// A freshly initialised model (orthogonal init seeded by `seed`).
     pub fn new(cfg: ModelConfig, source: ObsSource, seed: u64) -> Result<Self, String> {
         cfg.validate()?;
-        let actor = Actor::new(&cfg);
-        let critic = Critic::new(&cfg);
-        let mut actor_params = vec![0.0; actor.num_params()];
-        let mut critic_params = vec![0.0; critic.num_params()];
-        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed ^ 0x1A17_1A17);
-        actor.init(&mut actor_params, &mut rng);
-        critic.init(&mut critic_params, &mut rng);
+        let (actor_params, critic_params) = policy::init_params(&cfg, seed);
+        let (actor, critic) = (Actor::new(&cfg), Critic::new(&cfg));
         Ok(Model { cfg, source, actor, critic, actor_params, critic_params })
     }
 

@@ -3,45 +3,27 @@
 //! The K worlds of a run are split into a fixed number of shards (at most
 //! [`SHARDS`], independent of the thread count); each shard owns a `VecEnv`
 //! over its world range and runs its whole rollout on one thread with its own
-//! network caches. Action sampling draws from a stream per (seed, iteration,
-//! world), so a rollout is the same whatever the thread count.
+//! network caches. The action of agent i in world w at step t of episode e is
+//! drawn with `policy::categorical::action_uniform(seed, e, w, i, t)`, a
+//! counter-based draw: a rollout is the same whatever the thread count, and an
+//! agent process of the swarm draws the very same action.
 //!
 //! Storage is world-major: entry `(w, t)` of a `[K, T, ...]` array sits at
 //! `w * T + t`.
 
 use crate::model::{Model, ObsSource};
 use policy::{ActorCache, CriticCache, SeqInput};
-use rand::{Rng, SeedableRng};
+use policy::categorical::action_uniform;
 use shm_types::{GraphBatch, NUM_ACTIONS};
 use world_server::{EnvConfig, EpisodeMetrics, VecEnv};
 
 /// Number of world shards a rollout is split into (and so the parallelism of collection).
 pub const SHARDS: usize = 2;
 
-/// Seeds the action-sampling stream of one world in one iteration.
-pub fn action_rng(seed: u64, iteration: u64, world: usize) -> rand_pcg::Pcg64Mcg {
-    let mix = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
-        ^ iteration.wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
-        ^ (world as u64).wrapping_mul(0x1656_67B1_9E37_79F9)
-        ^ 0xA5A5_5A5A_DEAD_BEEF;
-    rand_pcg::Pcg64Mcg::seed_from_u64(mix)
-}
-
-/// Samples an action from logits (5) with one uniform draw (inverse CDF); returns (action, log-prob).
-pub fn sample_action(logits: &[f32], rng: &mut impl Rng) -> (u8, f32) {
-    let mut lp = [0.0f32; NUM_ACTIONS];
-    crate::loss::log_softmax(logits, &mut lp);
-    let u: f32 = rng.random();
-    let mut acc = 0.0;
-    for (k, &l) in lp.iter().enumerate() {
-        acc += l.exp();
-        if u < acc {
-            return (k as u8, l);
-        }
-    }
-    // Rounding left `acc` just under 1: take the last action with positive mass.
-    let k = (0..NUM_ACTIONS).rev().find(|&k| lp[k] > f32::NEG_INFINITY).unwrap_or(0);
-    (k as u8, lp[k])
+/// Samples an action from logits (5) with the uniform draw `u`; returns (action, log-prob).
+pub fn sample_action(logits: &[f32], u: f32) -> (u8, f32) {
+    let (a, lp) = policy::categorical::sample_with(logits, u);
+    (a as u8, lp)
 }
 
 /// The greedy action and its log-prob.
@@ -208,7 +190,7 @@ impl Shard {
     }
 
     /// Runs `t_len` steps starting with fresh episodes in every world.
-    fn collect(&mut self, model: &Model, seed: u64, iteration: u64, t_len: usize, ep_len: usize, bootstrap: bool, greedy: bool) -> ShardOut {
+    fn collect(&mut self, model: &Model, seed: u64, t_len: usize, ep_len: usize, bootstrap: bool, greedy: bool) -> ShardOut {
         let w_n = self.env.worlds();
         let n = self.env.agents();
         let h = model.hidden();
@@ -227,7 +209,6 @@ impl Shard {
             graphs: Vec::with_capacity(t_len),
             episodes: Vec::new(),
         };
-        let mut rngs: Vec<_> = (0..w_n).map(|w| action_rng(seed, iteration, self.first + w)).collect();
         self.env.reset_all();
         self.reset.iter_mut().for_each(|r| *r = true);
         for t in 0..t_len {
@@ -264,7 +245,12 @@ impl Shard {
                 for i in 0..n {
                     let r = w * n + i;
                     let z = &logits[r * NUM_ACTIONS..(r + 1) * NUM_ACTIONS];
-                    let (a, lp) = if greedy { greedy_action(z) } else { sample_action(z, &mut rngs[w]) };
+                    let (a, lp) = if greedy {
+                        greedy_action(z)
+                    } else {
+                        let u = action_uniform(seed, self.env.episode(w), (self.first + w) as u64, i as u64, self.env.steps_done(w) as u64);
+                        sample_action(z, u)
+                    };
                     self.actions[r] = a;
                     let e = (w * t_len + t) * n + i;
                     out.actions[e] = a;
@@ -360,19 +346,19 @@ impl Collector {
     /// Collects one rollout of `t_len` steps on up to `threads` threads.
     /// `greedy` takes the most likely action and skips the critic (evaluation).
     #[allow(clippy::too_many_arguments)]
-    pub fn collect(&mut self, model: &Model, seed: u64, iteration: u64, t_len: usize, bootstrap: bool, greedy: bool, threads: usize) -> Rollout {
+    pub fn collect(&mut self, model: &Model, seed: u64, t_len: usize, bootstrap: bool, greedy: bool, threads: usize) -> Rollout {
         let ep_len = self.episode_len;
         let outs: Vec<ShardOut> = if threads > 1 && self.shards.len() > 1 {
             std::thread::scope(|sc| {
                 let hs: Vec<_> = self
                     .shards
                     .iter_mut()
-                    .map(|s| sc.spawn(move || s.collect(model, seed, iteration, t_len, ep_len, bootstrap, greedy)))
+                    .map(|s| sc.spawn(move || s.collect(model, seed, t_len, ep_len, bootstrap, greedy)))
                     .collect();
                 hs.into_iter().map(|h| h.join().expect("rollout thread panicked")).collect()
             })
         } else {
-            self.shards.iter_mut().map(|s| s.collect(model, seed, iteration, t_len, ep_len, bootstrap, greedy)).collect()
+            self.shards.iter_mut().map(|s| s.collect(model, seed, t_len, ep_len, bootstrap, greedy)).collect()
         };
         let n = self.shards[0].env.agents();
         let k = self.worlds();
@@ -414,11 +400,10 @@ mod tests {
         let logits = [0.0f32, 1.0, 2.0, -1.0, 0.5];
         let mut lp = [0.0; 5];
         crate::loss::log_softmax(&logits, &mut lp);
-        let mut rng = action_rng(1, 2, 3);
         let mut counts = [0usize; 5];
-        let draws = 200_000;
-        for _ in 0..draws {
-            let (a, l) = sample_action(&logits, &mut rng);
+        let draws = 200_000u64;
+        for k in 0..draws {
+            let (a, l) = sample_action(&logits, action_uniform(1, k, 3, 0, 0));
             assert_eq!(l, lp[a as usize]);
             counts[a as usize] += 1;
         }

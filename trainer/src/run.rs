@@ -174,7 +174,7 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
             }
         }
         let t0 = Instant::now();
-        let mut ro = collector.collect(&model, cfg.seed, iteration, cfg.rollout_len, bootstrap, false, cfg.threads);
+        let mut ro = collector.collect(&model, cfg.seed, cfg.rollout_len, bootstrap, false, cfg.threads);
         let rollout_s = t0.elapsed().as_secs_f64();
         let t1 = Instant::now();
         let stats = learner.update(&mut model, &mut ro, cfg, iteration).map_err(|e| TrainError::Numeric(e.to_string()))?;
