@@ -6,6 +6,7 @@
 use std::process::ExitCode;
 use std::time::Duration;
 
+use agent_proc::{PolicyBrain, Weights};
 use clap::{Args, Parser, Subcommand};
 use iceoryx2::prelude::ipc;
 use swarm::toy::{ToyBrain, ToyWorld};
@@ -30,9 +31,17 @@ struct ServeArgs {
     /// Agent index i (0-based) this process serves, in every world.
     #[arg(long)]
     agent: Option<usize>,
-    /// Policy checkpoint to act with (default: a freshly initialised policy, or the trainer's weights).
+    /// Policy checkpoint file or trainer run folder (its newest checkpoint) to act
+    /// with. Default: `policy::init_params` for --seed, exactly what the trainer
+    /// starts from. Newer weights from the trainer replace either between episodes.
     #[arg(long)]
     checkpoint: Option<std::path::PathBuf>,
+    /// Run seed: of the sampled actions' draws (the trainer's) and of the fresh initialisation.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Take the most likely action instead of sampling (evaluation).
+    #[arg(long)]
+    greedy: bool,
     /// Per step, wait at most this many ms for the sensed agents' messages.
     #[arg(long, default_value_t = 100.0)]
     message_deadline_ms: f64,
@@ -172,16 +181,20 @@ fn serve(a: ServeArgs) -> ExitCode {
         }
         (Err(e), _) | (_, Err(e)) => return fail(e),
     }
-    if !a.toy {
-        return fail(match a.checkpoint {
-            Some(c) => {
-                format!("--checkpoint {}: the policy brain is not wired into agent-proc yet (use --toy)", c.display())
-            }
-            None => "the policy brain is not wired into agent-proc yet (use --toy)".to_string(),
-        });
-    }
-    let mut brain = ToyBrain::new(a.rounds);
-    match run_agent::<ipc::Service, _>(&cfg, &mut brain) {
+    let report = if a.toy {
+        run_agent::<ipc::Service, _>(&cfg, &mut ToyBrain::new(a.rounds))
+    } else {
+        let weights = match a.checkpoint {
+            Some(c) => Weights::Checkpoint(c),
+            None => Weights::Fresh,
+        };
+        let mut brain = match PolicyBrain::new(&weights, a.seed, a.greedy) {
+            Ok(b) => b,
+            Err(e) => return fail(format!("--checkpoint: {e}")),
+        };
+        run_agent::<ipc::Service, _>(&cfg, &mut brain)
+    };
+    match report {
         Ok(r) => {
             eprintln!(
                 "agent-proc {agent}: {:?} after {} steps ({} missing neighbour messages, weights v{})",

@@ -33,6 +33,11 @@ pub const MAX_WEIGHTS: usize = 1 << 22;
 pub const FRAME_EPISODE_START: u32 = 1;
 /// Frame flag: the world server is shutting down; agents exit cleanly.
 pub const FRAME_SHUTDOWN: u32 = 2;
+/// Frame flag: message rounds are synchronised by the world ("round barrier"):
+/// after publishing a round's message an agent wakes only the world, which wakes
+/// every agent once all live agents have published that round. Without it an
+/// agent wakes each agent it senses.
+pub const FRAME_ROUND_BARRIER: u32 = 4;
 
 /// Action kind: an action for the step named in the header.
 pub const ACTION_ACT: u32 = 0;
@@ -122,6 +127,11 @@ pod! {
         pub goal: [[f32; 2]; MAX_AGENTS],
         /// Obstacle positions `[obstacles][2]`.
         pub obstacle: [[f32; 2]; MAX_OBSTACLES],
+        /// Obstacles in this world's current episode (at most the header's
+        /// `obstacles`; worlds may differ when the count is drawn per episode).
+        pub obstacles: u32,
+        /// Padding, zero.
+        pub _pad: u32,
     }
 }
 
@@ -231,6 +241,10 @@ pod! {
         pub reward: [f32; MAX_AGENTS],
         /// 1 if the agent's own action was applied, 0 if the world filled a no-op.
         pub acted: [u8; MAX_AGENTS],
+        /// Obstacles in this world's episode (the first entries of `obstacle`).
+        pub obstacles: u32,
+        /// Padding, zero.
+        pub _pad: u32,
     }
 }
 
@@ -287,7 +301,7 @@ mod tests {
     #[test]
     fn rows_have_the_expected_fixed_sizes() {
         assert_eq!(core::mem::size_of::<AgentStates>(), MAX_AGENTS * 16);
-        assert_eq!(core::mem::size_of::<EntityStates>(), (MAX_AGENTS + MAX_OBSTACLES) * 8);
+        assert_eq!(core::mem::size_of::<EntityStates>(), (MAX_AGENTS + MAX_OBSTACLES) * 8 + 8);
         assert_eq!(core::mem::size_of::<MessageRow>(), MSG_WIDTH * 4);
         assert_eq!(core::mem::size_of::<ActionRow>(), 8);
         assert_eq!(core::mem::size_of::<FrameHeader>(), 8 * 3 + 4 * 6 + MAX_AGENTS);

@@ -449,6 +449,7 @@ pub fn run_agent<S: Service, B: AgentBrain>(cfg: &AgentConfig, brain: &mut B) ->
             episode = hdr.episode;
         }
 
+        let barrier = hdr.flags & FRAME_ROUND_BARRIER != 0;
         let mut round_done = [0u64; MAX_ROUNDS];
         let mut missing = 0u32;
         let mut gave_up = false;
@@ -466,9 +467,14 @@ pub fn run_agent<S: Service, B: AgentBrain>(cfg: &AgentConfig, brain: &mut B) ->
                     MessageHeader { episode: now.0, step: now.1, round: r as u32, agent: me as u32, _pad: 0 };
                 s.send().map_err(ipc)?;
             }
-            for &j in sensing.union() {
-                if let Some(p) = &peers[j as usize] {
-                    let _ = p.notify();
+            if barrier {
+                // The world wakes everyone once all live agents have published this round.
+                let _ = world_wake.notify();
+            } else {
+                for &j in sensing.union() {
+                    if let Some(p) = &peers[j as usize] {
+                        let _ = p.notify();
+                    }
                 }
             }
             // Wait for round r from every sensed agent (until the step's deadline).

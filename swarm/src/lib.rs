@@ -26,4 +26,4 @@ pub mod world;
 pub use agent::{run_agent, AgentBrain, AgentConfig, AgentError, AgentExit, AgentReport, Inbox, StepCtx};
 pub use collector::{Collector, CollectorError};
 pub use runtime::Run;
-pub use world::{run_world_server, ServeReport, WorldConfig, WorldError, WorldSim};
+pub use world::{run_world_server, RoundSync, ServeReport, WorldConfig, WorldError, WorldSim};

@@ -30,7 +30,8 @@ pub struct Sensing {
 
 impl Sensing {
     /// Recomputes, keeping allocations, what agent `me` senses in every world.
-    /// `frame` and `entities`: K rows; `alive[j] == 0` agents are not sensed.
+    /// `frame` and `entities`: K rows; `alive[j] == 0` agents are not sensed;
+    /// world w has `min(obstacles, entities[w].obstacles)` obstacles.
     #[allow(clippy::too_many_arguments)]
     pub fn compute(
         &mut self,
@@ -71,7 +72,8 @@ impl Sensing {
                         self.goal_idx.push(g as u16);
                     }
                 }
-                for (o, &po) in ent.obstacle[..obstacles].iter().enumerate() {
+                let m = (ent.obstacles as usize).min(obstacles);
+                for (o, &po) in ent.obstacle[..m].iter().enumerate() {
                     if senses(pi, po, rho) {
                         self.obstacle_idx.push(o as u16);
                     }
@@ -140,6 +142,7 @@ mod tests {
         e.goal[2] = [0.0, -0.2];
         e.goal[3] = [1.0, 0.0]; // exactly at rho: not sensed
         e.obstacle[0] = [0.1, 0.1];
+        e.obstacles = 1;
         let mut s = Sensing::default();
         s.compute(0, 4, 1, 1.0, &[f], &[e], &[1, 1, 1, 0]);
         assert_eq!(s.agents(0), &[1]); // 2 too far, 3 dead

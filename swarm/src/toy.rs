@@ -104,6 +104,7 @@ impl WorldSim for ToyWorld {
         for (w, row) in out.iter_mut().enumerate() {
             row.goal[..self.n].copy_from_slice(&self.goal[w * self.n..(w + 1) * self.n]);
             row.obstacle[..self.m].copy_from_slice(&self.obstacle[w * self.m..(w + 1) * self.m]);
+            row.obstacles = self.m as u32;
         }
     }
     fn write_agents(&self, out: &mut [AgentStates]) {

@@ -32,7 +32,7 @@ pub trait WorldSim {
     fn obstacles(&self) -> usize;
     /// Steps per episode T.
     fn episode_len(&self) -> usize;
-    /// Starts episode `episode` (from 1) in all worlds.
+    /// Starts episode `episode` (from `WorldConfig::first_episode`, default 1) in all worlds.
     fn reset(&mut self, episode: u64);
     /// Writes goals and obstacles into `out` (K rows, zeroed).
     fn write_entities(&self, out: &mut [EntityStates]);
@@ -44,6 +44,30 @@ pub trait WorldSim {
     fn episode_metrics(&self) -> EpisodeMetrics;
 }
 
+/// How the agents of a step learn that their neighbours' messages of a round are in.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum RoundSync {
+    /// After publishing, an agent wakes only the world; once every live agent has
+    /// published round r the world wakes every agent once. About 2N wake-ups per
+    /// round whatever the density (the default).
+    #[default]
+    Barrier,
+    /// After publishing, an agent wakes each agent it senses: N x degree
+    /// wake-ups per round, no role for the world.
+    Neighbours,
+}
+
+impl core::str::FromStr for RoundSync {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "barrier" => Ok(RoundSync::Barrier),
+            "neighbours" | "neighbors" => Ok(RoundSync::Neighbours),
+            _ => Err(format!("round sync: expected `barrier` or `neighbours`, got {s:?}")),
+        }
+    }
+}
+
 /// Settings of the world server loop.
 #[derive(Clone, Debug)]
 pub struct WorldConfig {
@@ -51,6 +75,10 @@ pub struct WorldConfig {
     pub run: String,
     /// Episodes to run.
     pub episodes: u64,
+    /// Number of the first episode (default 1); the episodes run are
+    /// `first_episode .. first_episode + episodes`. The number is stamped on every
+    /// frame and transition and handed to [`WorldSim::reset`].
+    pub first_episode: u64,
     /// Sensing radius rho, sent to the agents in every frame.
     pub sensing_radius: f32,
     /// Per step, wait at most this long for the actions of live agents.
@@ -61,6 +89,8 @@ pub struct WorldConfig {
     pub sync_weights: bool,
     /// How long to wait for such weights.
     pub weights_timeout: Duration,
+    /// How message rounds are synchronised (announced to the agents in every frame).
+    pub round_sync: RoundSync,
 }
 
 impl WorldConfig {
@@ -69,11 +99,13 @@ impl WorldConfig {
         WorldConfig {
             run: run.to_string(),
             episodes,
+            first_episode: 1,
             sensing_radius: shm_types::DEFAULT_SENSING_RADIUS,
             step_deadline: Duration::from_millis(250),
             join_timeout: Duration::from_secs(30),
             sync_weights: false,
             weights_timeout: Duration::from_secs(600),
+            round_sync: RoundSync::Barrier,
         }
     }
 }
@@ -251,6 +283,9 @@ pub fn run_world_server<S: Service, W: WorldSim>(cfg: &WorldConfig, sim: &mut W)
     if cfg.episodes == 0 {
         return Err(WorldError::Config("episodes: must be at least 1".into()));
     }
+    if cfg.first_episode == 0 || cfg.first_episode.checked_add(cfg.episodes).is_none() {
+        return Err(WorldError::Config(format!("first_episode: must be at least 1, got {}", cfg.first_episode)));
+    }
     if !cfg.sensing_radius.is_finite() || cfg.sensing_radius <= 0.0 {
         return Err(WorldError::Config(format!("sensing_radius: must be positive, got {}", cfg.sensing_radius)));
     }
@@ -268,6 +303,17 @@ pub fn run_world_server<S: Service, W: WorldSim>(cfg: &WorldConfig, sim: &mut W)
     let agent_wake: Vec<Notifier<S>> =
         svc.agent_wake.iter().map(notifier).collect::<Result<_, _>>().map_err(WorldError::Ipc)?;
     let trainer_wake: Notifier<S> = notifier(&svc.trainer_wake).map_err(WorldError::Ipc)?;
+    let barrier = cfg.round_sync == RoundSync::Barrier;
+    let msg_subs = if barrier {
+        svc.messages
+            .iter()
+            .map(|m| m.subscriber_builder().buffer_size(MESSAGE_BUFFER).create().map_err(ipc))
+            .collect::<Result<Vec<_>, _>>()?
+    } else {
+        Vec::new()
+    };
+    // Per agent: message rounds published for the current step (barrier mode).
+    let mut published = vec![0usize; n];
     let notify_agents = || {
         for nt in &agent_wake {
             let _ = nt.notify();
@@ -319,7 +365,7 @@ pub fn run_world_server<S: Service, W: WorldSim>(cfg: &WorldConfig, sim: &mut W)
     let mut seq = 0u64;
     let mut prev_version = 0u64;
 
-    'episodes: for episode in 1..=cfg.episodes {
+    'episodes: for episode in cfg.first_episode..cfg.first_episode + cfg.episodes {
         if cfg.sync_weights {
             let until = Deadline::after(cfg.weights_timeout);
             loop {
@@ -376,7 +422,8 @@ pub fn run_world_server<S: Service, W: WorldSim>(cfg: &WorldConfig, sim: &mut W)
                     step,
                     agents: n as u32,
                     worlds: k as u32,
-                    flags: if step == 0 { FRAME_EPISODE_START } else { 0 },
+                    flags: if step == 0 { FRAME_EPISODE_START } else { 0 }
+                        | if barrier { FRAME_ROUND_BARRIER } else { 0 },
                     sensing_radius: cfg.sensing_radius,
                     _pad: 0,
                     alive: alive_mask,
@@ -395,6 +442,8 @@ pub fn run_world_server<S: Service, W: WorldSim>(cfg: &WorldConfig, sim: &mut W)
             let mut last_at = t0.0;
             let mut step_rounds = usize::MAX;
             let deadline = Deadline::after(cfg.step_deadline);
+            published.fill(0);
+            let mut released = 0usize;
             loop {
                 while let Some(s) = act_sub.receive().map_err(ipc)? {
                     let h = *s.user_header();
@@ -424,6 +473,27 @@ pub fn run_world_server<S: Service, W: WorldSim>(cfg: &WorldConfig, sim: &mut W)
                 }
                 if (0..n).all(|j| !alive[j] || got[j]) {
                     break;
+                }
+                if barrier {
+                    for sub in &msg_subs {
+                        while let Some(s) = sub.receive().map_err(ipc)? {
+                            let h = s.user_header();
+                            let j = h.agent as usize;
+                            if j < n && (h.episode, h.step) == (episode, step) {
+                                published[j] = published[j].max(h.round as usize + 1);
+                            }
+                        }
+                    }
+                    // Release every round that all live agents still in the step have published.
+                    let mut woke = false;
+                    while released < MAX_ROUNDS && (0..n).all(|j| !alive[j] || got[j] || published[j] > released) {
+                        released += 1;
+                        woke = true;
+                    }
+                    if woke {
+                        notify_agents();
+                        continue;
+                    }
                 }
                 match deadline.remaining() {
                     Some(d) => {
@@ -491,6 +561,7 @@ pub fn run_world_server<S: Service, W: WorldSim>(cfg: &WorldConfig, sim: &mut W)
                     row.vel = states[w].vel;
                     row.goal = ents[w].goal;
                     row.obstacle = ents[w].obstacle;
+                    row.obstacles = ents[w].obstacles;
                     for j in 0..n {
                         row.action[j] = actions[w * n + j];
                         row.logp[j] = logp[w * n + j];

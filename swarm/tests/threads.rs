@@ -21,7 +21,10 @@ fn rand_suffix() -> u32 {
 
 fn frame_of(rows: &[TransitionRow]) -> (Vec<AgentStates>, Vec<EntityStates>) {
     let f = rows.iter().map(|r| AgentStates { pos: r.pos, vel: r.vel }).collect();
-    let e = rows.iter().map(|r| EntityStates { goal: r.goal, obstacle: r.obstacle }).collect();
+    let e = rows
+        .iter()
+        .map(|r| EntityStates { goal: r.goal, obstacle: r.obstacle, obstacles: r.obstacles, _pad: 0 })
+        .collect();
     (f, e)
 }
 

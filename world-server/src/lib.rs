@@ -12,6 +12,7 @@
 //! - [`metrics`]: [`EpisodeMetrics`]. [`seeding`]: per-(seed, world, episode) streams.
 //! - [`grid`]: the spatial grid. [`replay`]: replaying recorded episodes.
 //! - [`render`]: GIF rendering of frames. [`bench`]: throughput measurement.
+//! - [`serve`]: the world server of the swarm runtime (`swarm::WorldSim` over a `VecEnv`).
 
 #![warn(missing_docs)]
 
@@ -26,6 +27,7 @@ pub mod physics;
 pub mod render;
 pub mod replay;
 pub mod seeding;
+pub mod serve;
 pub mod spawn;
 pub mod vec_env;
 

@@ -1,0 +1,294 @@
+//! [`PolicyBrain`]: the InforMARL actor run by one agent process
+//! (`policy::decentral`), as a `swarm::AgentBrain`.
+//!
+//! Per step, for each of the K worlds, with L UniMP layers (rounds 0..=L):
+//! - round 0: publish the own goal `g_i` (neighbours need it for their edge
+//!   features; an agent reads no other agent's goal from the world);
+//! - round 1: from the neighbours' goals build the sensed list (receiver-relative
+//!   `[v_j - v_i, p_j - p_i, g_j - p_i]`, distance; goals and obstacles with
+//!   `v = 0`, `g = p`; all N goal entities are sensed entities, not only one's
+//!   own), `h^0 = embed(..)`, publish `h^0`;
+//! - round r = 2..=L: `h^(r-1) = message(r-1, ..)` from the neighbours' `h^(r-2)`, publish;
+//! - act: `h^L` from the neighbours' `h^(L-1)`, then the actor head with the
+//!   agent's GRU state for that world, then the action: greedy (argmax) or
+//!   `sample_with(logits, action_uniform(seed, episode, world, agent, step))`,
+//!   the draw of the trainer's in-process collector.
+//!
+//! Edge order equals `world_server::graph_build`'s pair scan (other agents, goals,
+//! obstacles, each by index), so sums run in the same order as the batched graph
+//! of small worlds. A neighbour whose message of a round did not arrive is left
+//! out of that layer (and, without its goal, of the whole step).
+
+use policy::categorical::{action_uniform, argmax, log_softmax, sample_with};
+use policy::checkpoint::{load, resolve};
+use policy::decentral::{act, embed, message, AgentScratch, Sensed};
+use policy::{init_params, Actor, ModelConfig, ModelKind};
+use shm_types::payload::{ActionRow, MessageRow, MSG_WIDTH};
+use shm_types::{EDGE_FEAT_DIM, LOCAL_OBS_DIM, NUM_ACTIONS, TYPE_AGENT, TYPE_GOAL, TYPE_OBSTACLE};
+use swarm::agent::{AgentBrain, Inbox, StepCtx};
+
+/// Where a brain's weights come from.
+#[derive(Clone, Debug)]
+pub enum Weights {
+    /// `policy::init_params(&ModelConfig::default(), seed)`: what the trainer starts from.
+    Fresh,
+    /// A checkpoint file or a trainer run folder (`policy::checkpoint::resolve`).
+    Checkpoint(std::path::PathBuf),
+}
+
+/// The decentralised InforMARL actor of one agent, for all K worlds of a run.
+pub struct PolicyBrain {
+    actor: Actor,
+    params: Vec<f32>,
+    seed: u64,
+    greedy: bool,
+    /// GNN layers L.
+    layers: usize,
+    /// GNN width X (<= MSG_WIDTH).
+    gh: usize,
+    /// GRU state per world `[K, hidden]`.
+    hidden: Vec<f32>,
+    /// Own GNN state of the last computed layer per world `[K, X]`.
+    own: Vec<f32>,
+    /// Next layer's state (scratch) `[X]`.
+    next: Vec<f32>,
+    /// Per world: the sensed list of this step `[K][edges]`.
+    sensed: Vec<Vec<Sensed>>,
+    /// Per world: the agent index of every agent entry of `sensed`, in order.
+    nbr: Vec<Vec<u16>>,
+    /// Per world and agent entry: still present in the current layer.
+    present: Vec<Vec<bool>>,
+    /// Scratch: the layer's sensed list without absent neighbours, and their messages.
+    layer_sensed: Vec<Sensed>,
+    msgs: Vec<f32>,
+    scratch: AgentScratch,
+}
+
+impl PolicyBrain {
+    /// A brain acting with `weights`; `seed` is the run seed of the action draws
+    /// (and of the fresh initialisation); `greedy` takes the most likely action.
+    pub fn new(weights: &Weights, seed: u64, greedy: bool) -> Result<Self, String> {
+        let (cfg, params) = match weights {
+            Weights::Fresh => {
+                let cfg = ModelConfig::default();
+                let (a, _) = init_params(&cfg, seed);
+                (cfg, a)
+            }
+            Weights::Checkpoint(p) => {
+                let path = resolve(p).map_err(|e| e.to_string())?;
+                let ck = load(&path).map_err(|e| e.to_string())?;
+                (ck.config, ck.actor)
+            }
+        };
+        Self::from_params(cfg, params, seed, greedy)
+    }
+
+    /// A brain with the actor of `cfg` and its flat parameters `params`.
+    pub fn from_params(cfg: ModelConfig, params: Vec<f32>, seed: u64, greedy: bool) -> Result<Self, String> {
+        cfg.validate().map_err(|e| format!("checkpoint config: {e}"))?;
+        if cfg.kind != ModelKind::InforMarl {
+            return Err("checkpoint: an MLP baseline actor has no GNN to run decentralised".into());
+        }
+        if cfg.gnn_hidden > MSG_WIDTH {
+            return Err(format!("checkpoint: gnn_hidden {} exceeds the message width {MSG_WIDTH}", cfg.gnn_hidden));
+        }
+        if cfg.gnn_layers + 1 > shm_types::payload::MAX_ROUNDS {
+            return Err(format!("checkpoint: {} GNN layers need more rounds than MAX_ROUNDS", cfg.gnn_layers));
+        }
+        let actor = Actor::new(&cfg);
+        if params.len() != actor.num_params() {
+            return Err(format!("weights: {} parameters, the actor has {}", params.len(), actor.num_params()));
+        }
+        Ok(PolicyBrain {
+            layers: cfg.gnn_layers,
+            gh: cfg.gnn_hidden,
+            actor,
+            params,
+            seed,
+            greedy,
+            hidden: Vec::new(),
+            own: Vec::new(),
+            next: vec![0.0; cfg.gnn_hidden],
+            sensed: Vec::new(),
+            nbr: Vec::new(),
+            present: Vec::new(),
+            layer_sensed: Vec::new(),
+            msgs: Vec::new(),
+            scratch: AgentScratch::default(),
+        })
+    }
+
+    /// The actor's flat parameters.
+    pub fn params(&self) -> &[f32] {
+        &self.params
+    }
+
+    /// Builds world `w`'s sensed list from the frame and the neighbours' goals (round 0).
+    fn build_sensed(&mut self, w: usize, ctx: &StepCtx, goals: &Inbox) {
+        let me = ctx.agent;
+        let (fr, en) = (&ctx.frame[w], &ctx.entities[w]);
+        let (vi, pi, gi) = (fr.vel[me], fr.pos[me], en.goal[me]);
+        let mine = [vi[0], vi[1], pi[0], pi[1], gi[0], gi[1]];
+        let sensed = &mut self.sensed[w];
+        let nbr = &mut self.nbr[w];
+        sensed.clear();
+        nbr.clear();
+        // The graph builder's order and arithmetic: f - mine per component, g_j - p_i.
+        let mut push = |t: u8, f: [f32; 6]| {
+            let feat: [f32; EDGE_FEAT_DIM] =
+                [f[0] - mine[0], f[1] - mine[1], f[2] - mine[2], f[3] - mine[3], f[4] - mine[2], f[5] - mine[3]];
+            let d = (feat[2] * feat[2] + feat[3] * feat[3]).sqrt();
+            sensed.push(Sensed { src_type: t, feat, dist: d });
+        };
+        for &j in ctx.sensed.agents(w) {
+            let Some(m) = goals.get(j as usize, w) else { continue };
+            let (vj, pj) = (fr.vel[j as usize], fr.pos[j as usize]);
+            push(TYPE_AGENT, [vj[0], vj[1], pj[0], pj[1], m.h[0], m.h[1]]);
+            nbr.push(j);
+        }
+        for &g in ctx.sensed.goals(w) {
+            let p = en.goal[g as usize];
+            push(TYPE_GOAL, [0.0, 0.0, p[0], p[1], p[0], p[1]]);
+        }
+        for &o in ctx.sensed.obstacles(w) {
+            let p = en.obstacle[o as usize];
+            push(TYPE_OBSTACLE, [0.0, 0.0, p[0], p[1], p[0], p[1]]);
+        }
+        let present = &mut self.present[w];
+        present.clear();
+        present.resize(nbr.len(), true);
+    }
+
+    /// World `w`'s layer `layer` (1..=L) from the neighbours' messages in `inbox`
+    /// (their `h^(layer-1)`); the result replaces `own[w]`.
+    fn layer(&mut self, w: usize, layer: usize, inbox: &Inbox) {
+        let gh = self.gh;
+        self.layer_sensed.clear();
+        self.msgs.clear();
+        let mut a = 0;
+        for e in &self.sensed[w] {
+            if e.src_type == TYPE_AGENT {
+                let j = self.nbr[w][a] as usize;
+                let msg = if self.present[w][a] { inbox.get(j, w) } else { None };
+                match msg {
+                    Some(m) => {
+                        self.layer_sensed.push(*e);
+                        self.msgs.extend_from_slice(&m.h[..gh]);
+                    }
+                    None => self.present[w][a] = false,
+                }
+                a += 1;
+            } else {
+                self.layer_sensed.push(*e);
+            }
+        }
+        let own = &self.own[w * gh..(w + 1) * gh];
+        message(
+            &self.actor,
+            &self.params,
+            layer,
+            own,
+            &self.layer_sensed,
+            &self.msgs,
+            &mut self.scratch,
+            &mut self.next,
+        );
+        self.own[w * gh..(w + 1) * gh].copy_from_slice(&self.next);
+    }
+
+    /// World `w`'s `h^0` from the sensed list.
+    fn embed(&mut self, w: usize) {
+        let gh = self.gh;
+        embed(&self.actor, &self.params, &self.sensed[w], &mut self.scratch, &mut self.own[w * gh..(w + 1) * gh]);
+    }
+
+    fn ensure_worlds(&mut self, k: usize) {
+        let hid = self.actor.config().hidden;
+        if self.sensed.len() != k {
+            self.sensed.resize_with(k, Vec::new);
+            self.nbr.resize_with(k, Vec::new);
+            self.present.resize_with(k, Vec::new);
+        }
+        self.hidden.resize(k * hid, 0.0);
+        self.own.resize(k * self.gh, 0.0);
+    }
+}
+
+impl AgentBrain for PolicyBrain {
+    /// Round 0 (goals) plus one round per UniMP layer.
+    fn rounds(&self) -> usize {
+        self.layers + 1
+    }
+
+    fn begin_episode(&mut self, ctx: &StepCtx) {
+        self.ensure_worlds(ctx.worlds());
+        self.hidden.fill(0.0);
+    }
+
+    fn message(&mut self, round: usize, ctx: &StepCtx, inbox: &Inbox, out: &mut [MessageRow]) {
+        let k = ctx.worlds();
+        self.ensure_worlds(k);
+        let gh = self.gh;
+        for w in 0..k {
+            if round == 0 {
+                out[w].h[..2].copy_from_slice(&ctx.entities[w].goal[ctx.agent]);
+                continue;
+            }
+            if round == 1 {
+                self.build_sensed(w, ctx, inbox);
+                self.embed(w);
+            } else {
+                self.layer(w, round - 1, inbox);
+            }
+            out[w].h[..gh].copy_from_slice(&self.own[w * gh..(w + 1) * gh]);
+        }
+    }
+
+    fn act(&mut self, ctx: &StepCtx, inbox: &Inbox, out: &mut [ActionRow]) {
+        let k = ctx.worlds();
+        self.ensure_worlds(k);
+        let (gh, hid, me) = (self.gh, self.actor.config().hidden, ctx.agent);
+        for w in 0..k {
+            if self.layers == 0 {
+                self.build_sensed(w, ctx, inbox);
+                self.embed(w);
+            } else {
+                self.layer(w, self.layers, inbox);
+            }
+            let (fr, en) = (&ctx.frame[w], &ctx.entities[w]);
+            let (v, p, g) = (fr.vel[me], fr.pos[me], en.goal[me]);
+            let obs: [f32; LOCAL_OBS_DIM] = [v[0], v[1], p[0], p[1], g[0] - p[0], g[1] - p[1]];
+            let mut logits = [0.0f32; NUM_ACTIONS];
+            act(
+                &self.actor,
+                &self.params,
+                &obs,
+                &self.own[w * gh..(w + 1) * gh],
+                &mut self.hidden[w * hid..(w + 1) * hid],
+                &mut self.scratch,
+                &mut logits,
+            );
+            let (a, lp) = if self.greedy {
+                let mut l = [0.0f32; NUM_ACTIONS];
+                log_softmax(&logits, &mut l);
+                let a = argmax(&logits);
+                (a, l[a])
+            } else {
+                let u = action_uniform(self.seed, ctx.episode, w as u64, me as u64, ctx.step as u64);
+                sample_with(&logits, u)
+            };
+            out[w] = ActionRow { action: a as u32, logp: lp };
+        }
+    }
+
+    fn load_weights(&mut self, _version: u64, params: &[f32]) -> Result<(), String> {
+        if params.len() != self.params.len() {
+            return Err(format!("weights: {} parameters, the actor has {}", params.len(), self.params.len()));
+        }
+        if let Some(i) = params.iter().position(|x| !x.is_finite()) {
+            return Err(format!("weights: parameter {i} is not finite"));
+        }
+        self.params.copy_from_slice(params);
+        Ok(())
+    }
+}
