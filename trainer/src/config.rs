@@ -56,6 +56,9 @@ pub struct TrainConfig {
     pub eval_every: usize,
     /// Episodes per evaluation (during training, and of the final table).
     pub eval_episodes: usize,
+    /// Stop early once a periodic greedy evaluation reaches this success rate in percent (None: run the whole budget).
+    #[serde(default)]
+    pub stop_at_success: Option<f32>,
 }
 
 impl Default for TrainConfig {
@@ -84,6 +87,28 @@ impl Default for TrainConfig {
             checkpoint_every: 10,
             eval_every: 25,
             eval_episodes: 100,
+            stop_at_success: None,
+        }
+    }
+}
+
+/// Named sets of settings.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Preset {
+    /// The authors' settings (REFERENCE.md): 80 minibatches per epoch.
+    Paper,
+    /// Our measured fast setting: the same algorithm with one minibatch per epoch
+    /// (the whole rollout), which learns Target several times faster per
+    /// env-step and per second here (see trainer/README.md for the runs).
+    Fast,
+}
+
+impl Preset {
+    /// The training config of this preset.
+    pub fn config(self) -> TrainConfig {
+        match self {
+            Preset::Paper => TrainConfig::default(),
+            Preset::Fast => TrainConfig { num_mini_batch: 1, ..TrainConfig::default() },
         }
     }
 }
@@ -150,6 +175,14 @@ impl TrainConfig {
         }
         if self.gamma > 1.0 || self.gae_lambda > 1.0 {
             return e("gamma and gae_lambda must lie in [0, 1]".into());
+        }
+        if let Some(s) = self.stop_at_success {
+            if !(0.0..=100.0).contains(&s) {
+                return e(format!("stop_at_success = {s}: must be a percentage in [0, 100]"));
+            }
+            if self.eval_every == 0 {
+                return e("stop_at_success needs periodic evaluations: set eval_every >= 1".into());
+            }
         }
         let steps = self.batch_world_steps();
         if steps % self.chunk_len != 0 {

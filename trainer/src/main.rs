@@ -3,7 +3,7 @@
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
 use std::process::ExitCode;
-use trainer::config::TrainConfig;
+use trainer::config::{Preset, TrainConfig};
 use trainer::eval::{evaluate, EvalReport};
 use trainer::gae::TimeLimit;
 use trainer::model::ObsSource;
@@ -94,6 +94,12 @@ struct WorldArgs {
 struct TrainArgs {
     #[command(flatten)]
     world: WorldArgs,
+    /// Settings preset: the authors' (paper) or our faster one (fast).
+    #[arg(long, value_enum, default_value_t = Preset::Paper)]
+    preset: Preset,
+    /// Stop once a periodic greedy evaluation (see --eval-every) reaches this success rate (%).
+    #[arg(long)]
+    stop_at_success: Option<f32>,
     /// Environment-step budget (default: the authors' 2e6 for N <= 3, 5e6 above).
     #[arg(long)]
     env_steps: Option<u64>,
@@ -235,7 +241,14 @@ fn default_out(task: &str, agents: usize, seed: u64) -> PathBuf {
 
 fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
     let env = env_config(&a.world)?;
-    let mut tc = TrainConfig { seed: a.seed, worlds: a.worlds, threads: a.threads, eval_episodes: a.eval_episodes, ..TrainConfig::default() };
+    let mut tc = TrainConfig {
+        seed: a.seed,
+        worlds: a.worlds,
+        threads: a.threads,
+        eval_episodes: a.eval_episodes,
+        stop_at_success: a.stop_at_success,
+        ..a.preset.config()
+    };
     tc.env_steps = a.env_steps.unwrap_or(if env.agents <= 3 { 2_000_000 } else { 5_000_000 });
     if let Some(v) = a.lr {
         tc.lr_actor = v;

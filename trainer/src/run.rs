@@ -203,6 +203,19 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
             ckpt::save(out, &RunState::capture(&model, &learner, iteration, iteration * per_iter))?;
         }
         report_progress(&bar, &line, total_iters, start.elapsed().as_secs_f64(), iteration - start_iter);
+        if let (Some(goal), Some(e)) = (cfg.stop_at_success, line.eval) {
+            if e.s >= goal {
+                if iteration % cfg.checkpoint_every as u64 != 0 {
+                    ckpt::save(out, &RunState::capture(&model, &learner, iteration, iteration * per_iter))?;
+                }
+                if let Some(b) = &bar {
+                    b.println(format!("greedy evaluation reached S = {:.0}% >= {goal}% at iteration {iteration}: stopping", e.s));
+                } else {
+                    eprintln!("greedy evaluation reached S = {:.0}% >= {goal}% at iteration {iteration}: stopping", e.s);
+                }
+                break;
+            }
+        }
     }
     if let Some(b) = &bar {
         b.finish_and_clear();
@@ -212,7 +225,15 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
 
 /// Whether two training configs compute the same run (bookkeeping fields may differ).
 fn same_algorithm(a: &TrainConfig, b: &TrainConfig) -> bool {
-    let strip = |c: &TrainConfig| TrainConfig { env_steps: 0, threads: 0, checkpoint_every: 0, eval_every: 0, eval_episodes: 0, ..c.clone() };
+    let strip = |c: &TrainConfig| TrainConfig {
+        env_steps: 0,
+        threads: 0,
+        checkpoint_every: 0,
+        eval_every: 0,
+        eval_episodes: 0,
+        stop_at_success: None,
+        ..c.clone()
+    };
     strip(a) == strip(b)
 }
 
