@@ -148,6 +148,9 @@ struct ServeArgs {
     /// everyone once per round) or `neighbours` (agents wake the agents they sense).
     #[arg(long, default_value = "barrier")]
     round_sync: swarm::RoundSync,
+    /// Sleep this many ms in every physics step (slows the run down for fault tests).
+    #[arg(long, default_value_t = 0.0, hide = true)]
+    pace_ms: f64,
     /// Print the report as one JSON object.
     #[arg(long)]
     json: bool,
@@ -158,7 +161,11 @@ fn serve(a: ServeArgs) -> Result<(), ConfigError> {
     use world_server::serve::{parse_obstacles, VecEnvSim};
     let (lo, hi) = parse_obstacles(&a.obstacles)?;
     let cfg = EnvConfig { obstacles_min: lo, obstacles_max: hi, ..EnvConfig::new(a.task, a.agents, hi) };
-    let mut sim = VecEnvSim::new(&cfg, a.seed, a.worlds)?;
+    if !(a.pace_ms.is_finite() && a.pace_ms >= 0.0) {
+        return Err(ConfigError::new("pace_ms", format!("must be >= 0, got {}", a.pace_ms)));
+    }
+    let mut sim =
+        VecEnvSim::new(&cfg, a.seed, a.worlds)?.with_pace(std::time::Duration::from_secs_f64(a.pace_ms / 1000.0));
     let mut wc = swarm::WorldConfig::new(&a.run, a.episodes);
     let ms = |field: &str, v: f64| swarm::runtime::duration_ms(field, v).map_err(|e| ConfigError::new(field, e));
     wc.first_episode = a.first_episode;

@@ -20,6 +20,8 @@ pub struct VecEnvSim {
     env: VecEnv,
     /// Actions converted for `VecEnv::step` `[K * N]`.
     actions: Vec<u8>,
+    /// Sleep this long in every step (slows a run down for fault tests).
+    pace: std::time::Duration,
 }
 
 impl VecEnvSim {
@@ -49,7 +51,13 @@ impl VecEnvSim {
             ));
         }
         let env = VecEnv::new(cfg, seed, 0, worlds)?;
-        Ok(VecEnvSim { actions: vec![0; worlds * cfg.agents], env })
+        Ok(VecEnvSim { actions: vec![0; worlds * cfg.agents], env, pace: std::time::Duration::ZERO })
+    }
+
+    /// Sleeps `pace` in every step (fault tests watch a slowed-down run).
+    pub fn with_pace(mut self, pace: std::time::Duration) -> Self {
+        self.pace = pace;
+        self
     }
 
     /// The worlds.
@@ -110,6 +118,9 @@ impl WorldSim for VecEnvSim {
     fn step(&mut self, actions: &[u32], rewards: &mut [f32]) {
         for (dst, &a) in self.actions.iter_mut().zip(actions) {
             *dst = if (a as usize) < shm_types::NUM_ACTIONS { a as u8 } else { 0 };
+        }
+        if !self.pace.is_zero() {
+            std::thread::sleep(self.pace);
         }
         self.env.step(&self.actions, rewards);
     }

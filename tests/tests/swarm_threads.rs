@@ -1,0 +1,113 @@
+//! The real world (`VecEnvSim`) and the real brain (`PolicyBrain`) as threads
+//! over `local` services: the swarm's actions and rewards equal the in-process
+//! batched reference step for step, for both round synchronisations, sampled
+//! and greedy, with the weights coming from the trainer's weights service.
+
+use std::thread;
+use std::time::Duration;
+
+use agent_proc::PolicyBrain;
+use e2e_tests::{assert_same_rollout, reference_rollout, sharp_params, StepRecord};
+use iceoryx2::prelude::local;
+use shm_types::payload::TRANSITION_LAST_STEP;
+use swarm::{run_agent, run_world_server, AgentConfig, AgentExit, Collector, RoundSync, WorldConfig};
+use world_server::serve::VecEnvSim;
+use world_server::{EnvConfig, Task};
+
+fn unique(tag: &str) -> String {
+    use std::sync::atomic::{AtomicU32, Ordering};
+    static N: AtomicU32 = AtomicU32::new(0);
+    format!("e2e{}{tag}{}", std::process::id(), N.fetch_add(1, Ordering::Relaxed))
+}
+
+fn swarm_equals_reference(sync: RoundSync, greedy: bool, obstacles: (usize, usize)) {
+    let (n, k, episodes, seed) = (3usize, 4usize, 3u64, 11u64);
+    let env_cfg =
+        EnvConfig { obstacles_min: obstacles.0, obstacles_max: obstacles.1, ..EnvConfig::new(Task::Target, n, 3) };
+    // Agents start from a different initialisation: the trainer's weights (sent
+    // before every episode) must replace it.
+    let (model, params) = sharp_params(seed + 100);
+    let run = unique("eq");
+
+    let (wrun, wcfg) = (run.clone(), env_cfg.clone());
+    let world = thread::spawn(move || {
+        let mut sim = VecEnvSim::new(&wcfg, seed, k).unwrap();
+        let mut cfg = WorldConfig::new(&wrun, episodes);
+        cfg.sync_weights = true;
+        cfg.round_sync = sync;
+        cfg.step_deadline = Duration::from_secs(10);
+        cfg.weights_timeout = Duration::from_secs(30);
+        run_world_server::<local::Service, _>(&cfg, &mut sim)
+    });
+    let agents: Vec<_> = (0..n)
+        .map(|i| {
+            let r = run.clone();
+            thread::spawn(move || {
+                let mut cfg = AgentConfig::new(&r, i);
+                cfg.message_deadline = Duration::from_secs(10);
+                let mut brain = PolicyBrain::new(&agent_proc::Weights::Fresh, seed, greedy).unwrap();
+                run_agent::<local::Service, _>(&cfg, &mut brain)
+            })
+        })
+        .collect();
+
+    let mut col = Collector::<local::Service>::connect(&run, Duration::from_secs(30)).unwrap();
+    col.publish_weights(1, &params).unwrap();
+    let mut got = Vec::new();
+    let mut done = 0;
+    while done < episodes {
+        let mut last = None;
+        let ok = col
+            .recv_transition(Duration::from_secs(30), |h, rows| {
+                assert_eq!(
+                    h.weights_version, h.episode,
+                    "episode {} ran with weights v{}",
+                    h.episode, h.weights_version
+                );
+                assert!(rows.iter().all(|r| r.acted[..n].iter().all(|&a| a == 1)), "an agent did not act at {h:?}");
+                got.push(StepRecord::from_transition(h, rows));
+                if h.flags & TRANSITION_LAST_STEP != 0 {
+                    last = Some(h.episode);
+                }
+            })
+            .unwrap();
+        assert!(ok, "no transition within 30 s");
+        if let Some(e) = last {
+            done = e;
+            if e < episodes {
+                col.publish_weights(e + 1, &params).unwrap();
+            }
+        }
+    }
+    let report = world.join().unwrap().unwrap();
+    assert!(report.faults.is_empty(), "{:?}", report.faults);
+    assert_eq!(report.rounds_us.len(), model.gnn_layers + 1);
+    for a in agents {
+        let r = a.join().unwrap().unwrap();
+        assert_eq!((r.exit, r.missing_messages, r.weights_version), (AgentExit::Shutdown, 0, episodes));
+    }
+    let want = reference_rollout(&env_cfg, seed, k, episodes, &model, &params, greedy);
+    assert_same_rollout(&got, &want);
+    // The episode metrics are the worlds' means.
+    let mean: f32 = (0..k)
+        .map(|w| want[(episodes as usize) * 25 - 25..].iter().map(|s| s.rewards[w * n]).sum::<f32>())
+        .sum::<f32>()
+        / k as f32;
+    let last = report.episodes.last().unwrap();
+    assert!((last.reward - mean).abs() < 1e-3 * mean.abs().max(1.0), "{} vs {mean}", last.reward);
+}
+
+#[test]
+fn sampled_actions_equal_the_batched_reference_with_the_round_barrier() {
+    swarm_equals_reference(RoundSync::Barrier, false, (3, 3));
+}
+
+#[test]
+fn sampled_actions_equal_the_batched_reference_with_neighbour_wakeups_and_varying_obstacles() {
+    swarm_equals_reference(RoundSync::Neighbours, false, (0, 5));
+}
+
+#[test]
+fn greedy_actions_equal_the_batched_reference() {
+    swarm_equals_reference(RoundSync::Barrier, true, (3, 3));
+}
