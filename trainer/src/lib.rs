@@ -23,4 +23,5 @@ pub mod plot;
 pub mod ppo;
 pub mod rollout;
 pub mod run;
+pub mod swarm_collect;
 pub mod valuenorm;

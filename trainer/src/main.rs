@@ -7,7 +7,7 @@ use trainer::config::{Preset, TrainConfig};
 use trainer::eval::{evaluate, EvalReport};
 use trainer::gae::TimeLimit;
 use trainer::model::ObsSource;
-use trainer::run::{train, RunOptions, RunSpec, TrainError};
+use trainer::run::{train, CollectorKind, RunOptions, RunSpec, TrainError};
 use world_server::{EnvConfig, ObsMode, Task};
 
 #[derive(Parser)]
@@ -160,6 +160,9 @@ struct TrainArgs {
     /// No progress output.
     #[arg(long)]
     quiet: bool,
+    /// Where rollouts come from: in-process worlds, or the swarm (world-server + one agent-proc per agent).
+    #[arg(long, value_enum, default_value_t = CollectorKind::InProcess)]
+    collector: CollectorKind,
 }
 
 #[derive(Args)]
@@ -313,7 +316,7 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
         tc.env_steps,
         out.display()
     );
-    let opts = RunOptions { out: out.clone(), resume: a.resume, progress: !a.quiet, max_iterations: a.max_iterations };
+    let opts = RunOptions { out: out.clone(), resume: a.resume, progress: !a.quiet, max_iterations: a.max_iterations, collector: a.collector };
     let done = match train(&spec, &opts) {
         Ok(d) => d,
         Err(TrainError::Invalid(m)) => return Err(Usage(m)),
@@ -376,7 +379,7 @@ fn cmd_bench(b: BenchCmd) -> Result<(), Usage> {
             if json {
                 println!("{}", serde_json::to_string(&r).unwrap());
             } else {
-                println!("{}", serde_json::to_string_pretty(&r).unwrap());
+                println!("{}", r.summary());
             }
         }
         BenchCmd::Train { agents, iterations, threads, json } => {

@@ -116,6 +116,8 @@ pub struct Shard {
     rewards: Vec<f32>,
     /// Actions `[W, N]`.
     actions: Vec<u8>,
+    /// Log-probabilities of the actions `[W, N]`.
+    logp: Vec<f32>,
     /// Actor recurrent state `[W, N, H]`.
     h_actor: Vec<f32>,
     /// Critic recurrent state `[W, H]`.
@@ -154,6 +156,7 @@ impl Shard {
             graph: GraphBatch::with_shape(count, n),
             rewards: vec![0.0; count * n],
             actions: vec![0; count * n],
+            logp: vec![0.0; count * n],
             h_actor: vec![0.0; count * n * h],
             h_critic: vec![0.0; count * h],
             reset: vec![true; count],
@@ -189,13 +192,15 @@ impl Shard {
         self.critic_cache.values()
     }
 
-    /// Runs `t_len` steps starting with fresh episodes in every world.
-    fn collect(&mut self, model: &Model, seed: u64, t_len: usize, ep_len: usize, bootstrap: bool, greedy: bool) -> ShardOut {
+    /// Starts a rollout of `t_len` steps with fresh episodes in every world.
+    fn begin(&mut self, model: &Model, t_len: usize) -> ShardOut {
         let w_n = self.env.worlds();
         let n = self.env.agents();
         let h = model.hidden();
         let od = self.obs.len() / (w_n * n);
-        let mut out = ShardOut {
+        self.env.reset_all();
+        self.reset.iter_mut().for_each(|r| *r = true);
+        ShardOut {
             obs: vec![0.0; w_n * t_len * n * od],
             actions: vec![0; w_n * t_len * n],
             logp: vec![0.0; w_n * t_len * n],
@@ -208,100 +213,149 @@ impl Shard {
             h_critic: vec![0.0; w_n * t_len * h],
             graphs: Vec::with_capacity(t_len),
             episodes: Vec::new(),
+        }
+    }
+
+    /// Step `t` of the rollout: observe, run the actor (and the critic unless
+    /// greedy), take the actions `source` chooses, step the worlds.
+    #[allow(clippy::too_many_arguments)]
+    fn step(&mut self, out: &mut ShardOut, model: &Model, t: usize, t_len: usize, ep_len: usize, bootstrap: bool, greedy: bool, source: &mut dyn ActionSource) -> Result<(), String> {
+        let w_n = self.env.worlds();
+        let n = self.env.agents();
+        let h = model.hidden();
+        let od = self.obs.len() / (w_n * n);
+        self.observe(model);
+        // Zero the recurrent state of worlds starting an episode (the network does so too
+        // through `reset`; storing zeros keeps the stored inputs honest).
+        for w in 0..w_n {
+            if self.reset[w] {
+                self.h_actor[w * n * h..(w + 1) * n * h].fill(0.0);
+                self.h_critic[w * h..(w + 1) * h].fill(0.0);
+            }
+            let e = w * t_len + t;
+            out.starts[e] = self.reset[w];
+            out.obs[e * n * od..(e + 1) * n * od].copy_from_slice(&self.obs[w * n * od..(w + 1) * n * od]);
+            out.h_actor[e * n * h..(e + 1) * n * h].copy_from_slice(&self.h_actor[w * n * h..(w + 1) * n * h]);
+            out.h_critic[e * h..(e + 1) * h].copy_from_slice(&self.h_critic[w * h..(w + 1) * h]);
+        }
+        if model.uses_graph() {
+            out.graphs.push(self.graph.clone());
+        }
+        // Actor.
+        let x = SeqInput {
+            t: 1,
+            c: w_n,
+            n,
+            obs: &self.obs,
+            graph: model.uses_graph().then_some(&self.graph),
+            reset: &self.reset,
+            h0: &self.h_actor,
         };
-        self.env.reset_all();
-        self.reset.iter_mut().for_each(|r| *r = true);
-        for t in 0..t_len {
-            self.observe(model);
-            // Zero the recurrent state of worlds starting an episode (the network does so too
-            // through `reset`; storing zeros keeps the stored inputs honest).
+        model.actor.forward(&model.actor_params, &mut self.actor_cache, &x);
+        self.logp.resize(w_n * n, 0.0);
+        source.choose(&self.env, self.first, self.actor_cache.logits(), &mut self.actions, &mut self.logp)?;
+        for w in 0..w_n {
+            for i in 0..n {
+                let e = (w * t_len + t) * n + i;
+                out.actions[e] = self.actions[w * n + i];
+                out.logp[e] = self.logp[w * n + i];
+            }
+        }
+        self.h_actor.copy_from_slice(self.actor_cache.h_last());
+        // Critic (skipped in evaluation).
+        if !greedy {
+            let v = self.critic_values(model).to_vec();
             for w in 0..w_n {
-                if self.reset[w] {
-                    self.h_actor[w * n * h..(w + 1) * n * h].fill(0.0);
-                    self.h_critic[w * h..(w + 1) * h].fill(0.0);
-                }
-                let e = w * t_len + t;
-                out.starts[e] = self.reset[w];
-                out.obs[e * n * od..(e + 1) * n * od].copy_from_slice(&self.obs[w * n * od..(w + 1) * n * od]);
-                out.h_actor[e * n * h..(e + 1) * n * h].copy_from_slice(&self.h_actor[w * n * h..(w + 1) * n * h]);
-                out.h_critic[e * h..(e + 1) * h].copy_from_slice(&self.h_critic[w * h..(w + 1) * h]);
+                out.values[w * t_len + t] = v[w];
             }
-            if model.uses_graph() {
-                out.graphs.push(self.graph.clone());
+            self.h_critic.copy_from_slice(self.critic_cache.h_last());
+        }
+        // World.
+        self.env.step(&self.actions, &mut self.rewards);
+        source.check_rewards(self.first, &self.rewards)?;
+        self.reset.iter_mut().for_each(|r| *r = false);
+        let mut any_end = false;
+        for w in 0..w_n {
+            let e = w * t_len + t;
+            out.rewards[e] = self.rewards[w * n];
+            if self.env.steps_done(w) >= ep_len {
+                out.ends[e] = true;
+                any_end = true;
             }
-            // Actor.
-            let x = SeqInput {
-                t: 1,
-                c: w_n,
-                n,
-                obs: &self.obs,
-                graph: model.uses_graph().then_some(&self.graph),
-                reset: &self.reset,
-                h0: &self.h_actor,
-            };
-            model.actor.forward(&model.actor_params, &mut self.actor_cache, &x);
-            let logits = self.actor_cache.logits();
-            for w in 0..w_n {
-                for i in 0..n {
-                    let r = w * n + i;
-                    let z = &logits[r * NUM_ACTIONS..(r + 1) * NUM_ACTIONS];
-                    let (a, lp) = if greedy {
-                        greedy_action(z)
-                    } else {
-                        let u = action_uniform(seed, self.env.episode(w), (self.first + w) as u64, i as u64, self.env.steps_done(w) as u64);
-                        sample_action(z, u)
-                    };
-                    self.actions[r] = a;
-                    let e = (w * t_len + t) * n + i;
-                    out.actions[e] = a;
-                    out.logp[e] = lp;
-                }
-            }
-            self.h_actor.copy_from_slice(self.actor_cache.h_last());
-            // Critic (skipped in evaluation).
-            if !greedy {
+        }
+        if any_end {
+            if bootstrap && !greedy {
+                // Value of the state reached at the time limit, before the reset.
+                self.observe(model);
                 let v = self.critic_values(model).to_vec();
                 for w in 0..w_n {
-                    out.values[w * t_len + t] = v[w];
+                    let e = w * t_len + t;
+                    if out.ends[e] {
+                        out.end_values[e] = v[w];
+                    }
                 }
-                self.h_critic.copy_from_slice(self.critic_cache.h_last());
             }
-            // World.
-            self.env.step(&self.actions, &mut self.rewards);
-            self.reset.iter_mut().for_each(|r| *r = false);
-            let mut any_end = false;
             for w in 0..w_n {
-                let e = w * t_len + t;
-                out.rewards[e] = self.rewards[w * n];
-                if self.env.steps_done(w) >= ep_len {
-                    out.ends[e] = true;
-                    any_end = true;
-                }
-            }
-            if any_end {
-                if bootstrap && !greedy {
-                    // Value of the state reached at the time limit, before the reset.
-                    self.observe(model);
-                    let v = self.critic_values(model).to_vec();
-                    for w in 0..w_n {
-                        let e = w * t_len + t;
-                        if out.ends[e] {
-                            out.end_values[e] = v[w];
-                        }
+                if out.ends[w * t_len + t] {
+                    out.episodes.push(self.env.episode_metrics(w));
+                    if t + 1 < t_len {
+                        self.env.reset_world(w);
                     }
-                }
-                for w in 0..w_n {
-                    if out.ends[w * t_len + t] {
-                        out.episodes.push(self.env.episode_metrics(w));
-                        if t + 1 < t_len {
-                            self.env.reset_world(w);
-                        }
-                        self.reset[w] = true;
-                    }
+                    self.reset[w] = true;
                 }
             }
         }
+        Ok(())
+    }
+
+    /// Runs a whole rollout of `t_len` steps with actions drawn in-process.
+    fn collect(&mut self, model: &Model, seed: u64, t_len: usize, ep_len: usize, bootstrap: bool, greedy: bool) -> ShardOut {
+        let mut out = self.begin(model, t_len);
+        let mut src = Sampled { seed, greedy };
+        for t in 0..t_len {
+            self.step(&mut out, model, t, t_len, ep_len, bootstrap, greedy, &mut src).expect("in-process action choice cannot fail");
+        }
         out
+    }
+}
+
+/// Where a rollout's actions come from.
+pub trait ActionSource {
+    /// Chooses the actions `[W * N]` (and their log-probabilities under the
+    /// current policy) of the worlds of `env` (global first world `first`) from the actor's logits.
+    fn choose(&mut self, env: &VecEnv, first: usize, logits: &[f32], actions: &mut [u8], logp: &mut [f32]) -> Result<(), String>;
+    /// Checks the rewards `[W * N]` the worlds produced (the swarm: against its own).
+    fn check_rewards(&mut self, _first: usize, _rewards: &[f32]) -> Result<(), String> {
+        Ok(())
+    }
+}
+
+/// In-process actions: sampled with the counter-based draws, or greedy.
+pub struct Sampled {
+    /// Run seed of the draws.
+    pub seed: u64,
+    /// Take the most likely action instead.
+    pub greedy: bool,
+}
+
+impl ActionSource for Sampled {
+    fn choose(&mut self, env: &VecEnv, first: usize, logits: &[f32], actions: &mut [u8], logp: &mut [f32]) -> Result<(), String> {
+        let n = env.agents();
+        for w in 0..env.worlds() {
+            for i in 0..n {
+                let r = w * n + i;
+                let z = &logits[r * NUM_ACTIONS..(r + 1) * NUM_ACTIONS];
+                let (a, lp) = if self.greedy {
+                    greedy_action(z)
+                } else {
+                    let u = action_uniform(self.seed, env.episode(w), (first + w) as u64, i as u64, env.steps_done(w) as u64);
+                    sample_action(z, u)
+                };
+                actions[r] = a;
+                logp[r] = lp;
+            }
+        }
+        Ok(())
     }
 }
 
@@ -360,6 +414,24 @@ impl Collector {
         } else {
             self.shards.iter_mut().map(|s| s.collect(model, seed, t_len, ep_len, bootstrap, greedy)).collect()
         };
+        self.assemble(model, t_len, outs)
+    }
+
+    /// Runs a rollout step by step over all shards in turn (one thread), with
+    /// actions chosen by `source` (the swarm collector's transitions).
+    pub fn collect_lockstep(&mut self, model: &Model, t_len: usize, bootstrap: bool, source: &mut dyn ActionSource) -> Result<Rollout, String> {
+        let ep_len = self.episode_len;
+        let mut outs: Vec<ShardOut> = self.shards.iter_mut().map(|s| s.begin(model, t_len)).collect();
+        for t in 0..t_len {
+            for (s, o) in self.shards.iter_mut().zip(outs.iter_mut()) {
+                s.step(o, model, t, t_len, ep_len, bootstrap, false, source)?;
+            }
+        }
+        Ok(self.assemble(model, t_len, outs))
+    }
+
+    /// Joins the shards' outputs into one world-major rollout.
+    fn assemble(&self, model: &Model, t_len: usize, outs: Vec<ShardOut>) -> Rollout {
         let n = self.shards[0].env.agents();
         let k = self.worlds();
         let mut r = Rollout {

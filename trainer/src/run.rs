@@ -12,6 +12,7 @@ use crate::gae::TimeLimit;
 use crate::model::{Model, ObsSource};
 use crate::ppo::{Learner, UpdateStats};
 use crate::rollout::Collector;
+use crate::swarm_collect::SwarmCollector;
 use policy::ModelConfig;
 use serde::{Deserialize, Serialize};
 use std::io::{IsTerminal, Write};
@@ -106,6 +107,18 @@ pub struct RunOptions {
     pub progress: bool,
     /// Stop after this many iterations of this invocation (tests; None: run to the budget).
     pub max_iterations: Option<u64>,
+    /// Where rollouts come from.
+    pub collector: CollectorKind,
+}
+
+/// Where rollouts come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum CollectorKind {
+    /// In-process worlds and batched network on both cores.
+    #[default]
+    InProcess,
+    /// A world-server process and one agent-proc per agent over iceoryx2 (Target only).
+    Swarm,
 }
 
 /// Trains `spec` into `opts.out`.
@@ -163,6 +176,21 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
 
     let per_iter = cfg.batch_world_steps() as u64;
     let total_iters = cfg.env_steps / per_iter;
+    let mut swarm = match opts.collector {
+        CollectorKind::InProcess => None,
+        CollectorKind::Swarm => {
+            if spec.env.task != world_server::Task::Target || !model.uses_graph() || cfg.rollout_len != spec.env.episode_len {
+                return Err(TrainError::Invalid(
+                    "--collector swarm trains InforMARL on the Target task with one episode per rollout".into(),
+                ));
+            }
+            let episodes = (total_iters.saturating_sub(iteration)).max(1);
+            Some(
+                SwarmCollector::launch(&spec.env, cfg.seed, cfg.worlds, iteration + 1, episodes, &out.join("swarm-logs"))
+                    .map_err(TrainError::Io)?,
+            )
+        }
+    };
     let start = Instant::now();
     let start_iter = iteration;
     let bar = progress_bar(opts.progress, total_iters, iteration);
@@ -174,7 +202,10 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
             }
         }
         let t0 = Instant::now();
-        let mut ro = collector.collect(&model, cfg.seed, cfg.rollout_len, bootstrap, false, cfg.threads);
+        let mut ro = match &mut swarm {
+            None => collector.collect(&model, cfg.seed, cfg.rollout_len, bootstrap, false, cfg.threads),
+            Some(sw) => sw.collect(&mut collector, &model, iteration + 1, cfg.rollout_len, bootstrap).map_err(TrainError::Io)?,
+        };
         let rollout_s = t0.elapsed().as_secs_f64();
         let t1 = Instant::now();
         let stats = learner.update(&mut model, &mut ro, cfg, iteration).map_err(|e| TrainError::Numeric(e.to_string()))?;
@@ -220,6 +251,13 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
     if let Some(b) = &bar {
         b.finish_and_clear();
     }
+    if let Some(sw) = &swarm {
+        eprintln!(
+            "swarm collector: largest |logp(agent) - logp(trainer)| {:.2e}; {} actions filled with no-op by the world",
+            sw.max_logp_gap, sw.missed_actions
+        );
+    }
+    drop(swarm);
     Ok(TrainOutcome { model, iterations: iteration, env_steps: iteration * per_iter, seconds: start.elapsed().as_secs_f64() })
 }
 

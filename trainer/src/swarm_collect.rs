@@ -1,0 +1,235 @@
+//! `trainer train --collector swarm`: rollouts collected from real processes.
+//!
+//! The trainer starts `world-server serve --sync-weights` and one `agent-proc`
+//! per agent (binaries next to its own), publishes the actor's weights before
+//! every rollout, and receives each step's transition (the actions the agent
+//! processes chose, their log-probabilities, the rewards). A mirror of the
+//! same worlds (same seed, same world indices, same episode numbers) steps
+//! in-process with the swarm's actions: it supplies the observations, graphs,
+//! recurrent states and critic values the update needs, and checks every
+//! reward against the swarm's, so a rollout is exactly what the in-process
+//! collector would have stored for the same actions. The PPO ratio uses the
+//! log-probabilities recomputed by the trainer's batched network (the
+//! agents' own agree to ~1e-6; the largest gap is reported).
+
+use crate::model::Model;
+use crate::rollout::{ActionSource, Collector, Rollout};
+use iceoryx2::prelude::ipc;
+use shm_types::payload::TransitionRow;
+use shm_types::NUM_ACTIONS;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+use world_server::{EnvConfig, VecEnv};
+
+/// How long one step's transition may take to arrive.
+const STEP_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// The swarm processes of a training run and the trainer's client.
+pub struct SwarmCollector {
+    client: swarm::Collector<ipc::Service>,
+    children: Vec<(String, Child)>,
+    run: String,
+    bin_dir: PathBuf,
+    rows: Vec<TransitionRow>,
+    episode: u64,
+    step: u32,
+    /// Largest |logp_agent - logp_trainer| seen over the actions the agents chose.
+    pub max_logp_gap: f32,
+    /// Steps where the world acted for an agent that did not answer (no-op).
+    pub missed_actions: u64,
+    n: usize,
+}
+
+fn bin_dir() -> Result<PathBuf, String> {
+    let exe = std::env::current_exe().map_err(|e| format!("cannot locate the trainer binary: {e}"))?;
+    let dir = exe.parent().ok_or("trainer binary has no folder")?.to_path_buf();
+    // Test binaries live one level down, in deps/.
+    let dir = if dir.ends_with("deps") { dir.parent().unwrap().to_path_buf() } else { dir };
+    for b in ["world-server", "agent-proc"] {
+        if !dir.join(b).exists() {
+            return Err(format!("{} not found next to the trainer; build it with `cargo build --release --workspace`", dir.join(b).display()));
+        }
+    }
+    Ok(dir)
+}
+
+impl SwarmCollector {
+    /// Starts the world server (episodes `first_episode ..`, `episodes` of them) and the agents of `env`.
+    pub fn launch(env: &EnvConfig, seed: u64, worlds: usize, first_episode: u64, episodes: u64, logs: &Path) -> Result<Self, String> {
+        let bin = bin_dir()?;
+        std::fs::create_dir_all(logs).map_err(|e| format!("{}: {e}", logs.display()))?;
+        let run = format!("tr{}x{}", std::process::id(), first_episode);
+        let log = |name: &str| -> Result<Stdio, String> {
+            let p = logs.join(format!("{name}.log"));
+            std::fs::File::create(&p).map(Stdio::from).map_err(|e| format!("{}: {e}", p.display()))
+        };
+        let mut children = Vec::new();
+        let obstacles = format!("{}..{}", env.obstacles_min, env.obstacles_max);
+        let world = Command::new(bin.join("world-server"))
+            .args(["serve", "--run", &run, "--task", env.task.name()])
+            .args(["--agents", &env.agents.to_string(), "--worlds", &worlds.to_string()])
+            .args(["--episodes", &episodes.to_string(), "--first-episode", &first_episode.to_string()])
+            .args(["--obstacles", &obstacles, "--seed", &seed.to_string(), "--sync-weights"])
+            .stdout(log("world-server")?)
+            .stderr(log("world-server.err")?)
+            .spawn()
+            .map_err(|e| format!("cannot start world-server: {e}"))?;
+        children.push(("world-server".to_string(), world));
+        let mut me = SwarmCollector {
+            client: match swarm::Collector::<ipc::Service>::connect(&run, Duration::from_secs(60)) {
+                Ok(c) => c,
+                Err(e) => {
+                    kill_all(&mut children);
+                    return Err(format!("swarm: {e}"));
+                }
+            },
+            children,
+            run: run.clone(),
+            bin_dir: bin.clone(),
+            rows: Vec::new(),
+            episode: 0,
+            step: 0,
+            max_logp_gap: 0.0,
+            missed_actions: 0,
+            n: env.agents,
+        };
+        for i in 0..env.agents {
+            let c = Command::new(bin.join("agent-proc"))
+                .args(["--run", &run, "--agent", &i.to_string(), "--seed", &seed.to_string()])
+                .stdout(log(&format!("agent-{i}"))?)
+                .stderr(log(&format!("agent-{i}.err"))?)
+                .spawn()
+                .map_err(|e| format!("cannot start agent-proc {i}: {e}"))?;
+            me.children.push((format!("agent-proc {i}"), c));
+        }
+        Ok(me)
+    }
+
+    /// Collects one rollout with the current weights (published as `version`).
+    pub fn collect(&mut self, mirror: &mut Collector, model: &Model, version: u64, t_len: usize, bootstrap: bool) -> Result<Rollout, String> {
+        self.check_children()?;
+        self.client.publish_weights(version, &model.actor_params).map_err(|e| format!("swarm: {e}"))?;
+        mirror.collect_lockstep(model, t_len, bootstrap, self)
+    }
+
+    fn check_children(&mut self) -> Result<(), String> {
+        if let Some((name, c)) = self.children.first_mut() {
+            if let Ok(Some(st)) = c.try_wait() {
+                return Err(format!("swarm: the {name} process exited ({st}); see its log in the run folder's swarm-logs/"));
+            }
+        }
+        Ok(())
+    }
+
+    fn receive(&mut self) -> Result<(), String> {
+        let rows = &mut self.rows;
+        let (mut ep, mut st) = (0, 0);
+        let got = self
+            .client
+            .recv_transition(STEP_TIMEOUT, |h, r| {
+                rows.clear();
+                rows.extend_from_slice(r);
+                ep = h.episode;
+                st = h.step;
+            })
+            .map_err(|e| format!("swarm: {e}"))?;
+        if !got {
+            self.check_children()?;
+            return Err(format!("swarm: no transition within {STEP_TIMEOUT:?}"));
+        }
+        self.episode = ep;
+        self.step = st;
+        Ok(())
+    }
+}
+
+impl ActionSource for SwarmCollector {
+    fn choose(&mut self, env: &VecEnv, first: usize, logits: &[f32], actions: &mut [u8], logp: &mut [f32]) -> Result<(), String> {
+        if first == 0 {
+            self.receive()?;
+        }
+        let n = env.agents();
+        self.n = n;
+        if self.episode != env.episode(0) || self.step as usize != env.steps_done(0) {
+            return Err(format!(
+                "swarm: transition of episode {} step {} arrived while the trainer is at episode {} step {}",
+                self.episode,
+                self.step,
+                env.episode(0),
+                env.steps_done(0)
+            ));
+        }
+        let mut lp = [0.0f32; NUM_ACTIONS];
+        for w in 0..env.worlds() {
+            let row = self.rows.get(first + w).ok_or("swarm: transition has fewer worlds than the trainer")?;
+            for i in 0..n {
+                let a = row.action[i];
+                if a as usize >= NUM_ACTIONS {
+                    return Err(format!("swarm: action {a} out of range"));
+                }
+                let r = w * n + i;
+                crate::loss::log_softmax(&logits[r * NUM_ACTIONS..(r + 1) * NUM_ACTIONS], &mut lp);
+                actions[r] = a as u8;
+                logp[r] = lp[a as usize];
+                if row.acted[i] != 0 {
+                    self.max_logp_gap = self.max_logp_gap.max((row.logp[i] - lp[a as usize]).abs());
+                } else {
+                    self.missed_actions += 1;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn check_rewards(&mut self, first: usize, rewards: &[f32]) -> Result<(), String> {
+        let n = self.n.max(1);
+        for (k, &mine) in rewards.iter().enumerate() {
+            let (w, i) = (k / n, k % n);
+            let theirs = self.rows[first + w].reward[i];
+            if (mine - theirs).abs() > 1e-3 * (1.0 + mine.abs()) {
+                return Err(format!(
+                    "swarm and trainer disagree: world {} agent {i} episode {} step {}: reward {theirs} from the world server, {mine} in the trainer's mirror",
+                    first + w,
+                    self.episode,
+                    self.step
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Drop for SwarmCollector {
+    fn drop(&mut self) {
+        kill_all(&mut self.children);
+        let _ = Command::new(self.bin_dir.join("agent-proc")).args(["cleanup", "--run", &self.run]).output();
+    }
+}
+
+/// Stops the processes (SIGTERM, then SIGKILL after a deadline) and reaps them.
+fn kill_all(children: &mut Vec<(String, Child)>) {
+    for (_, c) in children.iter_mut() {
+        // SAFETY: kill(2) on a child's pid has no memory effects.
+        unsafe {
+            libc_kill(c.id() as i32, 15);
+        }
+    }
+    let until = std::time::Instant::now() + Duration::from_secs(5);
+    for (_, c) in children.iter_mut() {
+        while std::time::Instant::now() < until {
+            if let Ok(Some(_)) = c.try_wait() {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = c.kill();
+        let _ = c.wait();
+    }
+    children.clear();
+}
+
+extern "C" {
+    #[link_name = "kill"]
+    fn libc_kill(pid: i32, sig: i32) -> i32;
+}
