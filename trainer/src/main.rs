@@ -51,6 +51,12 @@ enum BenchCmd {
         /// Worker threads.
         #[arg(long, default_value_t = 2)]
         threads: usize,
+        /// Settings preset.
+        #[arg(long, value_enum, default_value_t = Preset::Paper)]
+        preset: Preset,
+        /// Where rollouts come from.
+        #[arg(long, value_enum, default_value_t = CollectorKind::InProcess)]
+        collector: CollectorKind,
         /// Print one JSON object instead of a table.
         #[arg(long)]
         json: bool,
@@ -382,15 +388,16 @@ fn cmd_bench(b: BenchCmd) -> Result<(), Usage> {
                 println!("{}", r.summary());
             }
         }
-        BenchCmd::Train { agents, iterations, threads, json } => {
+        BenchCmd::Train { agents, iterations, threads, preset, collector, json } => {
             let env = EnvConfig { agents, obstacles_min: agents, obstacles_max: agents, ..EnvConfig::default() };
-            let cfg = TrainConfig { threads, ..TrainConfig::default() };
-            let r = trainer::bench::train_bench(&env, &cfg, iterations.max(1)).map_err(Usage)?;
+            let cfg = TrainConfig { threads, ..preset.config() };
+            let r = trainer::bench::train_bench(&env, &cfg, iterations.max(1), collector == CollectorKind::Swarm).map_err(Usage)?;
             if json {
                 println!("{}", serde_json::to_string(&r).unwrap());
             } else {
                 println!(
-                    "train bench: N={} K={} epochs={} minibatches={} threads={} (median of {} iterations)\n  env-steps/s {:.0}\n  rollout     {:.3} s\n  update      {:.3} s",
+                    "train bench ({}): N={} K={} epochs={} minibatches={} threads={} (median of {} iterations)\n  env-steps/s {:.0}\n  rollout     {:.3} s\n  update      {:.3} s",
+                    r.collector,
                     r.agents, r.worlds, r.ppo_epochs, r.num_mini_batch, r.threads, r.iterations, r.env_steps_per_s, r.rollout_s, r.update_s
                 );
             }
