@@ -147,6 +147,10 @@ pub struct AgentConfig {
     pub message_deadline: Duration,
     /// With no new frame, check the world's liveness this often.
     pub idle_tick: Duration,
+    /// With no new frame, check whether the world's process still lives this often
+    /// (listing the nodes parses one file per process: with 65 processes polling
+    /// every 100 ms that alone starved the start-up of a 64-agent swarm).
+    pub liveness_interval: Duration,
     /// Give up when no frame arrived for this long while the world lives.
     pub idle_timeout: Duration,
     /// Wait this long for the weight version a frame asks for.
@@ -166,6 +170,7 @@ impl AgentConfig {
             startup_timeout: Duration::from_secs(30),
             message_deadline: Duration::from_millis(100),
             idle_tick: Duration::from_millis(100),
+            liveness_interval: Duration::from_secs(1),
             idle_timeout: Duration::from_secs(600),
             weights_timeout: Duration::from_secs(30),
             max_steps: None,
@@ -226,7 +231,17 @@ fn ipc(e: impl core::fmt::Debug) -> AgentError {
 /// Runs agent `cfg.agent` of run `cfg.run` until the world shuts down or goes away.
 /// Generic over the iceoryx2 service type: `ipc::Service` between processes,
 /// `local::Service` for roles as threads in tests.
+/// On return the run's iceoryx2 root folder is removed if this was the last
+/// process using it.
 pub fn run_agent<S: Service, B: AgentBrain>(cfg: &AgentConfig, brain: &mut B) -> Result<AgentReport, AgentError> {
+    let res = agent_loop::<S, B>(cfg, brain);
+    if let Ok(run) = Run::new(&cfg.run) {
+        run.remove_root_if_empty();
+    }
+    res
+}
+
+fn agent_loop<S: Service, B: AgentBrain>(cfg: &AgentConfig, brain: &mut B) -> Result<AgentReport, AgentError> {
     let run = Run::new(&cfg.run).map_err(AgentError::Config)?;
     if brain.rounds() > MAX_ROUNDS {
         return Err(AgentError::Config(format!("rounds: {} exceeds MAX_ROUNDS {MAX_ROUNDS}", brain.rounds())));
@@ -237,10 +252,15 @@ pub fn run_agent<S: Service, B: AgentBrain>(cfg: &AgentConfig, brain: &mut B) ->
 
     // The world server creates the services; wait for them (not spinning: 20 ms naps).
     let startup = Deadline::after(cfg.startup_timeout);
+    let t_start = Instant::now();
+    let trace = std::env::var_os("INFORMARL_TRACE_STARTUP").is_some();
     let svc = loop {
         match RunServices::open(&node, &run) {
             Ok(s) => break s,
             Err(e) => {
+                if trace {
+                    eprintln!("agent {me}: open failed after {:?}: {e}", t_start.elapsed());
+                }
                 if termination_requested() {
                     return Ok(AgentReport {
                         exit: AgentExit::Terminated,
@@ -256,6 +276,9 @@ pub fn run_agent<S: Service, B: AgentBrain>(cfg: &AgentConfig, brain: &mut B) ->
             }
         }
     };
+    if trace {
+        eprintln!("agent {me}: services open after {:?}", t_start.elapsed());
+    }
     let RunShape { agents: n, worlds: k, .. } = svc.shape;
     if me >= n {
         return Err(AgentError::Config(format!("agent: index {me} out of range for a run with {n} agents")));
@@ -290,6 +313,9 @@ pub fn run_agent<S: Service, B: AgentBrain>(cfg: &AgentConfig, brain: &mut B) ->
         let _ = world_wake.notify();
         Ok(())
     };
+    if trace {
+        eprintln!("agent {me}: ports created after {:?}", t_start.elapsed());
+    }
     send_join()?;
 
     let mut store = MessageStore::new(n, rounds, k);
@@ -322,7 +348,11 @@ pub fn run_agent<S: Service, B: AgentBrain>(cfg: &AgentConfig, brain: &mut B) ->
             Some(f) if Some((f.user_header().episode, f.user_header().step)) != served => f,
             _ => {
                 let _ = wake.timed_wait(|_| {}, cfg.idle_tick);
-                if last_check.elapsed() >= cfg.idle_tick && last_frame.elapsed() >= cfg.idle_tick {
+                if served.is_none() && last_join.elapsed() > Duration::from_millis(200) {
+                    send_join()?;
+                    last_join = Instant::now();
+                }
+                if last_check.elapsed() >= cfg.liveness_interval && last_frame.elapsed() >= cfg.idle_tick {
                     last_check = Instant::now();
                     if run.node_liveness::<S>(&world_node) != Liveness::Alive {
                         return report(AgentExit::WorldGone, steps, missing_total, version);
@@ -330,10 +360,6 @@ pub fn run_agent<S: Service, B: AgentBrain>(cfg: &AgentConfig, brain: &mut B) ->
                     if served.is_none() {
                         if last_frame.elapsed() > cfg.startup_timeout {
                             return Err(AgentError::Startup("no frame from the world server".into()));
-                        }
-                        if last_join.elapsed() > Duration::from_millis(200) {
-                            send_join()?;
-                            last_join = Instant::now();
                         }
                     } else if last_frame.elapsed() > cfg.idle_timeout {
                         return report(AgentExit::IdleTimeout, steps, missing_total, version);

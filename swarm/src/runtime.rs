@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use iceoryx2::config::Config;
 use iceoryx2::node::{Node, NodeBuilder, NodeState, NodeView};
-use iceoryx2::prelude::{CallbackProgression, FileName, LogLevel, NodeName, SemanticString, ServiceName};
+use iceoryx2::prelude::{CallbackProgression, FileName, LogLevel, NodeName, Path, SemanticString, ServiceName};
 use iceoryx2::service::Service;
 use iceoryx2_bb_posix::clock::{ClockType, Time};
 use iceoryx2_bb_posix::signal::SignalHandler;
@@ -39,7 +39,41 @@ impl Run {
         let prefix = format!("iox2_informarl_{name}_");
         config.global.prefix =
             FileName::new(prefix.as_bytes()).map_err(|e| format!("run: not usable in a file name ({e:?})"))?;
+        // iceoryx2 keeps a few files per node and per opened service under its
+        // root folder (default /tmp/iceoryx2 on ext4 here, with fsync): opening
+        // the services of 64 agents cost ~1 s of kernel time per process there.
+        // On tmpfs it costs a fraction; one folder per run, removed when empty.
+        let root = Run::root_dir_of(name);
+        let root_s = format!("{}/", root.display());
+        config
+            .global
+            .set_root_path(&Path::new(root_s.as_bytes()).map_err(|e| format!("run: not usable in a path ({e:?})"))?);
+        // By default every service open lists the service's nodes and reads each
+        // one's details file to look for dead ones: O(N) file parses per open, and
+        // O(N^3) for a swarm of N agents each opening O(N) services (49 s of
+        // start-up at N = 64). Dead nodes are cleaned when a node is created
+        // (`Run::node`) and when the world notices a dead agent instead.
+        config.global.service.cleanup_dead_nodes_on_open = false;
         Ok(Run { name: name.to_string(), names, config })
+    }
+
+    /// iceoryx2's root folder for run `name`: `$INFORMARL_IOX2_ROOT/iox2_informarl_{name}_root`
+    /// (default parent /dev/shm, a tmpfs).
+    pub fn root_dir_of(name: &str) -> std::path::PathBuf {
+        let parent = std::env::var_os("INFORMARL_IOX2_ROOT").unwrap_or_else(|| "/dev/shm".into());
+        std::path::Path::new(&parent).join(format!("iox2_informarl_{name}_root"))
+    }
+
+    /// Removes this run's iceoryx2 root folder if nothing is left in it (its
+    /// sub-folders included); a no-op while any process of the run keeps files there.
+    pub fn remove_root_if_empty(&self) {
+        let root = Run::root_dir_of(&self.name);
+        if let Ok(entries) = std::fs::read_dir(&root) {
+            for e in entries.flatten() {
+                let _ = std::fs::remove_dir(e.path());
+            }
+        }
+        let _ = std::fs::remove_dir(&root);
     }
 
     /// The file-name prefix of every shared-memory / temp file of this run.
@@ -87,6 +121,7 @@ impl Run {
         // Safety: no node of this run's domain (its file prefix) is alive.
         unsafe { iceoryx2::testing::remove_global_mgmt_segment::<S>(&self.config) }
             .map_err(|e| format!("removing the management segment: {e:?}"))?;
+        self.remove_root_if_empty();
         Ok(cleaned)
     }
 

@@ -265,7 +265,17 @@ fn liveness_str(l: Liveness) -> &'static str {
 
 /// Runs `cfg.episodes` episodes of `sim` as the world server of run `cfg.run`.
 /// Generic over the iceoryx2 service type (see [`crate::agent::run_agent`]).
+/// On return every port and the node are dropped and the run's iceoryx2 root
+/// folder is removed if this was the last process using it.
 pub fn run_world_server<S: Service, W: WorldSim>(cfg: &WorldConfig, sim: &mut W) -> Result<ServeReport, WorldError> {
+    let res = serve::<S, W>(cfg, sim);
+    if let Ok(run) = Run::new(&cfg.run) {
+        run.remove_root_if_empty();
+    }
+    res
+}
+
+fn serve<S: Service, W: WorldSim>(cfg: &WorldConfig, sim: &mut W) -> Result<ServeReport, WorldError> {
     let run = Run::new(&cfg.run).map_err(WorldError::Config)?;
     let (k, n, m, t_len) = (sim.worlds(), sim.agents(), sim.obstacles(), sim.episode_len());
     if k == 0 || k > MAX_WORLDS {
