@@ -4,17 +4,20 @@
 # stops everything and leaves no shared-memory files behind.
 #
 #   scripts/launch-swarm.sh --agents N --episodes E [--checkpoint C] [--json]
-#                           [--worlds K] [--run NAME] [--toy] [--bin-dir DIR]
+#                           [--worlds K] [--seed S] [--greedy] [--obstacles M|A..B]
+#                           [--round-sync barrier|neighbours] [--run NAME] [--toy] [--bin-dir DIR]
 #
-# Without --checkpoint the agents act with a freshly initialised policy.
+# Without --checkpoint the agents act with a freshly initialised policy
+# (policy::init_params for --seed, what the trainer starts from); C may be a
+# checkpoint file or a trainer run folder. Timeouts grow with N.
 # --toy uses the toy world and toy brain built into agent-proc (no policy needed).
 # Binaries come from --bin-dir (default: ${CARGO_TARGET_DIR:-target}/release).
 set -euo pipefail
 
-usage() { sed -n '2,12p' "$0" | sed 's/^# \{0,1\}//'; exit "${1:-2}"; }
+usage() { sed -n '2,15p' "$0" | sed 's/^# \{0,1\}//'; exit "${1:-2}"; }
 
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
-AGENTS="" EPISODES="" CHECKPOINT="" JSON=0 WORLDS=1 RUN="swarm$$" TOY=0
+AGENTS="" EPISODES="" CHECKPOINT="" JSON=0 WORLDS=1 RUN="swarm$$" TOY=0 SEED=0 GREEDY=0 OBSTACLES=3 SYNC=barrier
 BIN_DIR="${CARGO_TARGET_DIR:-$ROOT/target}/release"
 while [ $# -gt 0 ]; do
   case "$1" in
@@ -24,6 +27,10 @@ while [ $# -gt 0 ]; do
     --worlds) WORLDS="${2:-}"; shift 2 ;;
     --run) RUN="${2:-}"; shift 2 ;;
     --bin-dir) BIN_DIR="${2:-}"; shift 2 ;;
+    --seed) SEED="${2:-}"; shift 2 ;;
+    --obstacles) OBSTACLES="${2:-}"; shift 2 ;;
+    --round-sync) SYNC="${2:-}"; shift 2 ;;
+    --greedy) GREEDY=1; shift ;;
     --json) JSON=1; shift ;;
     --toy) TOY=1; shift ;;
     -h|--help) usage 0 ;;
@@ -35,19 +42,29 @@ is_int "$AGENTS" && [ "$AGENTS" -ge 1 ] && [ "$AGENTS" -le 64 ] || { echo "launc
 is_int "$EPISODES" && [ "$EPISODES" -ge 1 ] || { echo "launch-swarm: --episodes must be >= 1, got '$EPISODES'" >&2; exit 2; }
 is_int "$WORLDS" && [ "$WORLDS" -ge 1 ] || { echo "launch-swarm: --worlds must be >= 1, got '$WORLDS'" >&2; exit 2; }
 [[ "$RUN" =~ ^[A-Za-z0-9_-]{1,32}$ ]] || { echo "launch-swarm: --run must be 1..32 of [A-Za-z0-9_-], got '$RUN'" >&2; exit 2; }
-[ -z "$CHECKPOINT" ] || [ -f "$CHECKPOINT" ] || { echo "launch-swarm: --checkpoint $CHECKPOINT: no such file" >&2; exit 2; }
+is_int "$SEED" || { echo "launch-swarm: --seed must be a non-negative integer, got '$SEED'" >&2; exit 2; }
+[ -z "$CHECKPOINT" ] || [ -e "$CHECKPOINT" ] || { echo "launch-swarm: --checkpoint $CHECKPOINT: no such file or folder" >&2; exit 2; }
+# Start-up and per-step deadlines grow with N (65 processes start at once on 2 cores).
+JOIN_S=$((30 + AGENTS / 2))
+STEP_MS=$((250 + 5 * AGENTS))
+MSG_MS=$((100 + 3 * AGENTS))
 AGENT_BIN="$BIN_DIR/agent-proc"
 [ -x "$AGENT_BIN" ] || { echo "launch-swarm: $AGENT_BIN not found (cargo build --release -p agent-proc)" >&2; exit 2; }
 
 FMT=(); [ "$JSON" = 1 ] && FMT=(--json)
 if [ "$TOY" = 1 ]; then
-  WORLD_CMD=("$AGENT_BIN" toy-world --run "$RUN" --agents "$AGENTS" --worlds "$WORLDS" --episodes "$EPISODES" "${FMT[@]}")
+  WORLD_CMD=("$AGENT_BIN" toy-world --run "$RUN" --agents "$AGENTS" --worlds "$WORLDS" --episodes "$EPISODES"
+             --join-timeout-s "$JOIN_S" --step-deadline-ms "$STEP_MS" "${FMT[@]}")
   AGENT_EXTRA=(--toy)
 else
   WORLD_BIN="$BIN_DIR/world-server"
   [ -x "$WORLD_BIN" ] || { echo "launch-swarm: $WORLD_BIN not found (cargo build --release -p world-server)" >&2; exit 2; }
-  WORLD_CMD=("$WORLD_BIN" serve --run "$RUN" --task target --agents "$AGENTS" --worlds "$WORLDS" --episodes "$EPISODES" "${FMT[@]}")
-  AGENT_EXTRA=(); [ -n "$CHECKPOINT" ] && AGENT_EXTRA=(--checkpoint "$CHECKPOINT")
+  WORLD_CMD=("$WORLD_BIN" serve --run "$RUN" --task target --agents "$AGENTS" --worlds "$WORLDS" --episodes "$EPISODES"
+             --seed "$SEED" --obstacles "$OBSTACLES" --round-sync "$SYNC"
+             --join-timeout-s "$JOIN_S" --step-deadline-ms "$STEP_MS" "${FMT[@]}")
+  AGENT_EXTRA=(--seed "$SEED")
+  [ -n "$CHECKPOINT" ] && AGENT_EXTRA+=(--checkpoint "$CHECKPOINT")
+  [ "$GREEDY" = 1 ] && AGENT_EXTRA+=(--greedy)
 fi
 
 TMP="$(mktemp -d)"
@@ -66,7 +83,8 @@ trap 'exit 130' INT TERM
 WORLD_PID=$!
 PIDS+=("$WORLD_PID")
 for ((i = 0; i < AGENTS; i++)); do
-  "$AGENT_BIN" --run "$RUN" --agent "$i" "${AGENT_EXTRA[@]}" 2>"$TMP/agent$i.err" &
+  "$AGENT_BIN" --run "$RUN" --agent "$i" --startup-timeout-s "$JOIN_S" --message-deadline-ms "$MSG_MS" \
+    "${AGENT_EXTRA[@]}" 2>"$TMP/agent$i.err" &
   PIDS+=("$!")
 done
 
@@ -88,7 +106,7 @@ if [ "$status" -ne 0 ]; then
 fi
 grep -h "world:" "$TMP/world.err" >&2 || true
 cat "$TMP/world.out"
-left=$(ls /dev/shm 2>/dev/null | grep -c "^iox2_informarl_${RUN}_" || true)
+left=$(ls -a /dev/shm 2>/dev/null | grep -c "^iox2_informarl_${RUN}_" || true)
 if [ "$left" != 0 ]; then
   echo "launch-swarm: $left shared-memory files of run $RUN left behind" >&2
   exit 1

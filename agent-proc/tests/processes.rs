@@ -66,7 +66,9 @@ fn killed_agent_gets_noops_and_rejoins_then_nothing_is_left() {
     let (a0, a1, a2) = (a.next().unwrap(), a.next().unwrap(), a.next().unwrap());
     kill9(&a1);
     let _ = wait_with_deadline(a1, Duration::from_secs(2));
-    sleep(Duration::from_millis(300));
+    // Longer than the world's 300 ms step deadline: it must look at the dead
+    // process before the replacement (same node name) exists.
+    sleep(Duration::from_millis(900));
     let a1b = agent(&run, 1);
     let out = wait_with_deadline(w, Duration::from_secs(60));
     assert!(out.status.success(), "world: {}", String::from_utf8_lossy(&out.stderr));
