@@ -113,9 +113,16 @@ struct BenchArgs {
     /// Steps per measurement.
     #[arg(long, default_value_t = 1000)]
     steps: usize,
-    /// Message rounds of the whole step (GNN layers exchanged).
+    /// Message rounds of the toy brain's whole step.
     #[arg(long, default_value_t = 2)]
     rounds: usize,
+    /// Measure the whole step with the real policy brain (2 UniMP layers: goal
+    /// round + 2 message rounds) instead of the toy brain.
+    #[arg(long)]
+    policy: bool,
+    /// Round synchronisation: `barrier` or `neighbours`.
+    #[arg(long, default_value = "barrier")]
+    round_sync: swarm::RoundSync,
 }
 
 /// The toy world with an optional sleep per step.
@@ -249,7 +256,8 @@ fn bench(a: BenchArgs) -> ExitCode {
         Ok(e) => e,
         Err(e) => return fail(format!("locating agent-proc itself: {e}")),
     };
-    match swarm::bench::run_bench(&exe, &a.agents, a.steps, a.rounds) {
+    let brain = if a.policy { swarm::bench::BenchBrain::Policy } else { swarm::bench::BenchBrain::Toy(a.rounds) };
+    match swarm::bench::run_bench(&exe, &a.agents, a.steps, brain, a.round_sync) {
         Ok(rows) => {
             print!("{}", swarm::bench::format_rows(&rows));
             ExitCode::SUCCESS

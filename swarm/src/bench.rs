@@ -1,6 +1,8 @@
 //! Latency benchmark with real processes: the bare fan-out cycle (world
 //! publishes, N agent processes answer at once: the toy brain with 0 rounds)
-//! next to a whole decentralised step (the toy brain with message rounds).
+//! next to a whole decentralised step (the toy brain with message rounds, or
+//! the real policy brain: `agent-proc` without `--toy`), both on the toy world
+//! (positions uniform in [-1, 1]^2 as the Target spawn, so the same density).
 
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
@@ -9,7 +11,16 @@ use iceoryx2::prelude::ipc;
 
 use crate::stats::Percentiles;
 use crate::toy::ToyWorld;
-use crate::world::{run_world_server, WorldConfig};
+use crate::world::{run_world_server, RoundSync, WorldConfig};
+
+/// Which brain the whole-step measurement runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BenchBrain {
+    /// The toy brain with this many message rounds.
+    Toy(usize),
+    /// The real policy brain (default model: 2 UniMP layers = 3 rounds).
+    Policy,
+}
 
 /// One benchmark line.
 #[derive(Clone, Debug)]
@@ -24,11 +35,16 @@ pub struct BenchRow {
     pub step: Percentiles,
 }
 
-fn spawn_agents(exe: &Path, run: &str, n: usize, rounds: usize) -> Result<Vec<Child>, String> {
+fn spawn_agents(exe: &Path, run: &str, n: usize, brain: BenchBrain) -> Result<Vec<Child>, String> {
+    let extra: Vec<String> = match brain {
+        BenchBrain::Toy(r) => vec!["--toy".into(), "--rounds".into(), r.to_string()],
+        BenchBrain::Policy => vec![],
+    };
     (0..n)
         .map(|i| {
             Command::new(exe)
-                .args(["--run", run, "--agent", &i.to_string(), "--toy", "--rounds", &rounds.to_string()])
+                .args(["--run", run, "--agent", &i.to_string()])
+                .args(&extra)
                 .stdout(Stdio::null())
                 .stderr(Stdio::null())
                 .spawn()
@@ -37,31 +53,49 @@ fn spawn_agents(exe: &Path, run: &str, n: usize, rounds: usize) -> Result<Vec<Ch
         .collect()
 }
 
-fn one(exe: &Path, n: usize, rounds: usize, episodes: u64) -> Result<Percentiles, String> {
-    let run = format!("bench{}n{n}r{rounds}", std::process::id());
-    let mut children = spawn_agents(exe, &run, n, rounds)?;
+fn one(exe: &Path, n: usize, brain: BenchBrain, episodes: u64, sync: RoundSync) -> Result<Percentiles, String> {
+    let tag = match brain {
+        BenchBrain::Toy(r) => format!("r{r}"),
+        BenchBrain::Policy => "p".into(),
+    };
+    let run = format!("bench{}n{n}{tag}", std::process::id());
+    let mut children = spawn_agents(exe, &run, n, brain)?;
     let mut sim = ToyWorld::new(1, n, 3, 25, 11);
     let mut cfg = WorldConfig::new(&run, episodes);
     cfg.step_deadline = core::time::Duration::from_secs(2);
+    cfg.round_sync = sync;
     let res = run_world_server::<ipc::Service, _>(&cfg, &mut sim);
     for c in children.iter_mut() {
         let _ = c.wait();
     }
+    if let Ok(r) = crate::runtime::Run::new(&run) {
+        let _ = r.cleanup::<ipc::Service>();
+    }
     let rep = res.map_err(|e| e.to_string())?;
     if !rep.faults.is_empty() {
-        eprintln!("bench N={n} rounds={rounds}: {} faults (first {:?})", rep.faults.len(), rep.faults[0]);
+        eprintln!("bench N={n} {brain:?}: {} faults (first {:?})", rep.faults.len(), rep.faults[0]);
     }
     Ok(rep.latency_us)
 }
 
 /// Runs, for each N in `agents`, `steps` steps of the bare cycle and of the
-/// full step with `rounds` rounds, spawning `agent_exe --toy` processes.
-pub fn run_bench(agent_exe: &Path, agents: &[usize], steps: usize, rounds: usize) -> Result<Vec<BenchRow>, String> {
+/// whole step with `brain`, spawning `agent_exe` processes, rounds synchronised by `sync`.
+pub fn run_bench(
+    agent_exe: &Path,
+    agents: &[usize],
+    steps: usize,
+    brain: BenchBrain,
+    sync: RoundSync,
+) -> Result<Vec<BenchRow>, String> {
     let episodes = steps.div_ceil(25).max(1) as u64;
+    let rounds = match brain {
+        BenchBrain::Toy(r) => r,
+        BenchBrain::Policy => 3,
+    };
     let mut rows = Vec::new();
     for &n in agents {
-        let bare = one(agent_exe, n, 0, episodes)?;
-        let step = one(agent_exe, n, rounds, episodes)?;
+        let bare = one(agent_exe, n, BenchBrain::Toy(0), episodes, sync)?;
+        let step = one(agent_exe, n, brain, episodes, sync)?;
         rows.push(BenchRow { agents: n, rounds, bare, step });
     }
     Ok(rows)

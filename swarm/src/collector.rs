@@ -37,6 +37,9 @@ pub enum CollectorError {
         /// The one that arrived.
         got: u64,
     },
+    /// No transition arrived within the timeout.
+    #[error("collector: no transition within {0:?}")]
+    Timeout(Duration),
     /// A shared-memory operation failed.
     #[error("collector ipc: {0}")]
     Ipc(String),
@@ -153,6 +156,31 @@ impl<S: Service> Collector<S> {
                     let _ = self.wake.timed_wait(|_| {}, d.min(WEIGHTS_REFRESH));
                 }
                 None => return Ok(false),
+            }
+        }
+    }
+
+    /// Receives the transitions of one whole episode (until the one flagged
+    /// `TRANSITION_LAST_STEP`), handing each to `f` in step order; waits up to
+    /// `step_timeout` for each. Returns the episode number.
+    pub fn recv_episode<F: FnMut(&TransitionHeader, &[TransitionRow])>(
+        &mut self,
+        step_timeout: Duration,
+        mut f: F,
+    ) -> Result<u64, CollectorError> {
+        loop {
+            let mut last = None;
+            let got = self.recv_transition(step_timeout, |h, rows| {
+                f(h, rows);
+                if h.flags & TRANSITION_LAST_STEP != 0 {
+                    last = Some(h.episode);
+                }
+            })?;
+            if !got {
+                return Err(CollectorError::Timeout(step_timeout));
+            }
+            if let Some(e) = last {
+                return Ok(e);
             }
         }
     }
