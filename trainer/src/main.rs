@@ -406,7 +406,23 @@ fn cmd_bench(b: BenchCmd) -> Result<(), Usage> {
     Ok(())
 }
 
+extern "C" {
+    fn signal(sig: i32, handler: usize) -> usize;
+}
+
+/// Restores the default SIGPIPE action, so `trainer eval --json | head` ends quietly
+/// instead of panicking on a closed stdout.
+fn default_sigpipe() {
+    const SIGPIPE: i32 = 13;
+    const SIG_DFL: usize = 0;
+    // SAFETY: setting a signal disposition to the default has no memory effects.
+    unsafe {
+        signal(SIGPIPE, SIG_DFL);
+    }
+}
+
 fn main() -> ExitCode {
+    default_sigpipe();
     let cli = Cli::parse();
     let res = match cli.cmd {
         Cmd::Train(a) => cmd_train(a),
