@@ -373,7 +373,7 @@ fn cmd_eval(a: EvalArgs) -> Result<(), Usage> {
         println!("{}", serde_json::json!({"reward": rep.reward, "T": rep.t, "col": rep.col, "S": rep.s}));
     } else {
         println!("{}", EvalReport::header());
-        println!("{}", rep.row(&format!("{:?} N={} M={}..{}", env.task, env.agents, env.obstacles_min, env.obstacles_max).to_lowercase()));
+        println!("{}", rep.row(&format!("{} N={} M={}..{}", env.task.name(), env.agents, env.obstacles_min, env.obstacles_max)));
     }
     Ok(())
 }
