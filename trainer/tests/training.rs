@@ -119,3 +119,28 @@ fn a_corrupt_checkpoint_is_refused_and_skipped() {
     assert!(trainer::ckpt::load(&p2).is_err());
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn a_nan_stops_the_update_naming_the_term() {
+    use trainer::ppo::Learner;
+    use trainer::rollout::Collector;
+    let spec = easy_spec(1);
+    let cfg = &spec.train;
+    let mut model = Model::new(spec.model.clone(), spec.source, 1).unwrap();
+    let mut col = Collector::new(&spec.env, cfg.seed, cfg.worlds, &model).unwrap();
+    let mut ro = col.collect(&model, cfg.seed, cfg.rollout_len, false, false, 1);
+    // A poisoned critic output: the value loss must be reported, by name.
+    let mut learner = Learner::new(&model, cfg);
+    let k = model.critic_params.len() - 1;
+    model.critic_params[k] = f32::NAN;
+    let err = learner.update(&mut model, &mut ro, cfg, 0).err().expect("NaN must stop the update").to_string();
+    assert!(err.contains("advantages") || err.contains("value loss"), "{err}");
+    // A poisoned actor: the policy loss is named.
+    let mut model = Model::new(spec.model.clone(), spec.source, 1).unwrap();
+    let mut ro = col.collect(&model, cfg.seed, cfg.rollout_len, false, false, 1);
+    let mut learner = Learner::new(&model, cfg);
+    let k = model.actor_params.len() - 1;
+    model.actor_params[k] = f32::NAN;
+    let err = learner.update(&mut model, &mut ro, cfg, 0).err().expect("NaN must stop the update").to_string();
+    assert!(err.contains("policy loss"), "{err}");
+}
