@@ -40,14 +40,15 @@ impl Run {
         config.global.prefix =
             FileName::new(prefix.as_bytes()).map_err(|e| format!("run: not usable in a file name ({e:?})"))?;
         // iceoryx2 keeps a few files per node and per opened service under its
-        // root folder (default /tmp/iceoryx2 on ext4 here, with fsync): opening
-        // the services of 64 agents cost ~1 s of kernel time per process there.
-        // On tmpfs it costs a fraction; one folder per run, removed when empty.
-        let root = Run::root_dir_of(name);
-        let root_s = format!("{}/", root.display());
-        config
-            .global
-            .set_root_path(&Path::new(root_s.as_bytes()).map_err(|e| format!("run: not usable in a path ({e:?})"))?);
+        // root folder (default /tmp/iceoryx2/). `INFORMARL_IOX2_ROOT` moves it,
+        // e.g. to a tmpfs; keep it short: event sockets live there and a Unix
+        // socket path has at most 108 bytes.
+        if let Some(root) = Run::root_dir() {
+            let root_s = format!("{}/", root.display());
+            config.global.set_root_path(
+                &Path::new(root_s.as_bytes()).map_err(|e| format!("INFORMARL_IOX2_ROOT: not usable ({e:?})"))?,
+            );
+        }
         // By default every service open lists the service's nodes and reads each
         // one's details file to look for dead ones: O(N) file parses per open, and
         // O(N^3) for a swarm of N agents each opening O(N) services (49 s of
@@ -57,17 +58,15 @@ impl Run {
         Ok(Run { name: name.to_string(), names, config })
     }
 
-    /// iceoryx2's root folder for run `name`: `$INFORMARL_IOX2_ROOT/iox2_informarl_{name}_root`
-    /// (default parent /dev/shm, a tmpfs).
-    pub fn root_dir_of(name: &str) -> std::path::PathBuf {
-        let parent = std::env::var_os("INFORMARL_IOX2_ROOT").unwrap_or_else(|| "/dev/shm".into());
-        std::path::Path::new(&parent).join(format!("iox2_informarl_{name}_root"))
+    /// iceoryx2's root folder when `INFORMARL_IOX2_ROOT` sets one (else iceoryx2's default).
+    pub fn root_dir() -> Option<std::path::PathBuf> {
+        std::env::var_os("INFORMARL_IOX2_ROOT").filter(|v| !v.is_empty()).map(Into::into)
     }
 
-    /// Removes this run's iceoryx2 root folder if nothing is left in it (its
-    /// sub-folders included); a no-op while any process of the run keeps files there.
+    /// Removes the iceoryx2 root folder set by `INFORMARL_IOX2_ROOT` if nothing
+    /// is left in it (its sub-folders included); a no-op while any process keeps files there.
     pub fn remove_root_if_empty(&self) {
-        let root = Run::root_dir_of(&self.name);
+        let Some(root) = Run::root_dir() else { return };
         if let Ok(entries) = std::fs::read_dir(&root) {
             for e in entries.flatten() {
                 let _ = std::fs::remove_dir(e.path());
