@@ -5,7 +5,7 @@
 #
 #   scripts/launch-swarm.sh --agents N --episodes E [--checkpoint C] [--json]
 #                           [--worlds K] [--seed S] [--greedy] [--obstacles M|A..B]
-#                           [--round-sync barrier|neighbours] [--run NAME] [--toy] [--bin-dir DIR]
+#                           [--round-sync auto|barrier|neighbours] [--run NAME] [--toy] [--bin-dir DIR]
 #
 # Without --checkpoint the agents act with a freshly initialised policy
 # (policy::init_params for --seed, what the trainer starts from); C may be a
@@ -17,7 +17,7 @@ set -euo pipefail
 usage() { sed -n '2,15p' "$0" | sed 's/^# \{0,1\}//'; exit "${1:-2}"; }
 
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
-AGENTS="" EPISODES="" CHECKPOINT="" JSON=0 WORLDS=1 RUN="swarm$$" TOY=0 SEED=0 GREEDY=0 OBSTACLES=3 SYNC=barrier
+AGENTS="" EPISODES="" CHECKPOINT="" JSON=0 WORLDS=1 RUN="swarm$$" TOY=0 SEED=0 GREEDY=0 OBSTACLES=3 SYNC=auto
 BIN_DIR="${CARGO_TARGET_DIR:-$ROOT/target}/release"
 while [ $# -gt 0 ]; do
   case "$1" in

@@ -120,8 +120,8 @@ struct BenchArgs {
     /// round + 2 message rounds) instead of the toy brain.
     #[arg(long)]
     policy: bool,
-    /// Round synchronisation: `barrier` or `neighbours`.
-    #[arg(long, default_value = "barrier")]
+    /// Round synchronisation: `auto`, `barrier` or `neighbours`.
+    #[arg(long, default_value = "auto")]
     round_sync: swarm::RoundSync,
 }
 

@@ -218,6 +218,10 @@ pod! {
         pub flags: u32,
         /// Padding, zero.
         pub _pad: u32,
+        /// With `TRANSITION_LAST_STEP`: the finished episode's task metrics (means
+        /// over the K worlds; the same as on `world/metrics`, which a reader can miss
+        /// once the world server has exited); zero otherwise.
+        pub metrics: EpisodeMetrics,
     }
 }
 

@@ -162,18 +162,19 @@ impl<S: Service> Collector<S> {
 
     /// Receives the transitions of one whole episode (until the one flagged
     /// `TRANSITION_LAST_STEP`), handing each to `f` in step order; waits up to
-    /// `step_timeout` for each. Returns the episode number.
+    /// `step_timeout` for each. Returns the episode's metrics (carried by its
+    /// last transition, so never missed).
     pub fn recv_episode<F: FnMut(&TransitionHeader, &[TransitionRow])>(
         &mut self,
         step_timeout: Duration,
         mut f: F,
-    ) -> Result<u64, CollectorError> {
+    ) -> Result<EpisodeMetrics, CollectorError> {
         loop {
             let mut last = None;
             let got = self.recv_transition(step_timeout, |h, rows| {
                 f(h, rows);
                 if h.flags & TRANSITION_LAST_STEP != 0 {
-                    last = Some(h.episode);
+                    last = Some(h.metrics);
                 }
             })?;
             if !got {
@@ -185,7 +186,9 @@ impl<S: Service> Collector<S> {
         }
     }
 
-    /// The next episode's metrics, if one has arrived.
+    /// The next episode's metrics from `world/metrics`, if one has arrived (they
+    /// may be lost once the world server exited: the last transition of each
+    /// episode carries them too, see [`Collector::recv_episode`]).
     pub fn try_recv_metrics(&mut self) -> Result<Option<EpisodeMetrics>, CollectorError> {
         Ok(self.met_sub.receive().map_err(ipc)?.map(|s| *s.payload()))
     }

@@ -47,10 +47,14 @@ pub trait WorldSim {
 /// How the agents of a step learn that their neighbours' messages of a round are in.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum RoundSync {
+    /// `Neighbours` for N <= [`AUTO_BARRIER_FROM`] - 1 agents, `Barrier` from
+    /// there on (the default; measured: at N = 3 the extra hop through the world
+    /// costs more than the few direct wake-ups, from N = 10 on the barrier wins).
+    #[default]
+    Auto,
     /// After publishing, an agent wakes only the world; once every live agent has
     /// published round r the world wakes every agent once. About 2N wake-ups per
-    /// round whatever the density (the default).
-    #[default]
+    /// round whatever the density.
     Barrier,
     /// After publishing, an agent wakes each agent it senses: N x degree
     /// wake-ups per round, no role for the world.
@@ -61,12 +65,16 @@ impl core::str::FromStr for RoundSync {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
         match s {
+            "auto" => Ok(RoundSync::Auto),
             "barrier" => Ok(RoundSync::Barrier),
             "neighbours" | "neighbors" => Ok(RoundSync::Neighbours),
-            _ => Err(format!("round sync: expected `barrier` or `neighbours`, got {s:?}")),
+            _ => Err(format!("round sync: expected `auto`, `barrier` or `neighbours`, got {s:?}")),
         }
     }
 }
+
+/// [`RoundSync::Auto`] uses the barrier from this many agents on.
+pub const AUTO_BARRIER_FROM: usize = 5;
 
 /// Settings of the world server loop.
 #[derive(Clone, Debug)]
@@ -105,7 +113,7 @@ impl WorldConfig {
             join_timeout: Duration::from_secs(30),
             sync_weights: false,
             weights_timeout: Duration::from_secs(600),
-            round_sync: RoundSync::Barrier,
+            round_sync: RoundSync::Auto,
         }
     }
 }
@@ -313,7 +321,11 @@ fn serve<S: Service, W: WorldSim>(cfg: &WorldConfig, sim: &mut W) -> Result<Serv
     let agent_wake: Vec<Notifier<S>> =
         svc.agent_wake.iter().map(notifier).collect::<Result<_, _>>().map_err(WorldError::Ipc)?;
     let trainer_wake: Notifier<S> = notifier(&svc.trainer_wake).map_err(WorldError::Ipc)?;
-    let barrier = cfg.round_sync == RoundSync::Barrier;
+    let barrier = match cfg.round_sync {
+        RoundSync::Barrier => true,
+        RoundSync::Neighbours => false,
+        RoundSync::Auto => n >= AUTO_BARRIER_FROM,
+    };
     let msg_subs = if barrier {
         svc.messages
             .iter()
@@ -563,6 +575,15 @@ fn serve<S: Service, W: WorldSim>(cfg: &WorldConfig, sim: &mut W) -> Result<Serv
 
             sim.step(&actions, &mut rewards);
             report.steps += 1;
+            let last_step = step as usize + 1 == t_len;
+            let mut met = EpisodeMetrics::default();
+            if last_step {
+                met = sim.episode_metrics();
+                met.episode = episode;
+                met.noop_fills = episode_noops;
+                met.agents = n as u32;
+                met.worlds = k as u32;
+            }
             {
                 let s = tr_pub.loan_slice_uninit(k).map_err(ipc)?;
                 let mut s = s.write_from_fn(|_| TransitionRow::default());
@@ -587,8 +608,9 @@ fn serve<S: Service, W: WorldSim>(cfg: &WorldConfig, sim: &mut W) -> Result<Serv
                     agents: n as u32,
                     obstacles: m as u32,
                     worlds: k as u32,
-                    flags: if step as usize + 1 == t_len { TRANSITION_LAST_STEP } else { 0 },
+                    flags: if last_step { TRANSITION_LAST_STEP } else { 0 },
                     _pad: 0,
+                    metrics: met,
                 };
                 s.send().map_err(ipc)?;
                 seq += 1;

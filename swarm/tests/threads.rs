@@ -61,6 +61,7 @@ fn flow(rounds: usize, agents: usize, worlds: usize) {
     col.publish_weights(1, &biases[0]).unwrap();
     let mut checked = 0;
     let mut episode_seen = 0;
+    let mut last_step_metrics = 0u64;
     while episode_seen < episodes {
         let mut last = None;
         let got = col
@@ -83,6 +84,11 @@ fn flow(rounds: usize, agents: usize, worlds: usize) {
                 }
                 if h.flags & TRANSITION_LAST_STEP != 0 {
                     last = Some(h.episode);
+                    assert_eq!(h.metrics.episode, h.episode);
+                    assert_eq!(h.metrics.agents as usize, agents);
+                    last_step_metrics += 1;
+                } else {
+                    assert_eq!(h.metrics, EpisodeMetrics::default());
                 }
             })
             .unwrap();
@@ -109,12 +115,12 @@ fn flow(rounds: usize, agents: usize, worlds: usize) {
         assert_eq!(r.weights_version, episodes);
         assert_eq!(r.missing_messages, 0);
     }
-    let mut metrics = 0;
+    // Every episode's metrics came with its last transition (the `world/metrics`
+    // samples can be gone once the world server dropped its publisher).
+    assert_eq!(last_step_metrics, episodes);
     while let Some(m) = col.try_recv_metrics().unwrap() {
         assert_eq!(m.agents as usize, agents);
-        metrics += 1;
     }
-    assert_eq!(metrics, episodes);
 }
 
 #[test]

@@ -145,8 +145,9 @@ struct ServeArgs {
     #[arg(long, default_value_t = 600.0)]
     weights_timeout_s: f64,
     /// Round synchronisation: `barrier` (agents tell the world, which wakes
-    /// everyone once per round) or `neighbours` (agents wake the agents they sense).
-    #[arg(long, default_value = "barrier")]
+    /// everyone once per round), `neighbours` (agents wake the agents they sense),
+    /// or `auto` (neighbours below 5 agents, else barrier).
+    #[arg(long, default_value = "auto")]
     round_sync: swarm::RoundSync,
     /// Sleep this many ms in every physics step (slows the run down for fault tests).
     #[arg(long, default_value_t = 0.0, hide = true)]
