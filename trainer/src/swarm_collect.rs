@@ -27,7 +27,8 @@ const STEP_TIMEOUT: Duration = Duration::from_secs(30);
 
 /// The swarm processes of a training run and the trainer's client.
 pub struct SwarmCollector {
-    client: swarm::Collector<ipc::Service>,
+    /// The trainer's client (an Option so that Drop can close it before cleaning the run's shared memory).
+    client: Option<swarm::Collector<ipc::Service>>,
     children: Vec<(String, Child)>,
     run: String,
     bin_dir: PathBuf,
@@ -78,7 +79,7 @@ impl SwarmCollector {
         children.push(("world-server".to_string(), world));
         let mut me = SwarmCollector {
             client: match swarm::Collector::<ipc::Service>::connect(&run, Duration::from_secs(60)) {
-                Ok(c) => c,
+                Ok(c) => Some(c),
                 Err(e) => {
                     kill_all(&mut children);
                     return Err(format!("swarm: {e}"));
@@ -109,7 +110,7 @@ impl SwarmCollector {
     /// Collects one rollout with the current weights (published as `version`).
     pub fn collect(&mut self, mirror: &mut Collector, model: &Model, version: u64, t_len: usize, bootstrap: bool) -> Result<Rollout, String> {
         self.check_children()?;
-        self.client.publish_weights(version, &model.actor_params).map_err(|e| format!("swarm: {e}"))?;
+        self.client.as_mut().expect("client lives until drop").publish_weights(version, &model.actor_params).map_err(|e| format!("swarm: {e}"))?;
         mirror.collect_lockstep(model, t_len, bootstrap, self)
     }
 
@@ -127,6 +128,8 @@ impl SwarmCollector {
         let (mut ep, mut st) = (0, 0);
         let got = self
             .client
+            .as_mut()
+            .expect("client lives until drop")
             .recv_transition(STEP_TIMEOUT, |h, r| {
                 rows.clear();
                 rows.extend_from_slice(r);
@@ -203,6 +206,8 @@ impl ActionSource for SwarmCollector {
 impl Drop for SwarmCollector {
     fn drop(&mut self) {
         kill_all(&mut self.children);
+        // Close our own node first: cleanup refuses while any node of the run lives.
+        self.client = None;
         let _ = Command::new(self.bin_dir.join("agent-proc")).args(["cleanup", "--run", &self.run]).output();
     }
 }
