@@ -153,7 +153,13 @@ mod tests {
             assert!((b as f64 - 10_000.0).abs() < 500.0, "{buckets:?}");
         }
         let base = action_uniform(1, 2, 3, 4, 5);
-        for other in [action_uniform(0, 2, 3, 4, 5), action_uniform(1, 0, 3, 4, 5), action_uniform(1, 2, 0, 4, 5), action_uniform(1, 2, 3, 0, 5), action_uniform(1, 2, 3, 4, 0)] {
+        for other in [
+            action_uniform(0, 2, 3, 4, 5),
+            action_uniform(1, 0, 3, 4, 5),
+            action_uniform(1, 2, 0, 4, 5),
+            action_uniform(1, 2, 3, 0, 5),
+            action_uniform(1, 2, 3, 4, 0),
+        ] {
             assert_ne!(base, other);
         }
     }

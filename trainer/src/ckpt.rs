@@ -70,7 +70,8 @@ impl RunState {
 
     /// Rebuilds the model and the learner of `spec` from this state.
     pub fn into_parts(self, spec: &RunSpec, cfg: &TrainConfig) -> Result<(Model, Learner, u64), TrainError> {
-        let model = Model::from_params(spec.model.clone(), spec.source, self.actor, self.critic).map_err(TrainError::Invalid)?;
+        let model = Model::from_params(spec.model.clone(), spec.source, self.actor, self.critic)
+            .map_err(TrainError::Invalid)?;
         let mut learner = Learner::new(&model, cfg);
         restore_adam(&mut learner.actor_adam, self.actor_adam, "actor")?;
         restore_adam(&mut learner.critic_adam, self.critic_adam, "critic")?;
@@ -145,12 +146,15 @@ pub fn to_checkpoint(spec: &RunSpec, st: &RunState) -> Checkpoint {
 pub fn from_checkpoint(mut ck: Checkpoint, what: &str) -> Result<(RunSpec, RunState), String> {
     let bad = |m: String| format!("{what}: not a usable run checkpoint: {m}");
     let meta = &ck.meta;
-    let ver = meta.get("run_version").and_then(|v| v.as_u64()).ok_or_else(|| bad("no run_version in its metadata".into()))?;
+    let ver =
+        meta.get("run_version").and_then(|v| v.as_u64()).ok_or_else(|| bad("no run_version in its metadata".into()))?;
     if ver != RUN_VERSION as u64 {
         return Err(bad(format!("run state version {ver}, this build reads version {RUN_VERSION}")));
     }
-    let spec: RunSpec = serde_json::from_value(meta.get("spec").cloned().unwrap_or_default()).map_err(|e| bad(format!("spec: {e}")))?;
-    let sc: Scalars = serde_json::from_value(meta.get("state").cloned().unwrap_or_default()).map_err(|e| bad(format!("state: {e}")))?;
+    let spec: RunSpec =
+        serde_json::from_value(meta.get("spec").cloned().unwrap_or_default()).map_err(|e| bad(format!("spec: {e}")))?;
+    let sc: Scalars = serde_json::from_value(meta.get("state").cloned().unwrap_or_default())
+        .map_err(|e| bad(format!("state: {e}")))?;
     let sum = meta.get("checksum").and_then(|v| v.as_str()).unwrap_or_default().to_string();
     if sum != checksum_of(&ck) {
         return Err(bad("checksum mismatch: the file is corrupt".into()));
@@ -159,7 +163,8 @@ pub fn from_checkpoint(mut ck: Checkpoint, what: &str) -> Result<(RunSpec, RunSt
         return Err(bad("the spec's model does not match the stored architecture".into()));
     }
     let mut take = |k: &str| ck.extra.remove(k).map(|t| t.data).ok_or_else(|| bad(format!("tensor extra.{k} missing")));
-    let (am, av, cm, cv) = (take("actor.adam.m")?, take("actor.adam.v")?, take("critic.adam.m")?, take("critic.adam.v")?);
+    let (am, av, cm, cv) =
+        (take("actor.adam.m")?, take("actor.adam.v")?, take("critic.adam.m")?, take("critic.adam.v")?);
     let state = RunState {
         spec: None,
         iteration: sc.iteration,
@@ -181,9 +186,12 @@ pub fn path_for(out: &Path, iteration: u64) -> PathBuf {
 /// Writes the checkpoint of `st` into run folder `out` (its spec read from `out/spec.json`).
 pub fn save(out: &Path, st: &RunState) -> Result<(), TrainError> {
     let sp = out.join("spec.json");
-    let spec: RunSpec = serde_json::from_str(&std::fs::read_to_string(&sp).map_err(|e| TrainError::Io(format!("{}: {e}", sp.display())))?)
-        .map_err(|e| TrainError::Io(format!("{}: {e}", sp.display())))?;
-    policy::checkpoint::save(&path_for(out, st.iteration), &to_checkpoint(&spec, st)).map_err(|e| TrainError::Io(e.to_string()))
+    let spec: RunSpec = serde_json::from_str(
+        &std::fs::read_to_string(&sp).map_err(|e| TrainError::Io(format!("{}: {e}", sp.display())))?,
+    )
+    .map_err(|e| TrainError::Io(format!("{}: {e}", sp.display())))?;
+    policy::checkpoint::save(&path_for(out, st.iteration), &to_checkpoint(&spec, st))
+        .map_err(|e| TrainError::Io(e.to_string()))
 }
 
 /// Loads a checkpoint file.
@@ -198,7 +206,10 @@ pub fn load(path: &Path) -> Result<RunState, String> {
 pub fn latest(out: &Path) -> Result<Option<PathBuf>, String> {
     let dir = out.join("checkpoints");
     let Ok(rd) = std::fs::read_dir(&dir) else { return Ok(None) };
-    let mut files: Vec<PathBuf> = rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x == "safetensors")).collect();
+    let mut files: Vec<PathBuf> = rd
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "safetensors"))
+        .collect();
     files.sort();
     while let Some(p) = files.pop() {
         match load(&p) {
@@ -223,6 +234,7 @@ pub fn resolve(p: &Path) -> Result<PathBuf, String> {
 pub fn load_model(path: &Path) -> Result<(RunSpec, Model), String> {
     let st = load(path)?;
     let spec = st.spec.clone().expect("load sets the spec");
-    let model = Model::from_params(spec.model.clone(), spec.source, st.actor, st.critic).map_err(|e| format!("{}: {e}", path.display()))?;
+    let model = Model::from_params(spec.model.clone(), spec.source, st.actor, st.critic)
+        .map_err(|e| format!("{}: {e}", path.display()))?;
     Ok((spec, model))
 }

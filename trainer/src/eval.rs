@@ -46,12 +46,21 @@ impl EvalReport {
 
     /// One line of the table.
     pub fn row(&self, label: &str) -> String {
-        format!("{:<22} {:>10.2} {:>6.2} {:>7.2} {:>6.1} {:>9}", label, self.reward, self.t, self.col, self.s, self.episodes)
+        format!(
+            "{:<22} {:>10.2} {:>6.2} {:>7.2} {:>6.1} {:>9}",
+            label, self.reward, self.t, self.col, self.s, self.episodes
+        )
     }
 }
 
 /// Runs `episodes` greedy episodes (one per world, in parallel) and reports their means.
-pub fn evaluate(model: &Model, env: &EnvConfig, episodes: usize, seed: u64, threads: usize) -> Result<EvalReport, String> {
+pub fn evaluate(
+    model: &Model,
+    env: &EnvConfig,
+    episodes: usize,
+    seed: u64,
+    threads: usize,
+) -> Result<EvalReport, String> {
     let mut col = Collector::new(env, seed.wrapping_add(EVAL_SEED_OFFSET), episodes, model)?;
     let ro = col.collect(model, seed, env.episode_len, false, true, threads);
     Ok(EvalReport::from_episodes(&ro.episodes))

@@ -68,7 +68,11 @@ mod tests {
         let n = r.len();
         let value_after = |t: usize| -> f32 {
             if ends[t] {
-                if mode == TimeLimit::Bootstrap { ev[t] } else { 0.0 }
+                if mode == TimeLimit::Bootstrap {
+                    ev[t]
+                } else {
+                    0.0
+                }
             } else if t + 1 < n {
                 v[t + 1]
             } else {
@@ -108,7 +112,12 @@ mod tests {
                 gae(&r, &v, &ends, &ev, nv, 0.99, 0.95, mode, &mut adv, &mut ret);
                 let want = naive(&r, &v, &ends, &ev, nv, 0.99, 0.95, mode);
                 for t in 0..n {
-                    assert!((adv[t] - want[t]).abs() < 1e-3 * (1.0 + want[t].abs()), "t={t}: {} vs {}", adv[t], want[t]);
+                    assert!(
+                        (adv[t] - want[t]).abs() < 1e-3 * (1.0 + want[t].abs()),
+                        "t={t}: {} vs {}",
+                        adv[t],
+                        want[t]
+                    );
                     assert!((ret[t] - adv[t] - v[t]).abs() < 1e-4);
                 }
             }

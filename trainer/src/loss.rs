@@ -154,7 +154,8 @@ mod tests {
             let (mut p, mut q) = (logits.clone(), logits.clone());
             p[k] += h;
             q[k] -= h;
-            let fd = (total_policy(&p, &actions, &old, &adv) - total_policy(&q, &actions, &old, &adv)) / (2.0 * h as f64);
+            let fd =
+                (total_policy(&p, &actions, &old, &adv) - total_policy(&q, &actions, &old, &adv)) / (2.0 * h as f64);
             assert!((fd - d[k] as f64).abs() < 2e-3, "logit {k}: fd {fd} vs {}", d[k]);
         }
     }

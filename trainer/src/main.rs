@@ -11,7 +11,11 @@ use trainer::run::{train, CollectorKind, RunOptions, RunSpec, TrainError};
 use world_server::{EnvConfig, ObsMode, Task};
 
 #[derive(Parser)]
-#[command(name = "trainer", version, about = "Train, evaluate and benchmark InforMARL (MAPPO over a shared GNN policy)")]
+#[command(
+    name = "trainer",
+    version,
+    about = "Train, evaluate and benchmark InforMARL (MAPPO over a shared GNN policy)"
+)]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -309,7 +313,10 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
         (None, false) => default_out(&a.world.task, env.agents, a.seed),
     };
     if !a.resume && out.join("checkpoints").read_dir().map(|mut d| d.next().is_some()).unwrap_or(false) {
-        return Err(Usage(format!("{} already holds a run; pass --resume to continue it, or another --out", out.display())));
+        return Err(Usage(format!(
+            "{} already holds a run; pass --resume to continue it, or another --out",
+            out.display()
+        )));
     }
     eprintln!(
         "training {} on {} with {} agents, obstacles {}..={}, {} worlds, {} env-steps -> {}",
@@ -322,7 +329,13 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
         tc.env_steps,
         out.display()
     );
-    let opts = RunOptions { out: out.clone(), resume: a.resume, progress: !a.quiet, max_iterations: a.max_iterations, collector: a.collector };
+    let opts = RunOptions {
+        out: out.clone(),
+        resume: a.resume,
+        progress: !a.quiet,
+        max_iterations: a.max_iterations,
+        collector: a.collector,
+    };
     let done = match train(&spec, &opts) {
         Ok(d) => d,
         Err(TrainError::Invalid(m)) => return Err(Usage(m)),
@@ -342,7 +355,10 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
     let rep = evaluate(&done.model, &env, a.eval_episodes, a.seed, a.threads).map_err(Usage)?;
     let _ = trainer::run::write_atomic(&out.join("eval.json"), serde_json::to_string_pretty(&rep).unwrap().as_bytes());
     println!("{}", EvalReport::header());
-    println!("{}", rep.row(&format!("{} N={} M={}..{}", a.world.task, env.agents, env.obstacles_min, env.obstacles_max)));
+    println!(
+        "{}",
+        rep.row(&format!("{} N={} M={}..{}", a.world.task, env.agents, env.obstacles_min, env.obstacles_max))
+    );
     Ok(())
 }
 
@@ -373,7 +389,10 @@ fn cmd_eval(a: EvalArgs) -> Result<(), Usage> {
         println!("{}", serde_json::json!({"reward": rep.reward, "T": rep.t, "col": rep.col, "S": rep.s}));
     } else {
         println!("{}", EvalReport::header());
-        println!("{}", rep.row(&format!("{} N={} M={}..{}", env.task.name(), env.agents, env.obstacles_min, env.obstacles_max)));
+        println!(
+            "{}",
+            rep.row(&format!("{} N={} M={}..{}", env.task.name(), env.agents, env.obstacles_min, env.obstacles_max))
+        );
     }
     Ok(())
 }
@@ -391,7 +410,8 @@ fn cmd_bench(b: BenchCmd) -> Result<(), Usage> {
         BenchCmd::Train { agents, iterations, threads, preset, collector, json } => {
             let env = EnvConfig { agents, obstacles_min: agents, obstacles_max: agents, ..EnvConfig::default() };
             let cfg = TrainConfig { threads, ..preset.config() };
-            let r = trainer::bench::train_bench(&env, &cfg, iterations.max(1), collector == CollectorKind::Swarm).map_err(Usage)?;
+            let r = trainer::bench::train_bench(&env, &cfg, iterations.max(1), collector == CollectorKind::Swarm)
+                .map_err(Usage)?;
             if json {
                 println!("{}", serde_json::to_string(&r).unwrap());
             } else {
@@ -427,7 +447,9 @@ fn main() -> ExitCode {
     let res = match cli.cmd {
         Cmd::Train(a) => cmd_train(a),
         Cmd::Eval(a) => cmd_eval(a),
-        Cmd::Plot(a) => trainer::plot::plot(&a.runs, &a.out).map(|_| println!("wrote {}", a.out.display())).map_err(Usage),
+        Cmd::Plot(a) => {
+            trainer::plot::plot(&a.runs, &a.out).map(|_| println!("wrote {}", a.out.display())).map_err(Usage)
+        }
         Cmd::Bench { what } => cmd_bench(what),
     };
     match res {
@@ -438,4 +460,3 @@ fn main() -> ExitCode {
         }
     }
 }
-

@@ -40,7 +40,12 @@ impl Model {
     }
 
     /// Rebuilds a model around loaded parameters, checking their sizes.
-    pub fn from_params(cfg: ModelConfig, source: ObsSource, actor_params: Vec<f32>, critic_params: Vec<f32>) -> Result<Self, String> {
+    pub fn from_params(
+        cfg: ModelConfig,
+        source: ObsSource,
+        actor_params: Vec<f32>,
+        critic_params: Vec<f32>,
+    ) -> Result<Self, String> {
         cfg.validate()?;
         let actor = Actor::new(&cfg);
         let critic = Critic::new(&cfg);

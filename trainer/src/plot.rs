@@ -46,10 +46,18 @@ pub fn curve(runs: &[Vec<MetricsLine>], value: impl Fn(&MetricsLine) -> Option<f
     c
 }
 
-fn draw_panel(area: &DrawingArea<BitMapBackend, plotters::coord::Shift>, title: &str, y_label: &str, curves: &[(&str, Curve, RGBColor)]) -> Result<(), String> {
+fn draw_panel(
+    area: &DrawingArea<BitMapBackend, plotters::coord::Shift>,
+    title: &str,
+    y_label: &str,
+    curves: &[(&str, Curve, RGBColor)],
+) -> Result<(), String> {
     let e = |e: &dyn std::fmt::Display| e.to_string();
     let xmax = curves.iter().flat_map(|c| c.1.x.last().cloned()).fold(1.0, f64::max);
-    let (ymin, ymax) = curves.iter().flat_map(|c| c.1.lo.iter().chain(&c.1.hi)).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+    let (ymin, ymax) = curves
+        .iter()
+        .flat_map(|c| c.1.lo.iter().chain(&c.1.hi))
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
     let (ymin, ymax) = if ymin.is_finite() { (ymin, ymax.max(ymin + 1e-6)) } else { (0.0, 1.0) };
     let pad = (ymax - ymin) * 0.05;
     let mut chart = ChartBuilder::on(area)
@@ -67,7 +75,12 @@ fn draw_panel(area: &DrawingArea<BitMapBackend, plotters::coord::Shift>, title: 
         .draw()
         .map_err(|x| e(&x))?;
     for (name, c, color) in curves {
-        let band: Vec<(f64, f64)> = c.x.iter().zip(&c.hi).map(|(&x, &y)| (x, y)).chain(c.x.iter().zip(&c.lo).rev().map(|(&x, &y)| (x, y))).collect();
+        let band: Vec<(f64, f64)> =
+            c.x.iter()
+                .zip(&c.hi)
+                .map(|(&x, &y)| (x, y))
+                .chain(c.x.iter().zip(&c.lo).rev().map(|(&x, &y)| (x, y)))
+                .collect();
         if band.len() > 2 {
             chart.draw_series(std::iter::once(Polygon::new(band, color.mix(0.2)))).map_err(|x| e(&x))?;
         }
@@ -90,7 +103,8 @@ pub fn plot(runs: &[PathBuf], out: &Path) -> Result<(), String> {
     if data.iter().any(|d| d.is_empty()) {
         return Err("plot: a run has no metrics yet".into());
     }
-    plotters::style::register_font("sans-serif", FontStyle::Normal, FONT).map_err(|_| "plot: cannot load the built-in font".to_string())?;
+    plotters::style::register_font("sans-serif", FontStyle::Normal, FONT)
+        .map_err(|_| "plot: cannot load the built-in font".to_string())?;
     let root = BitMapBackend::new(out, (1200, 500)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| e.to_string())?;
     let (left, right) = root.split_horizontally(600);

@@ -78,7 +78,15 @@ struct GradShard {
 
 impl GradShard {
     /// Gathers chunks `ids` of the rollout into time-major sequence inputs (instance `s = t * C + c`).
-    fn gather(&mut self, ro: &Rollout, ids: &[usize], chunk_len: usize, adv_norm: &[f32], vn: Option<&ValueNorm>, uses_graph: bool) {
+    fn gather(
+        &mut self,
+        ro: &Rollout,
+        ids: &[usize],
+        chunk_len: usize,
+        adv_norm: &[f32],
+        vn: Option<&ValueNorm>,
+        uses_graph: bool,
+    ) {
         let (n, od, h, t_ro) = (ro.n, ro.obs_dim, ro.hidden, ro.t);
         let c_n = ids.len();
         let s_n = chunk_len * c_n;
@@ -132,14 +140,30 @@ impl GradShard {
         let xa = SeqInput { t, c: c_n, n, obs: &self.obs, graph, reset: &self.reset, h0: &self.h_actor };
         model.actor.forward(&model.actor_params, &mut self.actor_cache, &xa);
         self.dlogits.resize(t * c_n * n * NUM_ACTIONS, 0.0);
-        self.pstats = policy_loss(self.actor_cache.logits(), &self.actions, &self.old_logp, &self.adv, cfg.clip, cfg.entropy_coef, &mut self.dlogits);
+        self.pstats = policy_loss(
+            self.actor_cache.logits(),
+            &self.actions,
+            &self.old_logp,
+            &self.adv,
+            cfg.clip,
+            cfg.entropy_coef,
+            &mut self.dlogits,
+        );
         self.dlogits.iter_mut().for_each(|d| *d *= scale);
         model.actor.backward(&model.actor_params, &mut self.actor_cache, &self.dlogits, &mut self.actor_grads);
 
         let xc = SeqInput { t, c: c_n, n, obs: &self.obs, graph, reset: &self.reset, h0: &self.h_critic };
         model.critic.forward(&model.critic_params, &mut self.critic_cache, &xc);
         self.dvalues.resize(t * c_n, 0.0);
-        self.vloss = value_loss(self.critic_cache.values(), &self.old_values, &self.returns, cfg.clip, cfg.huber_delta, cfg.value_loss_coef, &mut self.dvalues);
+        self.vloss = value_loss(
+            self.critic_cache.values(),
+            &self.old_values,
+            &self.returns,
+            cfg.clip,
+            cfg.huber_delta,
+            cfg.value_loss_coef,
+            &mut self.dvalues,
+        );
         self.dvalues.iter_mut().for_each(|d| *d *= scale);
         model.critic.backward(&model.critic_params, &mut self.critic_cache, &self.dvalues, &mut self.critic_grads);
     }
@@ -198,7 +222,13 @@ impl Learner {
     }
 
     /// One MAPPO update on a collected rollout.
-    pub fn update(&mut self, model: &mut Model, ro: &mut Rollout, cfg: &TrainConfig, iteration: u64) -> Result<UpdateStats, NanError> {
+    pub fn update(
+        &mut self,
+        model: &mut Model,
+        ro: &mut Rollout,
+        cfg: &TrainConfig,
+        iteration: u64,
+    ) -> Result<UpdateStats, NanError> {
         // 1. GAE, then advantages normalised over the whole batch.
         self.compute_gae(ro, cfg);
         let m = ro.adv.len() as f64;
@@ -218,12 +248,17 @@ impl Learner {
         let mut count = 0.0f32;
         let uses_graph = model.uses_graph();
         for epoch in 0..cfg.ppo_epochs {
-            let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(cfg.seed ^ (iteration << 20) ^ (epoch as u64) ^ 0x5EED_0F_E90C);
+            let mut rng =
+                rand_pcg::Pcg64Mcg::seed_from_u64(cfg.seed ^ (iteration << 20) ^ (epoch as u64) ^ 0x5EED_0F_E90C);
             ids.shuffle(&mut rng);
             for mb in ids.chunks(per_mb) {
                 // 2. Value normaliser sees this minibatch's returns before its loss (as MAPPO).
                 if cfg.value_norm {
-                    let rets: Vec<f32> = mb.iter().flat_map(|&id| (0..cfg.chunk_len).map(move |k| id * cfg.chunk_len + k)).map(|e| ro.ret[e]).collect();
+                    let rets: Vec<f32> = mb
+                        .iter()
+                        .flat_map(|&id| (0..cfg.chunk_len).map(move |k| id * cfg.chunk_len + k))
+                        .map(|e| ro.ret[e])
+                        .collect();
                     self.value_norm.update(&rets);
                 }
                 let vn = cfg.value_norm.then_some(&self.value_norm);
@@ -262,7 +297,9 @@ impl Learner {
                     st.clip_frac += wgt * s.pstats.clip_frac;
                     st.value_loss += wgt * s.vloss;
                 }
-                for name_val in [("policy loss", st.policy_loss), ("value loss", st.value_loss), ("entropy", st.entropy)] {
+                for name_val in
+                    [("policy loss", st.policy_loss), ("value loss", st.value_loss), ("entropy", st.entropy)]
+                {
                     if !name_val.1.is_finite() {
                         return Err(NanError(format!("the {} (iteration {iteration}, epoch {epoch})", name_val.0)));
                     }
@@ -311,4 +348,3 @@ impl Learner {
         Ok(tot)
     }
 }
-

@@ -12,8 +12,8 @@
 //! `w * T + t`.
 
 use crate::model::{Model, ObsSource};
-use policy::{ActorCache, CriticCache, SeqInput};
 use policy::categorical::action_uniform;
+use policy::{ActorCache, CriticCache, SeqInput};
 use shm_types::{GraphBatch, NUM_ACTIONS};
 use world_server::{EnvConfig, EpisodeMetrics, VecEnv};
 
@@ -219,7 +219,17 @@ impl Shard {
     /// Step `t` of the rollout: observe, run the actor (and the critic unless
     /// greedy), take the actions `source` chooses, step the worlds.
     #[allow(clippy::too_many_arguments)]
-    fn step(&mut self, out: &mut ShardOut, model: &Model, t: usize, t_len: usize, ep_len: usize, bootstrap: bool, greedy: bool, source: &mut dyn ActionSource) -> Result<(), String> {
+    fn step(
+        &mut self,
+        out: &mut ShardOut,
+        model: &Model,
+        t: usize,
+        t_len: usize,
+        ep_len: usize,
+        bootstrap: bool,
+        greedy: bool,
+        source: &mut dyn ActionSource,
+    ) -> Result<(), String> {
         let w_n = self.env.worlds();
         let n = self.env.agents();
         let h = model.hidden();
@@ -309,11 +319,20 @@ impl Shard {
     }
 
     /// Runs a whole rollout of `t_len` steps with actions drawn in-process.
-    fn collect(&mut self, model: &Model, seed: u64, t_len: usize, ep_len: usize, bootstrap: bool, greedy: bool) -> ShardOut {
+    fn collect(
+        &mut self,
+        model: &Model,
+        seed: u64,
+        t_len: usize,
+        ep_len: usize,
+        bootstrap: bool,
+        greedy: bool,
+    ) -> ShardOut {
         let mut out = self.begin(model, t_len);
         let mut src = Sampled { seed, greedy };
         for t in 0..t_len {
-            self.step(&mut out, model, t, t_len, ep_len, bootstrap, greedy, &mut src).expect("in-process action choice cannot fail");
+            self.step(&mut out, model, t, t_len, ep_len, bootstrap, greedy, &mut src)
+                .expect("in-process action choice cannot fail");
         }
         out
     }
@@ -323,7 +342,14 @@ impl Shard {
 pub trait ActionSource {
     /// Chooses the actions `[W * N]` (and their log-probabilities under the
     /// current policy) of the worlds of `env` (global first world `first`) from the actor's logits.
-    fn choose(&mut self, env: &VecEnv, first: usize, logits: &[f32], actions: &mut [u8], logp: &mut [f32]) -> Result<(), String>;
+    fn choose(
+        &mut self,
+        env: &VecEnv,
+        first: usize,
+        logits: &[f32],
+        actions: &mut [u8],
+        logp: &mut [f32],
+    ) -> Result<(), String>;
     /// Checks the rewards `[W * N]` the worlds produced (the swarm: against its own).
     fn check_rewards(&mut self, _first: usize, _rewards: &[f32]) -> Result<(), String> {
         Ok(())
@@ -339,7 +365,14 @@ pub struct Sampled {
 }
 
 impl ActionSource for Sampled {
-    fn choose(&mut self, env: &VecEnv, first: usize, logits: &[f32], actions: &mut [u8], logp: &mut [f32]) -> Result<(), String> {
+    fn choose(
+        &mut self,
+        env: &VecEnv,
+        first: usize,
+        logits: &[f32],
+        actions: &mut [u8],
+        logp: &mut [f32],
+    ) -> Result<(), String> {
         let n = env.agents();
         for w in 0..env.worlds() {
             for i in 0..n {
@@ -348,7 +381,13 @@ impl ActionSource for Sampled {
                 let (a, lp) = if self.greedy {
                     greedy_action(z)
                 } else {
-                    let u = action_uniform(self.seed, env.episode(w), (first + w) as u64, i as u64, env.steps_done(w) as u64);
+                    let u = action_uniform(
+                        self.seed,
+                        env.episode(w),
+                        (first + w) as u64,
+                        i as u64,
+                        env.steps_done(w) as u64,
+                    );
                     sample_action(z, u)
                 };
                 actions[r] = a;
@@ -400,7 +439,15 @@ impl Collector {
     /// Collects one rollout of `t_len` steps on up to `threads` threads.
     /// `greedy` takes the most likely action and skips the critic (evaluation).
     #[allow(clippy::too_many_arguments)]
-    pub fn collect(&mut self, model: &Model, seed: u64, t_len: usize, bootstrap: bool, greedy: bool, threads: usize) -> Rollout {
+    pub fn collect(
+        &mut self,
+        model: &Model,
+        seed: u64,
+        t_len: usize,
+        bootstrap: bool,
+        greedy: bool,
+        threads: usize,
+    ) -> Rollout {
         let ep_len = self.episode_len;
         let outs: Vec<ShardOut> = if threads > 1 && self.shards.len() > 1 {
             std::thread::scope(|sc| {
@@ -419,7 +466,13 @@ impl Collector {
 
     /// Runs a rollout step by step over all shards in turn (one thread), with
     /// actions chosen by `source` (the swarm collector's transitions).
-    pub fn collect_lockstep(&mut self, model: &Model, t_len: usize, bootstrap: bool, source: &mut dyn ActionSource) -> Result<Rollout, String> {
+    pub fn collect_lockstep(
+        &mut self,
+        model: &Model,
+        t_len: usize,
+        bootstrap: bool,
+        source: &mut dyn ActionSource,
+    ) -> Result<Rollout, String> {
         let ep_len = self.episode_len;
         let mut outs: Vec<ShardOut> = self.shards.iter_mut().map(|s| s.begin(model, t_len)).collect();
         for t in 0..t_len {

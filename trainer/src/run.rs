@@ -140,7 +140,11 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
     let (mut model, mut learner, mut iteration) = if opts.resume {
         let saved: RunSpec = serde_json::from_str(&std::fs::read_to_string(&spec_path).map_err(|e| io(e, &spec_path))?)
             .map_err(|e| TrainError::Invalid(format!("{}: {e}", spec_path.display())))?;
-        if saved.env != spec.env || saved.model != spec.model || saved.source != spec.source || !same_algorithm(&saved.train, cfg) {
+        if saved.env != spec.env
+            || saved.model != spec.model
+            || saved.source != spec.source
+            || !same_algorithm(&saved.train, cfg)
+        {
             return Err(TrainError::Invalid(format!(
                 "--resume: the run in {} was started with other settings; pass the same ones (see spec.json) or use a new --out",
                 out.display()
@@ -167,7 +171,8 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
     write_atomic(&spec_path, serde_json::to_string_pretty(spec).unwrap().as_bytes())?;
     let metrics_path = out.join("metrics.jsonl");
     truncate_metrics(&metrics_path, iteration)?;
-    let mut metrics = std::fs::OpenOptions::new().create(true).append(true).open(&metrics_path).map_err(|e| io(e, &metrics_path))?;
+    let mut metrics =
+        std::fs::OpenOptions::new().create(true).append(true).open(&metrics_path).map_err(|e| io(e, &metrics_path))?;
 
     let mut collector = Collector::new(&spec.env, cfg.seed, cfg.worlds, &model).map_err(TrainError::Invalid)?;
     // World episodes continue where the checkpoint left them: episode e of every world is drawn from (seed, world, e).
@@ -179,15 +184,25 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
     let mut swarm = match opts.collector {
         CollectorKind::InProcess => None,
         CollectorKind::Swarm => {
-            if spec.env.task != world_server::Task::Target || !model.uses_graph() || cfg.rollout_len != spec.env.episode_len {
+            if spec.env.task != world_server::Task::Target
+                || !model.uses_graph()
+                || cfg.rollout_len != spec.env.episode_len
+            {
                 return Err(TrainError::Invalid(
                     "--collector swarm trains InforMARL on the Target task with one episode per rollout".into(),
                 ));
             }
             let episodes = (total_iters.saturating_sub(iteration)).max(1);
             Some(
-                SwarmCollector::launch(&spec.env, cfg.seed, cfg.worlds, iteration + 1, episodes, &out.join("swarm-logs"))
-                    .map_err(TrainError::Io)?,
+                SwarmCollector::launch(
+                    &spec.env,
+                    cfg.seed,
+                    cfg.worlds,
+                    iteration + 1,
+                    episodes,
+                    &out.join("swarm-logs"),
+                )
+                .map_err(TrainError::Io)?,
             )
         }
     };
@@ -204,11 +219,14 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
         let t0 = Instant::now();
         let mut ro = match &mut swarm {
             None => collector.collect(&model, cfg.seed, cfg.rollout_len, bootstrap, false, cfg.threads),
-            Some(sw) => sw.collect(&mut collector, &model, iteration + 1, cfg.rollout_len, bootstrap).map_err(TrainError::Io)?,
+            Some(sw) => {
+                sw.collect(&mut collector, &model, iteration + 1, cfg.rollout_len, bootstrap).map_err(TrainError::Io)?
+            }
         };
         let rollout_s = t0.elapsed().as_secs_f64();
         let t1 = Instant::now();
-        let stats = learner.update(&mut model, &mut ro, cfg, iteration).map_err(|e| TrainError::Numeric(e.to_string()))?;
+        let stats =
+            learner.update(&mut model, &mut ro, cfg, iteration).map_err(|e| TrainError::Numeric(e.to_string()))?;
         let update_s = t1.elapsed().as_secs_f64();
         iteration += 1;
         let train = EvalReport::from_episodes(&ro.episodes);
@@ -226,7 +244,9 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
             eval: None,
         };
         if cfg.eval_every > 0 && iteration % cfg.eval_every as u64 == 0 {
-            line.eval = Some(evaluate(&model, &spec.env, cfg.eval_episodes, cfg.seed, cfg.threads).map_err(TrainError::Invalid)?);
+            line.eval = Some(
+                evaluate(&model, &spec.env, cfg.eval_episodes, cfg.seed, cfg.threads).map_err(TrainError::Invalid)?,
+            );
         }
         writeln!(metrics, "{}", serde_json::to_string(&line).unwrap()).map_err(|e| io(e, &metrics_path))?;
         if iteration % cfg.checkpoint_every as u64 == 0 || iteration == total_iters {
@@ -240,9 +260,15 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
                     ckpt::save(out, &RunState::capture(&model, &learner, iteration, iteration * per_iter))?;
                 }
                 if let Some(b) = &bar {
-                    b.println(format!("greedy evaluation reached S = {:.0}% >= {goal}% at iteration {iteration}: stopping", e.s));
+                    b.println(format!(
+                        "greedy evaluation reached S = {:.0}% >= {goal}% at iteration {iteration}: stopping",
+                        e.s
+                    ));
                 } else {
-                    eprintln!("greedy evaluation reached S = {:.0}% >= {goal}% at iteration {iteration}: stopping", e.s);
+                    eprintln!(
+                        "greedy evaluation reached S = {:.0}% >= {goal}% at iteration {iteration}: stopping",
+                        e.s
+                    );
                 }
                 break;
             }
@@ -258,7 +284,12 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
         );
     }
     drop(swarm);
-    Ok(TrainOutcome { model, iterations: iteration, env_steps: iteration * per_iter, seconds: start.elapsed().as_secs_f64() })
+    Ok(TrainOutcome {
+        model,
+        iterations: iteration,
+        env_steps: iteration * per_iter,
+        seconds: start.elapsed().as_secs_f64(),
+    })
 }
 
 /// Whether two training configs compute the same run (bookkeeping fields may differ).

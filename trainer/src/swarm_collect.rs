@@ -49,7 +49,10 @@ fn bin_dir() -> Result<PathBuf, String> {
     let dir = if dir.ends_with("deps") { dir.parent().unwrap().to_path_buf() } else { dir };
     for b in ["world-server", "agent-proc"] {
         if !dir.join(b).exists() {
-            return Err(format!("{} not found next to the trainer; build it with `cargo build --release --workspace`", dir.join(b).display()));
+            return Err(format!(
+                "{} not found next to the trainer; build it with `cargo build --release --workspace`",
+                dir.join(b).display()
+            ));
         }
     }
     Ok(dir)
@@ -57,7 +60,14 @@ fn bin_dir() -> Result<PathBuf, String> {
 
 impl SwarmCollector {
     /// Starts the world server (episodes `first_episode ..`, `episodes` of them) and the agents of `env`.
-    pub fn launch(env: &EnvConfig, seed: u64, worlds: usize, first_episode: u64, episodes: u64, logs: &Path) -> Result<Self, String> {
+    pub fn launch(
+        env: &EnvConfig,
+        seed: u64,
+        worlds: usize,
+        first_episode: u64,
+        episodes: u64,
+        logs: &Path,
+    ) -> Result<Self, String> {
         let bin = bin_dir()?;
         std::fs::create_dir_all(logs).map_err(|e| format!("{}: {e}", logs.display()))?;
         let run = format!("tr{}x{}", std::process::id(), first_episode);
@@ -108,16 +118,29 @@ impl SwarmCollector {
     }
 
     /// Collects one rollout with the current weights (published as `version`).
-    pub fn collect(&mut self, mirror: &mut Collector, model: &Model, version: u64, t_len: usize, bootstrap: bool) -> Result<Rollout, String> {
+    pub fn collect(
+        &mut self,
+        mirror: &mut Collector,
+        model: &Model,
+        version: u64,
+        t_len: usize,
+        bootstrap: bool,
+    ) -> Result<Rollout, String> {
         self.check_children()?;
-        self.client.as_mut().expect("client lives until drop").publish_weights(version, &model.actor_params).map_err(|e| format!("swarm: {e}"))?;
+        self.client
+            .as_mut()
+            .expect("client lives until drop")
+            .publish_weights(version, &model.actor_params)
+            .map_err(|e| format!("swarm: {e}"))?;
         mirror.collect_lockstep(model, t_len, bootstrap, self)
     }
 
     fn check_children(&mut self) -> Result<(), String> {
         if let Some((name, c)) = self.children.first_mut() {
             if let Ok(Some(st)) = c.try_wait() {
-                return Err(format!("swarm: the {name} process exited ({st}); see its log in the run folder's swarm-logs/"));
+                return Err(format!(
+                    "swarm: the {name} process exited ({st}); see its log in the run folder's swarm-logs/"
+                ));
             }
         }
         Ok(())
@@ -148,7 +171,14 @@ impl SwarmCollector {
 }
 
 impl ActionSource for SwarmCollector {
-    fn choose(&mut self, env: &VecEnv, first: usize, logits: &[f32], actions: &mut [u8], logp: &mut [f32]) -> Result<(), String> {
+    fn choose(
+        &mut self,
+        env: &VecEnv,
+        first: usize,
+        logits: &[f32],
+        actions: &mut [u8],
+        logp: &mut [f32],
+    ) -> Result<(), String> {
         if first == 0 {
             self.receive()?;
         }

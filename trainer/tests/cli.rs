@@ -52,7 +52,28 @@ fn train_then_eval_round_trip() {
     let out = tmp("roundtrip");
     let o = out.to_str().unwrap();
     let t = trainer()
-        .args(["train", "--agents", "2", "--obstacles", "1", "--worlds", "8", "--env-steps", "400", "--num-mini-batch", "2", "--ppo-epochs", "2", "--eval-episodes", "4", "--checkpoint-every", "1", "--quiet", "--out", o])
+        .args([
+            "train",
+            "--agents",
+            "2",
+            "--obstacles",
+            "1",
+            "--worlds",
+            "8",
+            "--env-steps",
+            "400",
+            "--num-mini-batch",
+            "2",
+            "--ppo-epochs",
+            "2",
+            "--eval-episodes",
+            "4",
+            "--checkpoint-every",
+            "1",
+            "--quiet",
+            "--out",
+            o,
+        ])
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&t.stdout);
@@ -62,7 +83,10 @@ fn train_then_eval_round_trip() {
     let again = trainer().args(["train", "--agents", "2", "--out", o]).output().unwrap();
     assert_eq!(again.status.code(), Some(2));
 
-    let e = trainer().args(["eval", "--checkpoint", o, "--agents", "5", "--obstacles", "0..4", "--episodes", "6", "--json"]).output().unwrap();
+    let e = trainer()
+        .args(["eval", "--checkpoint", o, "--agents", "5", "--obstacles", "0..4", "--episodes", "6", "--json"])
+        .output()
+        .unwrap();
     assert!(e.status.success(), "{}", String::from_utf8_lossy(&e.stderr));
     let v: serde_json::Value = serde_json::from_slice(&e.stdout).expect("one JSON object");
     for k in ["reward", "T", "col", "S"] {

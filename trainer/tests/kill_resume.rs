@@ -10,10 +10,33 @@ fn sigkill_then_resume_finishes_the_run() {
     let _ = std::fs::remove_dir_all(&out);
     let o = out.to_str().unwrap().to_string();
     let args = [
-        "train", "--agents", "2", "--obstacles", "1", "--worlds", "16", "--env-steps", "8000", "--num-mini-batch", "4",
-        "--ppo-epochs", "2", "--eval-episodes", "4", "--checkpoint-every", "1", "--quiet", "--out", &o,
+        "train",
+        "--agents",
+        "2",
+        "--obstacles",
+        "1",
+        "--worlds",
+        "16",
+        "--env-steps",
+        "8000",
+        "--num-mini-batch",
+        "4",
+        "--ppo-epochs",
+        "2",
+        "--eval-episodes",
+        "4",
+        "--checkpoint-every",
+        "1",
+        "--quiet",
+        "--out",
+        &o,
     ];
-    let mut child = Command::new(env!("CARGO_BIN_EXE_trainer")).args(args).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_trainer"))
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
     // Wait (with a deadline) until two checkpoints exist, then kill without warning.
     let deadline = Instant::now() + Duration::from_secs(120);
     let ckpt2 = trainer::ckpt::path_for(&out, 2);

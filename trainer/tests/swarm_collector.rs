@@ -11,12 +11,21 @@ use world_server::EnvConfig;
 #[test]
 fn swarm_collector_trains_exactly_as_in_process() {
     let env = EnvConfig { agents: 3, obstacles_min: 0, obstacles_max: 3, ..EnvConfig::default() };
-    let tc = TrainConfig { worlds: 6, env_steps: 3 * 6 * 25, ppo_epochs: 2, num_mini_batch: 3, checkpoint_every: 3, eval_every: 0, ..TrainConfig::default() };
+    let tc = TrainConfig {
+        worlds: 6,
+        env_steps: 3 * 6 * 25,
+        ppo_epochs: 2,
+        num_mini_batch: 3,
+        checkpoint_every: 3,
+        eval_every: 0,
+        ..TrainConfig::default()
+    };
     let spec = RunSpec { env, model: policy::ModelConfig::default(), source: ObsSource::Graph, train: tc };
     let base = std::env::temp_dir().join(format!("informarl-swarmcol-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&base);
     let run = |kind: CollectorKind, name: &str| {
-        let opts = RunOptions { out: base.join(name), resume: false, progress: false, max_iterations: None, collector: kind };
+        let opts =
+            RunOptions { out: base.join(name), resume: false, progress: false, max_iterations: None, collector: kind };
         train(&spec, &opts).unwrap_or_else(|e| panic!("{name}: {e}"))
     };
     let a = run(CollectorKind::InProcess, "in-process");

@@ -35,7 +35,13 @@ fn easy_spec(iters: u64) -> RunSpec {
 fn a_tiny_run_lowers_the_value_loss_and_beats_random() {
     let spec = easy_spec(40);
     let out = tmp("learn");
-    let opts = RunOptions { out: out.clone(), resume: false, progress: false, max_iterations: None, collector: Default::default() };
+    let opts = RunOptions {
+        out: out.clone(),
+        resume: false,
+        progress: false,
+        max_iterations: None,
+        collector: Default::default(),
+    };
     let done = train(&spec, &opts).expect("training runs");
     let lines = trainer::plot::read_metrics(&out).unwrap();
     assert_eq!(lines.len(), 40);
@@ -60,10 +66,40 @@ fn resume_continues_bit_for_bit() {
     spec_b.train.checkpoint_every = 3;
     let mut spec_a = spec.clone();
     spec_a.train.checkpoint_every = 3;
-    train(&spec_a, &RunOptions { out: a.clone(), resume: false, progress: false, max_iterations: None, collector: Default::default() }).unwrap();
+    train(
+        &spec_a,
+        &RunOptions {
+            out: a.clone(),
+            resume: false,
+            progress: false,
+            max_iterations: None,
+            collector: Default::default(),
+        },
+    )
+    .unwrap();
     // Run B stops after 3 iterations (as if killed right after its checkpoint), then resumes.
-    train(&spec_b, &RunOptions { out: b.clone(), resume: false, progress: false, max_iterations: Some(3), collector: Default::default() }).unwrap();
-    train(&spec_b, &RunOptions { out: b.clone(), resume: true, progress: false, max_iterations: None, collector: Default::default() }).unwrap();
+    train(
+        &spec_b,
+        &RunOptions {
+            out: b.clone(),
+            resume: false,
+            progress: false,
+            max_iterations: Some(3),
+            collector: Default::default(),
+        },
+    )
+    .unwrap();
+    train(
+        &spec_b,
+        &RunOptions {
+            out: b.clone(),
+            resume: true,
+            progress: false,
+            max_iterations: None,
+            collector: Default::default(),
+        },
+    )
+    .unwrap();
     let sa = trainer::ckpt::load(&trainer::ckpt::path_for(&a, 6)).unwrap();
     let sb = trainer::ckpt::load(&trainer::ckpt::path_for(&b, 6)).unwrap();
     // (assert! rather than assert_eq!: a failure should not print 40,000 numbers.)
@@ -91,8 +127,30 @@ fn thread_count_does_not_change_the_result() {
     let mut s2 = easy_spec(2);
     s2.train.threads = 2;
     let (a, b) = (tmp("thr-1"), tmp("thr-2"));
-    let m1 = train(&s1, &RunOptions { out: a.clone(), resume: false, progress: false, max_iterations: None, collector: Default::default() }).unwrap().model;
-    let m2 = train(&s2, &RunOptions { out: b.clone(), resume: false, progress: false, max_iterations: None, collector: Default::default() }).unwrap().model;
+    let m1 = train(
+        &s1,
+        &RunOptions {
+            out: a.clone(),
+            resume: false,
+            progress: false,
+            max_iterations: None,
+            collector: Default::default(),
+        },
+    )
+    .unwrap()
+    .model;
+    let m2 = train(
+        &s2,
+        &RunOptions {
+            out: b.clone(),
+            resume: false,
+            progress: false,
+            max_iterations: None,
+            collector: Default::default(),
+        },
+    )
+    .unwrap()
+    .model;
     assert!(m1.actor_params == m2.actor_params, "actor differs between 1 and 2 threads");
     assert!(m1.critic_params == m2.critic_params, "critic differs between 1 and 2 threads");
     let _ = std::fs::remove_dir_all(&a);
@@ -105,7 +163,17 @@ fn a_corrupt_checkpoint_is_refused_and_skipped() {
     let out = tmp("corrupt");
     let mut s = spec.clone();
     s.train.checkpoint_every = 1;
-    train(&s, &RunOptions { out: out.clone(), resume: false, progress: false, max_iterations: None, collector: Default::default() }).unwrap();
+    train(
+        &s,
+        &RunOptions {
+            out: out.clone(),
+            resume: false,
+            progress: false,
+            max_iterations: None,
+            collector: Default::default(),
+        },
+    )
+    .unwrap();
     let p2 = trainer::ckpt::path_for(&out, 2);
     let mut bytes = std::fs::read(&p2).unwrap();
     let k = bytes.len() - 10;
