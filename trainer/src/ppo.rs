@@ -23,6 +23,10 @@ use shm_types::{GraphBatch, NUM_ACTIONS};
 /// Gradient shards per minibatch.
 pub const GRAD_SHARDS: usize = 2;
 
+/// Minibatches of at least this many chunks are split into [`GRAD_SHARDS`]
+/// halves; smaller ones run whole, the actor and the critic on two threads.
+pub const HALVE_AT_CHUNKS: usize = 16;
+
 /// Averages of one update's minibatch statistics (fixed metric names).
 #[derive(Clone, Copy, Debug, Default, Serialize, Deserialize)]
 pub struct UpdateStats {
@@ -130,42 +134,70 @@ impl GradShard {
 
     /// Forward and backward of both networks on the gathered chunks; `scale`
     /// is this shard's share of the minibatch (its losses are means over the shard).
-    fn grads(&mut self, model: &Model, cfg: &TrainConfig, c_n: usize, n: usize, scale: f32) {
+    /// `parallel_nets` runs the critic on a second thread beside the actor (same
+    /// arithmetic as running them one after the other).
+    fn grads(&mut self, model: &Model, cfg: &TrainConfig, c_n: usize, n: usize, scale: f32, parallel_nets: bool) {
         let t = cfg.chunk_len;
-        self.actor_grads.resize(model.actor_params.len(), 0.0);
-        self.actor_grads.fill(0.0);
-        self.critic_grads.resize(model.critic_params.len(), 0.0);
-        self.critic_grads.fill(0.0);
-        let graph = model.uses_graph().then_some(&self.graph);
-        let xa = SeqInput { t, c: c_n, n, obs: &self.obs, graph, reset: &self.reset, h0: &self.h_actor };
-        model.actor.forward(&model.actor_params, &mut self.actor_cache, &xa);
-        self.dlogits.resize(t * c_n * n * NUM_ACTIONS, 0.0);
-        self.pstats = policy_loss(
-            self.actor_cache.logits(),
-            &self.actions,
-            &self.old_logp,
-            &self.adv,
-            cfg.clip,
-            cfg.entropy_coef,
-            &mut self.dlogits,
-        );
-        self.dlogits.iter_mut().for_each(|d| *d *= scale);
-        model.actor.backward(&model.actor_params, &mut self.actor_cache, &self.dlogits, &mut self.actor_grads);
-
-        let xc = SeqInput { t, c: c_n, n, obs: &self.obs, graph, reset: &self.reset, h0: &self.h_critic };
-        model.critic.forward(&model.critic_params, &mut self.critic_cache, &xc);
-        self.dvalues.resize(t * c_n, 0.0);
-        self.vloss = value_loss(
-            self.critic_cache.values(),
-            &self.old_values,
-            &self.returns,
-            cfg.clip,
-            cfg.huber_delta,
-            cfg.value_loss_coef,
-            &mut self.dvalues,
-        );
-        self.dvalues.iter_mut().for_each(|d| *d *= scale);
-        model.critic.backward(&model.critic_params, &mut self.critic_cache, &self.dvalues, &mut self.critic_grads);
+        let GradShard {
+            obs,
+            graph,
+            reset,
+            h_actor,
+            h_critic,
+            actions,
+            old_logp,
+            adv,
+            old_values,
+            returns,
+            dlogits,
+            dvalues,
+            actor_cache,
+            critic_cache,
+            actor_grads,
+            critic_grads,
+            pstats,
+            vloss,
+        } = self;
+        actor_grads.resize(model.actor_params.len(), 0.0);
+        actor_grads.fill(0.0);
+        critic_grads.resize(model.critic_params.len(), 0.0);
+        critic_grads.fill(0.0);
+        let graph = model.uses_graph().then_some(&*graph);
+        let (obs, reset) = (&*obs, &*reset);
+        let mut actor_job = || {
+            let xa = SeqInput { t, c: c_n, n, obs, graph, reset, h0: h_actor };
+            model.actor.forward(&model.actor_params, actor_cache, &xa);
+            dlogits.resize(t * c_n * n * NUM_ACTIONS, 0.0);
+            *pstats = policy_loss(actor_cache.logits(), actions, old_logp, adv, cfg.clip, cfg.entropy_coef, dlogits);
+            dlogits.iter_mut().for_each(|d| *d *= scale);
+            model.actor.backward(&model.actor_params, actor_cache, dlogits, actor_grads);
+        };
+        let mut critic_job = || {
+            let xc = SeqInput { t, c: c_n, n, obs, graph, reset, h0: h_critic };
+            model.critic.forward(&model.critic_params, critic_cache, &xc);
+            dvalues.resize(t * c_n, 0.0);
+            *vloss = value_loss(
+                critic_cache.values(),
+                old_values,
+                returns,
+                cfg.clip,
+                cfg.huber_delta,
+                cfg.value_loss_coef,
+                dvalues,
+            );
+            dvalues.iter_mut().for_each(|d| *d *= scale);
+            model.critic.backward(&model.critic_params, critic_cache, dvalues, critic_grads);
+        };
+        if parallel_nets {
+            std::thread::scope(|sc| {
+                let h = sc.spawn(critic_job);
+                actor_job();
+                h.join().expect("critic thread panicked");
+            });
+        } else {
+            actor_job();
+            critic_job();
+        }
     }
 }
 
@@ -263,14 +295,24 @@ impl Learner {
                 }
                 let vn = cfg.value_norm.then_some(&self.value_norm);
                 // 3. Gradients of the shards, in parallel.
-                let split = mb.len().div_ceil(GRAD_SHARDS);
+                // Large minibatches are halved across the two gradient shards; small ones
+                // (the authors' 4 chunks) stay whole, with actor and critic on two threads.
+                let halve = mb.len() >= HALVE_AT_CHUNKS;
+                let split = if halve { mb.len().div_ceil(GRAD_SHARDS) } else { mb.len() };
                 let parts: Vec<&[usize]> = mb.chunks(split).collect();
                 let model_ref: &Model = model;
                 let adv_norm = &self.adv_norm;
                 let ro_ref: &Rollout = ro;
                 let run = |sh: &mut GradShard, part: &[usize]| {
                     sh.gather(ro_ref, part, cfg.chunk_len, adv_norm, vn, uses_graph);
-                    sh.grads(model_ref, cfg, part.len(), ro_ref.n, part.len() as f32 / mb.len() as f32);
+                    sh.grads(
+                        model_ref,
+                        cfg,
+                        part.len(),
+                        ro_ref.n,
+                        part.len() as f32 / mb.len() as f32,
+                        !halve && cfg.threads > 1,
+                    );
                 };
                 let (first, rest) = self.shards.split_at_mut(1);
                 if parts.len() > 1 && cfg.threads > 1 {

@@ -122,39 +122,29 @@ fn resume_continues_bit_for_bit() {
 
 #[test]
 fn thread_count_does_not_change_the_result() {
-    let mut s1 = easy_spec(2);
-    s1.train.threads = 1;
-    let mut s2 = easy_spec(2);
-    s2.train.threads = 2;
-    let (a, b) = (tmp("thr-1"), tmp("thr-2"));
-    let m1 = train(
-        &s1,
-        &RunOptions {
-            out: a.clone(),
+    // 20-chunk minibatches are halved across the two gradient shards; 10-chunk ones stay
+    // whole with actor and critic on two threads: both paths must not depend on threads.
+    for (mb, name) in [(4usize, "halved"), (8, "whole")] {
+        let mut s1 = easy_spec(2);
+        s1.train.threads = 1;
+        s1.train.num_mini_batch = mb;
+        let mut s2 = s1.clone();
+        s2.train.threads = 2;
+        let (a, b) = (tmp(&format!("thr-1-{name}")), tmp(&format!("thr-2-{name}")));
+        let opts = |out: &PathBuf| RunOptions {
+            out: out.clone(),
             resume: false,
             progress: false,
             max_iterations: None,
             collector: Default::default(),
-        },
-    )
-    .unwrap()
-    .model;
-    let m2 = train(
-        &s2,
-        &RunOptions {
-            out: b.clone(),
-            resume: false,
-            progress: false,
-            max_iterations: None,
-            collector: Default::default(),
-        },
-    )
-    .unwrap()
-    .model;
-    assert!(m1.actor_params == m2.actor_params, "actor differs between 1 and 2 threads");
-    assert!(m1.critic_params == m2.critic_params, "critic differs between 1 and 2 threads");
-    let _ = std::fs::remove_dir_all(&a);
-    let _ = std::fs::remove_dir_all(&b);
+        };
+        let m1 = train(&s1, &opts(&a)).unwrap().model;
+        let m2 = train(&s2, &opts(&b)).unwrap().model;
+        assert!(m1.actor_params == m2.actor_params, "{name}: actor differs between 1 and 2 threads");
+        assert!(m1.critic_params == m2.critic_params, "{name}: critic differs between 1 and 2 threads");
+        let _ = std::fs::remove_dir_all(&a);
+        let _ = std::fs::remove_dir_all(&b);
+    }
 }
 
 #[test]
