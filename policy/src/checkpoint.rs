@@ -220,19 +220,29 @@ pub fn resolve(path: &Path) -> Result<PathBuf, CheckpointError> {
     }
     let sub = path.join("checkpoints");
     let dir = if sub.is_dir() { sub } else { path.to_path_buf() };
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+    newest_that_loads(&dir, |p| load(p).map(|_| ()).map_err(|e| e.to_string()))
         .map_err(|e| CheckpointError::Io(dir.clone(), e))?
+        .ok_or_else(|| CheckpointError::Invalid(path.to_path_buf(), "no usable checkpoint in this folder".into()))
+}
+
+/// The newest `*.safetensors` (by name) in `dir` for which `check` succeeds;
+/// the others are skipped with a warning on stderr. `Ok(None)` when none passes.
+pub fn newest_that_loads(
+    dir: &Path,
+    check: impl Fn(&Path) -> Result<(), String>,
+) -> Result<Option<PathBuf>, std::io::Error> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.extension().is_some_and(|x| x == "safetensors"))
         .collect();
     files.sort();
     while let Some(p) = files.pop() {
-        match load(&p) {
-            Ok(_) => return Ok(p),
+        match check(&p) {
+            Ok(()) => return Ok(Some(p)),
             Err(e) => eprintln!("warning: skipping {e}"),
         }
     }
-    Err(CheckpointError::Invalid(path.to_path_buf(), "no usable checkpoint in this folder".into()))
+    Ok(None)
 }
 
 #[cfg(test)]

@@ -205,19 +205,10 @@ pub fn load(path: &Path) -> Result<RunState, String> {
 /// The newest checkpoint of run folder `out` that loads, skipping (and naming) broken ones.
 pub fn latest(out: &Path) -> Result<Option<PathBuf>, String> {
     let dir = out.join("checkpoints");
-    let Ok(rd) = std::fs::read_dir(&dir) else { return Ok(None) };
-    let mut files: Vec<PathBuf> = rd
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "safetensors"))
-        .collect();
-    files.sort();
-    while let Some(p) = files.pop() {
-        match load(&p) {
-            Ok(_) => return Ok(Some(p)),
-            Err(e) => eprintln!("warning: skipping {e}"),
-        }
+    if !dir.is_dir() {
+        return Ok(None);
     }
-    Ok(None)
+    policy::checkpoint::newest_that_loads(&dir, |p| load(p).map(|_| ())).map_err(|e| format!("{}: {e}", dir.display()))
 }
 
 /// A checkpoint file, or a run folder's latest checkpoint that loads as a run

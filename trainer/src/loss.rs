@@ -1,6 +1,7 @@
 //! The PPO losses and their gradients with respect to the network outputs
 //! (logits, values). The network's own backward takes it from there.
 
+use policy::categorical::log_softmax;
 use shm_types::NUM_ACTIONS;
 
 /// Statistics of one minibatch's actor loss.
@@ -14,17 +15,6 @@ pub struct PolicyStats {
     pub approx_kl: f32,
     /// Fraction of samples whose ratio left `[1 - clip, 1 + clip]`.
     pub clip_frac: f32,
-}
-
-/// Log-softmax of one row of logits, written into `out`.
-#[inline]
-pub fn log_softmax(z: &[f32], out: &mut [f32]) {
-    let m = z.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
-    let s: f32 = z.iter().map(|&v| (v - m).exp()).sum();
-    let l = m + s.ln();
-    for (o, &v) in out.iter_mut().zip(z) {
-        *o = v - l;
-    }
 }
 
 /// Actor loss `L = -mean(min(r A, clip(r, 1-eps, 1+eps) A)) - ent_coef * mean(H)`

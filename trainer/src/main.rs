@@ -214,18 +214,7 @@ struct PlotArgs {
 struct Usage(String);
 
 fn parse_obstacles(s: &str) -> Result<(usize, usize), Usage> {
-    let bad = || Usage(format!("--obstacles {s:?}: expected a count like 3 or an inclusive range like 0..10"));
-    if let Some((a, b)) = s.split_once("..") {
-        let a: usize = a.trim().parse().map_err(|_| bad())?;
-        let b: usize = b.trim_start_matches('=').trim().parse().map_err(|_| bad())?;
-        if a > b {
-            return Err(Usage(format!("--obstacles {s:?}: the range is empty ({a} > {b})")));
-        }
-        Ok((a, b))
-    } else {
-        let m: usize = s.trim().parse().map_err(|_| bad())?;
-        Ok((m, m))
-    }
+    world_server::serve::parse_obstacles(s).map_err(|e| Usage(format!("--obstacles {s:?}: {e}")))
 }
 
 fn env_config(w: &WorldArgs) -> Result<EnvConfig, Usage> {

@@ -29,7 +29,7 @@ pub fn sample_action(logits: &[f32], u: f32) -> (u8, f32) {
 /// The greedy action and its log-prob.
 pub fn greedy_action(logits: &[f32]) -> (u8, f32) {
     let mut lp = [0.0f32; NUM_ACTIONS];
-    crate::loss::log_softmax(logits, &mut lp);
+    policy::categorical::log_softmax(logits, &mut lp);
     let mut best = 0;
     for k in 1..NUM_ACTIONS {
         if lp[k] > lp[best] {
@@ -424,8 +424,8 @@ impl Collector {
     pub fn seek_episodes(&mut self, e: u64) {
         for s in &mut self.shards {
             for w in 0..s.env.worlds() {
-                while s.env.episode(w) < e {
-                    s.env.reset_world(w);
+                if s.env.episode(w) != e {
+                    s.env.start_episode_number(w, e);
                 }
             }
         }
@@ -524,7 +524,7 @@ mod tests {
     fn sampling_follows_the_distribution() {
         let logits = [0.0f32, 1.0, 2.0, -1.0, 0.5];
         let mut lp = [0.0; 5];
-        crate::loss::log_softmax(&logits, &mut lp);
+        policy::categorical::log_softmax(&logits, &mut lp);
         let mut counts = [0usize; 5];
         let draws = 200_000u64;
         for k in 0..draws {

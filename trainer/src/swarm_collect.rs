@@ -202,7 +202,7 @@ impl ActionSource for SwarmCollector {
                     return Err(format!("swarm: action {a} out of range"));
                 }
                 let r = w * n + i;
-                crate::loss::log_softmax(&logits[r * NUM_ACTIONS..(r + 1) * NUM_ACTIONS], &mut lp);
+                policy::categorical::log_softmax(&logits[r * NUM_ACTIONS..(r + 1) * NUM_ACTIONS], &mut lp);
                 actions[r] = a as u8;
                 logp[r] = lp[a as usize];
                 if row.acted[i] != 0 {

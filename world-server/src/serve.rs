@@ -9,14 +9,11 @@
 //! does). Agents draw their sampled actions from that number
 //! (`policy::categorical::action_uniform(seed, e, w, i, t)`).
 
-use shm_types::payload::{
-    AgentStates, EntityStates, EpisodeMetrics as WireMetrics, TransitionRow, MAX_AGENTS, MAX_OBSTACLES,
-};
-use shm_types::GraphBatch;
+use shm_types::payload::{AgentStates, EntityStates, EpisodeMetrics as WireMetrics, MAX_AGENTS, MAX_OBSTACLES};
 use swarm::WorldSim;
 
 use crate::config::{ConfigError, EnvConfig, Task};
-use crate::vec_env::{VecEnv, WorldInit};
+use crate::vec_env::VecEnv;
 
 /// `swarm::WorldSim` over a [`VecEnv`] of K worlds `0..K`.
 pub struct VecEnvSim {
@@ -151,52 +148,14 @@ impl WorldSim for VecEnvSim {
     }
 }
 
-/// Rebuilds what the agents of a swarm step saw (local observations and the
-/// agent-entity graph, exactly as `VecEnv` builds them) from the step's
-/// transition rows: what the trainer's swarm collector needs for its update.
-pub struct TransitionObs {
-    env: VecEnv,
-    init: WorldInit,
-}
-
-impl TransitionObs {
-    /// For transitions of K = `worlds` worlds of `cfg` (Target).
-    pub fn new(cfg: &EnvConfig, worlds: usize) -> Result<Self, ConfigError> {
-        let env = VecEnv::new(cfg, 0, 0, worlds)?;
-        Ok(TransitionObs { env, init: WorldInit::default() })
-    }
-
-    /// `obs [K * N * 6]` and `graph` (K worlds) of the state in `rows` (K rows).
-    /// Fails (naming the field) on a row that is not a valid world state.
-    pub fn fill(&mut self, rows: &[TransitionRow], obs: &mut [f32], graph: &mut GraphBatch) -> Result<(), ConfigError> {
-        let n = self.env.agents();
-        if rows.len() != self.env.worlds() {
-            return Err(ConfigError::new("rows", format!("expected {} worlds, got {}", self.env.worlds(), rows.len())));
-        }
-        for (w, r) in rows.iter().enumerate() {
-            let i = &mut self.init;
-            i.pos.clear();
-            i.pos.extend_from_slice(&r.pos[..n]);
-            i.vel.clear();
-            i.vel.extend_from_slice(&r.vel[..n]);
-            i.goals.clear();
-            i.goals.extend_from_slice(&r.goal[..n]);
-            i.obstacles.clear();
-            i.obstacles.extend_from_slice(&r.obstacle[..(r.obstacles as usize).min(MAX_OBSTACLES)]);
-            self.env.set_world(w, i)?;
-        }
-        self.env.local_obs(obs);
-        self.env.build_graph(graph);
-        Ok(())
-    }
-}
-
-/// Parses `--obstacles`: `M` or an inclusive range `A..B` (the count is drawn
+/// Parses `--obstacles`: `M` or an inclusive range `A..B` (also written `A..=B`; the count is drawn
 /// per episode and world). Returns `(min, max)`.
 pub fn parse_obstacles(s: &str) -> Result<(usize, usize), ConfigError> {
     let bad = || ConfigError::new("obstacles", format!("expected a count M or a range A..B, got {s:?}"));
     let (a, b) = match s.split_once("..") {
-        Some((a, b)) => (a.trim().parse().map_err(|_| bad())?, b.trim().parse().map_err(|_| bad())?),
+        Some((a, b)) => {
+            (a.trim().parse().map_err(|_| bad())?, b.trim_start_matches('=').trim().parse().map_err(|_| bad())?)
+        }
         None => {
             let m = s.trim().parse().map_err(|_| bad())?;
             (m, m)
@@ -254,42 +213,6 @@ mod tests {
         assert!((m.reward - mean).abs() < 1e-4, "{} vs {mean}", m.reward);
         sim.reset(3);
         assert_eq!(sim.env().episode(0), 3);
-    }
-
-    #[test]
-    fn transition_rows_rebuild_the_observations_and_graph_the_agents_saw() {
-        let cfg = EnvConfig { obstacles_min: 1, obstacles_max: 4, ..EnvConfig::new(Task::Target, 4, 4) };
-        let mut env = VecEnv::new(&cfg, 9, 0, 3).unwrap();
-        let mut rewards = vec![0.0; 12];
-        env.step(&[1, 2, 3, 4, 0, 1, 2, 3, 4, 0, 1, 2], &mut rewards);
-        let rows: Vec<TransitionRow> = (0..3)
-            .map(|w| {
-                let v = env.world(w);
-                let mut r = TransitionRow::default();
-                for i in 0..4 {
-                    r.pos[i] = [v.pos_x[i], v.pos_y[i]];
-                    r.vel[i] = [v.vel_x[i], v.vel_y[i]];
-                    r.goal[i] = [v.target_x[i], v.target_y[i]];
-                }
-                for o in 0..v.obstacle_x.len() {
-                    r.obstacle[o] = [v.obstacle_x[o], v.obstacle_y[o]];
-                }
-                r.obstacles = v.obstacle_x.len() as u32;
-                r
-            })
-            .collect();
-        let (mut want_obs, mut got_obs) = (vec![0.0; 72], vec![1.0; 72]);
-        let (mut want_g, mut got_g) = (GraphBatch::default(), GraphBatch::default());
-        env.local_obs(&mut want_obs);
-        env.build_graph(&mut want_g);
-        let mut t = TransitionObs::new(&cfg, 3).unwrap();
-        t.fill(&rows, &mut got_obs, &mut got_g).unwrap();
-        assert_eq!(got_obs, want_obs);
-        assert_eq!(got_g, want_g);
-        assert!(want_g.edges() > 0);
-        let mut bad = rows.clone();
-        bad[1].pos[2][0] = f32::NAN;
-        assert!(t.fill(&bad, &mut got_obs, &mut got_g).unwrap_err().field.starts_with("pos"));
     }
 
     #[test]

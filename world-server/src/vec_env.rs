@@ -283,6 +283,12 @@ impl VecEnv {
         self.start_episode(w, e);
     }
 
+    /// Local world `w` starts episode `e` directly (as if reset `e` times after
+    /// `new`): a resumed run continues where its worlds were.
+    pub fn start_episode_number(&mut self, w: usize, e: u64) {
+        self.start_episode(w, e);
+    }
+
     fn start_episode(&mut self, w: usize, e: u64) {
         let mut rng = episode_rng(self.seed, (self.first_world + w) as u64, e);
         self.st.episode[w] = e;
