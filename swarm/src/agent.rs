@@ -504,6 +504,12 @@ fn agent_loop<S: Service, B: AgentBrain>(cfg: &AgentConfig, brain: &mut B) -> Re
                 }
             }
             // Wait for round r from every sensed agent (until the step's deadline).
+            // With the barrier, the world may see a sender's message (and wake us)
+            // while that sender's `send` is still delivering to the other
+            // subscribers: a wake-up that finds messages still missing is followed
+            // by short naps (doubling from 50 us to 5 ms), since no further
+            // wake-up will come for this round.
+            let mut nap: Option<Duration> = None;
             loop {
                 for &j in sensing.union() {
                     if let Some(sub) = &msg_subs[j as usize] {
@@ -522,7 +528,16 @@ fn agent_loop<S: Service, B: AgentBrain>(cfg: &AgentConfig, brain: &mut B) -> Re
                 }
                 match deadline.remaining() {
                     Some(d) => {
-                        let _ = wake.timed_wait(|_| {}, d);
+                        let woken = match nap {
+                            Some(t) => {
+                                nap = Some((t * 2).min(Duration::from_millis(5)));
+                                wake.timed_wait(|_| {}, d.min(t))
+                            }
+                            None => wake.timed_wait(|_| {}, d),
+                        };
+                        if barrier && nap.is_none() && woken.is_ok_and(|n| n > 0) {
+                            nap = Some(Duration::from_micros(50));
+                        }
                     }
                     None => {
                         gave_up = true;
