@@ -203,12 +203,30 @@ pub fn load(path: &Path) -> Result<RunState, String> {
 }
 
 /// The newest checkpoint of run folder `out` that loads, skipping (and naming) broken ones.
+/// `Ok(None)` only when the folder holds no checkpoint file at all; files that
+/// all fail to load are an error (a run must not silently start over on top of them).
 pub fn latest(out: &Path) -> Result<Option<PathBuf>, String> {
     let dir = out.join("checkpoints");
     if !dir.is_dir() {
         return Ok(None);
     }
-    policy::checkpoint::newest_that_loads(&dir, |p| load(p).map(|_| ())).map_err(|e| format!("{}: {e}", dir.display()))
+    let found = policy::checkpoint::newest_that_loads(&dir, |p| load(p).map(|_| ()))
+        .map_err(|e| format!("{}: {e}", dir.display()))?;
+    if found.is_none() {
+        let files = std::fs::read_dir(&dir)
+            .map_err(|e| format!("{}: {e}", dir.display()))?
+            .filter_map(|e| e.ok())
+            .filter(|e| e.path().extension().is_some_and(|x| x == "safetensors"))
+            .count();
+        if files > 0 {
+            return Err(format!(
+                "{}: none of its {files} checkpoint files loads as a run checkpoint of this build (see the warnings \
+                 above); move them away to start the run over, or train into a new --out",
+                dir.display()
+            ));
+        }
+    }
+    Ok(found)
 }
 
 /// A checkpoint file, or a run folder's latest checkpoint that loads as a run

@@ -175,6 +175,26 @@ fn a_corrupt_checkpoint_is_refused_and_skipped() {
     assert_eq!(trainer::ckpt::resolve(&out).unwrap(), trainer::ckpt::path_for(&out, 1));
     std::fs::write(&p2, &bytes[..100]).unwrap();
     assert!(trainer::ckpt::load(&p2).is_err());
+    // With every checkpoint broken, --resume refuses instead of starting over
+    // on top of the run (which would truncate its metrics).
+    let p1 = trainer::ckpt::path_for(&out, 1);
+    std::fs::write(&p1, b"not a checkpoint").unwrap();
+    let metrics = std::fs::read_to_string(out.join("metrics.jsonl")).unwrap();
+    assert_eq!(metrics.lines().count(), 2);
+    let resumed = train(
+        &s,
+        &RunOptions {
+            out: out.clone(),
+            resume: true,
+            progress: false,
+            max_iterations: None,
+            collector: Default::default(),
+        },
+    );
+    let err = resumed.err().expect("resume over broken checkpoints must be refused").to_string();
+    assert!(err.contains("none of its 2 checkpoint files loads"), "{err}");
+    assert_eq!(std::fs::read_to_string(out.join("metrics.jsonl")).unwrap(), metrics, "metrics were touched");
+    assert!(trainer::ckpt::resolve(&out).is_err());
     let _ = std::fs::remove_dir_all(&out);
 }
 
