@@ -3,7 +3,10 @@
 //!
 //! Per step, for each of the K worlds, with L UniMP layers (rounds 0..=L):
 //! - round 0: publish the own goal `g_i` (neighbours need it for their edge
-//!   features; an agent reads no other agent's goal from the world);
+//!   features; an agent reads no other agent's goal from the world). The goal
+//!   is the message beacon: every message carries it, so the runtime runs this
+//!   round only on an episode's first step (or when a sensed neighbour's goal
+//!   is not in yet, after a rejoin) and skips it on the other steps;
 //! - round 1: from the neighbours' goals build the sensed list (receiver-relative
 //!   `[v_j - v_i, p_j - p_i, g_j - p_i]`, distance; goals and obstacles with
 //!   `v = 0`, `g = p`; all N goal entities are sensed entities, not only one's
@@ -123,7 +126,7 @@ impl PolicyBrain {
         &self.params
     }
 
-    /// Builds world `w`'s sensed list from the frame and the neighbours' goals (round 0).
+    /// Builds world `w`'s sensed list from the frame and the neighbours' goals (their beacons).
     fn build_sensed(&mut self, w: usize, ctx: &StepCtx, goals: &Inbox) {
         let me = ctx.agent;
         let (fr, en) = (&ctx.frame[w], &ctx.entities[w]);
@@ -141,9 +144,9 @@ impl PolicyBrain {
             sensed.push(Sensed { src_type: t, feat, dist: d });
         };
         for &j in ctx.sensed.agents(w) {
-            let Some(m) = goals.get(j as usize, w) else { continue };
+            let Some(gj) = goals.beacon(j as usize, w) else { continue };
             let (vj, pj) = (fr.vel[j as usize], fr.pos[j as usize]);
-            push(TYPE_AGENT, [vj[0], vj[1], pj[0], pj[1], m.h[0], m.h[1]]);
+            push(TYPE_AGENT, [vj[0], vj[1], pj[0], pj[1], gj[0], gj[1]]);
             nbr.push(j);
         }
         for &g in ctx.sensed.goals(w) {
@@ -215,9 +218,19 @@ impl PolicyBrain {
 }
 
 impl AgentBrain for PolicyBrain {
-    /// Round 0 (goals) plus one round per UniMP layer.
+    /// Round 0 (goals, as beacons: run only when a sensed neighbour's goal of
+    /// this episode is not in yet) plus one round per UniMP layer.
     fn rounds(&self) -> usize {
         self.layers + 1
+    }
+
+    fn beacon_round(&self) -> bool {
+        true
+    }
+
+    /// The agent's own goal: what its neighbours cannot sense of it.
+    fn beacon(&self, ctx: &StepCtx, w: usize) -> [f32; shm_types::payload::BEACON_WIDTH] {
+        ctx.entities[w].goal[ctx.agent]
     }
 
     fn begin_episode(&mut self, ctx: &StepCtx) {
@@ -231,7 +244,7 @@ impl AgentBrain for PolicyBrain {
         let gh = self.gh;
         for w in 0..k {
             if round == 0 {
-                out[w].h[..2].copy_from_slice(&ctx.entities[w].goal[ctx.agent]);
+                // Nothing but the beacon (the goal), which the runtime adds.
                 continue;
             }
             if round == 1 {

@@ -204,8 +204,8 @@ fn serve(a: ServeArgs) -> ExitCode {
     match report {
         Ok(r) => {
             eprintln!(
-                "agent-proc {agent}: {:?} after {} steps ({} missing neighbour messages, weights v{})",
-                r.exit, r.steps, r.missing_messages, r.weights_version
+                "agent-proc {agent}: {:?} after {} steps ({} missing neighbour messages, goal round on {} steps, weights v{})",
+                r.exit, r.steps, r.missing_messages, r.beacon_rounds, r.weights_version
             );
             ExitCode::SUCCESS
         }

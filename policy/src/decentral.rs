@@ -38,22 +38,38 @@ pub struct AgentScratch {
     table: Vec<f32>,
     table2: Vec<f32>,
     kv: Vec<f32>,
+    kv_types: Vec<f32>,
     score: Vec<f32>,
     own: Vec<f32>,
     z: Vec<f32>,
     g: Vec<f32>,
 }
 
+/// `a . b` in 8 partial sums, so that it vectorises (one serial sum ran at
+/// scalar speed).
+#[inline(always)]
+fn dot8(a: &[f32], b: &[f32]) -> f32 {
+    let n = a.len();
+    let b = &b[..n];
+    let m = n / 8 * 8;
+    let mut acc = [0.0f32; 8];
+    for (r, v) in a[..m].chunks_exact(8).zip(b[..m].chunks_exact(8)) {
+        for l in 0..8 {
+            acc[l] += r[l] * v[l];
+        }
+    }
+    let mut s = ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
+    for k in m..n {
+        s += a[k] * b[k];
+    }
+    s
+}
+
 /// `y [out] = W [out, in] x [in] (+ b)`.
 fn matvec(w: &[f32], x: &[f32], b: Option<&[f32]>, y: &mut [f32]) {
     let din = x.len();
     for (o, yo) in y.iter_mut().enumerate() {
-        let row = &w[o * din..(o + 1) * din];
-        let mut s = b.map_or(0.0, |b| b[o]);
-        for k in 0..din {
-            s += row[k] * x[k];
-        }
-        *yo = s;
+        *yo = dot8(&w[o * din..(o + 1) * din], x) + b.map_or(0.0, |b| b[o]);
     }
 }
 
@@ -149,21 +165,30 @@ pub fn message(
     let ownp = grow(&mut s.own, pw);
     matvec(w, &own[..hid], Some(b), ownp);
     let n = sensed.len();
+    // Goals' and obstacles' keys and values before the edge term: one per type.
+    let kvt = grow(&mut s.kv_types, ENTITY_ROWS * 2 * hc);
+    for r in 0..ENTITY_ROWS {
+        matvec(
+            &w[hc * hid..3 * hc * hid],
+            &s.table[r * hid..(r + 1) * hid],
+            Some(&b[hc..3 * hc]),
+            &mut kvt[r * 2 * hc..(r + 1) * 2 * hc],
+        );
+    }
     let kv = grow(&mut s.kv, n * 2 * hc);
     let score = grow(&mut s.score, n * h);
     let mut ef = [0.0f32; 3];
     let mut next_agent = 0;
     for (k, e) in sensed.iter().enumerate() {
-        let state: &[f32] = if e.src_type == TYPE_AGENT {
+        let kvk = &mut kv[k * 2 * hc..(k + 1) * 2 * hc];
+        if e.src_type == TYPE_AGENT {
             let m = &neighbour_msgs[next_agent * hid..(next_agent + 1) * hid];
             next_agent += 1;
-            m
+            matvec(&w[hc * hid..3 * hc * hid], m, Some(&b[hc..3 * hc]), kvk);
         } else {
             let r = Gnn::entity_row(e.src_type);
-            &s.table[r * hid..(r + 1) * hid]
-        };
-        let kvk = &mut kv[k * 2 * hc..(k + 1) * 2 * hc];
-        matvec(&w[hc * hid..3 * hc * hid], state, Some(&b[hc..3 * hc]), kvk);
+            kvk.copy_from_slice(&s.kv_types[r * 2 * hc..(r + 1) * 2 * hc]);
+        }
         g.edge_features.write(&e.feat, e.dist, &mut ef);
         for j in 0..hc {
             let mut x = 0.0;
@@ -174,11 +199,8 @@ pub fn message(
             kvk[hc + j] += x;
         }
         for hh in 0..h {
-            let mut sc = 0.0;
-            for c in hh * hid..(hh + 1) * hid {
-                sc += ownp[c] * kvk[c];
-            }
-            score[k * h + hh] = sc / (hid as f32).sqrt();
+            let hs = hh * hid..(hh + 1) * hid;
+            score[k * h + hh] = dot8(&ownp[hs.clone()], &kvk[hs]) / (hid as f32).sqrt();
         }
     }
     assert_eq!(next_agent * hid, neighbour_msgs.len(), "decentral::message: one message per sensed agent");

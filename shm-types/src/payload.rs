@@ -24,6 +24,8 @@ pub const MAX_OBSTACLES: usize = 16;
 pub const MAX_WORLDS: usize = 128;
 /// Width of one GNN layer message per world (H).
 pub const MSG_WIDTH: usize = 16;
+/// Width of the per-episode constant every message carries (a goal: 2).
+pub const BEACON_WIDTH: usize = 2;
 /// Maximum number of message rounds per step (GNN layers exchanged).
 pub const MAX_ROUNDS: usize = 8;
 /// Maximum number of `f32` parameters in one weight blob.
@@ -152,11 +154,13 @@ pod! {
 }
 
 pod! {
-    /// One world's message of one agent for one round: `h_i^l` (or, in round 0,
-    /// whatever the brain sends first, e.g. its goal).
+    /// One world's message of one agent for one round: `h_i^l`, plus the
+    /// sender's per-episode constant (its goal) that every message carries.
     pub struct MessageRow {
         /// The message vector `[H]`.
         pub h: [f32; MSG_WIDTH],
+        /// The sender's beacon in this world (constant within an episode).
+        pub beacon: [f32; BEACON_WIDTH],
     }
 }
 
@@ -306,7 +310,7 @@ mod tests {
     fn rows_have_the_expected_fixed_sizes() {
         assert_eq!(core::mem::size_of::<AgentStates>(), MAX_AGENTS * 16);
         assert_eq!(core::mem::size_of::<EntityStates>(), (MAX_AGENTS + MAX_OBSTACLES) * 8 + 8);
-        assert_eq!(core::mem::size_of::<MessageRow>(), MSG_WIDTH * 4);
+        assert_eq!(core::mem::size_of::<MessageRow>(), (MSG_WIDTH + BEACON_WIDTH) * 4);
         assert_eq!(core::mem::size_of::<ActionRow>(), 8);
         assert_eq!(core::mem::size_of::<FrameHeader>(), 8 * 3 + 4 * 6 + MAX_AGENTS);
         // No hidden padding anywhere: Pod would refuse to derive otherwise, and

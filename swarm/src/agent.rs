@@ -47,32 +47,44 @@ impl StepCtx<'_> {
     }
 }
 
-/// The messages the sensed agents sent in one round (or none, before round 0).
+/// The messages the sensed agents sent in one round (or none, before round 0),
+/// and the beacons they sent this episode.
 pub struct Inbox<'a> {
-    store: Option<(&'a MessageStore, usize)>,
+    store: Option<&'a MessageStore>,
+    round: Option<usize>,
     episode: u64,
     step: u32,
 }
 
 impl Inbox<'_> {
-    /// An inbox with no messages (what round 0 sees).
+    /// An inbox with no messages and no beacons.
     pub fn empty() -> Inbox<'static> {
-        Inbox { store: None, episode: 0, step: 0 }
+        Inbox { store: None, round: None, episode: 0, step: 0 }
     }
 
     /// Agent `j`'s message for world `w`, or `None` if it did not arrive before
     /// the deadline (treat the neighbour as absent).
     pub fn get(&self, j: usize, w: usize) -> Option<&MessageRow> {
-        let (store, round) = self.store?;
+        let (store, round) = (self.store?, self.round?);
         store.get(j, round, self.episode, self.step).and_then(|rows| rows.get(w))
+    }
+
+    /// Agent `j`'s beacon for world `w` in this episode (from any of its messages
+    /// of this episode), or `None` if none arrived (treat the neighbour as absent).
+    pub fn beacon(&self, j: usize, w: usize) -> Option<[f32; BEACON_WIDTH]> {
+        let store = self.store?;
+        store.has_beacon(j, self.episode).then(|| store.beacons[j].get(w).copied()).flatten()
     }
 }
 
-/// Received messages, one slot per (sender, round), stamped with the step.
+/// Received messages, one slot per (sender, round), stamped with the step; and
+/// per sender the beacons of its newest message, stamped with the episode.
 pub struct MessageStore {
     rounds: usize,
     stamp: Vec<Option<(u64, u32)>>,
     rows: Vec<Vec<MessageRow>>,
+    beacon_episode: Vec<u64>,
+    beacons: Vec<Vec<[f32; BEACON_WIDTH]>>,
 }
 
 impl MessageStore {
@@ -82,6 +94,8 @@ impl MessageStore {
             rounds: rounds.max(1),
             stamp: vec![None; slots],
             rows: (0..slots).map(|_| vec![MessageRow::default(); worlds]).collect(),
+            beacon_episode: vec![0; agents],
+            beacons: vec![vec![[0.0; BEACON_WIDTH]; worlds]; agents],
         }
     }
 
@@ -94,9 +108,21 @@ impl MessageStore {
         self.get(j, round, episode, step).is_some()
     }
 
-    /// Stores a received message unless older than the current step.
+    /// Whether agent `j`'s beacons of `episode` are in (episodes count from 1).
+    fn has_beacon(&self, j: usize, episode: u64) -> bool {
+        self.beacon_episode.get(j) == Some(&episode)
+    }
+
+    /// Stores a received message unless older than the current step; its
+    /// beacons are kept if they are from the current episode.
     fn put(&mut self, h: &MessageHeader, rows: &[MessageRow], now: (u64, u32)) {
         let (j, r) = (h.agent as usize, h.round as usize);
+        if j < self.beacon_episode.len() && h.episode == now.0 && self.beacon_episode[j] != now.0 {
+            for (b, row) in self.beacons[j].iter_mut().zip(rows) {
+                *b = row.beacon;
+            }
+            self.beacon_episode[j] = now.0;
+        }
         if r >= self.rounds || (h.episode, h.step) < now {
             return;
         }
@@ -117,6 +143,21 @@ impl MessageStore {
 pub trait AgentBrain {
     /// Number of message rounds per step (0: act on the frame alone).
     fn rounds(&self) -> usize;
+
+    /// Whether round 0 only exchanges beacons (see [`Self::beacon`]). The runtime
+    /// then runs round 0 only when the beacon of a sensed agent is not in yet for
+    /// this episode (the episode's first step; after a neighbour rejoins) and
+    /// skips it otherwise: beacons are constant within an episode and every
+    /// message carries its sender's.
+    fn beacon_round(&self) -> bool {
+        false
+    }
+
+    /// This agent's per-episode constant for world `w` (e.g. its goal), sent with
+    /// every message it publishes.
+    fn beacon(&self, _ctx: &StepCtx, _w: usize) -> [f32; BEACON_WIDTH] {
+        [0.0; BEACON_WIDTH]
+    }
 
     /// A new episode starts in all worlds (reset recurrent state).
     fn begin_episode(&mut self, ctx: &StepCtx);
@@ -205,6 +246,8 @@ pub struct AgentReport {
     pub missing_messages: u64,
     /// Weight version in use at the end.
     pub weights_version: u64,
+    /// Steps on which a beacons-only round 0 ran (see [`AgentBrain::beacon_round`]).
+    pub beacon_rounds: u64,
 }
 
 /// Failures of [`run_agent`].
@@ -267,6 +310,7 @@ fn agent_loop<S: Service, B: AgentBrain>(cfg: &AgentConfig, brain: &mut B) -> Re
                         steps: 0,
                         missing_messages: 0,
                         weights_version: 0,
+                        beacon_rounds: 0,
                     });
                 }
                 if startup.remaining().is_none() {
@@ -331,8 +375,9 @@ fn agent_loop<S: Service, B: AgentBrain>(cfg: &AgentConfig, brain: &mut B) -> Re
     let mut last_frame = Instant::now();
     let mut last_check = Instant::now();
     let mut last_join = Instant::now();
+    let beacon_rounds = std::cell::Cell::new(0u64);
     let report = |exit, steps, missing_messages, weights_version| {
-        Ok(AgentReport { exit, steps, missing_messages, weights_version })
+        Ok(AgentReport { exit, steps, missing_messages, weights_version, beacon_rounds: beacon_rounds.get() })
     };
 
     loop {
@@ -476,19 +521,36 @@ fn agent_loop<S: Service, B: AgentBrain>(cfg: &AgentConfig, brain: &mut B) -> Re
         }
 
         let barrier = hdr.flags & FRAME_ROUND_BARRIER != 0;
+        let beacon_round = brain.beacon_round();
         let mut round_done = [0u64; MAX_ROUNDS];
         let mut missing = 0u32;
         let mut gave_up = false;
         for r in 0..rounds {
+            // Round 0 of a beacon-round brain: skipped when every sensed agent's
+            // beacon of this episode is already in (from its earlier messages).
+            let beacons_only = r == 0 && beacon_round;
+            if beacons_only {
+                for &j in sensing.union() {
+                    if let Some(sub) = &msg_subs[j as usize] {
+                        while let Some(s) = sub.receive().map_err(ipc)? {
+                            store.put(s.user_header(), s.payload(), now);
+                        }
+                    }
+                }
+                if sensing.union().iter().all(|&j| store.has_beacon(j as usize, now.0)) {
+                    round_done[0] = monotonic_ns();
+                    continue;
+                }
+                beacon_rounds.set(beacon_rounds.get() + 1);
+            }
             {
-                let inbox = if r == 0 {
-                    Inbox::empty()
-                } else {
-                    Inbox { store: Some((&store, r - 1)), episode: now.0, step: now.1 }
-                };
+                let inbox = Inbox { store: Some(&store), round: r.checked_sub(1), episode: now.0, step: now.1 };
                 let s = msg_pub.loan_slice_uninit(k).map_err(ipc)?;
                 let mut s = s.write_from_fn(|_| MessageRow::default());
                 brain.message(r, &ctx, &inbox, s.payload_mut());
+                for (w, row) in s.payload_mut().iter_mut().enumerate() {
+                    row.beacon = brain.beacon(&ctx, w);
+                }
                 *s.user_header_mut() =
                     MessageHeader { episode: now.0, step: now.1, round: r as u32, agent: me as u32, _pad: 0 };
                 s.send().map_err(ipc)?;
@@ -509,7 +571,10 @@ fn agent_loop<S: Service, B: AgentBrain>(cfg: &AgentConfig, brain: &mut B) -> Re
             // subscribers: a wake-up that finds messages still missing is followed
             // by short naps (doubling from 50 us to 5 ms), since no further
             // wake-up will come for this round.
-            let mut nap: Option<Duration> = None;
+            // A beacons-only round 0 waits for the beacons, which a neighbour that
+            // skipped the round sends with its round-1 message: no wake-up is due
+            // for it in barrier mode, so that wait naps from the start.
+            let mut nap: Option<Duration> = (beacons_only && barrier).then(|| Duration::from_micros(50));
             loop {
                 for &j in sensing.union() {
                     if let Some(sub) = &msg_subs[j as usize] {
@@ -518,7 +583,18 @@ fn agent_loop<S: Service, B: AgentBrain>(cfg: &AgentConfig, brain: &mut B) -> Re
                         }
                     }
                 }
-                let pending = sensing.union().iter().filter(|&&j| !store.has(j as usize, r, now.0, now.1)).count();
+                let pending = sensing
+                    .union()
+                    .iter()
+                    .filter(|&&j| {
+                        let j = j as usize;
+                        if beacons_only {
+                            !store.has_beacon(j, now.0)
+                        } else {
+                            !store.has(j, r, now.0, now.1)
+                        }
+                    })
+                    .count();
                 if pending == 0 {
                     break;
                 }
@@ -550,11 +626,7 @@ fn agent_loop<S: Service, B: AgentBrain>(cfg: &AgentConfig, brain: &mut B) -> Re
         }
 
         {
-            let inbox = if rounds == 0 {
-                Inbox::empty()
-            } else {
-                Inbox { store: Some((&store, rounds - 1)), episode: now.0, step: now.1 }
-            };
+            let inbox = Inbox { store: Some(&store), round: rounds.checked_sub(1), episode: now.0, step: now.1 };
             let s = act_pub.loan_slice_uninit(k).map_err(ipc)?;
             let mut s = s.write_from_fn(|_| ActionRow::default());
             brain.act(&ctx, &inbox, s.payload_mut());

@@ -82,10 +82,16 @@ fn swarm_equals_reference(sync: RoundSync, greedy: bool, obstacles: (usize, usiz
     let report = world.join().unwrap().unwrap();
     assert!(report.faults.is_empty(), "{:?}", report.faults);
     assert_eq!(report.rounds_us.len(), model.gnn_layers + 1);
+    let mut beacon_rounds = 0;
     for a in agents {
         let r = a.join().unwrap().unwrap();
         assert_eq!((r.exit, r.missing_messages, r.weights_version), (AgentExit::Shutdown, 0, episodes));
+        // The goal round runs at most on each episode's first step: later steps
+        // take the neighbours' goals from the beacons of their earlier messages.
+        assert!(r.beacon_rounds <= episodes, "goal round on {} of {} steps", r.beacon_rounds, r.steps);
+        beacon_rounds += r.beacon_rounds;
     }
+    assert!(beacon_rounds > 0, "no agent ever ran the goal round");
     let want = reference_rollout(&env_cfg, seed, k, episodes, &model, &params, greedy);
     assert_same_rollout(&got, &want);
     // The episode metrics are the worlds' means.
