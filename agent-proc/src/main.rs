@@ -116,8 +116,8 @@ struct BenchArgs {
     /// Message rounds of the toy brain's whole step.
     #[arg(long, default_value_t = 2)]
     rounds: usize,
-    /// Measure the whole step with the real policy brain (2 UniMP layers: goal
-    /// round + 2 message rounds) instead of the toy brain.
+    /// Measure the whole step with the real policy brain (2 UniMP layers; the goal
+    /// round runs on an episode's first step only) instead of the toy brain.
     #[arg(long)]
     policy: bool,
     /// Round synchronisation: `auto`, `barrier` or `neighbours`.
