@@ -385,8 +385,9 @@ impl Gnn {
                     for hh in 0..h {
                         let wgt = att[k * h + hh] * inv_h;
                         let base = hh * hid;
-                        for cidx in 0..hid {
-                            outr[cidx] += wgt * (kv[hc + base + cidx] + ewk[base + cidx]);
+                        let (vh, ewh) = (&kv[hc + base..hc + base + hid], &ewk[base..base + hid]);
+                        for ((o, &v), &ew) in outr.iter_mut().zip(vh).zip(ewh) {
+                            *o += wgt * (v + ew);
                         }
                     }
                 }
@@ -560,13 +561,18 @@ impl Gnn {
                     let (kh, qh, ewh) = (&kv[hs.clone()], &q[hs.clone()], &ewk[hs.clone()]);
                     let (dqh, dewh) = (&mut dq[hs.clone()], &mut dewk[hs.clone()]);
                     let (dkh, dvh) = (&mut dkk[hs.clone()], &mut dvv[hs]);
-                    for cidx in 0..hid {
-                        let dk = dsh * qh[cidx];
-                        let dv = wgt * dpre[cidx];
-                        dqh[cidx] += dsh * (kh[cidx] + ewh[cidx]);
-                        dewh[cidx] = dk + dv;
-                        dkh[cidx] = dk;
-                        dvh[cidx] = dv;
+                    // Four zipped loops (no indexing) so that each vectorises.
+                    for ((dq, &k), &ew) in dqh.iter_mut().zip(kh).zip(ewh) {
+                        *dq += dsh * (k + ew);
+                    }
+                    for (dk, &q) in dkh.iter_mut().zip(qh) {
+                        *dk = dsh * q;
+                    }
+                    for (dv, &d) in dvh.iter_mut().zip(dpre) {
+                        *dv = wgt * d;
+                    }
+                    for ((de, &dk), &dv) in dewh.iter_mut().zip(dkh.iter()).zip(dvh.iter()) {
+                        *de = dk + dv;
                     }
                 }
                 let dst = if is_agent { &mut dp[off..off + 2 * hc] } else { &mut dpt[off..off + 2 * hc] };

@@ -235,16 +235,17 @@ pub fn layernorm_fwd(x: &[f32], w: usize, g: &[f32], b: &[f32], y: &mut [f32], x
 #[inline(always)]
 fn layernorm_fwd_impl(x: &[f32], w: usize, g: &[f32], b: &[f32], y: &mut [f32], xhat: &mut [f32], rstd: &mut [f32]) {
     let rows = rstd.len();
+    let (g, b) = (&g[..w], &b[..w]);
     for r in 0..rows {
         let xr = &x[r * w..(r + 1) * w];
         let (mean, var) = mean_var(xr);
         let rs = 1.0 / (var + LN_EPS).sqrt();
         rstd[r] = rs;
         let (yr, hr) = (&mut y[r * w..(r + 1) * w], &mut xhat[r * w..(r + 1) * w]);
-        for k in 0..w {
-            let h = (xr[k] - mean) * rs;
-            hr[k] = h;
-            yr[k] = h * g[k] + b[k];
+        for ((((yk, hk), &xk), &gk), &bk) in yr.iter_mut().zip(hr.iter_mut()).zip(xr).zip(g).zip(b) {
+            let h = (xk - mean) * rs;
+            *hk = h;
+            *yk = h * gk + bk;
         }
     }
     flops_add(rows * w * 8);
@@ -280,20 +281,32 @@ fn layernorm_bwd_impl(
 ) {
     let rows = rstd.len();
     let inv = 1.0 / w as f32;
+    let (g, dg, db) = (&g[..w], &mut dg[..w], &mut db[..w]);
+    let m = w / 8 * 8;
+    // Zipped loops and 8 partial sums (no indexing, no serial sum) so that each vectorises.
     for r in 0..rows {
         let (dyr, hr) = (&dy[r * w..(r + 1) * w], &xhat[r * w..(r + 1) * w]);
-        let (mut s1, mut s2) = (0.0f32, 0.0f32);
-        for k in 0..w {
+        for (((dgk, dbk), &d), &h) in dg.iter_mut().zip(db.iter_mut()).zip(dyr).zip(hr) {
+            *dgk += d * h;
+            *dbk += d;
+        }
+        let (mut a1, mut a2) = ([0.0f32; 8], [0.0f32; 8]);
+        for ((dc, gc), hc) in dyr[..m].chunks_exact(8).zip(g[..m].chunks_exact(8)).zip(hr[..m].chunks_exact(8)) {
+            for l in 0..8 {
+                let dh = dc[l] * gc[l];
+                a1[l] += dh;
+                a2[l] += dh * hc[l];
+            }
+        }
+        let (mut s1, mut s2) = (a1.iter().sum::<f32>(), a2.iter().sum::<f32>());
+        for k in m..w {
             let dh = dyr[k] * g[k];
             s1 += dh;
             s2 += dh * hr[k];
-            dg[k] += dyr[k] * hr[k];
-            db[k] += dyr[k];
         }
-        let (m1, m2) = (s1 * inv, s2 * inv);
-        let dxr = &mut dx[r * w..(r + 1) * w];
-        for k in 0..w {
-            dxr[k] = rstd[r] * (dyr[k] * g[k] - m1 - hr[k] * m2);
+        let (m1, m2, rs) = (s1 * inv, s2 * inv, rstd[r]);
+        for (((o, &d), &gk), &h) in dx[r * w..(r + 1) * w].iter_mut().zip(dyr).zip(g).zip(hr) {
+            *o = rs * (d * gk - m1 - h * m2);
         }
     }
     flops_add(rows * w * 11);
@@ -309,11 +322,11 @@ pub fn relu_fwd(x: &mut [f32]) {
 
 /// ReLU backward in place: `dy *= (y > 0)` where `y` is the ReLU output.
 pub fn relu_bwd(dy: &mut [f32], y: &[f32]) {
-    for (d, &v) in dy.iter_mut().zip(y) {
-        if v <= 0.0 {
-            *d = 0.0;
-        }
-    }
+    // A select, not a conditional store: the branchy form compiled to per-element
+    // mask extraction and jumps (7% of an update's samples in a profile).
+    crate::with_avx2!(for (d, &v) in dy.iter_mut().zip(y) {
+        *d = if v > 0.0 { *d } else { 0.0 };
+    });
     flops_add(dy.len());
 }
 

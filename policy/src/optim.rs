@@ -35,14 +35,15 @@ impl Adam {
         let step = (self.lr as f64 / bc1) as f32;
         let rbc2 = (1.0 / bc2.sqrt()) as f32;
         let (b1, b2, eps) = (self.beta1, self.beta2, self.eps);
-        for i in 0..params.len() {
-            let g = grads[i];
-            let m = b1 * self.m[i] + (1.0 - b1) * g;
-            let v = b2 * self.v[i] + (1.0 - b2) * g * g;
-            self.m[i] = m;
-            self.v[i] = v;
-            params[i] -= step * m / (v.sqrt() * rbc2 + eps);
-        }
+        let (ms, vs) = (&mut self.m, &mut self.v);
+        // Zipped iterators (no bounds checks) so that the loop vectorises.
+        crate::with_avx2!(for (((p, &g), m), v) in params.iter_mut().zip(grads).zip(ms.iter_mut()).zip(vs.iter_mut()) {
+            let mn = b1 * *m + (1.0 - b1) * g;
+            let vn = b2 * *v + (1.0 - b2) * g * g;
+            *m = mn;
+            *v = vn;
+            *p -= step * mn / (vn.sqrt() * rbc2 + eps);
+        })
     }
 }
 
@@ -51,7 +52,19 @@ impl Adam {
 /// before clipping. A non-finite norm leaves `grads` untouched and is returned as is,
 /// for the caller to report.
 pub fn clip_grad_norm(grads: &mut [f32], max: f32) -> f32 {
-    let norm = grads.iter().map(|&g| g as f64 * g as f64).sum::<f64>().sqrt() as f32;
+    // Sum of squares in f64, in 8 partial sums so that it vectorises.
+    let sumsq = crate::with_avx2!({
+        let mut acc = [0.0f64; 8];
+        let chunks = grads.chunks_exact(8);
+        let rest = chunks.remainder();
+        for c in chunks {
+            for l in 0..8 {
+                acc[l] += c[l] as f64 * c[l] as f64;
+            }
+        }
+        acc.iter().sum::<f64>() + rest.iter().map(|&g| g as f64 * g as f64).sum::<f64>()
+    });
+    let norm = sumsq.sqrt() as f32;
     if norm.is_finite() && norm > max {
         let s = max / (norm + 1e-6);
         grads.iter_mut().for_each(|g| *g *= s);
