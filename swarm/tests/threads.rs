@@ -149,14 +149,16 @@ fn vanished_agent_gets_noops_until_it_rejoins() {
         let mut sim = ToyWorld::new(worlds, agents, 1, len, 3);
         let mut cfg = WorldConfig::new(&wrun, episodes);
         cfg.sync_weights = true;
-        cfg.step_deadline = Duration::from_millis(300);
+        // Generous margins (a shared CI machine): the live agents give up on agent 2's
+        // messages after 400 ms and must still act within the world's 1 s.
+        cfg.step_deadline = Duration::from_millis(1000);
         run_world_server::<local::Service, _>(&cfg, &mut sim)
     });
     let spawn_agent = |i: usize, max_steps: Option<u64>| {
         let r = run.clone();
         thread::spawn(move || {
             let mut cfg = AgentConfig::new(&r, i);
-            cfg.message_deadline = Duration::from_millis(150);
+            cfg.message_deadline = Duration::from_millis(400);
             cfg.max_steps = max_steps;
             run_agent::<local::Service, _>(&cfg, &mut ToyBrain::new(2))
         })

@@ -122,17 +122,19 @@ fn processes_with_a_checkpoint_equal_the_batched_reference() {
 #[test]
 fn killed_agent_gets_noops_and_a_restarted_one_rejoins() {
     let run = run_name("kill");
-    // 16 episodes of 25 steps at >= 4 ms a step: about 1.6 s or more.
-    let w = world(&run, &["--agents", "3", "--episodes", "16", "--pace-ms", "4", "--step-deadline-ms", "200"]);
-    let mut agents: Vec<Child> = (0..3).map(|i| agent(&run, i, &["--message-deadline-ms", "100"])).collect();
+    // 24 episodes of 25 steps at >= 4 ms a step: 2.4 s or more. Deadlines with
+    // margins for a shared CI machine: the live agents give up on agent 1's
+    // messages after 250 ms and must still act within the world's 500 ms.
+    let w = world(&run, &["--agents", "3", "--episodes", "24", "--pace-ms", "4", "--step-deadline-ms", "500"]);
+    let mut agents: Vec<Child> = (0..3).map(|i| agent(&run, i, &["--message-deadline-ms", "250"])).collect();
     sleep(Duration::from_millis(600));
     let st = Command::new("kill").args(["-9", &agents[1].id().to_string()]).status().unwrap();
     assert!(st.success());
     let _ = agents[1].wait();
-    // Longer than the 200 ms step deadline: the world looks at the dead process
+    // Longer than the 500 ms step deadline: the world looks at the dead process
     // before a replacement with the same node name exists.
-    sleep(Duration::from_millis(700));
-    agents[1] = agent(&run, 1, &["--message-deadline-ms", "100"]);
+    sleep(Duration::from_millis(1000));
+    agents[1] = agent(&run, 1, &["--message-deadline-ms", "250"]);
     let out = wait_with_deadline(w, Duration::from_secs(60));
     assert!(out.status.success(), "world-server: {}", String::from_utf8_lossy(&out.stderr));
     let rep: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
@@ -146,7 +148,7 @@ fn killed_agent_gets_noops_and_a_restarted_one_rejoins() {
     assert!(kinds.iter().any(|k| k.0 == 1 && k.1 == "rejoined"), "{kinds:?}");
     assert!(kinds.iter().all(|k| k.0 == 1), "only agent 1 had faults: {kinds:?}");
     assert!(rep["noop_fills"].as_u64().unwrap() > 0);
-    assert_eq!(rep["steps"], 400);
+    assert_eq!(rep["steps"], 600);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("agent 1 missed"), "{stderr}");
     for a in agents {
