@@ -125,6 +125,10 @@ struct TrainArgs {
     /// Continue the run in --out from its latest checkpoint.
     #[arg(long)]
     resume: bool,
+    /// Start from the weights of this checkpoint (file or run folder; same network,
+    /// any agent count: e.g. a policy trained with fewer agents), fresh optimiser.
+    #[arg(long, conflicts_with = "resume")]
+    init_from: Option<PathBuf>,
     /// Network family.
     #[arg(long, value_enum, default_value_t = ModelArg::Informarl)]
     model: ModelArg,
@@ -324,6 +328,7 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
         progress: !a.quiet,
         max_iterations: a.max_iterations,
         collector: a.collector,
+        init_from: a.init_from.clone(),
     };
     let done = match train(&spec, &opts) {
         Ok(d) => d,

@@ -109,6 +109,10 @@ pub struct RunOptions {
     pub max_iterations: Option<u64>,
     /// Where rollouts come from.
     pub collector: CollectorKind,
+    /// Start a new run from the actor and critic weights of this checkpoint (a
+    /// file or a run folder) instead of a fresh initialisation; the optimiser
+    /// state, value normaliser and iteration count start fresh. Not with `resume`.
+    pub init_from: Option<PathBuf>,
 }
 
 /// Where rollouts come from.
@@ -163,6 +167,22 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
                 (model, learner, 0)
             }
         }
+    } else if let Some(init) = &opts.init_from {
+        let path = ckpt::resolve(init).map_err(|e| TrainError::Invalid(format!("--init-from: {e}")))?;
+        let (from, model) = ckpt::load_model(&path).map_err(|e| TrainError::Invalid(format!("--init-from: {e}")))?;
+        if from.model != spec.model || from.source != spec.source {
+            return Err(TrainError::Invalid(format!(
+                "--init-from: {} holds another network ({:?}, {:?}) than this run's ({:?}, {:?})",
+                path.display(),
+                from.model,
+                from.source,
+                spec.model,
+                spec.source
+            )));
+        }
+        eprintln!("starting from the weights of {}", path.display());
+        let learner = Learner::new(&model, cfg);
+        (model, learner, 0)
     } else {
         let model = Model::new(spec.model.clone(), spec.source, cfg.seed).map_err(TrainError::Invalid)?;
         let learner = Learner::new(&model, cfg);

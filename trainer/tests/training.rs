@@ -41,6 +41,7 @@ fn a_tiny_run_lowers_the_value_loss_and_beats_random() {
         progress: false,
         max_iterations: None,
         collector: Default::default(),
+        init_from: None,
     };
     let done = train(&spec, &opts).expect("training runs");
     let lines = trainer::plot::read_metrics(&out).unwrap();
@@ -74,6 +75,7 @@ fn resume_continues_bit_for_bit() {
             progress: false,
             max_iterations: None,
             collector: Default::default(),
+            init_from: None,
         },
     )
     .unwrap();
@@ -86,6 +88,7 @@ fn resume_continues_bit_for_bit() {
             progress: false,
             max_iterations: Some(3),
             collector: Default::default(),
+            init_from: None,
         },
     )
     .unwrap();
@@ -97,6 +100,7 @@ fn resume_continues_bit_for_bit() {
             progress: false,
             max_iterations: None,
             collector: Default::default(),
+            init_from: None,
         },
     )
     .unwrap();
@@ -137,6 +141,7 @@ fn thread_count_does_not_change_the_result() {
             progress: false,
             max_iterations: None,
             collector: Default::default(),
+            init_from: None,
         };
         let m1 = train(&s1, &opts(&a)).unwrap().model;
         let m2 = train(&s2, &opts(&b)).unwrap().model;
@@ -161,6 +166,7 @@ fn a_corrupt_checkpoint_is_refused_and_skipped() {
             progress: false,
             max_iterations: None,
             collector: Default::default(),
+            init_from: None,
         },
     )
     .unwrap();
@@ -189,6 +195,7 @@ fn a_corrupt_checkpoint_is_refused_and_skipped() {
             progress: false,
             max_iterations: None,
             collector: Default::default(),
+            init_from: None,
         },
     );
     let err = resumed.err().expect("resume over broken checkpoints must be refused").to_string();
@@ -221,4 +228,41 @@ fn a_nan_stops_the_update_naming_the_term() {
     model.actor_params[k] = f32::NAN;
     let err = learner.update(&mut model, &mut ro, cfg, 0).err().expect("NaN must stop the update").to_string();
     assert!(err.contains("policy loss"), "{err}");
+}
+
+#[test]
+fn init_from_starts_a_new_run_from_another_runs_weights() {
+    // Run A: 2 iterations with 1 agent.
+    let spec = easy_spec(2);
+    let a = tmp("init-a");
+    let opts = |out: &PathBuf, init_from: Option<PathBuf>, max_iterations| RunOptions {
+        out: out.clone(),
+        resume: false,
+        progress: false,
+        max_iterations,
+        collector: Default::default(),
+        init_from,
+    };
+    let done_a = train(&spec, &opts(&a, None, None)).unwrap();
+    // Run B: 2 agents (the network does not depend on N), started from A's folder,
+    // zero iterations of its own: its model is A's, not a fresh initialisation.
+    let mut spec_b = spec.clone();
+    spec_b.env.agents = 2;
+    let b = tmp("init-b");
+    let done_b = train(&spec_b, &opts(&b, Some(a.clone()), Some(0))).unwrap();
+    assert!(done_b.model.actor_params == done_a.model.actor_params, "actor not taken from run A");
+    assert!(done_b.model.critic_params == done_a.model.critic_params, "critic not taken from run A");
+    let fresh = Model::new(spec.model.clone(), spec.source, spec.train.seed).unwrap();
+    assert!(fresh.actor_params != done_a.model.actor_params);
+    // Another network, or nothing to start from: refused, naming the option.
+    let mut spec_c = spec.clone();
+    spec_c.model.gnn_hidden = 8;
+    let c = tmp("init-c");
+    let err = train(&spec_c, &opts(&c, Some(a.clone()), Some(0))).err().unwrap().to_string();
+    assert!(err.contains("--init-from") && err.contains("another network"), "{err}");
+    let err = train(&spec, &opts(&c, Some(a.join("nothing-here")), Some(0))).err().unwrap().to_string();
+    assert!(err.contains("--init-from"), "{err}");
+    for d in [a, b, c] {
+        let _ = std::fs::remove_dir_all(&d);
+    }
 }
