@@ -1,3 +1,4 @@
+#![warn(missing_docs)]
 //! The contract every part of the system shares.
 //!
 //! - [`consts`]: sizes and codes fixed by the task definition (observation

@@ -1,3 +1,4 @@
+#![warn(missing_docs)]
 //! The swarm runtime: real processes exchanging zero-copy shared memory over
 //! iceoryx2 (DESIGN.md section 2).
 //!

@@ -1,3 +1,4 @@
+#![warn(missing_docs)]
 //! MAPPO training of the shared InforMARL policy (and the paper's RMAPPO
 //! baselines), read top to bottom:
 //!
