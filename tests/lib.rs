@@ -5,7 +5,7 @@
 
 use std::path::PathBuf;
 
-use policy::categorical::{action_uniform, argmax, log_softmax, sample_with};
+use policy::categorical::{self, action_uniform, sample_with};
 use policy::{Actor, ActorCache, ModelConfig, SeqInput};
 use shm_types::payload::{TransitionHeader, TransitionRow};
 use shm_types::{GraphBatch, NUM_ACTIONS};
@@ -87,10 +87,7 @@ pub fn reference_rollout(
                     let r = w * n + i;
                     let z = &cache.logits()[r * NUM_ACTIONS..(r + 1) * NUM_ACTIONS];
                     let (a, lp) = if greedy {
-                        let mut l = [0.0; NUM_ACTIONS];
-                        log_softmax(z, &mut l);
-                        let a = argmax(z);
-                        (a, l[a])
+                        categorical::greedy(z)
                     } else {
                         sample_with(
                             z,

@@ -22,7 +22,7 @@
 //! of small worlds. A neighbour whose message of a round did not arrive is left
 //! out of that layer (and, without its goal, of the whole step).
 
-use policy::categorical::{action_uniform, argmax, log_softmax, sample_with};
+use policy::categorical::{action_uniform, greedy, sample_with};
 use policy::checkpoint::{load, resolve};
 use policy::decentral::{act, embed, message, AgentScratch, Sensed};
 use policy::{init_params, Actor, ModelConfig, ModelKind};
@@ -282,10 +282,7 @@ impl AgentBrain for PolicyBrain {
                 &mut logits,
             );
             let (a, lp) = if self.greedy {
-                let mut l = [0.0f32; NUM_ACTIONS];
-                log_softmax(&logits, &mut l);
-                let a = argmax(&logits);
-                (a, l[a])
+                greedy(&logits)
             } else {
                 let u = action_uniform(self.seed, ctx.episode, w as u64, me as u64, ctx.step as u64);
                 sample_with(&logits, u)

@@ -28,6 +28,16 @@ pub fn argmax(logits: &[f32]) -> usize {
     best
 }
 
+/// The greedy action (`argmax`) and its log-probability.
+pub fn greedy(logits: &[f32]) -> (usize, f32) {
+    let mut lp = [0.0f32; 16];
+    assert!(logits.len() <= lp.len(), "categorical::greedy: at most 16 actions");
+    let lp = &mut lp[..logits.len()];
+    log_softmax(logits, lp);
+    let a = argmax(logits);
+    (a, lp[a])
+}
+
 /// Samples an action with probabilities `softmax(logits)` and returns it with its log-probability.
 pub fn sample(logits: &[f32], rng: &mut impl Rng) -> (usize, f32) {
     sample_with(logits, rng.random::<f32>())
@@ -126,6 +136,8 @@ mod tests {
             assert!((count[i] as f32 / n as f32 - p[i]).abs() < 0.01, "{count:?} vs {p:?}");
         }
         assert_eq!(argmax(&logits), 3);
+        let (a, lp) = greedy(&logits);
+        assert!(a == 3 && (lp - p[3].ln()).abs() < 1e-5, "{a} {lp}");
     }
 
     #[test]

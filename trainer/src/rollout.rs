@@ -28,15 +28,8 @@ pub fn sample_action(logits: &[f32], u: f32) -> (u8, f32) {
 
 /// The greedy action and its log-prob.
 pub fn greedy_action(logits: &[f32]) -> (u8, f32) {
-    let mut lp = [0.0f32; NUM_ACTIONS];
-    policy::categorical::log_softmax(logits, &mut lp);
-    let mut best = 0;
-    for k in 1..NUM_ACTIONS {
-        if lp[k] > lp[best] {
-            best = k;
-        }
-    }
-    (best as u8, lp[best])
+    let (a, lp) = policy::categorical::greedy(logits);
+    (a as u8, lp)
 }
 
 /// One rollout of `worlds` worlds over `t` steps (world-major arrays).
