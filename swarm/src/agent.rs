@@ -267,6 +267,23 @@ pub enum AgentError {
     Weights(String),
 }
 
+/// Moves every waiting message of the agents `from` into `store`.
+fn drain_messages<S: Service>(
+    subs: &[Option<RowSubscriber<S, MessageRow, MessageHeader>>],
+    from: &[u16],
+    store: &mut MessageStore,
+    now: (u64, u32),
+) -> Result<(), AgentError> {
+    for &j in from {
+        if let Some(sub) = &subs[j as usize] {
+            while let Some(s) = sub.receive().map_err(ipc)? {
+                store.put(s.user_header(), s.payload(), now);
+            }
+        }
+    }
+    Ok(())
+}
+
 fn ipc(e: impl core::fmt::Debug) -> AgentError {
     AgentError::Ipc(format!("{e:?}"))
 }
@@ -530,13 +547,7 @@ fn agent_loop<S: Service, B: AgentBrain>(cfg: &AgentConfig, brain: &mut B) -> Re
             // beacon of this episode is already in (from its earlier messages).
             let beacons_only = r == 0 && beacon_round;
             if beacons_only {
-                for &j in sensing.union() {
-                    if let Some(sub) = &msg_subs[j as usize] {
-                        while let Some(s) = sub.receive().map_err(ipc)? {
-                            store.put(s.user_header(), s.payload(), now);
-                        }
-                    }
-                }
+                drain_messages(&msg_subs, sensing.union(), &mut store, now)?;
                 if sensing.union().iter().all(|&j| store.has_beacon(j as usize, now.0)) {
                     round_done[0] = monotonic_ns();
                     continue;
@@ -576,13 +587,7 @@ fn agent_loop<S: Service, B: AgentBrain>(cfg: &AgentConfig, brain: &mut B) -> Re
             // for it in barrier mode, so that wait naps from the start.
             let mut nap: Option<Duration> = (beacons_only && barrier).then(|| Duration::from_micros(50));
             loop {
-                for &j in sensing.union() {
-                    if let Some(sub) = &msg_subs[j as usize] {
-                        while let Some(s) = sub.receive().map_err(ipc)? {
-                            store.put(s.user_header(), s.payload(), now);
-                        }
-                    }
-                }
+                drain_messages(&msg_subs, sensing.union(), &mut store, now)?;
                 let pending = sensing
                     .union()
                     .iter()
