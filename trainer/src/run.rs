@@ -97,7 +97,9 @@ fn io(e: impl std::fmt::Display, what: &Path) -> TrainError {
     TrainError::Io(format!("{}: {e}", what.display()))
 }
 
-/// Options of one invocation that do not change what is computed.
+/// Options of one invocation that do not change what is computed (`Default`:
+/// no folder, fresh start, no progress output, in-process, to the budget).
+#[derive(Default)]
 pub struct RunOptions {
     /// Run folder.
     pub out: PathBuf,

@@ -24,14 +24,7 @@ fn swarm_collector_trains_exactly_as_in_process() {
     let base = std::env::temp_dir().join(format!("informarl-swarmcol-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&base);
     let run = |kind: CollectorKind, name: &str| {
-        let opts = RunOptions {
-            out: base.join(name),
-            resume: false,
-            progress: false,
-            max_iterations: None,
-            collector: kind,
-            init_from: None,
-        };
+        let opts = RunOptions { out: base.join(name), collector: kind, ..Default::default() };
         train(&spec, &opts).unwrap_or_else(|e| panic!("{name}: {e}"))
     };
     let a = run(CollectorKind::InProcess, "in-process");

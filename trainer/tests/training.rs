@@ -35,14 +35,7 @@ fn easy_spec(iters: u64) -> RunSpec {
 fn a_tiny_run_lowers_the_value_loss_and_beats_random() {
     let spec = easy_spec(40);
     let out = tmp("learn");
-    let opts = RunOptions {
-        out: out.clone(),
-        resume: false,
-        progress: false,
-        max_iterations: None,
-        collector: Default::default(),
-        init_from: None,
-    };
+    let opts = RunOptions { out: out.clone(), ..Default::default() };
     let done = train(&spec, &opts).expect("training runs");
     let lines = trainer::plot::read_metrics(&out).unwrap();
     assert_eq!(lines.len(), 40);
@@ -67,43 +60,10 @@ fn resume_continues_bit_for_bit() {
     spec_b.train.checkpoint_every = 3;
     let mut spec_a = spec.clone();
     spec_a.train.checkpoint_every = 3;
-    train(
-        &spec_a,
-        &RunOptions {
-            out: a.clone(),
-            resume: false,
-            progress: false,
-            max_iterations: None,
-            collector: Default::default(),
-            init_from: None,
-        },
-    )
-    .unwrap();
+    train(&spec_a, &RunOptions { out: a.clone(), ..Default::default() }).unwrap();
     // Run B stops after 3 iterations (as if killed right after its checkpoint), then resumes.
-    train(
-        &spec_b,
-        &RunOptions {
-            out: b.clone(),
-            resume: false,
-            progress: false,
-            max_iterations: Some(3),
-            collector: Default::default(),
-            init_from: None,
-        },
-    )
-    .unwrap();
-    train(
-        &spec_b,
-        &RunOptions {
-            out: b.clone(),
-            resume: true,
-            progress: false,
-            max_iterations: None,
-            collector: Default::default(),
-            init_from: None,
-        },
-    )
-    .unwrap();
+    train(&spec_b, &RunOptions { out: b.clone(), max_iterations: Some(3), ..Default::default() }).unwrap();
+    train(&spec_b, &RunOptions { out: b.clone(), resume: true, ..Default::default() }).unwrap();
     let sa = trainer::ckpt::load(&trainer::ckpt::path_for(&a, 6)).unwrap();
     let sb = trainer::ckpt::load(&trainer::ckpt::path_for(&b, 6)).unwrap();
     // (assert! rather than assert_eq!: a failure should not print 40,000 numbers.)
@@ -135,14 +95,7 @@ fn thread_count_does_not_change_the_result() {
         let mut s2 = s1.clone();
         s2.train.threads = 2;
         let (a, b) = (tmp(&format!("thr-1-{name}")), tmp(&format!("thr-2-{name}")));
-        let opts = |out: &PathBuf| RunOptions {
-            out: out.clone(),
-            resume: false,
-            progress: false,
-            max_iterations: None,
-            collector: Default::default(),
-            init_from: None,
-        };
+        let opts = |out: &PathBuf| RunOptions { out: out.clone(), ..Default::default() };
         let m1 = train(&s1, &opts(&a)).unwrap().model;
         let m2 = train(&s2, &opts(&b)).unwrap().model;
         assert!(m1.actor_params == m2.actor_params, "{name}: actor differs between 1 and 2 threads");
@@ -158,18 +111,7 @@ fn a_corrupt_checkpoint_is_refused_and_skipped() {
     let out = tmp("corrupt");
     let mut s = spec.clone();
     s.train.checkpoint_every = 1;
-    train(
-        &s,
-        &RunOptions {
-            out: out.clone(),
-            resume: false,
-            progress: false,
-            max_iterations: None,
-            collector: Default::default(),
-            init_from: None,
-        },
-    )
-    .unwrap();
+    train(&s, &RunOptions { out: out.clone(), ..Default::default() }).unwrap();
     let p2 = trainer::ckpt::path_for(&out, 2);
     let mut bytes = std::fs::read(&p2).unwrap();
     let k = bytes.len() - 10;
@@ -187,17 +129,7 @@ fn a_corrupt_checkpoint_is_refused_and_skipped() {
     std::fs::write(&p1, b"not a checkpoint").unwrap();
     let metrics = std::fs::read_to_string(out.join("metrics.jsonl")).unwrap();
     assert_eq!(metrics.lines().count(), 2);
-    let resumed = train(
-        &s,
-        &RunOptions {
-            out: out.clone(),
-            resume: true,
-            progress: false,
-            max_iterations: None,
-            collector: Default::default(),
-            init_from: None,
-        },
-    );
+    let resumed = train(&s, &RunOptions { out: out.clone(), resume: true, ..Default::default() });
     let err = resumed.err().expect("resume over broken checkpoints must be refused").to_string();
     assert!(err.contains("none of its 2 checkpoint files loads"), "{err}");
     assert_eq!(std::fs::read_to_string(out.join("metrics.jsonl")).unwrap(), metrics, "metrics were touched");
@@ -237,11 +169,9 @@ fn init_from_starts_a_new_run_from_another_runs_weights() {
     let a = tmp("init-a");
     let opts = |out: &PathBuf, init_from: Option<PathBuf>, max_iterations| RunOptions {
         out: out.clone(),
-        resume: false,
-        progress: false,
         max_iterations,
-        collector: Default::default(),
         init_from,
+        ..Default::default()
     };
     let done_a = train(&spec, &opts(&a, None, None)).unwrap();
     // Run B: 2 agents (the network does not depend on N), started from A's folder,
