@@ -39,6 +39,7 @@ pub struct SwarmCollector {
     pub max_logp_gap: f32,
     /// Steps where the world acted for an agent that did not answer (no-op).
     pub missed_actions: u64,
+    /// Agents per world (the rows of a transition).
     n: usize,
 }
 
@@ -183,7 +184,6 @@ impl ActionSource for SwarmCollector {
             self.receive()?;
         }
         let n = env.agents();
-        self.n = n;
         if self.episode != env.episode(0) || self.step as usize != env.steps_done(0) {
             return Err(format!(
                 "swarm: transition of episode {} step {} arrived while the trainer is at episode {} step {}",
