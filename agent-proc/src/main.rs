@@ -267,6 +267,8 @@ fn bench(a: BenchArgs) -> ExitCode {
 }
 
 fn main() -> ExitCode {
+    // Subnormal floats flushed to zero on every thread of the process (policy::fpmode).
+    policy::fpmode::enable_for_this_thread();
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {

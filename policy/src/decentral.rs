@@ -90,6 +90,7 @@ fn gnn_of(actor: &Actor) -> &Gnn {
 
 /// Layer 0: `h0 [gnn_hidden] = sum over sensed j of MLP([x_ij, Emb(type_j), e_ij])`.
 pub fn embed(actor: &Actor, params: &[f32], sensed: &[Sensed], s: &mut AgentScratch, h0: &mut [f32]) {
+    crate::fpmode::note_compute();
     let g = gnn_of(actor);
     let (hid, d0, emb) = (g.hid, g.d0, g.emb);
     let pr = |o: usize, n: usize| &params[o..o + n];
@@ -152,6 +153,7 @@ pub fn message(
     s: &mut AgentScratch,
     out: &mut [f32],
 ) {
+    crate::fpmode::note_compute();
     let g = gnn_of(actor);
     assert!(layer >= 1 && layer <= g.layers(), "decentral::message: layer {layer} not in 1..={}", g.layers());
     let (hid, h, pw, de) = (g.hid, g.heads, g.pw(), g.de());
@@ -235,6 +237,7 @@ pub fn act(
     s: &mut AgentScratch,
     logits: &mut [f32; NUM_ACTIONS],
 ) {
+    crate::fpmode::note_compute();
     let t = &actor.trunk;
     let (din, hid) = (t.din, t.hid);
     let pr = |o: usize, n: usize| &params[o..o + n];

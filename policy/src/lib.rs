@@ -12,6 +12,7 @@ pub mod categorical;
 pub mod checkpoint;
 pub mod config;
 pub mod decentral;
+pub mod fpmode;
 pub mod gnn;
 pub mod init;
 pub mod layout;

@@ -184,6 +184,7 @@ impl Actor {
 
     /// Forward over `x`; results in `cache.logits()` `[T*C*N, 5]` and `cache.h_last()`.
     pub fn forward(&self, params: &[f32], cache: &mut ActorCache, x: &SeqInput) {
+        crate::fpmode::note_compute();
         x.check(&self.cfg, false);
         assert_eq!(params.len(), self.num_params(), "actor params length");
         let (rows, n) = (x.t * x.c * x.n, x.n);
@@ -210,6 +211,7 @@ impl Actor {
     /// Backward of the last forward with this cache from `dlogits [T*C*N, 5]`;
     /// accumulates into `grads` (length [`Self::num_params`]).
     pub fn backward(&self, params: &[f32], cache: &mut ActorCache, dlogits: &[f32], grads: &mut [f32]) {
+        crate::fpmode::note_compute();
         assert_eq!(grads.len(), self.num_params(), "actor grads length");
         self.trunk.backward(params, &mut cache.trunk, dlogits, grads);
         if let Some(g) = &self.gnn {
@@ -300,6 +302,7 @@ impl Critic {
 
     /// Forward over `x`; results in `cache.values()` `[T*C]` and `cache.h_last()` `[C, hidden]`.
     pub fn forward(&self, params: &[f32], cache: &mut CriticCache, x: &SeqInput) {
+        crate::fpmode::note_compute();
         x.check(&self.cfg, true);
         assert_eq!(params.len(), self.num_params(), "critic params length");
         let (inst, n) = (x.t * x.c, x.n);
@@ -334,6 +337,7 @@ impl Critic {
     /// Backward of the last forward with this cache from `dvalues [T*C]`;
     /// accumulates into `grads` (length [`Self::num_params`]).
     pub fn backward(&self, params: &[f32], cache: &mut CriticCache, dvalues: &[f32], grads: &mut [f32]) {
+        crate::fpmode::note_compute();
         assert_eq!(grads.len(), self.num_params(), "critic grads length");
         self.trunk.backward(params, &mut cache.trunk, dvalues, grads);
         if let Some(g) = &self.gnn {

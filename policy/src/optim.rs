@@ -29,6 +29,7 @@ impl Adam {
     /// One update `params -= lr * m_hat / (sqrt(v_hat) + eps)` from `grads`.
     pub fn step(&mut self, params: &mut [f32], grads: &[f32]) {
         assert!(params.len() == self.m.len() && grads.len() == self.m.len(), "Adam::step: buffer lengths");
+        crate::fpmode::note_compute();
         self.t += 1;
         let bc1 = 1.0 - (self.beta1 as f64).powi(self.t as i32);
         let bc2 = 1.0 - (self.beta2 as f64).powi(self.t as i32);

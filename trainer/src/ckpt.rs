@@ -247,3 +247,12 @@ pub fn load_model(path: &Path) -> Result<(RunSpec, Model), String> {
         .map_err(|e| format!("{}: {e}", path.display()))?;
     Ok((spec, model))
 }
+
+/// [`load_model`] from the bytes of a checkpoint file; `what` names it in messages.
+pub fn load_model_bytes(bytes: &[u8], what: &str) -> Result<(RunSpec, Model), String> {
+    let ck = policy::checkpoint::from_bytes(bytes).map_err(|e| format!("{what}: {e}"))?;
+    let (spec, st) = from_checkpoint(ck, what)?;
+    let model =
+        Model::from_params(spec.model.clone(), spec.source, st.actor, st.critic).map_err(|e| format!("{what}: {e}"))?;
+    Ok((spec, model))
+}

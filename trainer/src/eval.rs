@@ -61,6 +61,7 @@ pub fn evaluate(
     seed: u64,
     threads: usize,
 ) -> Result<EvalReport, String> {
+    let _flush = policy::fpmode::FlushGuard::new();
     let mut col = Collector::new(env, seed.wrapping_add(EVAL_SEED_OFFSET), episodes, model)?;
     let ro = col.collect(model, seed, env.episode_len, false, true, threads);
     Ok(EvalReport::from_episodes(&ro.episodes))

@@ -61,6 +61,10 @@ enum BenchCmd {
         /// Where rollouts come from.
         #[arg(long, value_enum, default_value_t = CollectorKind::InProcess)]
         collector: CollectorKind,
+        /// Trained weights to measure beside fresh ones (a run folder or checkpoint
+        /// file; default: the trained N=3 Target policy built into the binary).
+        #[arg(long)]
+        init_from: Option<PathBuf>,
         /// Print one JSON object instead of a table.
         #[arg(long)]
         json: bool,
@@ -401,19 +405,44 @@ fn cmd_bench(b: BenchCmd) -> Result<(), Usage> {
                 println!("{}", r.summary());
             }
         }
-        BenchCmd::Train { agents, iterations, threads, preset, collector, json } => {
+        BenchCmd::Train { agents, iterations, threads, preset, collector, init_from, json } => {
             let env = EnvConfig { agents, obstacles_min: agents, obstacles_max: agents, ..EnvConfig::default() };
             let cfg = TrainConfig { threads, ..preset.config() };
-            let r = trainer::bench::train_bench(&env, &cfg, iterations.max(1), collector == CollectorKind::Swarm)
-                .map_err(Usage)?;
+            let (from, model) = match &init_from {
+                Some(p) => {
+                    let path = trainer::ckpt::resolve(p).map_err(|e| Usage(format!("--init-from: {e}")))?;
+                    let (_, m) = trainer::ckpt::load_model(&path).map_err(|e| Usage(format!("--init-from: {e}")))?;
+                    (path.display().to_string(), m)
+                }
+                None => {
+                    let what = "the built-in trained N=3 Target policy";
+                    let (_, m) =
+                        trainer::ckpt::load_model_bytes(trainer::bench::REFERENCE_TRAINED, what).map_err(Usage)?;
+                    (what.to_string(), m)
+                }
+            };
+            let r = trainer::bench::train_bench_pair(
+                &env,
+                &cfg,
+                iterations.max(1),
+                collector == CollectorKind::Swarm,
+                model,
+                from,
+            )
+            .map_err(Usage)?;
             if json {
                 println!("{}", serde_json::to_string(&r).unwrap());
             } else {
+                let f = &r.fresh;
                 println!(
-                    "train bench ({}): N={} K={} epochs={} minibatches={} threads={} (median of {} iterations)\n  env-steps/s {:.0}\n  rollout     {:.3} s\n  update      {:.3} s",
-                    r.collector,
-                    r.agents, r.worlds, r.ppo_epochs, r.num_mini_batch, r.threads, r.iterations, r.env_steps_per_s, r.rollout_s, r.update_s
+                    "train bench ({}): N={} K={} epochs={} minibatches={} threads={} (median of {} iterations)",
+                    f.collector, f.agents, f.worlds, f.ppo_epochs, f.num_mini_batch, f.threads, f.iterations
                 );
+                println!("{:<14} {:>12} {:>10} {:>10}", "weights", "env-steps/s", "rollout s", "update s");
+                for (name, b) in [("fresh", &r.fresh), ("trained", &r.trained)] {
+                    println!("{:<14} {:>12.0} {:>10.3} {:>10.3}", name, b.env_steps_per_s, b.rollout_s, b.update_s);
+                }
+                println!("trained / fresh: {:.2} (trained weights: {})", r.trained_over_fresh, r.trained_from);
             }
         }
     }
@@ -437,6 +466,8 @@ fn default_sigpipe() {
 
 fn main() -> ExitCode {
     default_sigpipe();
+    // Subnormal floats flushed to zero on every thread of the process (policy::fpmode).
+    policy::fpmode::enable_for_this_thread();
     let cli = Cli::parse();
     let res = match cli.cmd {
         Cmd::Train(a) => cmd_train(a),

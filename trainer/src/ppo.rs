@@ -190,7 +190,7 @@ impl GradShard {
         };
         if parallel_nets {
             std::thread::scope(|sc| {
-                let h = sc.spawn(critic_job);
+                let h = sc.spawn(|| policy::fpmode::flushed(critic_job));
                 actor_job();
                 h.join().expect("critic thread panicked");
             });
@@ -317,7 +317,7 @@ impl Learner {
                 let (first, rest) = self.shards.split_at_mut(1);
                 if parts.len() > 1 && cfg.threads > 1 {
                     std::thread::scope(|sc| {
-                        let h = sc.spawn(|| run(&mut rest[0], parts[1]));
+                        let h = sc.spawn(|| policy::fpmode::flushed(|| run(&mut rest[0], parts[1])));
                         run(&mut first[0], parts[0]);
                         h.join().expect("gradient thread panicked");
                     });

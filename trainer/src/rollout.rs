@@ -447,7 +447,11 @@ impl Collector {
                 let hs: Vec<_> = self
                     .shards
                     .iter_mut()
-                    .map(|s| sc.spawn(move || s.collect(model, seed, t_len, ep_len, bootstrap, greedy)))
+                    .map(|s| {
+                        sc.spawn(move || {
+                            policy::fpmode::flushed(|| s.collect(model, seed, t_len, ep_len, bootstrap, greedy))
+                        })
+                    })
                     .collect();
                 hs.into_iter().map(|h| h.join().expect("rollout thread panicked")).collect()
             })

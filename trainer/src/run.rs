@@ -129,6 +129,9 @@ pub enum CollectorKind {
 
 /// Trains `spec` into `opts.out`.
 pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainError> {
+    // Subnormals flushed on this thread for the run (restored on return); the
+    // compute threads set it themselves (policy::fpmode).
+    let _flush = policy::fpmode::FlushGuard::new();
     spec.env.validate().map_err(|e| TrainError::Invalid(format!("environment config: {e}")))?;
     spec.train.validate().map_err(|e| TrainError::Invalid(format!("training config: {e}")))?;
     if spec.train.rollout_len % spec.env.episode_len != 0 {

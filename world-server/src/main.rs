@@ -192,6 +192,9 @@ fn serve(a: ServeArgs) -> Result<(), ConfigError> {
 }
 
 fn main() -> ExitCode {
+    // Subnormal floats flushed to zero on every thread of the process (policy::fpmode):
+    // the renderer runs the network, and the served worlds step as the trainer's do.
+    policy::fpmode::enable_for_this_thread();
     let cli = Cli::parse();
     match run(cli.cmd) {
         Ok(()) => ExitCode::SUCCESS,
