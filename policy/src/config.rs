@@ -53,6 +53,29 @@ impl EdgeFeatures {
     }
 }
 
+/// How layer 0 aggregates the messages of a receiver's sensed entities.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Layer0Agg {
+    /// The paper's form: the sum (its scale grows with the number of sensed entities).
+    Sum,
+    /// The mean over the sensed entities (scale independent of the count; zero when none).
+    Mean,
+    /// The sum divided by the square root of the count.
+    SqrtScaled,
+}
+
+impl Layer0Agg {
+    /// The factor applied to the sum of `deg` messages.
+    #[inline]
+    pub fn scale(self, deg: usize) -> f32 {
+        match (self, deg) {
+            (_, 0) | (Layer0Agg::Sum, _) => 1.0,
+            (Layer0Agg::Mean, d) => 1.0 / d as f32,
+            (Layer0Agg::SqrtScaled, d) => 1.0 / (d as f32).sqrt(),
+        }
+    }
+}
+
 /// The layer-0 state `h^0` of goals and obstacles (senders without incoming edges).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum EntityState0 {
@@ -85,6 +108,9 @@ pub struct ModelConfig {
     pub edge_features: EdgeFeatures,
     /// Layer-0 state of goals and obstacles.
     pub entity_state0: EntityState0,
+    /// Layer-0 aggregation over the sensed entities (checkpoints from before this
+    /// option read as the paper's sum).
+    pub layer0_agg: Layer0Agg,
 }
 
 impl Default for ModelConfig {
@@ -99,6 +125,7 @@ impl Default for ModelConfig {
             recurrent: true,
             edge_features: EdgeFeatures::Distance,
             entity_state0: EntityState0::Zero,
+            layer0_agg: Layer0Agg::Sum,
         }
     }
 }

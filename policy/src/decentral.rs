@@ -88,7 +88,8 @@ fn gnn_of(actor: &Actor) -> &Gnn {
     actor.gnn.as_ref().expect("decentral: the MLP actor has no GNN layers")
 }
 
-/// Layer 0: `h0 [gnn_hidden] = sum over sensed j of MLP([x_ij, Emb(type_j), e_ij])`.
+/// Layer 0: `h0 [gnn_hidden] = sum over sensed j of MLP([x_ij, Emb(type_j), e_ij])`
+/// (times the configured [`crate::config::Layer0Agg`] factor of the count).
 pub fn embed(actor: &Actor, params: &[f32], sensed: &[Sensed], s: &mut AgentScratch, h0: &mut [f32]) {
     crate::fpmode::note_compute();
     let g = gnn_of(actor);
@@ -112,6 +113,10 @@ pub fn embed(actor: &Actor, params: &[f32], sensed: &[Sensed], s: &mut AgentScra
         for (h, v) in h0.iter_mut().zip(b.iter()) {
             *h += v;
         }
+    }
+    let f = g.layer0_agg.scale(sensed.len());
+    if f != 1.0 {
+        h0[..hid].iter_mut().for_each(|v| *v *= f);
     }
 }
 
@@ -405,6 +410,15 @@ mod tests {
             ..Default::default()
         };
         agree(cfg, 3, 2, 10, 71);
+    }
+
+    #[test]
+    fn decentralised_path_agrees_with_batched_with_mean_and_sqrt_layer0() {
+        for (agg, seed) in [(crate::config::Layer0Agg::Mean, 75), (crate::config::Layer0Agg::SqrtScaled, 76)] {
+            let cfg =
+                ModelConfig { layer0_agg: agg, edge_features: EdgeFeatures::RelPosDistance, ..Default::default() };
+            agree(cfg, 3, 2, 10, seed);
+        }
     }
 
     #[test]

@@ -8,7 +8,7 @@
 //! incoming edges: their state at every layer is a 2-row table `ht [2, C]`
 //! (row 0 goal, row 1 obstacle) that depends on the weights only.
 
-use crate::config::{EdgeFeatures, EntityState0, ModelConfig};
+use crate::config::{EdgeFeatures, EntityState0, Layer0Agg, ModelConfig};
 use crate::layout::{Init, ParamLayout};
 use crate::ops::{self, flops_add, view};
 use crate::scratch::{grow, grow_u32, zeroed};
@@ -38,6 +38,7 @@ pub struct Gnn {
     pub(crate) emb: usize,
     pub(crate) d0: usize,
     pub(crate) edge_features: EdgeFeatures,
+    pub(crate) layer0_agg: Layer0Agg,
     pub(crate) o_emb: usize,
     pub(crate) o_w1: usize,
     pub(crate) o_b1: usize,
@@ -73,6 +74,7 @@ struct ConvCache {
 pub struct GnnCache {
     r: usize,
     e: usize,
+    hid: usize,
     offsets: Vec<u32>,
     recv: Vec<u32>,
     src: Vec<u32>,
@@ -114,6 +116,16 @@ impl GnnCache {
     pub fn out(&self, gnn: &Gnn) -> &[f32] {
         let n = self.r * gnn.hid;
         match self.convs.len() {
+            0 => &self.h0[..n],
+            l => &self.convs[l - 1].out[..n],
+        }
+    }
+
+    /// The agents' states after layer `l` of the last forward pass, `[R, gnn_hidden]`:
+    /// `l = 0` the layer-0 sum, `1..=L` the attention layers (`L` = [`Self::out`]).
+    pub fn layer(&self, l: usize) -> &[f32] {
+        let n = self.r * self.hid;
+        match l {
             0 => &self.h0[..n],
             l => &self.convs[l - 1].out[..n],
         }
@@ -179,6 +191,7 @@ impl Gnn {
             emb,
             d0,
             edge_features: cfg.edge_features,
+            layer0_agg: cfg.layer0_agg,
             o_emb,
             o_w1,
             o_b1,
@@ -226,6 +239,7 @@ impl Gnn {
         assert_eq!(g.offsets.len(), r + 1, "GraphBatch offsets length");
         c.r = r;
         c.e = e;
+        c.hid = hid;
         grow_u32(&mut c.offsets, r + 1).copy_from_slice(&g.offsets);
         let recv = grow_u32(&mut c.recv, e);
         for i in 0..r {
@@ -270,6 +284,12 @@ impl Gnn {
             }
         }
         flops_add(e * hid);
+        if self.layer0_agg != Layer0Agg::Sum {
+            for i in 0..r {
+                let f = self.layer0_agg.scale((g.offsets[i + 1] - g.offsets[i]) as usize);
+                h0[i * hid..(i + 1) * hid].iter_mut().for_each(|v| *v *= f);
+            }
+        }
         let h0t = grow(&mut c.h0t, ENTITY_ROWS * hid);
         match self.o_state0 {
             Some(o) => h0t.copy_from_slice(pr(o, ENTITY_ROWS * hid)),
@@ -430,11 +450,18 @@ impl Gnn {
     /// Layer-0 backward from `c.dh [R, C]`.
     fn embed_bwd(&self, params: &[f32], c: &mut GnnCache, grads: &mut [f32], _r: usize, e: usize) {
         let (hid, d0) = (self.hid, self.d0);
-        // dm_e = dh_recv(e)
+        // dm_e = scale_recv(e) * dh_recv(e)
         let dm = grow(&mut c.de1, e * hid);
         for k in 0..e {
             let i = c.recv[k] as usize;
             dm[k * hid..(k + 1) * hid].copy_from_slice(&c.dh[i * hid..(i + 1) * hid]);
+        }
+        if self.layer0_agg != Layer0Agg::Sum {
+            for i in 0..c.r {
+                let (a, b) = (c.offsets[i] as usize, c.offsets[i + 1] as usize);
+                let f = self.layer0_agg.scale(b - a);
+                dm[a * hid..b * hid].iter_mut().for_each(|v| *v *= f);
+            }
         }
         let pr = |o: usize, n: usize| &params[o..o + n];
         let dr2 = grow(&mut c.de2, e * hid);
@@ -626,6 +653,44 @@ mod tests {
 
     fn tiny(edge_features: EdgeFeatures, entity_state0: EntityState0) -> ModelConfig {
         ModelConfig { gnn_hidden: 4, heads: 2, gnn_layers: 2, edge_features, entity_state0, ..Default::default() }
+    }
+
+    #[test]
+    fn gnn_backward_matches_finite_differences_with_mean_and_sqrt_layer0() {
+        // (Seeds where no ReLU pre-activation lies within the FD step of its kink; seed 11
+        // puts one channel of conv1's skip bias there under the mean.)
+        for agg in [Layer0Agg::Mean, Layer0Agg::SqrtScaled] {
+            let paper = ModelConfig { layer0_agg: agg, ..tiny(EdgeFeatures::Distance, EntityState0::Zero) };
+            check_gnn_gradient(paper, 21);
+            let options = ModelConfig { layer0_agg: agg, ..tiny(EdgeFeatures::RelPosDistance, EntityState0::PerType) };
+            check_gnn_gradient(options, 25);
+        }
+    }
+
+    #[test]
+    fn mean_layer0_does_not_grow_with_the_number_of_sensed_entities() {
+        // The same receiver sensing one entity, or k copies of it: the sum grows k-fold, the mean not.
+        let mut one = GraphBatch::with_shape(1, 1);
+        one.push_edge(NOT_AGENT, shm_types::TYPE_GOAL, [0.0, 0.0, 0.3, 0.1, 0.3, 0.1], 0.316);
+        one.end_receiver();
+        let mut many = GraphBatch::with_shape(1, 1);
+        for _ in 0..7 {
+            many.push_edge(NOT_AGENT, shm_types::TYPE_GOAL, [0.0, 0.0, 0.3, 0.1, 0.3, 0.1], 0.316);
+        }
+        many.end_receiver();
+        for (agg, ratio) in [(Layer0Agg::Sum, 7.0f32), (Layer0Agg::Mean, 1.0), (Layer0Agg::SqrtScaled, 7.0f32.sqrt())] {
+            let cfg = ModelConfig { layer0_agg: agg, gnn_layers: 0, ..Default::default() };
+            let mut layout = ParamLayout::new();
+            let gnn = Gnn::new(&cfg, "", &mut layout);
+            let mut params = vec![0.0; layout.len()];
+            layout.init(&mut params, &mut rand_pcg::Pcg64Mcg::seed_from_u64(3));
+            let (mut c1, mut c7) = (GnnCache::default(), GnnCache::default());
+            gnn.forward(&params, &one, &mut c1);
+            gnn.forward(&params, &many, &mut c7);
+            for (a, b) in c1.out(&gnn).iter().zip(c7.out(&gnn)) {
+                assert!((b - ratio * a).abs() < 1e-4 * (1.0 + b.abs()), "{agg:?}: {b} vs {ratio} x {a}");
+            }
+        }
     }
 
     fn check_gnn_gradient(cfg: ModelConfig, seed: u64) {

@@ -23,7 +23,7 @@ pub mod scratch;
 pub mod testgraph;
 pub mod trunk;
 
-pub use config::{EdgeFeatures, EntityState0, ModelConfig, ModelKind};
+pub use config::{EdgeFeatures, EntityState0, Layer0Agg, ModelConfig, ModelKind};
 pub use layout::{Init, ParamEntry, ParamLayout};
 pub use model::{init_params, Actor, ActorCache, Critic, CriticCache, SeqInput};
 pub use optim::{clip_grad_norm, Adam};

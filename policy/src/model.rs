@@ -135,6 +135,11 @@ impl ActorCache {
     pub fn edges(&self) -> usize {
         self.gnn.edges()
     }
+    /// The agents' GNN states after layer `l` (0 = layer-0 sum, 1..=L attention layers)
+    /// of the last forward pass, `[T*C*N, gnn_hidden]` (InforMARL only).
+    pub fn gnn_layer(&self, l: usize) -> &[f32] {
+        self.gnn.layer(l)
+    }
 }
 
 impl Actor {

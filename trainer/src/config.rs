@@ -59,6 +59,16 @@ pub struct TrainConfig {
     /// Stop early once a periodic greedy evaluation reaches this success rate in percent (None: run the whole budget).
     #[serde(default)]
     pub stop_at_success: Option<f32>,
+    /// Agent counts to train with, one drawn per iteration (all worlds of an
+    /// iteration share it); empty: the environment's agent count only (authors).
+    /// InforMARL's network does not depend on N, so one policy learns from all.
+    #[serde(default)]
+    pub agent_mix: Vec<usize>,
+    /// Train on the team reward divided by the agent count (the mean of the
+    /// agents' rewards instead of their sum; authors: the sum), so that returns
+    /// have one scale across agent counts. Evaluation reports the paper's reward.
+    #[serde(default)]
+    pub reward_per_agent: bool,
 }
 
 impl Default for TrainConfig {
@@ -88,6 +98,8 @@ impl Default for TrainConfig {
             eval_every: 25,
             eval_episodes: 100,
             stop_at_success: None,
+            agent_mix: Vec::new(),
+            reward_per_agent: false,
         }
     }
 }
@@ -125,6 +137,17 @@ impl std::fmt::Display for ConfigError {
 impl std::error::Error for ConfigError {}
 
 impl TrainConfig {
+    /// The agent count of iteration `iteration` (0-based): a draw from `agent_mix`
+    /// (from the seed and the iteration only), or `default` when the mix is empty.
+    pub fn agents_at(&self, iteration: u64, default: usize) -> usize {
+        use rand::{Rng, SeedableRng};
+        if self.agent_mix.is_empty() {
+            return default;
+        }
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(self.seed ^ iteration.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0xA6E7);
+        self.agent_mix[rng.random_range(0..self.agent_mix.len())]
+    }
+
     /// World-steps in one rollout (`worlds * rollout_len`).
     pub fn batch_world_steps(&self) -> usize {
         self.worlds * self.rollout_len
@@ -183,6 +206,9 @@ impl TrainConfig {
             if self.eval_every == 0 {
                 return e("stop_at_success needs periodic evaluations: set eval_every >= 1".into());
             }
+        }
+        if self.agent_mix.contains(&0) {
+            return e("agent_mix: every agent count must be at least 1".into());
         }
         let steps = self.batch_world_steps();
         if steps % self.chunk_len != 0 {

@@ -9,6 +9,7 @@
 //! - [`ppo`]: the update (epochs of recurrent minibatches, clip, Adam);
 //! - [`run`]: a training run with metrics, checkpoints and resume; [`ckpt`] its files;
 //! - [`eval`]: greedy evaluation and the paper's table; [`plot`]: learning curves;
+//! - [`diagnose`]: what changes inside a policy and its episodes as the agent count grows;
 //! - [`bench`]: training throughput.
 //!
 //! Every implementation detail and its source is listed in `trainer/DETAILS.md`.
@@ -16,6 +17,7 @@
 pub mod bench;
 pub mod ckpt;
 pub mod config;
+pub mod diagnose;
 pub mod eval;
 pub mod gae;
 pub mod loss;

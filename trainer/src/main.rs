@@ -29,6 +29,9 @@ enum Cmd {
     Eval(EvalArgs),
     /// Plot learning curves (reward and success vs env-steps) of one or more runs as a PNG.
     Plot(PlotArgs),
+    /// What changes inside a policy and in its episodes as the agent count grows:
+    /// degrees, GNN activations, where failures and collisions happen, greedy vs sampled.
+    Diagnose(DiagnoseArgs),
     /// Benchmarks that print their figures.
     Bench {
         #[command(subcommand)]
@@ -78,6 +81,14 @@ enum ModelArg {
     Informarl,
     /// RMAPPO baseline: MLP/GRU over a flat observation (see --obs-mode).
     Rmappo,
+}
+
+/// Layer-0 aggregation (policy::Layer0Agg).
+#[derive(Clone, Copy, ValueEnum)]
+enum Layer0Arg {
+    Sum,
+    Mean,
+    Sqrt,
 }
 
 /// Flat observation mode of the RMAPPO baseline.
@@ -160,6 +171,15 @@ struct TrainArgs {
     /// Give goals and obstacles a learned per-type layer-0 state.
     #[arg(long)]
     per_type_state: bool,
+    /// Agent counts to train with, one drawn per iteration, e.g. `3,5,7,10,15` (default: --agents only).
+    #[arg(long, value_delimiter = ',')]
+    agent_mix: Option<Vec<usize>>,
+    /// Train on the team reward divided by the agent count (one return scale across agent counts).
+    #[arg(long)]
+    reward_per_agent: bool,
+    /// Layer-0 aggregation over the sensed entities: the paper's sum, the mean, or sum / sqrt(count).
+    #[arg(long, value_enum, default_value_t = Layer0Arg::Sum)]
+    layer0: Layer0Arg,
     /// Worker threads.
     #[arg(long, default_value_t = 2)]
     threads: usize,
@@ -204,6 +224,34 @@ struct EvalArgs {
     #[arg(long, default_value_t = 2)]
     threads: usize,
     /// Print one JSON object {reward, T, col, S} instead of the table.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct DiagnoseArgs {
+    /// A checkpoint file, or a run folder (its latest checkpoint).
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// Agent counts to diagnose, comma-separated.
+    #[arg(long, value_delimiter = ',', default_value = "3,7,10,15")]
+    agents: Vec<usize>,
+    /// Obstacles: a count `M` or an inclusive range `A..B` drawn per episode.
+    #[arg(long, default_value = "0..10")]
+    obstacles: String,
+    /// Scale of the spawn boxes (1: the paper's, at every agent count).
+    #[arg(long)]
+    spawn_scale: Option<f32>,
+    /// Episodes per setting.
+    #[arg(long, default_value_t = 100)]
+    episodes: usize,
+    /// Seed of the evaluation worlds.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Worker threads.
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    /// Print one JSON array (one object per setting) instead of the table.
     #[arg(long)]
     json: bool,
 }
@@ -281,6 +329,12 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
     if let Some(v) = a.eval_every {
         tc.eval_every = v;
     }
+    if let Some(v) = &a.agent_mix {
+        tc.agent_mix = v.clone();
+    }
+    if a.reward_per_agent {
+        tc.reward_per_agent = true;
+    }
     tc.validate().map_err(|e| Usage(e.to_string()))?;
     let (model, source) = match a.model {
         ModelArg::Informarl => {
@@ -291,6 +345,11 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
             if a.per_type_state {
                 m.entity_state0 = policy::EntityState0::PerType;
             }
+            m.layer0_agg = match a.layer0 {
+                Layer0Arg::Sum => policy::Layer0Agg::Sum,
+                Layer0Arg::Mean => policy::Layer0Agg::Mean,
+                Layer0Arg::Sqrt => policy::Layer0Agg::SqrtScaled,
+            };
             (m, ObsSource::Graph)
         }
         ModelArg::Rmappo => {
@@ -395,6 +454,35 @@ fn cmd_eval(a: EvalArgs) -> Result<(), Usage> {
     Ok(())
 }
 
+fn cmd_diagnose(a: DiagnoseArgs) -> Result<(), Usage> {
+    let path = trainer::ckpt::resolve(&a.checkpoint).map_err(Usage)?;
+    let (spec, model) = trainer::ckpt::load_model(&path).map_err(Usage)?;
+    if a.episodes == 0 {
+        return Err(Usage("--episodes must be at least 1".into()));
+    }
+    let (lo, hi) = parse_obstacles(&a.obstacles)?;
+    let mut out = vec![];
+    for &m in &a.agents {
+        let mut env = spec.env.clone();
+        env.agents = m;
+        env.obstacles_min = lo;
+        env.obstacles_max = hi;
+        if let Some(s) = a.spawn_scale {
+            env.spawn_scale = s;
+        }
+        env.validate().map_err(|e| Usage(e.to_string()))?;
+        eprintln!("diagnosing m = {m} ({} episodes)", a.episodes);
+        out.push(trainer::diagnose::diagnose(&model, &env, a.episodes, a.seed, a.threads).map_err(Usage)?);
+    }
+    if a.json {
+        println!("{}", serde_json::to_string(&out).unwrap());
+    } else {
+        println!("{} (trained with {} agents)", path.display(), spec.env.agents);
+        print!("{}", trainer::diagnose::table(&out));
+    }
+    Ok(())
+}
+
 fn cmd_bench(b: BenchCmd) -> Result<(), Usage> {
     match b {
         BenchCmd::Network { json } => {
@@ -476,6 +564,7 @@ fn main() -> ExitCode {
             trainer::plot::plot(&a.runs, &a.out).map(|_| println!("wrote {}", a.out.display())).map_err(Usage)
         }
         Cmd::Bench { what } => cmd_bench(what),
+        Cmd::Diagnose(a) => cmd_diagnose(a),
     };
     match res {
         Ok(()) => ExitCode::SUCCESS,

@@ -228,6 +228,8 @@ impl Learner {
     /// Advantages and returns of the rollout, per world (values denormalised first).
     pub fn compute_gae(&self, ro: &mut Rollout, cfg: &TrainConfig) {
         let t = ro.t;
+        let reward_scale = if cfg.reward_per_agent { 1.0 / ro.n as f32 } else { 1.0 };
+        let mut rewards = vec![0.0; t];
         let denorm = |v: f32| if cfg.value_norm { self.value_norm.denormalize(v) } else { v };
         let mut vals = vec![0.0; t];
         let mut evals = vec![0.0; t];
@@ -237,9 +239,12 @@ impl Learner {
                 vals[k] = denorm(ro.values[e]);
                 evals[k] = denorm(ro.end_values[e]);
             }
+            for (d, &x) in rewards.iter_mut().zip(&ro.rewards[r.clone()]) {
+                *d = x * reward_scale;
+            }
             // A rollout always ends on an episode end (rollout_len is a multiple of the episode length).
             gae(
-                &ro.rewards[r.clone()],
+                &rewards,
                 &vals,
                 &ro.ends[r.clone()],
                 &evals,

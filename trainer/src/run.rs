@@ -40,6 +40,9 @@ pub struct MetricsLine {
     pub iteration: u64,
     /// Environment steps (world steps) done.
     pub env_steps: u64,
+    /// Agents per world in this iteration's rollout.
+    #[serde(default)]
+    pub agents: usize,
     /// Wall-clock seconds since the run (or its resumption) started.
     pub time_s: f64,
     /// Environment steps per second of this iteration.
@@ -199,10 +202,12 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
     let mut metrics =
         std::fs::OpenOptions::new().create(true).append(true).open(&metrics_path).map_err(|e| io(e, &metrics_path))?;
 
-    let mut collector = Collector::new(&spec.env, cfg.seed, cfg.worlds, &model).map_err(TrainError::Invalid)?;
-    // World episodes continue where the checkpoint left them: episode e of every world is drawn from (seed, world, e).
-    let episodes_per_iter = (cfg.rollout_len / spec.env.episode_len) as u64;
-    collector.seek_episodes(iteration * episodes_per_iter);
+    if !cfg.agent_mix.is_empty() && !model.uses_graph() {
+        return Err(TrainError::Invalid(
+            "training config: agent_mix needs the InforMARL network (an RMAPPO network's inputs fix N)".into(),
+        ));
+    }
+    let mut collectors = Collectors::default();
 
     let per_iter = cfg.batch_world_steps() as u64;
     let total_iters = cfg.env_steps / per_iter;
@@ -212,9 +217,11 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
             if spec.env.task != world_server::Task::Target
                 || !model.uses_graph()
                 || cfg.rollout_len != spec.env.episode_len
+                || !cfg.agent_mix.is_empty()
             {
                 return Err(TrainError::Invalid(
-                    "--collector swarm trains InforMARL on the Target task with one episode per rollout".into(),
+                    "--collector swarm trains InforMARL on the Target task with one episode per rollout and one agent count"
+                        .into(),
                 ));
             }
             let episodes = (total_iters.saturating_sub(iteration)).max(1);
@@ -242,11 +249,10 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
             }
         }
         let t0 = Instant::now();
+        let collector = collectors.get(spec, cfg.agents_at(iteration, spec.env.agents), iteration, &model)?;
         let mut ro = match &mut swarm {
             None => collector.collect(&model, cfg.seed, cfg.rollout_len, bootstrap, false, cfg.threads),
-            Some(sw) => {
-                sw.collect(&mut collector, &model, iteration + 1, cfg.rollout_len, bootstrap).map_err(TrainError::Io)?
-            }
+            Some(sw) => sw.collect(collector, &model, iteration + 1, cfg.rollout_len, bootstrap).map_err(TrainError::Io)?,
         };
         let rollout_s = t0.elapsed().as_secs_f64();
         let t1 = Instant::now();
@@ -258,6 +264,7 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
         let mut line = MetricsLine {
             iteration,
             env_steps: iteration * per_iter,
+            agents: ro.n,
             time_s: start.elapsed().as_secs_f64(),
             env_steps_per_s: per_iter as f64 / (rollout_s + update_s),
             rollout_s,
@@ -315,6 +322,35 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
         env_steps: iteration * per_iter,
         seconds: start.elapsed().as_secs_f64(),
     })
+}
+
+/// The in-process collectors of a run: one per agent count it trains with.
+#[derive(Default)]
+struct Collectors {
+    by_agents: std::collections::BTreeMap<usize, Collector>,
+}
+
+impl Collectors {
+    /// The collector of `n` agents, ready for iteration `iteration` (0-based): made on
+    /// first use, its worlds moved to the episodes a run that did every earlier
+    /// iteration would have reached (episode e of every world is drawn from
+    /// (seed, world, e); a resumed run continues where it left off).
+    fn get(&mut self, spec: &RunSpec, n: usize, iteration: u64, model: &Model) -> Result<&mut Collector, TrainError> {
+        let cfg = &spec.train;
+        if let std::collections::btree_map::Entry::Vacant(v) = self.by_agents.entry(n) {
+            let env = EnvConfig { agents: n, ..spec.env.clone() };
+            let mut c = Collector::new(&env, cfg.seed, cfg.worlds, model).map_err(TrainError::Invalid)?;
+            let episodes_per_iter = (cfg.rollout_len / spec.env.episode_len) as u64;
+            let done_with_n = if cfg.agent_mix.is_empty() {
+                iteration
+            } else {
+                (0..iteration).filter(|&it| cfg.agents_at(it, spec.env.agents) == n).count() as u64
+            };
+            c.seek_episodes(done_with_n * episodes_per_iter);
+            v.insert(c);
+        }
+        Ok(self.by_agents.get_mut(&n).expect("inserted above"))
+    }
 }
 
 /// Whether two training configs compute the same run (bookkeeping fields may differ).
