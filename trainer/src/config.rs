@@ -144,7 +144,8 @@ impl TrainConfig {
         if self.agent_mix.is_empty() {
             return default;
         }
-        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(self.seed ^ iteration.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0xA6E7);
+        let mut rng =
+            rand_pcg::Pcg64Mcg::seed_from_u64(self.seed ^ iteration.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0xA6E7);
         self.agent_mix[rng.random_range(0..self.agent_mix.len())]
     }
 

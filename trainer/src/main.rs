@@ -113,6 +113,13 @@ struct WorldArgs {
     /// Sensing radius rho.
     #[arg(long)]
     sensing_radius: Option<f32>,
+    /// Scale of the spawn boxes (1: the paper's at every agent count; sqrt(N/3): the N = 3 density).
+    #[arg(long)]
+    spawn_scale: Option<f32>,
+    /// Training reward per agent-agent overlap and for touching an obstacle (paper 5);
+    /// evaluations always report the paper's reward.
+    #[arg(long)]
+    collision_penalty: Option<f32>,
 }
 
 #[derive(Args)]
@@ -214,6 +221,9 @@ struct EvalArgs {
     /// Obstacles: a count `M` or an inclusive range `A..B` drawn per episode (default: as trained).
     #[arg(long)]
     obstacles: Option<String>,
+    /// Scale of the spawn boxes (default: as trained; 1 = the paper's at every agent count).
+    #[arg(long)]
+    spawn_scale: Option<f32>,
     /// Episodes.
     #[arg(long, default_value_t = 100)]
     episodes: usize,
@@ -284,6 +294,12 @@ fn env_config(w: &WorldArgs) -> Result<EnvConfig, Usage> {
     env.obstacles_max = b;
     if let Some(r) = w.sensing_radius {
         env.sensing_radius = r;
+    }
+    if let Some(v) = w.spawn_scale {
+        env.spawn_scale = v;
+    }
+    if let Some(v) = w.collision_penalty {
+        env.collision_penalty = v;
     }
     env.validate().map_err(|e| Usage(e.to_string()))?;
     Ok(env)
@@ -409,7 +425,7 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
         done.env_steps as f64 / done.seconds.max(1e-9),
         a.eval_episodes
     );
-    let rep = evaluate(&done.model, &env, a.eval_episodes, a.seed, a.threads).map_err(Usage)?;
+    let rep = evaluate(&done.model, &env.with_paper_reward(), a.eval_episodes, a.seed, a.threads).map_err(Usage)?;
     let _ = trainer::run::write_atomic(&out.join("eval.json"), serde_json::to_string_pretty(&rep).unwrap().as_bytes());
     println!("{}", EvalReport::header());
     println!(
@@ -422,9 +438,12 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
 fn cmd_eval(a: EvalArgs) -> Result<(), Usage> {
     let path = trainer::ckpt::resolve(&a.checkpoint).map_err(Usage)?;
     let (spec, model) = trainer::ckpt::load_model(&path).map_err(Usage)?;
-    let mut env = spec.env.clone();
+    let mut env = spec.env.with_paper_reward();
     if let Some(n) = a.agents {
         env.agents = n;
+    }
+    if let Some(v) = a.spawn_scale {
+        env.spawn_scale = v;
     }
     if let Some(s) = &a.obstacles {
         let (lo, hi) = parse_obstacles(s)?;
@@ -463,7 +482,7 @@ fn cmd_diagnose(a: DiagnoseArgs) -> Result<(), Usage> {
     let (lo, hi) = parse_obstacles(&a.obstacles)?;
     let mut out = vec![];
     for &m in &a.agents {
-        let mut env = spec.env.clone();
+        let mut env = spec.env.with_paper_reward();
         env.agents = m;
         env.obstacles_min = lo;
         env.obstacles_max = hi;

@@ -252,7 +252,9 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
         let collector = collectors.get(spec, cfg.agents_at(iteration, spec.env.agents), iteration, &model)?;
         let mut ro = match &mut swarm {
             None => collector.collect(&model, cfg.seed, cfg.rollout_len, bootstrap, false, cfg.threads),
-            Some(sw) => sw.collect(collector, &model, iteration + 1, cfg.rollout_len, bootstrap).map_err(TrainError::Io)?,
+            Some(sw) => {
+                sw.collect(collector, &model, iteration + 1, cfg.rollout_len, bootstrap).map_err(TrainError::Io)?
+            }
         };
         let rollout_s = t0.elapsed().as_secs_f64();
         let t1 = Instant::now();
@@ -277,7 +279,8 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
         };
         if cfg.eval_every > 0 && iteration % cfg.eval_every as u64 == 0 {
             line.eval = Some(
-                evaluate(&model, &spec.env, cfg.eval_episodes, cfg.seed, cfg.threads).map_err(TrainError::Invalid)?,
+                evaluate(&model, &spec.env.with_paper_reward(), cfg.eval_episodes, cfg.seed, cfg.threads)
+                    .map_err(TrainError::Invalid)?,
             );
         }
         writeln!(metrics, "{}", serde_json::to_string(&line).unwrap()).map_err(|e| io(e, &metrics_path))?;

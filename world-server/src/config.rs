@@ -149,6 +149,15 @@ pub struct EnvConfig {
     /// Scale of every spawn box (1.0 = the authors' environment). Larger values
     /// spread entities out, e.g. `sqrt(N / 3)` keeps the paper's N = 3 density.
     pub spawn_scale: f32,
+    /// Reward per agent-agent overlap and for overlapping an obstacle, Target and
+    /// Coverage (paper 5). A training run may raise it; evaluations report the
+    /// paper's reward ([`EnvConfig::with_paper_reward`]).
+    #[serde(default = "paper_collision_penalty")]
+    pub collision_penalty: f32,
+}
+
+fn paper_collision_penalty() -> f32 {
+    crate::physics::COLLISION_PENALTY
 }
 
 impl Default for EnvConfig {
@@ -163,6 +172,7 @@ impl Default for EnvConfig {
             nbd_dist: 1.0,
             max_nbd_entities: 3,
             spawn_scale: 1.0,
+            collision_penalty: paper_collision_penalty(),
         }
     }
 }
@@ -183,8 +193,19 @@ impl EnvConfig {
         EnvConfig { task, agents, obstacles_min: obstacles, obstacles_max: obstacles, ..Default::default() }
     }
 
+    /// The same worlds with the paper's reward function (collision penalty 5).
+    pub fn with_paper_reward(&self) -> EnvConfig {
+        EnvConfig { collision_penalty: paper_collision_penalty(), ..self.clone() }
+    }
+
     /// Checks every field; the error names the first bad one.
     pub fn validate(&self) -> Result<(), ConfigError> {
+        if !self.collision_penalty.is_finite() || self.collision_penalty < 0.0 {
+            return Err(ConfigError::new(
+                "collision_penalty",
+                format!("must be a finite number >= 0, got {}", self.collision_penalty),
+            ));
+        }
         if self.agents == 0 {
             return Err(ConfigError::new("agents", "must be at least 1, got 0"));
         }

@@ -11,7 +11,7 @@ use crate::config::{ConfigError, EnvConfig, Task};
 use crate::contacts::contact_pass;
 use crate::grid::{Bins, Grid};
 use crate::metrics::EpisodeMetrics;
-use crate::physics::{self, ACCEL, ACTION_DIRS, COLLISION_PENALTY, GOAL_DIST, GOAL_REWARD, MASS};
+use crate::physics::{self, ACCEL, ACTION_DIRS, GOAL_DIST, GOAL_REWARD, MASS};
 use crate::seeding::episode_rng;
 use crate::spawn::spawn_world;
 use shm_types::{GraphBatch, NUM_ACTIONS};
@@ -432,6 +432,7 @@ impl VecEnv {
         let mut all_close = true;
         let mut collisions = 0u32;
         let mut target_reward = 0.0f32;
+        let penalty = self.cfg.collision_penalty;
         for i in 0..n {
             let r = a0 + i;
             let (dx, dy) = (st.px[r] - st.gx[r], st.py[r] - st.gy[r]);
@@ -446,8 +447,8 @@ impl VecEnv {
             st.agent_cols[r] += ca;
             st.obst_cols[r] += co;
             collisions += ca + co;
-            // Target: +5 at the goal else -distance; -5 per touching agent; -5 once if on an obstacle.
-            target_reward += if close { GOAL_REWARD } else { -d } - COLLISION_PENALTY * (ca + co) as f32;
+            // Target: +5 at the goal else -distance; -5 (collision_penalty) per touching agent; -5 once if on an obstacle.
+            target_reward += if close { GOAL_REWARD } else { -d } - penalty * (ca + co) as f32;
         }
         if all_close && st.complete[w] == 0 {
             st.complete[w] = step;
@@ -455,7 +456,7 @@ impl VecEnv {
         let nf = n as f32;
         let team = match self.cfg.task {
             Task::Target => target_reward,
-            Task::Coverage => -sc.dist[..n].iter().sum::<f32>() / nf - COLLISION_PENALTY * collisions as f32,
+            Task::Coverage => -sc.dist[..n].iter().sum::<f32>() / nf - penalty * collisions as f32,
             Task::Formation | Task::Line => -sc.dist[..n].iter().map(|d| d.clamp(0.0, 2.0)).sum::<f32>() / nf,
         };
         st.ret[w] += team;

@@ -186,6 +186,40 @@ fn contacts_conserve_momentum_and_count_both_agents() {
 }
 
 #[test]
+fn the_collision_penalty_is_the_configured_one() {
+    // Two agents driven into each other, one past an obstacle, far from their goals:
+    // with penalty p every overlap costs p, so the return moves by (p' - p) x #col.
+    let init = WorldInit {
+        pos: vec![[0.0, 0.0], [0.3, 0.02]],
+        vel: vec![[0.0; 2]; 2],
+        goals: vec![[-1.0, 0.0], [1.0, 0.0]],
+        obstacles: vec![[0.15, -0.06]],
+    };
+    let run_with = |p: f32| {
+        let cfg = EnvConfig { collision_penalty: p, ..EnvConfig::new(Task::Target, 2, 1) };
+        let mut env = VecEnv::new(&cfg, 0, 0, 1).unwrap();
+        env.set_world(0, &init).unwrap();
+        let mut r = vec![0.0; 2];
+        let mut ret = 0.0;
+        for _ in 0..10 {
+            env.step(&[1, 2], &mut r);
+            ret += r[0];
+        }
+        (ret, env.episode_metrics(0).col)
+    };
+    let (r5, c5) = run_with(5.0);
+    let (r20, c20) = run_with(20.0);
+    assert_eq!(c5, c20);
+    assert!(c5 >= 2.0, "the agents touch: #col {c5}");
+    assert!((r5 - r20 - 15.0 * c5).abs() < 1e-3, "{r5} vs {r20} with #col {c5}");
+    assert_eq!(EnvConfig::default().collision_penalty, 5.0);
+    let bad = EnvConfig { collision_penalty: -1.0, ..EnvConfig::default() };
+    assert!(bad.validate().unwrap_err().to_string().contains("collision_penalty"));
+    let raised = EnvConfig { collision_penalty: 20.0, ..EnvConfig::default() };
+    assert_eq!(raised.with_paper_reward(), EnvConfig::default());
+}
+
+#[test]
 fn formation_and_line_slots_have_the_published_geometry() {
     for seed in 0..20 {
         let env = VecEnv::new(&EnvConfig::new(Task::Formation, 5, 0), seed, 0, 1).unwrap();
