@@ -1,5 +1,5 @@
 //! `agent-proc --run RUN --agent I`: serves agent I of a swarm in all K worlds
-//! (DESIGN.md section 2). Hidden helpers for tests and scripts:
+//! (docs/DESIGN.md section 2). Hidden helpers for tests and scripts:
 //! `agent-proc toy-world` (a world server over the toy world) and
 //! `agent-proc bench` (decentralisation latency vs. the bare fan-out cycle).
 

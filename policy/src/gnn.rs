@@ -1,6 +1,6 @@
 //! The graph network over one [`GraphBatch`]: layer 0 (EmbedConv) and L UniMP /
 //! TransformerConv layers, batched over all receivers of all world instances,
-//! forward and backward next to each other (DESIGN.md section 1).
+//! forward and backward next to each other (docs/DESIGN.md section 1).
 //!
 //! Shapes: R receivers (agents of all instances), E edges, D = C = `gnn_hidden`,
 //! H heads, HC = H * C, de edge-feature width, d0 = 6 + type_embed + de layer-0 input,

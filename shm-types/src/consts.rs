@@ -4,7 +4,7 @@
 pub const LOCAL_OBS_DIM: usize = 6;
 
 /// Width of an edge's receiver-relative entity features
-/// `x_ij = [v_j - v_i (2), p_j - p_i (2), g_j - p_i (2)]` (DESIGN.md section 1).
+/// `x_ij = [v_j - v_i (2), p_j - p_i (2), g_j - p_i (2)]` (docs/DESIGN.md section 1).
 /// The entity type travels separately as an integer code.
 pub const EDGE_FEAT_DIM: usize = 6;
 
@@ -21,7 +21,7 @@ pub const TYPE_GOAL: u8 = 1;
 /// Entity type code of an obstacle.
 pub const TYPE_OBSTACLE: u8 = 2;
 
-/// Default sensing radius rho (DESIGN.md section 1).
+/// Default sensing radius rho (docs/DESIGN.md section 1).
 pub const DEFAULT_SENSING_RADIUS: f32 = 1.0;
 
 /// Default episode length in steps (a time limit, not a terminal state).

@@ -1,4 +1,4 @@
-//! The batched agent-entity graph (DESIGN.md section 1), as the world builds
+//! The batched agent-entity graph (docs/DESIGN.md section 1), as the world builds
 //! it and the network reads it.
 //!
 //! One graph per world instance. Receivers are agents only (goals and

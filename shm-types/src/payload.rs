@@ -1,5 +1,5 @@
 //! Fixed-layout payloads exchanged over iceoryx2 shared memory by the swarm
-//! runtime (world-server, agent-proc, trainer). DESIGN.md section 2.
+//! runtime (world-server, agent-proc, trainer). docs/DESIGN.md section 2.
 //!
 //! Every payload is `#[repr(C)]` plain old data (bytemuck `Pod`), made of
 //! fixed-size arrays only: no `Vec`, `String` or pointer crosses a process

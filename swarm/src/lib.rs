@@ -1,6 +1,6 @@
 #![warn(missing_docs)]
 //! The swarm runtime: real processes exchanging zero-copy shared memory over
-//! iceoryx2 (DESIGN.md section 2).
+//! iceoryx2 (docs/DESIGN.md section 2).
 //!
 //! - [`world::run_world_server`]: the world server's step loop over a [`world::WorldSim`].
 //! - [`agent::run_agent`]: one agent process's decentralised loop over an [`agent::AgentBrain`].

@@ -1,5 +1,5 @@
 //! Who senses whom: agent i senses entity j when `|p_j - p_i| < rho`
-//! (DESIGN.md section 1). The test is written so that it is exactly
+//! (docs/DESIGN.md section 1). The test is written so that it is exactly
 //! symmetric between two agents, which lets both sides of an agent-agent
 //! edge agree, without talking, on whether to wait for each other's messages.
 

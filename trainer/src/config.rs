@@ -1,5 +1,5 @@
 //! One config struct for a training run. Every field has the authors' value
-//! as its default (REFERENCE.md "Training as the code runs it"), unless the
+//! as its default (docs/REFERENCE.md "Training as the code runs it"), unless the
 //! doc line says otherwise.
 
 use crate::gae::TimeLimit;
@@ -107,7 +107,7 @@ impl Default for TrainConfig {
 /// Named sets of settings.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Preset {
-    /// The authors' settings (REFERENCE.md): 80 minibatches per epoch.
+    /// The authors' settings (docs/REFERENCE.md): 80 minibatches per epoch.
     Paper,
     /// Our measured fast setting: the same algorithm with one minibatch per epoch
     /// (the whole rollout), which learns Target several times faster per

@@ -17,7 +17,7 @@ pub struct EvalReport {
     /// Mean fraction of the episode each agent took to first reach its goal (1 if never).
     #[serde(rename = "T")]
     pub t: f32,
-    /// Mean collisions per episode (REFERENCE.md's count).
+    /// Mean collisions per episode (docs/REFERENCE.md's count).
     pub col: f32,
     /// Percent of episodes in which every agent reached its goal.
     #[serde(rename = "S")]

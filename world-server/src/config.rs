@@ -11,7 +11,7 @@ pub const MAX_AGENTS: usize = 100_000;
 /// Largest obstacle count a config may ask for.
 pub const MAX_OBSTACLES: usize = 100_000;
 
-/// Which scenario the worlds run (REFERENCE.md, paper section 4).
+/// Which scenario the worlds run (docs/REFERENCE.md, paper section 4).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Task {

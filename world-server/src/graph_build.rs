@@ -1,4 +1,4 @@
-//! Building the paper's agent-entity graph of one world (DESIGN.md section 1)
+//! Building the paper's agent-entity graph of one world (docs/DESIGN.md section 1)
 //! into a [`GraphBatch`].
 //!
 //! Agent i senses entity j (another agent, any goal entity, an obstacle) when

@@ -4,7 +4,7 @@
 //!
 //! Modules:
 //! - [`config`]: [`EnvConfig`], [`Task`], [`ConfigError`].
-//! - [`physics`]: constants, soft contacts, integration (REFERENCE.md).
+//! - [`physics`]: constants, soft contacts, integration (docs/REFERENCE.md).
 //! - [`vec_env`]: [`VecEnv`], the K worlds (struct of arrays), step and reset.
 //! - [`spawn`]: episode starts per task. [`contacts`]: the per-step contact pass.
 //! - [`graph_build`]: the agent-entity graph into `shm_types::GraphBatch`.

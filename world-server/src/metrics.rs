@@ -1,4 +1,4 @@
-//! Evaluation metrics of one episode (REFERENCE.md "Evaluation metrics").
+//! Evaluation metrics of one episode (docs/REFERENCE.md "Evaluation metrics").
 //!
 //! - `reward`: team return, the sum over steps of the shared team reward
 //!   (= the mean over agents of what each received).

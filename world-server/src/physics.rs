@@ -1,4 +1,4 @@
-//! The particle physics of the authors' environment (REFERENCE.md "Physics"):
+//! The particle physics of the authors' environment (docs/REFERENCE.md "Physics"):
 //! constants, the soft contact model, and semi-implicit integration.
 //!
 //! Step order, per world: (1) action force `F = mass * 5 * u`; (2) contact

@@ -1,4 +1,4 @@
-//! Replaying a recorded Target episode (`/work/shared/fixtures/replay/README.md`):
+//! Replaying a recorded Target episode (`world-server/tests/fixtures/`):
 //! an initial world and per-step actions in, per-step agent states, rewards,
 //! cumulative collision counts and `reached` flags out.
 //!
@@ -148,7 +148,7 @@ pub fn run(input: &ReplayInput) -> Result<ReplayOutput, ConfigError> {
     Ok(out)
 }
 
-/// One Target world in f64, stepped as REFERENCE.md says (pairs a < b over
+/// One Target world in f64, stepped as docs/REFERENCE.md says (pairs a < b over
 /// agents then obstacles, contact forces from the start-of-step positions).
 struct ExactWorld {
     p: Vec<[f64; 2]>,

@@ -1,4 +1,4 @@
-//! Episode starts: where entities are placed, per task (REFERENCE.md).
+//! Episode starts: where entities are placed, per task (docs/REFERENCE.md).
 //!
 //! All tasks place obstacles first at `0.8 s * U[-1,1]^2` (they may overlap
 //! each other) and agents at `s * U[-1,1]^2`, rejecting an agent that

@@ -463,7 +463,7 @@ impl VecEnv {
         team
     }
 
-    /// Metrics of world `w`'s current episode so far (REFERENCE.md).
+    /// Metrics of world `w`'s current episode so far (docs/REFERENCE.md).
     pub fn episode_metrics(&self, w: usize) -> EpisodeMetrics {
         let (n, a0) = (self.n, w * self.n);
         let len = self.cfg.episode_len as f32;

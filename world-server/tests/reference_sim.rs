@@ -1,5 +1,5 @@
 //! Replays of random crowded Target episodes against a literal f64
-//! transcription of REFERENCE.md's physics, rewards and counters (entity
+//! transcription of docs/REFERENCE.md's physics, rewards and counters (entity
 //! list agents, goals, obstacles; every pair a < b; no cutoff, no grid).
 //! Covers agent counts beyond the recorded fixture, including worlds large
 //! enough for the grid code paths.
@@ -17,7 +17,7 @@ struct Ent {
     collide: bool,
 }
 
-/// REFERENCE.md "Physics" and "Target task", written out directly in f64.
+/// docs/REFERENCE.md "Physics" and "Target task", written out directly in f64.
 fn reference(input: &ReplayInput) -> ReplayOutput {
     let n = input.agents.len();
     let mut ents: Vec<Ent> = Vec::new();

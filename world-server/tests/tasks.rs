@@ -28,7 +28,7 @@ fn perms(n: usize) -> Vec<Vec<usize>> {
     out
 }
 
-/// The team reward REFERENCE.md defines, computed from the post-step state.
+/// The team reward docs/REFERENCE.md defines, computed from the post-step state.
 fn expected_reward(env: &VecEnv, task: Task) -> f32 {
     let v = env.world(0);
     let n = env.agents();
