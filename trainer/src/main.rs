@@ -4,10 +4,11 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use trainer::config::{Preset, TrainConfig};
-use trainer::eval::{evaluate, EvalReport};
+use trainer::eval::evaluate;
 use trainer::gae::TimeLimit;
 use trainer::model::ObsSource;
 use trainer::run::{train, CollectorKind, RunOptions, RunSpec, TrainError};
+use world_server::MetricsSummary;
 use world_server::{EnvConfig, ObsMode, Task};
 
 #[derive(Parser)]
@@ -427,7 +428,7 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
     );
     let rep = evaluate(&done.model, &env.with_paper_reward(), a.eval_episodes, a.seed, a.threads).map_err(Usage)?;
     let _ = trainer::run::write_atomic(&out.join("eval.json"), serde_json::to_string_pretty(&rep).unwrap().as_bytes());
-    println!("{}", EvalReport::header());
+    println!("{}", MetricsSummary::header());
     println!(
         "{}",
         rep.row(&format!("{} N={} M={}..{}", a.world.task, env.agents, env.obstacles_min, env.obstacles_max))
@@ -464,7 +465,7 @@ fn cmd_eval(a: EvalArgs) -> Result<(), Usage> {
     if a.json {
         println!("{}", serde_json::json!({"reward": rep.reward, "T": rep.t, "col": rep.col, "S": rep.s}));
     } else {
-        println!("{}", EvalReport::header());
+        println!("{}", MetricsSummary::header());
         println!(
             "{}",
             rep.row(&format!("{} N={} M={}..{}", env.task.name(), env.agents, env.obstacles_min, env.obstacles_max))

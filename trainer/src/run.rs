@@ -7,7 +7,7 @@
 
 use crate::ckpt::{self, RunState};
 use crate::config::TrainConfig;
-use crate::eval::{evaluate, EvalReport};
+use crate::eval::evaluate;
 use crate::gae::TimeLimit;
 use crate::model::{Model, ObsSource};
 use crate::ppo::{Learner, UpdateStats};
@@ -19,6 +19,7 @@ use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 use world_server::EnvConfig;
+use world_server::MetricsSummary;
 
 /// What a run is: the world, the network, the algorithm.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -62,7 +63,7 @@ pub struct MetricsLine {
     pub update: UpdateStats,
     /// Greedy evaluation, when one ran at this iteration.
     #[serde(skip_serializing_if = "Option::is_none", default)]
-    pub eval: Option<EvalReport>,
+    pub eval: Option<MetricsSummary>,
 }
 
 /// Why a run stopped early.
@@ -262,7 +263,7 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
             learner.update(&mut model, &mut ro, cfg, iteration).map_err(|e| TrainError::Numeric(e.to_string()))?;
         let update_s = t1.elapsed().as_secs_f64();
         iteration += 1;
-        let train = EvalReport::from_episodes(&ro.episodes);
+        let train = MetricsSummary::from_episodes(&ro.episodes);
         let mut line = MetricsLine {
             iteration,
             env_steps: iteration * per_iter,
