@@ -7,13 +7,15 @@
 //! - [`gae`], [`valuenorm`]: advantages, returns, value-target normalisation;
 //! - [`loss`]: clipped surrogate, entropy, clipped Huber value loss, their gradients;
 //! - [`ppo`]: the update (epochs of recurrent minibatches, clip, Adam);
-//! - [`run`]: a training run with metrics, checkpoints and resume; [`ckpt`] its files;
+//! - [`algo`]: the algorithm seam; [`mappo`]: MAPPO behind it;
+//! - [`run`]: a training run with metrics, checkpoints and resume, for any algorithm; [`ckpt`] MAPPO's files;
 //! - [`eval`]: greedy evaluation and the paper's table; [`plot`]: learning curves;
 //! - [`diagnose`]: what changes inside a policy and its episodes as the agent count grows;
 //! - [`bench`]: training throughput.
 //!
 //! Every implementation detail and its source is listed in `trainer/DETAILS.md`.
 
+pub mod algo;
 pub mod bench;
 pub mod ckpt;
 pub mod config;
@@ -21,6 +23,7 @@ pub mod diagnose;
 pub mod eval;
 pub mod gae;
 pub mod loss;
+pub mod mappo;
 pub mod model;
 pub mod plot;
 pub mod ppo;

@@ -3,6 +3,7 @@
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
 use std::process::ExitCode;
+use trainer::algo::AlgorithmKind;
 use trainer::config::{Preset, TrainConfig};
 use trainer::eval::evaluate;
 use trainer::gae::TimeLimit;
@@ -379,7 +380,7 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
             (policy::ModelConfig::mlp(probe.obs_dim(mode), env.agents), ObsSource::Flat(mode))
         }
     };
-    let spec = RunSpec { env: env.clone(), model, source, train: tc.clone() };
+    let spec = RunSpec { env: env.clone(), algorithm: AlgorithmKind::Mappo, model, source, train: tc.clone() };
     let out = match (&a.out, a.resume) {
         (Some(o), _) => o.clone(),
         (None, true) => return Err(Usage("--resume needs --out RUN_FOLDER".into())),
@@ -426,7 +427,7 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
         done.env_steps as f64 / done.seconds.max(1e-9),
         a.eval_episodes
     );
-    let rep = evaluate(&done.model, &env.with_paper_reward(), a.eval_episodes, a.seed, a.threads).map_err(Usage)?;
+    let rep = done.algorithm.evaluate(&env.with_paper_reward(), a.eval_episodes, a.seed, a.threads).map_err(Usage)?;
     let _ = trainer::run::write_atomic(&out.join("eval.json"), serde_json::to_string_pretty(&rep).unwrap().as_bytes());
     println!("{}", MetricsSummary::header());
     println!(

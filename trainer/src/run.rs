@@ -1,18 +1,14 @@
-//! A training run end to end: set up or resume, then per iteration
-//! collect -> update -> log -> checkpoint, then the final evaluation.
+//! A training run end to end, for any [`Algorithm`]: set up or resume, then
+//! per iteration collect and learn (the algorithm) -> log -> checkpoint ->
+//! evaluate -> stop?, then the final evaluation.
 //!
 //! Everything of a run lives in its folder: `spec.json` (what was asked),
 //! `metrics.jsonl` (one line per iteration, fixed names), `checkpoints/`
 //! (`iter-NNNNNN.safetensors`, written atomically), `eval.json` (final table).
 
-use crate::ckpt::{self, RunState};
+use crate::algo::{AlgoStats, Algorithm, AlgorithmKind};
 use crate::config::TrainConfig;
-use crate::eval::evaluate;
-use crate::gae::TimeLimit;
-use crate::model::{Model, ObsSource};
-use crate::ppo::{Learner, UpdateStats};
-use crate::rollout::Collector;
-use crate::swarm_collect::SwarmCollector;
+use crate::model::ObsSource;
 use policy::ModelConfig;
 use serde::{Deserialize, Serialize};
 use std::io::{IsTerminal, Write};
@@ -21,11 +17,14 @@ use std::time::Instant;
 use world_server::EnvConfig;
 use world_server::MetricsSummary;
 
-/// What a run is: the world, the network, the algorithm.
+/// What a run is: the world, the algorithm, the network.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct RunSpec {
     /// The worlds trained in.
     pub env: EnvConfig,
+    /// The training algorithm (spec.json files from before this field read as MAPPO).
+    #[serde(default)]
+    pub algorithm: AlgorithmKind,
     /// The network.
     pub model: ModelConfig,
     /// Where the actor's observations come from.
@@ -58,9 +57,9 @@ pub struct MetricsLine {
     pub train_success: f32,
     /// Mean collisions of the rollout's episodes.
     pub train_col: f32,
-    /// Update statistics.
+    /// The algorithm's own statistics (MAPPO: losses, entropy, KL, clip fraction, gradient norms).
     #[serde(flatten)]
-    pub update: UpdateStats,
+    pub stats: AlgoStats,
     /// Greedy evaluation, when one ran at this iteration.
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub eval: Option<MetricsSummary>,
@@ -87,8 +86,8 @@ impl std::fmt::Display for TrainError {
 
 /// The outcome of a completed run.
 pub struct TrainOutcome {
-    /// The trained model.
-    pub model: Model,
+    /// The trained algorithm (its policy: [`Algorithm::evaluate`], [`Algorithm::model`]).
+    pub algorithm: Box<dyn Algorithm>,
     /// Iterations done.
     pub iterations: u64,
     /// Environment steps done.
@@ -148,12 +147,11 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
     let out = &opts.out;
     std::fs::create_dir_all(out.join("checkpoints")).map_err(|e| io(e, out))?;
     let spec_path = out.join("spec.json");
-
-    // Set up, or resume from the latest checkpoint.
-    let (mut model, mut learner, mut iteration) = if opts.resume {
+    if opts.resume {
         let saved: RunSpec = serde_json::from_str(&std::fs::read_to_string(&spec_path).map_err(|e| io(e, &spec_path))?)
             .map_err(|e| TrainError::Invalid(format!("{}: {e}", spec_path.display())))?;
         if saved.env != spec.env
+            || saved.algorithm != spec.algorithm
             || saved.model != spec.model
             || saved.source != spec.source
             || !same_algorithm(&saved.train, cfg)
@@ -163,137 +161,59 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
                 out.display()
             )));
         }
-        match ckpt::latest(out).map_err(TrainError::Invalid)? {
-            Some(path) => {
-                let st = ckpt::load(&path).map_err(TrainError::Invalid)?;
-                let (model, learner, it) = st.into_parts(spec, cfg)?;
-                eprintln!("resuming from {} (iteration {it})", path.display());
-                (model, learner, it)
-            }
-            None => {
-                let model = Model::new(spec.model.clone(), spec.source, cfg.seed).map_err(TrainError::Invalid)?;
-                let learner = Learner::new(&model, cfg);
-                (model, learner, 0)
-            }
-        }
-    } else if let Some(init) = &opts.init_from {
-        let path = ckpt::resolve(init).map_err(|e| TrainError::Invalid(format!("--init-from: {e}")))?;
-        let (from, model) = ckpt::load_model(&path).map_err(|e| TrainError::Invalid(format!("--init-from: {e}")))?;
-        if from.model != spec.model || from.source != spec.source {
-            return Err(TrainError::Invalid(format!(
-                "--init-from: {} holds another network ({:?}, {:?}) than this run's ({:?}, {:?})",
-                path.display(),
-                from.model,
-                from.source,
-                spec.model,
-                spec.source
-            )));
-        }
-        eprintln!("starting from the weights of {}", path.display());
-        let learner = Learner::new(&model, cfg);
-        (model, learner, 0)
-    } else {
-        let model = Model::new(spec.model.clone(), spec.source, cfg.seed).map_err(TrainError::Invalid)?;
-        let learner = Learner::new(&model, cfg);
-        (model, learner, 0)
-    };
+    }
+
+    // Set up: fresh, resumed from the latest checkpoint, or from another run's weights.
+    let (mut algo, mut iteration) = crate::algo::start(spec, opts)?;
     write_atomic(&spec_path, serde_json::to_string_pretty(spec).unwrap().as_bytes())?;
     let metrics_path = out.join("metrics.jsonl");
     truncate_metrics(&metrics_path, iteration)?;
     let mut metrics =
         std::fs::OpenOptions::new().create(true).append(true).open(&metrics_path).map_err(|e| io(e, &metrics_path))?;
 
-    if !cfg.agent_mix.is_empty() && !model.uses_graph() {
-        return Err(TrainError::Invalid(
-            "training config: agent_mix needs the InforMARL network (an RMAPPO network's inputs fix N)".into(),
-        ));
-    }
-    let mut collectors = Collectors::default();
-
-    let per_iter = cfg.batch_world_steps() as u64;
+    let per_iter = algo.env_steps_per_iteration();
     let total_iters = cfg.env_steps / per_iter;
-    let mut swarm = match opts.collector {
-        CollectorKind::InProcess => None,
-        CollectorKind::Swarm => {
-            if spec.env.task != world_server::Task::Target
-                || !model.uses_graph()
-                || cfg.rollout_len != spec.env.episode_len
-                || !cfg.agent_mix.is_empty()
-            {
-                return Err(TrainError::Invalid(
-                    "--collector swarm trains InforMARL on the Target task with one episode per rollout and one agent count"
-                        .into(),
-                ));
-            }
-            let episodes = (total_iters.saturating_sub(iteration)).max(1);
-            Some(
-                SwarmCollector::launch(
-                    &spec.env,
-                    cfg.seed,
-                    cfg.worlds,
-                    iteration + 1,
-                    episodes,
-                    &out.join("swarm-logs"),
-                )
-                .map_err(TrainError::Io)?,
-            )
-        }
-    };
     let start = Instant::now();
     let start_iter = iteration;
     let bar = progress_bar(opts.progress, total_iters, iteration);
-    let bootstrap = cfg.time_limit == TimeLimit::Bootstrap;
+    let eval_env = spec.env.with_paper_reward();
     while iteration < total_iters {
         if let Some(max) = opts.max_iterations {
             if iteration - start_iter >= max {
                 break;
             }
         }
-        let t0 = Instant::now();
-        let collector = collectors.get(spec, cfg.agents_at(iteration, spec.env.agents), iteration, &model)?;
-        let mut ro = match &mut swarm {
-            None => collector.collect(&model, cfg.seed, cfg.rollout_len, bootstrap, false, cfg.threads),
-            Some(sw) => {
-                sw.collect(collector, &model, iteration + 1, cfg.rollout_len, bootstrap).map_err(TrainError::Io)?
-            }
-        };
-        let rollout_s = t0.elapsed().as_secs_f64();
-        let t1 = Instant::now();
-        let stats =
-            learner.update(&mut model, &mut ro, cfg, iteration).map_err(|e| TrainError::Numeric(e.to_string()))?;
-        let update_s = t1.elapsed().as_secs_f64();
+        let rep = algo.iterate(iteration)?;
         iteration += 1;
-        let train = MetricsSummary::from_episodes(&ro.episodes);
+        let train = MetricsSummary::from_episodes(&rep.episodes);
         let mut line = MetricsLine {
             iteration,
             env_steps: iteration * per_iter,
-            agents: ro.n,
+            agents: rep.agents,
             time_s: start.elapsed().as_secs_f64(),
-            env_steps_per_s: per_iter as f64 / (rollout_s + update_s),
-            rollout_s,
-            update_s,
+            env_steps_per_s: rep.env_steps as f64 / (rep.rollout_s + rep.update_s),
+            rollout_s: rep.rollout_s,
+            update_s: rep.update_s,
             train_reward: train.reward,
             train_success: train.s,
             train_col: train.col,
-            update: stats,
+            stats: rep.stats,
             eval: None,
         };
         if cfg.eval_every > 0 && iteration % cfg.eval_every as u64 == 0 {
-            line.eval = Some(
-                evaluate(&model, &spec.env.with_paper_reward(), cfg.eval_episodes, cfg.seed, cfg.threads)
-                    .map_err(TrainError::Invalid)?,
-            );
+            line.eval =
+                Some(algo.evaluate(&eval_env, cfg.eval_episodes, cfg.seed, cfg.threads).map_err(TrainError::Invalid)?);
         }
         writeln!(metrics, "{}", serde_json::to_string(&line).unwrap()).map_err(|e| io(e, &metrics_path))?;
         if iteration % cfg.checkpoint_every as u64 == 0 || iteration == total_iters {
             metrics.flush().map_err(|e| io(e, &metrics_path))?;
-            ckpt::save(out, &RunState::capture(&model, &learner, iteration, iteration * per_iter))?;
+            algo.save(out, iteration, iteration * per_iter)?;
         }
         report_progress(&bar, &line, total_iters, start.elapsed().as_secs_f64(), iteration - start_iter);
         if let (Some(goal), Some(e)) = (cfg.stop_at_success, line.eval) {
             if e.s >= goal {
                 if iteration % cfg.checkpoint_every as u64 != 0 {
-                    ckpt::save(out, &RunState::capture(&model, &learner, iteration, iteration * per_iter))?;
+                    algo.save(out, iteration, iteration * per_iter)?;
                 }
                 if let Some(b) = &bar {
                     b.println(format!(
@@ -313,48 +233,13 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
     if let Some(b) = &bar {
         b.finish_and_clear();
     }
-    if let Some(sw) = &swarm {
-        eprintln!(
-            "swarm collector: largest |logp(agent) - logp(trainer)| {:.2e}; {} actions filled with no-op by the world",
-            sw.max_logp_gap, sw.missed_actions
-        );
-    }
-    drop(swarm);
+    algo.finish();
     Ok(TrainOutcome {
-        model,
+        algorithm: algo,
         iterations: iteration,
         env_steps: iteration * per_iter,
         seconds: start.elapsed().as_secs_f64(),
     })
-}
-
-/// The in-process collectors of a run: one per agent count it trains with.
-#[derive(Default)]
-struct Collectors {
-    by_agents: std::collections::BTreeMap<usize, Collector>,
-}
-
-impl Collectors {
-    /// The collector of `n` agents, ready for iteration `iteration` (0-based): made on
-    /// first use, its worlds moved to the episodes a run that did every earlier
-    /// iteration would have reached (episode e of every world is drawn from
-    /// (seed, world, e); a resumed run continues where it left off).
-    fn get(&mut self, spec: &RunSpec, n: usize, iteration: u64, model: &Model) -> Result<&mut Collector, TrainError> {
-        let cfg = &spec.train;
-        if let std::collections::btree_map::Entry::Vacant(v) = self.by_agents.entry(n) {
-            let env = EnvConfig { agents: n, ..spec.env.clone() };
-            let mut c = Collector::new(&env, cfg.seed, cfg.worlds, model).map_err(TrainError::Invalid)?;
-            let episodes_per_iter = (cfg.rollout_len / spec.env.episode_len) as u64;
-            let done_with_n = if cfg.agent_mix.is_empty() {
-                iteration
-            } else {
-                (0..iteration).filter(|&it| cfg.agents_at(it, spec.env.agents) == n).count() as u64
-            };
-            c.seek_episodes(done_with_n * episodes_per_iter);
-            v.insert(c);
-        }
-        Ok(self.by_agents.get_mut(&n).expect("inserted above"))
-    }
 }
 
 /// Whether two training configs compute the same run (bookkeeping fields may differ).

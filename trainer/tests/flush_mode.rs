@@ -33,6 +33,7 @@ fn every_network_call_of_a_run_and_its_evaluation_runs_with_subnormals_flushed()
             };
             let spec = RunSpec {
                 env: env.clone(),
+                algorithm: Default::default(),
                 model: policy::ModelConfig::default(),
                 source: ObsSource::Graph,
                 train: tc,
@@ -42,7 +43,7 @@ fn every_network_call_of_a_run_and_its_evaluation_runs_with_subnormals_flushed()
             let _ = std::fs::remove_dir_all(&out);
             let done = train(&spec, &RunOptions { out: out.clone(), ..Default::default() }).expect("training runs");
             assert!(!fpmode::in_force(), "train() restores the caller's mode");
-            evaluate(&done.model, &env, 8, 3, 2).unwrap();
+            evaluate(&done.algorithm.model().unwrap(), &env, 8, 3, 2).unwrap();
             assert!(!fpmode::in_force(), "evaluate() restores the caller's mode");
             let _ = std::fs::remove_dir_all(&out);
         }

@@ -20,7 +20,13 @@ fn swarm_collector_trains_exactly_as_in_process() {
         eval_every: 0,
         ..TrainConfig::default()
     };
-    let spec = RunSpec { env, model: policy::ModelConfig::default(), source: ObsSource::Graph, train: tc };
+    let spec = RunSpec {
+        env,
+        algorithm: Default::default(),
+        model: policy::ModelConfig::default(),
+        source: ObsSource::Graph,
+        train: tc,
+    };
     let base = std::env::temp_dir().join(format!("informarl-swarmcol-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&base);
     let run = |kind: CollectorKind, name: &str| {
@@ -34,9 +40,15 @@ fn swarm_collector_trains_exactly_as_in_process() {
     assert_eq!(la.len(), 3);
     for (x, y) in la.iter().zip(&lb) {
         assert_eq!(x.train_reward, y.train_reward, "iteration {}: team rewards differ", x.iteration);
-        assert_eq!(x.update.policy_loss, y.update.policy_loss, "iteration {}: losses differ", x.iteration);
+        assert_eq!(
+            x.stats.mappo().unwrap().policy_loss,
+            y.stats.mappo().unwrap().policy_loss,
+            "iteration {}: losses differ",
+            x.iteration
+        );
     }
-    assert!(a.model.actor_params == b.model.actor_params, "actor weights differ");
-    assert!(a.model.critic_params == b.model.critic_params, "critic weights differ");
+    let (ma, mb) = (a.algorithm.model().unwrap(), b.algorithm.model().unwrap());
+    assert!(ma.actor_params == mb.actor_params, "actor weights differ");
+    assert!(ma.critic_params == mb.critic_params, "critic weights differ");
     let _ = std::fs::remove_dir_all(&base);
 }

@@ -28,7 +28,13 @@ fn easy_spec(iters: u64) -> RunSpec {
         eval_every: 0,
         ..TrainConfig::default()
     };
-    RunSpec { env, model: policy::ModelConfig::default(), source: ObsSource::Graph, train }
+    RunSpec {
+        env,
+        algorithm: Default::default(),
+        model: policy::ModelConfig::default(),
+        source: ObsSource::Graph,
+        train,
+    }
 }
 
 #[test]
@@ -39,13 +45,13 @@ fn a_tiny_run_lowers_the_value_loss_and_beats_random() {
     let done = train(&spec, &opts).expect("training runs");
     let lines = trainer::plot::read_metrics(&out).unwrap();
     assert_eq!(lines.len(), 40);
-    let early: f32 = lines[..5].iter().map(|l| l.update.value_loss).sum::<f32>() / 5.0;
-    let late: f32 = lines[35..].iter().map(|l| l.update.value_loss).sum::<f32>() / 5.0;
+    let early: f32 = lines[..5].iter().map(|l| l.stats.mappo().unwrap().value_loss).sum::<f32>() / 5.0;
+    let late: f32 = lines[35..].iter().map(|l| l.stats.mappo().unwrap().value_loss).sum::<f32>() / 5.0;
     assert!(late < early, "value loss did not fall: {early} -> {late}");
 
     let random = Model::new(spec.model.clone(), spec.source, 99).unwrap();
     let r0 = evaluate(&random, &spec.env, 64, 5, 2).unwrap();
-    let r1 = evaluate(&done.model, &spec.env, 64, 5, 2).unwrap();
+    let r1 = evaluate(&done.algorithm.model().unwrap(), &spec.env, 64, 5, 2).unwrap();
     // The untrained policy barely moves; the trained one closes distance to its goal.
     assert!(r1.reward > r0.reward + 5.0, "trained {:?} vs untrained {:?}", r1, r0);
     let _ = std::fs::remove_dir_all(&out);
@@ -78,7 +84,7 @@ fn resume_continues_bit_for_bit() {
     assert_eq!(lb.len(), 6);
     for (x, y) in la.iter().zip(&lb) {
         assert_eq!(x.train_reward, y.train_reward);
-        assert_eq!(x.update.policy_loss, y.update.policy_loss);
+        assert_eq!(x.stats.mappo().unwrap().policy_loss, y.stats.mappo().unwrap().policy_loss);
     }
     let _ = std::fs::remove_dir_all(&a);
     let _ = std::fs::remove_dir_all(&b);
@@ -96,8 +102,8 @@ fn thread_count_does_not_change_the_result() {
         s2.train.threads = 2;
         let (a, b) = (tmp(&format!("thr-1-{name}")), tmp(&format!("thr-2-{name}")));
         let opts = |out: &PathBuf| RunOptions { out: out.clone(), ..Default::default() };
-        let m1 = train(&s1, &opts(&a)).unwrap().model;
-        let m2 = train(&s2, &opts(&b)).unwrap().model;
+        let (d1, d2) = (train(&s1, &opts(&a)).unwrap(), train(&s2, &opts(&b)).unwrap());
+        let (m1, m2) = (d1.algorithm.model().unwrap(), d2.algorithm.model().unwrap());
         assert!(m1.actor_params == m2.actor_params, "{name}: actor differs between 1 and 2 threads");
         assert!(m1.critic_params == m2.critic_params, "{name}: critic differs between 1 and 2 threads");
         let _ = std::fs::remove_dir_all(&a);
@@ -180,10 +186,16 @@ fn init_from_starts_a_new_run_from_another_runs_weights() {
     spec_b.env.agents = 2;
     let b = tmp("init-b");
     let done_b = train(&spec_b, &opts(&b, Some(a.clone()), Some(0))).unwrap();
-    assert!(done_b.model.actor_params == done_a.model.actor_params, "actor not taken from run A");
-    assert!(done_b.model.critic_params == done_a.model.critic_params, "critic not taken from run A");
+    assert!(
+        done_b.algorithm.model().unwrap().actor_params == done_a.algorithm.model().unwrap().actor_params,
+        "actor not taken from run A"
+    );
+    assert!(
+        done_b.algorithm.model().unwrap().critic_params == done_a.algorithm.model().unwrap().critic_params,
+        "critic not taken from run A"
+    );
     let fresh = Model::new(spec.model.clone(), spec.source, spec.train.seed).unwrap();
-    assert!(fresh.actor_params != done_a.model.actor_params);
+    assert!(fresh.actor_params != done_a.algorithm.model().unwrap().actor_params);
     // Another network, or nothing to start from: refused, naming the option.
     let mut spec_c = spec.clone();
     spec_c.model.gnn_hidden = 8;
