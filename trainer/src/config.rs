@@ -127,14 +127,14 @@ impl Preset {
 
 /// A config that cannot run, naming the field and what to do.
 #[derive(Debug, Clone, PartialEq)]
-pub struct ConfigError(pub String);
+pub struct InvalidTrainConfig(pub String);
 
-impl std::fmt::Display for ConfigError {
+impl std::fmt::Display for InvalidTrainConfig {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(&self.0)
     }
 }
-impl std::error::Error for ConfigError {}
+impl std::error::Error for InvalidTrainConfig {}
 
 impl TrainConfig {
     /// The agent count of iteration `iteration` (0-based): a draw from `agent_mix`
@@ -160,8 +160,8 @@ impl TrainConfig {
     }
 
     /// Checks that the run is possible; the error names the field.
-    pub fn validate(&self) -> Result<(), ConfigError> {
-        let e = |m: String| Err(ConfigError(m));
+    pub fn validate(&self) -> Result<(), InvalidTrainConfig> {
+        let e = |m: String| Err(InvalidTrainConfig(m));
         let pos = [
             ("worlds", self.worlds),
             ("rollout_len", self.rollout_len),
