@@ -111,6 +111,11 @@ pub struct ModelConfig {
     /// Layer-0 aggregation over the sensed entities (checkpoints from before this
     /// option read as the paper's sum).
     pub layer0_agg: Layer0Agg,
+    /// InforMARL only: `Some(n)` gives the critic the concatenation of the `n`
+    /// agents' local observations instead of its own GNN's aggregation (the paper's
+    /// critic ablation; fixes N for the critic, the actor still runs with any N).
+    /// `None` (default): the graph critic.
+    pub critic_concat_agents: Option<usize>,
 }
 
 impl Default for ModelConfig {
@@ -126,6 +131,7 @@ impl Default for ModelConfig {
             edge_features: EdgeFeatures::Distance,
             entity_state0: EntityState0::Zero,
             layer0_agg: Layer0Agg::Sum,
+            critic_concat_agents: None,
         }
     }
 }
@@ -169,6 +175,12 @@ impl ModelConfig {
                     return Err("kind.Mlp.agents must be > 0".into());
                 }
             }
+        }
+        if self.critic_concat_agents == Some(0) {
+            return Err("critic_concat_agents must be at least 1".into());
+        }
+        if self.critic_concat_agents.is_some() && !matches!(self.kind, ModelKind::InforMarl) {
+            return Err("critic_concat_agents is an InforMARL option (the MLP critic always concatenates)".into());
         }
         if self.gnn_hidden > 4096 || self.hidden > 4096 || self.heads > 64 || self.gnn_layers > 64 {
             return Err("gnn_hidden / hidden / heads / gnn_layers implausibly large".into());

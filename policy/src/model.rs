@@ -76,13 +76,14 @@ impl SeqInput<'_> {
                     return Err(format!("SeqInput.graph edge {k}: non-finite feature"));
                 }
             }
-            ModelKind::Mlp { agents, .. } => {
-                if critic && agents != self.n {
-                    return Err(format!(
-                        "SeqInput.n = {} but the concatenated-observation critic was built for {agents} agents",
-                        self.n
-                    ));
-                }
+            ModelKind::Mlp { .. } => {}
+        }
+        if let Some(agents) = critic_agents(cfg) {
+            if critic && agents != self.n {
+                return Err(format!(
+                    "SeqInput.n = {} but the concatenated-observation critic was built for {agents} agents",
+                    self.n
+                ));
             }
         }
         Ok(())
@@ -97,10 +98,18 @@ impl SeqInput<'_> {
             assert!(g.worlds == self.t * self.c && g.agents == self.n, "SeqInput.graph shape");
         }
         if critic {
-            if let ModelKind::Mlp { agents, .. } = cfg.kind {
+            if let Some(agents) = critic_agents(cfg) {
                 assert_eq!(agents, self.n, "SeqInput.n vs the critic's agent count");
             }
         }
+    }
+}
+
+/// The agent count a concatenated-observation critic is built for (None: the graph critic).
+fn critic_agents(cfg: &ModelConfig) -> Option<usize> {
+    match cfg.kind {
+        ModelKind::Mlp { agents, .. } => Some(agents),
+        ModelKind::InforMarl => cfg.critic_concat_agents,
     }
 }
 
@@ -270,11 +279,14 @@ impl Critic {
         }
         let mut layout = ParamLayout::new();
         let (gnn, din) = match cfg.kind {
-            ModelKind::InforMarl => {
-                let g = Gnn::new(cfg, "", &mut layout);
-                let d = g.out_dim();
-                (Some(g), d)
-            }
+            ModelKind::InforMarl => match cfg.critic_concat_agents {
+                None => {
+                    let g = Gnn::new(cfg, "", &mut layout);
+                    let d = g.out_dim();
+                    (Some(g), d)
+                }
+                Some(agents) => (None, LOCAL_OBS_DIM * agents),
+            },
             ModelKind::Mlp { obs_dim, agents } => (None, obs_dim * agents),
         };
         let trunk = Trunk::new("", din, cfg.hidden, 1, 1.0, cfg.recurrent, &mut layout);
@@ -488,6 +500,34 @@ mod tests {
             small(ModelKind::Mlp { obs_dim: 7, agents: 3 }, false, EdgeFeatures::Distance, EntityState0::Zero),
             36,
         );
+        // InforMARL's critic ablation: the critic reads the concatenated local observations.
+        let concat = ModelConfig {
+            critic_concat_agents: Some(3),
+            ..small(ModelKind::InforMarl, true, EdgeFeatures::Distance, EntityState0::Zero)
+        };
+        check_critic(concat, 37);
+    }
+
+    #[test]
+    fn the_concatenated_observation_critic_reads_only_the_observations() {
+        let cfg = ModelConfig { critic_concat_agents: Some(3), ..ModelConfig::default() };
+        let critic = Critic::new(&cfg);
+        assert!(critic.layout().entries().iter().all(|e| !e.name.contains("gnn")), "no GNN in the critic");
+        let mut params = vec![0.0; critic.num_params()];
+        critic.init(&mut params, &mut rand_pcg::Pcg64Mcg::seed_from_u64(38));
+        let s = seq(&cfg, 2, 2, 3, 39);
+        let (mut c1, mut c2) = (CriticCache::default(), CriticCache::default());
+        critic.forward(&params, &mut c1, &s.input(true));
+        // another graph, same observations: same values
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(99);
+        let (_, other) = random_batch(&mut rng, 4, 3, 5, 1.0);
+        let x = SeqInput { graph: Some(&other), ..s.input(true) };
+        critic.forward(&params, &mut c2, &x);
+        assert_eq!(c1.values(), c2.values());
+        assert!(s.input(true).validate(&cfg, true).is_ok());
+        let s4 = seq(&cfg, 2, 2, 4, 40);
+        assert!(s4.input(true).validate(&cfg, true).unwrap_err().contains("built for 3 agents"));
+        assert!(ModelConfig { critic_concat_agents: Some(0), ..cfg.clone() }.validate().is_err());
     }
 
     #[test]

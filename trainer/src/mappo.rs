@@ -71,10 +71,20 @@ impl Mappo {
         } else {
             fresh()?
         };
-        if !cfg.agent_mix.is_empty() && !model.uses_graph() {
+        if !cfg.agent_mix.is_empty() && (!model.uses_graph() || spec.model.critic_concat_agents.is_some()) {
             return Err(TrainError::Invalid(
-                "training config: agent_mix needs the InforMARL network (an RMAPPO network's inputs fix N)".into(),
+                "training config: agent_mix needs the InforMARL network with its graph critic (an RMAPPO network's \
+                 or a concatenated-observation critic's inputs fix N)"
+                    .into(),
             ));
+        }
+        if let Some(n) = spec.model.critic_concat_agents {
+            if n != spec.env.agents {
+                return Err(TrainError::Invalid(format!(
+                    "model config: the concatenated-observation critic is built for {n} agents, the worlds have {}",
+                    spec.env.agents
+                )));
+            }
         }
         let total_iters = cfg.env_steps / cfg.batch_world_steps() as u64;
         let swarm = match opts.collector {
