@@ -113,17 +113,43 @@ pub enum Preset {
     /// (the whole rollout), which learns Target several times faster per
     /// env-step and per second here (see trainer/README.md for the runs).
     Fast,
+    /// Trained once, run with any number of agents: the fast setting with agent
+    /// counts mixed per iteration, rewards per agent, obstacles 0..10, a raised
+    /// collision penalty and the mean in layer 0 (trainer/docs/SCALING.md).
+    Transfer,
 }
 
 impl Preset {
-    /// The training config of this preset.
+    /// The training config of this preset (its world and network choices: [`Preset::shape`]).
     pub fn config(self) -> TrainConfig {
         match self {
             Preset::Paper => TrainConfig::default(),
             Preset::Fast => TrainConfig { num_mini_batch: 1, ..TrainConfig::default() },
+            Preset::Transfer => TrainConfig {
+                num_mini_batch: 1,
+                agent_mix: TRANSFER_AGENT_MIX.to_vec(),
+                reward_per_agent: true,
+                env_steps: TRANSFER_ENV_STEPS,
+                ..TrainConfig::default()
+            },
+        }
+    }
+
+    /// The default env-step budget of a run with `agents` agents (the authors':
+    /// 2M for N <= 3, 5M above; the transfer preset's own budget for any N).
+    pub fn env_steps(self, agents: usize) -> u64 {
+        match self {
+            Preset::Transfer => TRANSFER_ENV_STEPS,
+            _ if agents <= 3 => 2_000_000,
+            _ => 5_000_000,
         }
     }
 }
+
+/// Agent counts the transfer preset trains with (one drawn per iteration).
+pub const TRANSFER_AGENT_MIX: [usize; 5] = [3, 5, 7, 10, 15];
+/// The transfer preset's env-step budget.
+pub const TRANSFER_ENV_STEPS: u64 = 960_000;
 
 /// A config that cannot run, naming the field and what to do.
 #[derive(Debug, Clone, PartialEq)]

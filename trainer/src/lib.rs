@@ -27,6 +27,7 @@ pub mod mappo;
 pub mod model;
 pub mod plot;
 pub mod ppo;
+pub mod recipe;
 pub mod rollout;
 pub mod run;
 pub mod swarm_collect;

@@ -3,12 +3,12 @@
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
 use std::process::ExitCode;
-use trainer::algo::AlgorithmKind;
 use trainer::config::{Preset, TrainConfig};
 use trainer::eval::evaluate;
 use trainer::gae::TimeLimit;
 use trainer::model::ObsSource;
-use trainer::run::{train, CollectorKind, RunOptions, RunSpec, TrainError};
+use trainer::recipe::{self, Method};
+use trainer::run::{train, CollectorKind, RunOptions, TrainError};
 use world_server::MetricsSummary;
 use world_server::{EnvConfig, ObsMode, Task};
 
@@ -109,7 +109,8 @@ struct WorldArgs {
     /// Agents per world.
     #[arg(long, default_value_t = 3)]
     agents: usize,
-    /// Obstacles per world: a count `M`, or an inclusive range `A..B` drawn per episode (default 3, as the authors).
+    /// Obstacles per world: a count `M`, or an inclusive range `A..B` drawn per episode
+    /// (default: the preset's; paper and fast: 3, as the authors).
     #[arg(long)]
     obstacles: Option<String>,
     /// Sensing radius rho.
@@ -186,9 +187,10 @@ struct TrainArgs {
     /// Train on the team reward divided by the agent count (one return scale across agent counts).
     #[arg(long)]
     reward_per_agent: bool,
-    /// Layer-0 aggregation over the sensed entities: the paper's sum, the mean, or sum / sqrt(count).
-    #[arg(long, value_enum, default_value_t = Layer0Arg::Sum)]
-    layer0: Layer0Arg,
+    /// Layer-0 aggregation over the sensed entities: the paper's sum, the mean, or sum / sqrt(count)
+    /// (default: the preset's; paper and fast: sum).
+    #[arg(long, value_enum)]
+    layer0: Option<Layer0Arg>,
     /// Worker threads.
     #[arg(long, default_value_t = 2)]
     threads: usize,
@@ -285,15 +287,13 @@ fn parse_obstacles(s: &str) -> Result<(usize, usize), Usage> {
     world_server::serve::parse_obstacles(s).map_err(|e| Usage(format!("--obstacles {s:?}: {e}")))
 }
 
-fn env_config(w: &WorldArgs) -> Result<EnvConfig, Usage> {
-    let task: Task = w.task.parse().map_err(|e| Usage(format!("--task {:?}: {e}", w.task)))?;
-    let mut env = EnvConfig { task, agents: w.agents, ..EnvConfig::default() };
-    let (a, b) = match &w.obstacles {
-        Some(s) => parse_obstacles(s)?,
-        None => (env.obstacles_min, env.obstacles_max),
-    };
-    env.obstacles_min = a;
-    env.obstacles_max = b;
+/// Applies the world options of the command line over `env`.
+fn apply_world_args(w: &WorldArgs, env: &mut EnvConfig) -> Result<(), Usage> {
+    if let Some(s) = &w.obstacles {
+        let (a, b) = parse_obstacles(s)?;
+        env.obstacles_min = a;
+        env.obstacles_max = b;
+    }
     if let Some(r) = w.sensing_radius {
         env.sensing_radius = r;
     }
@@ -303,8 +303,11 @@ fn env_config(w: &WorldArgs) -> Result<EnvConfig, Usage> {
     if let Some(v) = w.collision_penalty {
         env.collision_penalty = v;
     }
-    env.validate().map_err(|e| Usage(e.to_string()))?;
-    Ok(env)
+    env.validate().map_err(|e| Usage(e.to_string()))
+}
+
+fn parse_task(s: &str) -> Result<Task, Usage> {
+    s.parse().map_err(|e| Usage(format!("--task {s:?}: {e}")))
 }
 
 fn default_out(task: &str, agents: usize, seed: u64) -> PathBuf {
@@ -316,16 +319,29 @@ fn default_out(task: &str, agents: usize, seed: u64) -> PathBuf {
 }
 
 fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
-    let env = env_config(&a.world)?;
-    let mut tc = TrainConfig {
-        seed: a.seed,
-        worlds: a.worlds,
-        threads: a.threads,
-        eval_episodes: a.eval_episodes,
-        stop_at_success: a.stop_at_success,
-        ..a.preset.config()
+    let task = parse_task(&a.world.task)?;
+    if a.world.agents == 0 {
+        return Err(Usage("--agents must be at least 1".into()));
+    }
+    let method = match a.model {
+        ModelArg::Informarl => Method::Informarl,
+        ModelArg::Rmappo => Method::Rmappo(match a.obs_mode {
+            ObsModeArg::Local => ObsMode::Local,
+            ObsModeArg::Global => ObsMode::Global,
+            ObsModeArg::Nbd => ObsMode::Neighbourhood,
+        }),
     };
-    tc.env_steps = a.env_steps.unwrap_or(if env.agents <= 3 { 2_000_000 } else { 5_000_000 });
+    // The preset's run, then the command line's overrides.
+    let mut spec = recipe::spec(task, a.world.agents, method, a.preset, a.seed).map_err(Usage)?;
+    apply_world_args(&a.world, &mut spec.env)?;
+    let tc = &mut spec.train;
+    tc.worlds = a.worlds;
+    tc.threads = a.threads;
+    tc.eval_episodes = a.eval_episodes;
+    tc.stop_at_success = a.stop_at_success;
+    if let Some(v) = a.env_steps {
+        tc.env_steps = v;
+    }
     if let Some(v) = a.lr {
         tc.lr_actor = v;
     }
@@ -354,33 +370,31 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
         tc.reward_per_agent = true;
     }
     tc.validate().map_err(|e| Usage(e.to_string()))?;
-    let (model, source) = match a.model {
-        ModelArg::Informarl => {
-            let mut m = policy::ModelConfig::default();
-            if a.rel_pos_edges {
-                m.edge_features = policy::EdgeFeatures::RelPosDistance;
-            }
-            if a.per_type_state {
-                m.entity_state0 = policy::EntityState0::PerType;
-            }
-            m.layer0_agg = match a.layer0 {
+    if spec.source == ObsSource::Graph {
+        let m = &mut spec.model;
+        if a.rel_pos_edges {
+            m.edge_features = policy::EdgeFeatures::RelPosDistance;
+        }
+        if a.per_type_state {
+            m.entity_state0 = policy::EntityState0::PerType;
+        }
+        if let Some(l) = a.layer0 {
+            m.layer0_agg = match l {
                 Layer0Arg::Sum => policy::Layer0Agg::Sum,
                 Layer0Arg::Mean => policy::Layer0Agg::Mean,
                 Layer0Arg::Sqrt => policy::Layer0Agg::SqrtScaled,
             };
-            (m, ObsSource::Graph)
         }
-        ModelArg::Rmappo => {
-            let mode = match a.obs_mode {
-                ObsModeArg::Local => ObsMode::Local,
-                ObsModeArg::Global => ObsMode::Global,
-                ObsModeArg::Nbd => ObsMode::Neighbourhood,
-            };
-            let probe = world_server::VecEnv::new(&env, 0, 0, 1).map_err(|e| Usage(e.to_string()))?;
-            (policy::ModelConfig::mlp(probe.obs_dim(mode), env.agents), ObsSource::Flat(mode))
+    } else if let ObsSource::Flat(mode) = spec.source {
+        if !spec.train.agent_mix.is_empty() {
+            return Err(Usage("--agent-mix trains InforMARL only (an RMAPPO network's input fixes N)".into()));
         }
-    };
-    let spec = RunSpec { env: env.clone(), algorithm: AlgorithmKind::Mappo, model, source, train: tc.clone() };
+        // The flat observation's width depends on the world options (obstacle slots).
+        let probe = world_server::VecEnv::new(&spec.env, 0, 0, 1).map_err(|e| Usage(e.to_string()))?;
+        spec.model = policy::ModelConfig::mlp(probe.obs_dim(mode), spec.env.agents);
+    }
+    let (env, tc, source) = (spec.env.clone(), spec.train.clone(), spec.source);
+
     let out = match (&a.out, a.resume) {
         (Some(o), _) => o.clone(),
         (None, true) => return Err(Usage("--resume needs --out RUN_FOLDER".into())),

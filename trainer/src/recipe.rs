@@ -1,0 +1,85 @@
+//! Recipes: the [`RunSpec`] of a method on a task with a preset, as
+//! `trainer train` and `trainer experiment` build it before their own overrides.
+
+use crate::algo::AlgorithmKind;
+use crate::config::Preset;
+use crate::model::ObsSource;
+use crate::run::RunSpec;
+use policy::{Layer0Agg, ModelConfig};
+use world_server::{EnvConfig, ObsMode, Task};
+
+/// What is trained: InforMARL (graph network, local observations), or the
+/// RMAPPO baseline (MLP/GRU over a flat observation mode).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Method {
+    /// InforMARL.
+    Informarl,
+    /// InforMARL whose critic reads the concatenated local observations (the paper's critic ablation).
+    InformarlConcatCritic,
+    /// RMAPPO with the given observation mode.
+    Rmappo(ObsMode),
+}
+
+impl Method {
+    /// Short label used in run folders and tables.
+    pub fn label(self) -> String {
+        match self {
+            Method::Informarl => "informarl".into(),
+            Method::InformarlConcatCritic => "informarl-concat-critic".into(),
+            Method::Rmappo(m) => format!(
+                "rmappo-{}",
+                match m {
+                    ObsMode::Local => "local",
+                    ObsMode::Global => "global",
+                    ObsMode::Neighbourhood => "nbd",
+                }
+            ),
+        }
+    }
+}
+
+impl Preset {
+    /// The preset's choices of world and network (beside its [`Preset::config`]).
+    /// `Transfer` trains for any agent count: obstacles drawn from 0..10, a
+    /// collision penalty of [`TRANSFER_COLLISION_PENALTY`], agent counts mixed per
+    /// iteration, rewards per agent, and the mean over sensed entities in layer 0.
+    pub fn shape(self, env: &mut EnvConfig, model: &mut ModelConfig) {
+        if self == Preset::Transfer {
+            env.obstacles_min = 0;
+            env.obstacles_max = 10;
+            env.collision_penalty = TRANSFER_COLLISION_PENALTY;
+            model.layer0_agg = Layer0Agg::Mean;
+        }
+    }
+}
+
+/// The transfer preset's training collision penalty (the paper's is 5).
+pub const TRANSFER_COLLISION_PENALTY: f32 = 10.0;
+
+/// The spec of `method` on `task` with `agents` agents (and the task's default
+/// obstacles) under `preset`, seed `seed`; the budget is the preset's for that N.
+pub fn spec(task: Task, agents: usize, method: Method, preset: Preset, seed: u64) -> Result<RunSpec, String> {
+    let mut env = EnvConfig { task, agents, ..EnvConfig::default() };
+    let mut model = ModelConfig::default();
+    let mut train = preset.config();
+    train.seed = seed;
+    train.env_steps = preset.env_steps(agents);
+    preset.shape(&mut env, &mut model);
+    let source = match method {
+        Method::Informarl => ObsSource::Graph,
+        Method::InformarlConcatCritic => {
+            model.critic_concat_agents = Some(agents);
+            train.agent_mix.clear();
+            ObsSource::Graph
+        }
+        Method::Rmappo(mode) => {
+            let probe = world_server::VecEnv::new(&env, 0, 0, 1).map_err(|e| e.to_string())?;
+            model = ModelConfig::mlp(probe.obs_dim(mode), agents);
+            // An MLP's input width fixes N: no agent mix.
+            train.agent_mix.clear();
+            train.reward_per_agent = false;
+            ObsSource::Flat(mode)
+        }
+    };
+    Ok(RunSpec { env, algorithm: AlgorithmKind::Mappo, model, source, train })
+}
