@@ -11,6 +11,7 @@
 //! - [`run`]: a training run with metrics, checkpoints and resume, for any algorithm; [`ckpt`] MAPPO's files;
 //! - [`eval`]: greedy evaluation and the paper's table; [`plot`]: learning curves;
 //! - [`diagnose`]: what changes inside a policy and its episodes as the agent count grows;
+//! - [`experiment`]: the paper's experiments as commands (runs, tables, plots);
 //! - [`bench`]: training throughput.
 //!
 //! Every implementation detail and its source is listed in `trainer/DETAILS.md`.
@@ -21,6 +22,7 @@ pub mod ckpt;
 pub mod config;
 pub mod diagnose;
 pub mod eval;
+pub mod experiment;
 pub mod gae;
 pub mod loss;
 pub mod mappo;

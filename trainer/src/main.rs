@@ -31,6 +31,8 @@ enum Cmd {
     Eval(EvalArgs),
     /// Plot learning curves (reward and success vs env-steps) of one or more runs as a PNG.
     Plot(PlotArgs),
+    /// Run one of the paper's experiments (trains its jobs, evaluates, writes RESULTS.md and plots; resumable).
+    Experiment(ExperimentArgs),
     /// What changes inside a policy and in its episodes as the agent count grows:
     /// degrees, GNN activations, where failures and collisions happen, greedy vs sampled.
     Diagnose(DiagnoseArgs),
@@ -240,6 +242,34 @@ struct EvalArgs {
     /// Print one JSON object {reward, T, col, S} instead of the table.
     #[arg(long)]
     json: bool,
+}
+
+#[derive(Args)]
+struct ExperimentArgs {
+    /// compare (Table 1), transfer (Table 2), tasks (Table 3), radius or critic (the appendix's ablations).
+    #[arg(value_enum)]
+    name: trainer::experiment::Name,
+    /// Seeds per job (the paper used 5).
+    #[arg(long, default_value_t = 3)]
+    seeds: u64,
+    /// Output folder (default: experiments/NAME).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Settings of every job (transfer: its fixed-n columns drop the preset's agent mix).
+    #[arg(long, value_enum, default_value_t = Preset::Fast)]
+    preset: Preset,
+    /// Env-step budget of every job (default: the preset's for the job's agent count).
+    #[arg(long)]
+    env_steps: Option<u64>,
+    /// Greedy evaluation episodes per cell and seed.
+    #[arg(long, default_value_t = 100)]
+    episodes: usize,
+    /// Worker threads.
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    /// Print the jobs and the time estimate only.
+    #[arg(long)]
+    dry_run: bool,
 }
 
 #[derive(Args)]
@@ -600,6 +630,27 @@ fn main() -> ExitCode {
         }
         Cmd::Bench { what } => cmd_bench(what),
         Cmd::Diagnose(a) => cmd_diagnose(a),
+        Cmd::Experiment(a) => {
+            if a.seeds == 0 || a.episodes == 0 {
+                Err(Usage("--seeds and --episodes must be at least 1".into()))
+            } else {
+                let o = trainer::experiment::Options {
+                    name: a.name,
+                    seeds: a.seeds,
+                    out: a.out.clone().unwrap_or_else(|| PathBuf::from("experiments").join(a.name.as_str())),
+                    preset: a.preset,
+                    env_steps: a.env_steps,
+                    episodes: a.episodes,
+                    threads: a.threads,
+                    dry_run: a.dry_run,
+                    command: std::iter::once("trainer".to_string())
+                        .chain(std::env::args().skip(1))
+                        .collect::<Vec<_>>()
+                        .join(" "),
+                };
+                trainer::experiment::run(&o).map_err(Usage)
+            }
+        }
     };
     match res {
         Ok(()) => ExitCode::SUCCESS,

@@ -104,3 +104,34 @@ fn train_then_eval_round_trip() {
     assert_eq!(&bytes[1..4], b"PNG");
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn an_experiment_trains_evaluates_tabulates_and_resumes_without_retraining() {
+    let out = tmp("experiment");
+    let o = out.to_str().unwrap();
+    let args = ["experiment", "critic", "--seeds", "2", "--env-steps", "3200", "--episodes", "4", "--out", o];
+    let first = trainer().args(args).output().unwrap();
+    let err = String::from_utf8_lossy(&first.stderr);
+    assert!(first.status.success(), "{err}");
+    assert!(err.contains("estimated training time"), "{err}");
+    let md = std::fs::read_to_string(out.join("RESULTS.md")).unwrap();
+    assert!(md.contains("| graph critic") && md.contains("| concatenated observations"), "{md}");
+    assert!(md.contains("4 jobs (2 seeds each)"), "{md}");
+    for g in ["informarl-target-n3", "informarl-concat-critic-target-n3"] {
+        assert!(out.join("plots").join(format!("{g}.png")).exists(), "{g}: no plot");
+    }
+    // As after a kill between the end of a job's training and its bookkeeping: the
+    // job resumes from its checkpoint (nothing left to train) and the table is remade.
+    let job = out.join("runs").join("informarl-target-n3-s2");
+    std::fs::remove_file(job.join("done.json")).unwrap();
+    let before = std::fs::read_to_string(job.join("metrics.jsonl")).unwrap();
+    let second = trainer().args(args).output().unwrap();
+    let err = String::from_utf8_lossy(&second.stderr);
+    assert!(second.status.success(), "{err}");
+    assert!(err.contains("3 done, 1 to train") && err.contains("resuming informarl-target-n3-s2"), "{err}");
+    assert_eq!(std::fs::read_to_string(job.join("metrics.jsonl")).unwrap(), before, "no iteration was trained again");
+    assert_eq!(std::fs::read_to_string(out.join("RESULTS.md")).unwrap(), md);
+    let third = trainer().args(args).output().unwrap();
+    assert!(String::from_utf8_lossy(&third.stderr).contains("4 done, 0 to train"));
+    let _ = std::fs::remove_dir_all(&out);
+}

@@ -1,0 +1,619 @@
+//! `trainer experiment NAME`: the paper's experiments, one command each.
+//!
+//! An experiment is a set of training jobs (a method, a task, an agent
+//! count, a seed) and a set of table cells (a group of jobs, i.e. one job
+//! per seed, evaluated greedily in a test setting). The runner:
+//! 1. lists the jobs and prints an estimate of the time left, measured by a
+//!    short calibration run of each kind of job not done yet;
+//! 2. trains the jobs one after another into `OUT/runs/<job>/` (a killed
+//!    experiment resumes: finished jobs are skipped, a started one continues
+//!    from its last checkpoint, bit for bit);
+//! 3. evaluates every cell for every seed (cached in `OUT/cells/`);
+//! 4. writes `OUT/RESULTS.md` (mean and spread over seeds, cell by cell beside
+//!    the paper's numbers, with the command, env-steps, wall-clock and the
+//!    machine) and `OUT/plots/<group>.png` (learning curves: mean and min-max
+//!    band over seeds).
+//!
+//! Experiments: `compare` (Table 1), `transfer` (Table 2), `tasks` (Table 3),
+//! `radius` (the sensing-radius ablation), `critic` (graph aggregation vs
+//! concatenated observations in the critic).
+
+use crate::config::Preset;
+use crate::recipe::{self, Method};
+use crate::run::{train, RunOptions, RunSpec};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use world_server::{EnvConfig, MetricsSummary, ObsMode, Task};
+
+/// The experiments.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Name {
+    /// Table 1: InforMARL and RMAPPO (global, local, neighbourhood observations) on Target, N = 3, 7, 10.
+    Compare,
+    /// Table 2: trained with n = 3, 7, 10 agents (and the transfer preset's mix), tested with m = 3, 7, 10, 15, obstacles 0..10.
+    Transfer,
+    /// Table 3: Coverage, Formation, Line; InforMARL trained with 3, tested with 3 and 7; RMAPPO trained and tested at 3 and 7.
+    Tasks,
+    /// The sensing-radius ablation: InforMARL at N = 3 with rho in {0.1, 0.2, 0.5, 1, 2, 5}.
+    Radius,
+    /// The critic ablation: InforMARL with its graph critic vs one on concatenated observations, N = 3.
+    Critic,
+}
+
+impl Name {
+    /// Lowercase name, as on the command line.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Name::Compare => "compare",
+            Name::Transfer => "transfer",
+            Name::Tasks => "tasks",
+            Name::Radius => "radius",
+            Name::Critic => "critic",
+        }
+    }
+}
+
+/// Options of `trainer experiment`.
+#[derive(Clone, Debug)]
+pub struct Options {
+    /// Which experiment.
+    pub name: Name,
+    /// Seeds 1..=seeds of every job.
+    pub seeds: u64,
+    /// Output folder.
+    pub out: PathBuf,
+    /// Settings of every job (the transfer experiment's fixed-n columns drop the preset's agent mix).
+    pub preset: Preset,
+    /// Env-step budget of every job (default: the preset's for the job's N).
+    pub env_steps: Option<u64>,
+    /// Greedy evaluation episodes per cell and seed.
+    pub episodes: usize,
+    /// Worker threads.
+    pub threads: usize,
+    /// Only print the plan and the estimate.
+    pub dry_run: bool,
+    /// The command line, for RESULTS.md.
+    pub command: String,
+}
+
+/// The paper's numbers for one cell (None: not reported for this cell).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Paper {
+    /// Reward (per agent when the cell is per agent).
+    pub reward: Option<f32>,
+    /// T.
+    pub t: Option<f32>,
+    /// #col (per agent when the cell is per agent).
+    pub col: Option<f32>,
+    /// S%.
+    pub s: Option<f32>,
+}
+
+fn paper(reward: f32, t: f32, col: f32, s: f32) -> Paper {
+    Paper { reward: Some(reward), t: Some(t), col: Some(col), s: Some(s) }
+}
+
+/// One training job: one seed of a group.
+#[derive(Clone, Debug)]
+pub struct Job {
+    /// Group (the job without its seed), e.g. `informarl-target-n3`.
+    pub group: String,
+    /// Folder name under `runs/`: the group and the seed.
+    pub key: String,
+    /// What to train.
+    pub spec: RunSpec,
+}
+
+/// One table cell: a group evaluated in a test setting.
+#[derive(Clone, Debug)]
+pub struct Cell {
+    /// The group whose seeds are evaluated.
+    pub group: String,
+    /// The row label (method and test setting).
+    pub label: String,
+    /// The test worlds.
+    pub test: EnvConfig,
+    /// Report reward and #col per agent (as the paper's transfer table).
+    pub per_agent: bool,
+    /// The paper's numbers.
+    pub paper: Paper,
+}
+
+/// The jobs and cells of an experiment.
+pub struct Plan {
+    /// Training jobs, in the order they run.
+    pub jobs: Vec<Job>,
+    /// Table cells, in table order.
+    pub cells: Vec<Cell>,
+    /// A sentence under the table.
+    pub note: &'static str,
+}
+
+fn job_spec(task: Task, n: usize, method: Method, o: &Options, seed: u64, keep_mix: bool) -> Result<RunSpec, String> {
+    let mut spec = recipe::spec(task, n, method, o.preset, seed)?;
+    if !keep_mix {
+        spec.train.agent_mix.clear();
+    }
+    if let Some(s) = o.env_steps {
+        spec.train.env_steps = s;
+    }
+    spec.train.threads = o.threads;
+    Ok(spec)
+}
+
+/// The plan of `o.name`.
+pub fn plan(o: &Options) -> Result<Plan, String> {
+    let mut jobs = vec![];
+    let mut cells = vec![];
+    let mut add_group = |group: String, f: &dyn Fn(u64) -> Result<RunSpec, String>| -> Result<(), String> {
+        for seed in 1..=o.seeds {
+            jobs.push(Job { key: format!("{group}-s{seed}"), group: group.clone(), spec: f(seed)? });
+        }
+        Ok(())
+    };
+    let target_test = |n: usize, obstacles: (usize, usize)| EnvConfig {
+        obstacles_min: obstacles.0,
+        obstacles_max: obstacles.1,
+        ..EnvConfig::new(Task::Target, n, 3)
+    };
+    let note;
+    match o.name {
+        Name::Compare => {
+            let methods = [
+                (Method::Informarl, "InforMARL (local)"),
+                (Method::Rmappo(ObsMode::Global), "RMAPPO global"),
+                (Method::Rmappo(ObsMode::Local), "RMAPPO local"),
+                (Method::Rmappo(ObsMode::Neighbourhood), "RMAPPO neighbourhood"),
+            ];
+            for n in [3usize, 7, 10] {
+                for (m, name) in methods {
+                    let group = format!("{}-target-n{n}", m.label());
+                    add_group(group.clone(), &|s| job_spec(Task::Target, n, m, o, s, false))?;
+                    let p = match (m, n) {
+                        (Method::Informarl, 3) => paper(205.24, 0.17, 1.45, 100.0),
+                        (Method::Informarl, 7) => paper(399.01, 0.37, 3.72, 100.0),
+                        (Method::Informarl, 10) => paper(429.14, 0.39, 4.73, 100.0),
+                        (Method::Rmappo(ObsMode::Global), 3) => paper(173.13, 0.41, 0.67, 96.0),
+                        (Method::Rmappo(ObsMode::Global), 7) => paper(327.39, 0.44, 4.29, 88.0),
+                        (Method::Rmappo(ObsMode::Global), 10) => paper(366.81, 0.44, 6.93, 79.0),
+                        _ => Paper::default(),
+                    };
+                    let test = job_spec(Task::Target, n, m, o, 1, false)?.env.with_paper_reward();
+                    cells.push(Cell { group, label: format!("{name}, N={n}"), test, per_agent: false, paper: p });
+                }
+            }
+            note = "The paper reports RMAPPO's local and neighbourhood modes as learning curves only (its Figure 2). \
+                    Its T of 0.17 at N = 3 is below the physical bound of 0.30 (docs/REFERENCE.md).";
+        }
+        Name::Transfer => {
+            let table2 = |n: usize, m: usize| -> Paper {
+                let v = match (n, m) {
+                    (3, 3) => (63.21, 0.39, 0.40, 100.0),
+                    (3, 7) => (61.16, 0.38, 0.74, 100.0),
+                    (3, 10) => (58.59, 0.38, 0.95, 100.0),
+                    (3, 15) => (53.19, 0.39, 1.28, 100.0),
+                    (7, 3) => (63.25, 0.40, 0.46, 100.0),
+                    (7, 7) => (62.23, 0.40, 0.66, 100.0),
+                    (7, 10) => (58.23, 0.40, 0.88, 99.0),
+                    (7, 15) => (53.46, 0.40, 1.21, 99.0),
+                    (10, 3) => (62.87, 0.40, 0.49, 99.0),
+                    (10, 7) => (61.32, 0.40, 0.70, 100.0),
+                    (10, 10) => (58.67, 0.39, 0.87, 100.0),
+                    (10, 15) => (54.21, 0.40, 1.20, 99.0),
+                    _ => return Paper::default(),
+                };
+                paper(v.0, v.1, v.2, v.3)
+            };
+            let mut trainings: Vec<(String, String, usize, bool)> = [3usize, 7, 10]
+                .iter()
+                .map(|&n| (format!("informarl-target-n{n}"), format!("trained n={n}"), n, false))
+                .collect();
+            if !o.preset.config().agent_mix.is_empty() {
+                trainings.push(("informarl-target-mix".into(), "trained with the preset's mix".into(), 3, true));
+            }
+            for (group, name, n, mix) in &trainings {
+                let (n, mix) = (*n, *mix);
+                add_group(group.clone(), &|s| job_spec(Task::Target, n, Method::Informarl, o, s, mix))?;
+                for m in [3usize, 7, 10, 15] {
+                    let p = if mix { Paper::default() } else { table2(n, m) };
+                    cells.push(Cell {
+                        group: group.clone(),
+                        label: format!("{name}, tested m={m}"),
+                        test: target_test(m, (0, 10)),
+                        per_agent: true,
+                        paper: p,
+                    });
+                }
+            }
+            note = "Reward and #col per agent (the paper's Table 2). Test obstacles drawn from 0..10 per episode, \
+                    spawn boxes of the paper at every m.";
+        }
+        Name::Tasks => {
+            let table3 = |task: Task, informarl: bool, m: usize| -> Paper {
+                let (t, s) = match (task, informarl, m) {
+                    (Task::Coverage, false, 3) => (0.34, 100.0),
+                    (Task::Coverage, true, 3) => (0.36, 100.0),
+                    (Task::Coverage, false, 7) => (0.42, 100.0),
+                    (Task::Coverage, true, 7) => (0.43, 99.0),
+                    (Task::Formation, false, 3) => (0.31, 100.0),
+                    (Task::Formation, true, 3) => (0.30, 100.0),
+                    (Task::Formation, false, 7) => (0.47, 100.0),
+                    (Task::Formation, true, 7) => (0.43, 100.0),
+                    (Task::Line, false, 3) => (0.24, 100.0),
+                    (Task::Line, true, 3) => (0.21, 100.0),
+                    (Task::Line, false, 7) => (0.38, 100.0),
+                    (Task::Line, true, 7) => (0.36, 100.0),
+                    _ => return Paper::default(),
+                };
+                Paper { t: Some(t), s: Some(s), ..Default::default() }
+            };
+            for task in [Task::Coverage, Task::Formation, Task::Line] {
+                let g = format!("informarl-{}-n3", task.name());
+                add_group(g.clone(), &|s| job_spec(task, 3, Method::Informarl, o, s, false))?;
+                let base = job_spec(task, 3, Method::Informarl, o, 1, false)?.env.with_paper_reward();
+                for m in [3usize, 7] {
+                    cells.push(Cell {
+                        group: g.clone(),
+                        label: format!("{}: InforMARL trained n=3, tested m={m}", task.name()),
+                        test: EnvConfig { agents: m, ..base.clone() },
+                        per_agent: false,
+                        paper: table3(task, true, m),
+                    });
+                }
+                for n in [3usize, 7] {
+                    let g = format!("rmappo-global-{}-n{n}", task.name());
+                    let method = Method::Rmappo(ObsMode::Global);
+                    add_group(g.clone(), &|s| job_spec(task, n, method, o, s, false))?;
+                    let test = job_spec(task, n, method, o, 1, false)?.env.with_paper_reward();
+                    cells.push(Cell {
+                        group: g,
+                        label: format!("{}: RMAPPO global trained and tested m={n}", task.name()),
+                        test,
+                        per_agent: false,
+                        paper: table3(task, false, n),
+                    });
+                }
+            }
+            note = "The paper's Table 3 reports T and S% only.";
+        }
+        Name::Radius => {
+            for rho in [0.1f32, 0.2, 0.5, 1.0, 2.0, 5.0] {
+                let g = format!("informarl-target-n3-rho{rho}");
+                let spec_of = |s| -> Result<RunSpec, String> {
+                    let mut sp = job_spec(Task::Target, 3, Method::Informarl, o, s, false)?;
+                    sp.env.sensing_radius = rho;
+                    Ok(sp)
+                };
+                add_group(g.clone(), &spec_of)?;
+                let test = spec_of(1)?.env.with_paper_reward();
+                cells.push(Cell {
+                    group: g,
+                    label: format!("rho = {rho}"),
+                    test,
+                    per_agent: false,
+                    paper: Paper::default(),
+                });
+            }
+            note = "The paper shows this ablation as a figure (diminishing returns beyond rho = 1), without table numbers.";
+        }
+        Name::Critic => {
+            for (m, name) in [
+                (Method::Informarl, "graph critic (mean of its GNN)"),
+                (Method::InformarlConcatCritic, "concatenated observations"),
+            ] {
+                let g = format!("{}-target-n3", m.label());
+                add_group(g.clone(), &|s| job_spec(Task::Target, 3, m, o, s, false))?;
+                let test = job_spec(Task::Target, 3, m, o, 1, false)?.env.with_paper_reward();
+                cells.push(Cell { group: g, label: name.into(), test, per_agent: false, paper: Paper::default() });
+            }
+            note =
+                "The paper shows this ablation as learning curves (similar sample complexity), without table numbers.";
+        }
+    }
+    Ok(Plan { jobs, cells, note })
+}
+
+/// What a finished job left in its folder (`done.json`).
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct JobDone {
+    /// Environment steps trained.
+    pub env_steps: u64,
+    /// Seconds of rollouts and updates, over all invocations (evaluations and checkpoints not counted).
+    pub seconds: f64,
+}
+
+fn read_json<T: for<'de> Deserialize<'de>>(p: &Path) -> Option<T> {
+    serde_json::from_str(&std::fs::read_to_string(p).ok()?).ok()
+}
+
+fn write_json<T: Serialize>(p: &Path, v: &T) -> Result<(), String> {
+    crate::run::write_atomic(p, serde_json::to_string_pretty(v).unwrap().as_bytes()).map_err(|e| e.to_string())
+}
+
+/// The CPU model and the number of cores of this machine, for result tables.
+pub fn machine() -> String {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|t| {
+            t.lines()
+                .find(|l| l.starts_with("model name"))
+                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
+        })
+        .unwrap_or_else(|| std::env::consts::ARCH.to_string());
+    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    format!("{cpu}, {cores} cores")
+}
+
+fn hms(s: f64) -> String {
+    let s = s.max(0.0) as u64;
+    if s >= 3600 {
+        format!("{}h{:02}m", s / 3600, (s % 3600) / 60)
+    } else {
+        format!("{}m{:02}s", s / 60, s % 60)
+    }
+}
+
+/// Seconds per env-step of each group kind not done yet, from a 2-iteration
+/// calibration run of the group's first job (in a scratch folder).
+fn calibrate(jobs: &[&Job], scratch: &Path) -> Result<std::collections::BTreeMap<String, f64>, String> {
+    let mut rate = std::collections::BTreeMap::new();
+    for j in jobs {
+        if rate.contains_key(&j.group) {
+            continue;
+        }
+        let dir = scratch.join(&j.group);
+        let _ = std::fs::remove_dir_all(&dir);
+        let mut spec = j.spec.clone();
+        spec.train.eval_every = 0;
+        let per_iter = spec.train.batch_world_steps() as u64;
+        let t0 = Instant::now();
+        train(&spec, &RunOptions { out: dir.clone(), max_iterations: Some(2), ..Default::default() })
+            .map_err(|e| format!("calibrating {}: {e}", j.group))?;
+        // One evaluation per eval_every iterations adds roughly one rollout of eval_episodes worlds.
+        rate.insert(j.group.clone(), t0.elapsed().as_secs_f64() / (2 * per_iter) as f64);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    Ok(rate)
+}
+
+/// Runs (or resumes) the experiment of `o` and writes its results.
+pub fn run(o: &Options) -> Result<(), String> {
+    let _flush = policy::fpmode::FlushGuard::new();
+    let plan = plan(o)?;
+    let runs = o.out.join("runs");
+    std::fs::create_dir_all(&runs).map_err(|e| format!("{}: {e}", runs.display()))?;
+    let done = |j: &Job| read_json::<JobDone>(&runs.join(&j.key).join("done.json"));
+    let todo: Vec<&Job> = plan.jobs.iter().filter(|j| done(j).is_none()).collect();
+    let left_steps: u64 = todo.iter().map(|j| j.spec.train.env_steps).sum();
+    eprintln!(
+        "experiment {}: {} jobs ({} seeds), {} done, {} to train ({:.1}M env-steps); {} table cells; output {}",
+        o.name.as_str(),
+        plan.jobs.len(),
+        o.seeds,
+        plan.jobs.len() - todo.len(),
+        todo.len(),
+        left_steps as f64 / 1e6,
+        plan.cells.len(),
+        o.out.display()
+    );
+    if !todo.is_empty() {
+        eprintln!("calibrating the time per env-step of each kind of job (2 iterations each)...");
+        let rate = calibrate(&todo, &o.out.join("calibration"))?;
+        let _ = std::fs::remove_dir_all(o.out.join("calibration"));
+        let est: f64 = todo.iter().map(|j| rate[&j.group] * j.spec.train.env_steps as f64).sum();
+        eprintln!("estimated training time on this machine ({}): {} (evaluations not counted)", machine(), hms(est));
+        for (g, r) in &rate {
+            eprintln!("  {g}: {:.0} env-steps/s", 1.0 / r);
+        }
+    }
+    if o.dry_run {
+        for j in &plan.jobs {
+            eprintln!(
+                "  {} {} ({} env-steps)",
+                if done(j).is_some() { "done" } else { "todo" },
+                j.key,
+                j.spec.train.env_steps
+            );
+        }
+        return Ok(());
+    }
+    let t_start = Instant::now();
+    let mut trained_steps = 0u64;
+    for (k, j) in todo.iter().enumerate() {
+        let dir = runs.join(&j.key);
+        let resume = dir.join("checkpoints").read_dir().map(|mut d| d.next().is_some()).unwrap_or(false);
+        eprintln!(
+            "[{}/{}] {} {} ({} env-steps){}",
+            k + 1,
+            todo.len(),
+            if resume { "resuming" } else { "training" },
+            j.key,
+            j.spec.train.env_steps,
+            if trained_steps > 0 {
+                let per_step = t_start.elapsed().as_secs_f64() / trained_steps as f64;
+                let left: u64 = todo[k..].iter().map(|j| j.spec.train.env_steps).sum();
+                format!(
+                    " | experiment elapsed {}, about {} left",
+                    hms(t_start.elapsed().as_secs_f64()),
+                    hms(per_step * left as f64)
+                )
+            } else {
+                String::new()
+            }
+        );
+        let out = train(&j.spec, &RunOptions { out: dir.clone(), resume, progress: true, ..Default::default() })
+            .map_err(|e| format!("{}: {e}", j.key))?;
+        // Training time over every invocation (a killed and resumed job included):
+        // the rollouts and updates its metrics lines record.
+        let lines = crate::plot::read_metrics(&dir)?;
+        let seconds = lines.iter().map(|l| l.rollout_s + l.update_s).sum();
+        write_json(&dir.join("done.json"), &JobDone { env_steps: out.env_steps, seconds })?;
+        trained_steps += j.spec.train.env_steps;
+    }
+    // Cells: every seed of the group in the test setting.
+    let cells_dir = o.out.join("cells");
+    std::fs::create_dir_all(&cells_dir).map_err(|e| format!("{}: {e}", cells_dir.display()))?;
+    let mut rows = vec![];
+    for c in &plan.cells {
+        let mut per_seed = vec![];
+        for seed in 1..=o.seeds {
+            let key = format!("{}-s{seed}", c.group);
+            let file = cells_dir.join(format!("{}--{}.json", key, slug(&c.label)));
+            let m: MetricsSummary = match read_json(&file) {
+                Some(m) => m,
+                None => {
+                    let ck = crate::ckpt::resolve(&runs.join(&key)).map_err(|e| format!("{key}: {e}"))?;
+                    let (_, model) = crate::ckpt::load_model(&ck)?;
+                    let m = crate::eval::evaluate(&model, &c.test, o.episodes, seed, o.threads)?;
+                    write_json(&file, &m)?;
+                    m
+                }
+            };
+            per_seed.push(m);
+        }
+        rows.push((c, per_seed));
+    }
+    // Plots per group.
+    let plots = o.out.join("plots");
+    std::fs::create_dir_all(&plots).map_err(|e| format!("{}: {e}", plots.display()))?;
+    let mut groups: Vec<&str> = plan.jobs.iter().map(|j| j.group.as_str()).collect();
+    groups.dedup();
+    for g in &groups {
+        let dirs: Vec<PathBuf> = plan.jobs.iter().filter(|j| j.group == *g).map(|j| runs.join(&j.key)).collect();
+        crate::plot::plot(&dirs, &plots.join(format!("{g}.png")))?;
+    }
+    let md = results_markdown(o, &plan, &rows, &runs)?;
+    let path = o.out.join("RESULTS.md");
+    crate::run::write_atomic(&path, md.as_bytes()).map_err(|e| e.to_string())?;
+    print!("{md}");
+    eprintln!("wrote {} and {} plots in {}", path.display(), groups.len(), plots.display());
+    Ok(())
+}
+
+fn slug(s: &str) -> String {
+    s.chars().map(|c| if c.is_ascii_alphanumeric() || c == '.' { c } else { '_' }).collect()
+}
+
+/// Mean and sample standard deviation.
+fn mean_sd(v: &[f32]) -> (f32, f32) {
+    let n = v.len() as f32;
+    let m = v.iter().sum::<f32>() / n;
+    let var = if v.len() > 1 { v.iter().map(|x| (x - m).powi(2)).sum::<f32>() / (n - 1.0) } else { 0.0 };
+    (m, var.sqrt())
+}
+
+fn results_markdown(
+    o: &Options,
+    plan: &Plan,
+    rows: &[(&Cell, Vec<MetricsSummary>)],
+    runs: &Path,
+) -> Result<String, String> {
+    let mut md = format!("## trainer experiment {}\n\n", o.name.as_str());
+    let (mut steps, mut secs) = (0u64, 0f64);
+    for j in &plan.jobs {
+        let d: JobDone = read_json(&runs.join(&j.key).join("done.json")).ok_or(format!("{}: not finished", j.key))?;
+        steps += d.env_steps;
+        secs += d.seconds;
+    }
+    md += &format!(
+        "`{}`: {} jobs ({} seeds each), {:.2}M env-steps of training in {} (rollouts and updates) on {}; greedy evaluation over {} episodes per cell and seed. Mean ± standard deviation over seeds; the paper's number in brackets.\n\n",
+        o.command,
+        plan.jobs.len(),
+        o.seeds,
+        steps as f64 / 1e6,
+        hms(secs),
+        machine(),
+        o.episodes
+    );
+    let first_per_agent = rows.first().map(|r| r.0.per_agent).unwrap_or(false);
+    let (rw, cl) = if first_per_agent { ("reward / m", "#col / m") } else { ("reward", "#col") };
+    md += &format!("| setting | env-steps | {rw} | T | {cl} | S% |\n| --- | --- | --- | --- | --- | --- |\n");
+    for (c, per_seed) in rows {
+        let m = c.test.agents.max(1) as f32;
+        let scale = if c.per_agent { 1.0 / m } else { 1.0 };
+        let f = |vals: Vec<f32>, p: Option<f32>, digits: usize| -> String {
+            let (mean, sd) = mean_sd(&vals);
+            let ours =
+                if vals.len() > 1 { format!("{mean:.digits$} ± {sd:.digits$}") } else { format!("{mean:.digits$}") };
+            match p {
+                Some(p) => format!("{ours} [{p:.digits$}]"),
+                None => ours,
+            }
+        };
+        let env_steps = plan.jobs.iter().find(|j| j.group == c.group).map(|j| j.spec.train.env_steps).unwrap_or(0);
+        md += &format!(
+            "| {} | {:.2}M | {} | {} | {} | {} |\n",
+            c.label,
+            env_steps as f64 / 1e6,
+            f(per_seed.iter().map(|x| x.reward * scale).collect(), c.paper.reward, 2),
+            f(per_seed.iter().map(|x| x.t).collect(), c.paper.t, 2),
+            f(per_seed.iter().map(|x| x.col * scale).collect(), c.paper.col, 2),
+            f(per_seed.iter().map(|x| x.s).collect(), c.paper.s, 0),
+        );
+    }
+    md += &format!("\n{}\n", plan.note);
+    Ok(md)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn opts(name: Name) -> Options {
+        Options {
+            name,
+            seeds: 2,
+            out: PathBuf::from("/nonexistent"),
+            preset: Preset::Fast,
+            env_steps: None,
+            episodes: 100,
+            threads: 2,
+            dry_run: true,
+            command: String::new(),
+        }
+    }
+
+    #[test]
+    fn plans_have_one_job_per_group_and_seed_and_cells_over_known_groups() {
+        for name in [Name::Compare, Name::Transfer, Name::Tasks, Name::Radius, Name::Critic] {
+            let p = plan(&opts(name)).unwrap();
+            let mut groups: Vec<&str> = p.jobs.iter().map(|j| j.group.as_str()).collect();
+            groups.dedup();
+            assert_eq!(p.jobs.len(), 2 * groups.len(), "{name:?}");
+            let mut keys: Vec<&str> = p.jobs.iter().map(|j| j.key.as_str()).collect();
+            keys.sort();
+            keys.dedup();
+            assert_eq!(keys.len(), p.jobs.len(), "{name:?}: job folders must be distinct");
+            assert!(p.cells.iter().all(|c| groups.contains(&c.group.as_str())), "{name:?}");
+            for j in &p.jobs {
+                j.spec.env.validate().unwrap();
+                j.spec.train.validate().unwrap();
+            }
+        }
+        let t = plan(&opts(Name::Compare)).unwrap();
+        assert_eq!(t.cells.len(), 12);
+        assert_eq!(t.cells[0].paper.s, Some(100.0));
+        let tr = plan(&opts(Name::Transfer)).unwrap();
+        assert!(tr.cells.iter().all(|c| c.test.obstacles_max == 10 && c.per_agent));
+        let tasks = plan(&opts(Name::Tasks)).unwrap();
+        assert!(tasks.cells.iter().any(|c| c.test.task == Task::Coverage && c.test.agents == 7));
+        let rad = plan(&opts(Name::Radius)).unwrap();
+        assert_eq!(
+            rad.cells.iter().map(|c| c.test.sensing_radius).collect::<Vec<_>>(),
+            vec![0.1, 0.2, 0.5, 1.0, 2.0, 5.0]
+        );
+        let cr = plan(&opts(Name::Critic)).unwrap();
+        assert_eq!(cr.jobs.iter().filter(|j| j.spec.model.critic_concat_agents == Some(3)).count(), 2);
+    }
+
+    #[test]
+    fn the_transfer_plan_adds_the_mix_column_only_for_a_mixing_preset() {
+        let fast = plan(&opts(Name::Transfer)).unwrap();
+        assert_eq!(fast.cells.len(), 12);
+        let tr = plan(&Options { preset: Preset::Transfer, ..opts(Name::Transfer) }).unwrap();
+        assert_eq!(tr.cells.len(), 16);
+        assert!(tr.jobs.iter().filter(|j| j.group.ends_with("-mix")).all(|j| !j.spec.train.agent_mix.is_empty()));
+        assert!(tr.jobs.iter().filter(|j| !j.group.ends_with("-mix")).all(|j| j.spec.train.agent_mix.is_empty()));
+    }
+}
