@@ -62,14 +62,19 @@ pub enum Layer0Agg {
     Mean,
     /// The sum divided by the square root of the count.
     SqrtScaled,
+    /// Attention pooling: weights `softmax_j(w . m_ij)` with a learned vector `w`
+    /// (`gnn.embed.attn.weight`, zero at init: the mean), so an agent can weigh its
+    /// nearest entities above the rest whatever their number.
+    Attention,
 }
 
 impl Layer0Agg {
     /// The factor applied to the sum of `deg` messages.
     #[inline]
+    /// (Attention: not a fixed factor; 1.)
     pub fn scale(self, deg: usize) -> f32 {
         match (self, deg) {
-            (_, 0) | (Layer0Agg::Sum, _) => 1.0,
+            (_, 0) | (Layer0Agg::Sum, _) | (Layer0Agg::Attention, _) => 1.0,
             (Layer0Agg::Mean, d) => 1.0 / d as f32,
             (Layer0Agg::SqrtScaled, d) => 1.0 / (d as f32).sqrt(),
         }

@@ -99,7 +99,11 @@ pub fn embed(actor: &Actor, params: &[f32], sensed: &[Sensed], s: &mut AgentScra
     let u = grow(&mut s.u, d0);
     let a = grow(&mut s.a, hid);
     let b = grow(&mut s.b, hid);
-    for e in sensed {
+    // Attention pooling keeps every message and its score, then weighs them.
+    let attn = g.o_attn0.map(|o| pr(o, hid));
+    let msgs = grow(&mut s.kv, if attn.is_some() { sensed.len() * hid } else { 0 });
+    let scores = grow(&mut s.score, if attn.is_some() { sensed.len() } else { 0 });
+    for (idx, e) in sensed.iter().enumerate() {
         let t = e.src_type as usize;
         u[..EDGE_FEAT_DIM].copy_from_slice(&e.feat);
         u[EDGE_FEAT_DIM..EDGE_FEAT_DIM + emb].copy_from_slice(pr(g.o_emb + t * emb, emb));
@@ -110,8 +114,31 @@ pub fn embed(actor: &Actor, params: &[f32], sensed: &[Sensed], s: &mut AgentScra
         matvec(pr(g.o_w2, hid * hid), b, Some(pr(g.o_b2, hid)), a);
         a.iter_mut().for_each(|v| *v = v.max(0.0));
         layernorm(a, pr(g.o_g2, hid), pr(g.o_be2, hid), b);
-        for (h, v) in h0.iter_mut().zip(b.iter()) {
-            *h += v;
+        match attn {
+            Some(w) => {
+                msgs[idx * hid..(idx + 1) * hid].copy_from_slice(b);
+                scores[idx] = w.iter().zip(b.iter()).map(|(x, y)| x * y).sum();
+            }
+            None => {
+                for (h, v) in h0.iter_mut().zip(b.iter()) {
+                    *h += v;
+                }
+            }
+        }
+    }
+    if attn.is_some() && !sensed.is_empty() {
+        let mx = scores.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        let mut sum = 0.0f32;
+        for v in scores.iter_mut() {
+            *v = crate::ops::exp(*v - mx);
+            sum += *v;
+        }
+        let inv = 1.0 / sum;
+        for (k, &sc) in scores.iter().enumerate() {
+            let wk = sc * inv;
+            for (h, v) in h0.iter_mut().zip(&msgs[k * hid..(k + 1) * hid]) {
+                *h += wk * v;
+            }
         }
     }
     let f = g.layer0_agg.scale(sensed.len());
@@ -414,7 +441,11 @@ mod tests {
 
     #[test]
     fn decentralised_path_agrees_with_batched_with_mean_and_sqrt_layer0() {
-        for (agg, seed) in [(crate::config::Layer0Agg::Mean, 75), (crate::config::Layer0Agg::SqrtScaled, 76)] {
+        for (agg, seed) in [
+            (crate::config::Layer0Agg::Mean, 75),
+            (crate::config::Layer0Agg::SqrtScaled, 76),
+            (crate::config::Layer0Agg::Attention, 77),
+        ] {
             let cfg =
                 ModelConfig { layer0_agg: agg, edge_features: EdgeFeatures::RelPosDistance, ..Default::default() };
             agree(cfg, 3, 2, 10, seed);

@@ -49,6 +49,8 @@ pub struct Gnn {
     pub(crate) o_g2: usize,
     pub(crate) o_be2: usize,
     pub(crate) o_state0: Option<usize>,
+    /// Layer-0 attention-pooling vector `[C]` (Layer0Agg::Attention only).
+    pub(crate) o_attn0: Option<usize>,
     pub(crate) convs: Vec<ConvOffsets>,
 }
 
@@ -91,6 +93,8 @@ pub struct GnnCache {
     xh2: Vec<f32>,
     rs2: Vec<f32>,
     m: Vec<f32>,
+    /// `[E]` layer-0 attention-pooling weights (Layer0Agg::Attention).
+    a0: Vec<f32>,
     /// `[R, C]` layer-0 output of the agents.
     h0: Vec<f32>,
     /// `[2, C]` layer-0 state of goal / obstacle.
@@ -109,6 +113,7 @@ pub struct GnnCache {
     de1: Vec<f32>,
     de2: Vec<f32>,
     du: Vec<f32>,
+    dw0: Vec<f32>,
 }
 
 impl GnnCache {
@@ -170,6 +175,8 @@ impl Gnn {
             EntityState0::Zero => None,
             EntityState0::PerType => Some(layout.add(p("entity_state0"), &[ENTITY_ROWS, hid], Init::Normal(1.0))),
         };
+        let o_attn0 =
+            (cfg.layer0_agg == Layer0Agg::Attention).then(|| layout.add(p("embed.attn.weight"), &[hid], Init::Zeros));
         let hc = heads * hid;
         let mut convs = Vec::new();
         for l in 1..=cfg.gnn_layers {
@@ -202,6 +209,7 @@ impl Gnn {
             o_g2,
             o_be2,
             o_state0,
+            o_attn0,
             convs,
         }
     }
@@ -277,14 +285,47 @@ impl Gnn {
         let (m, xh2, rs2) = (grow(&mut c.m, e * hid), grow(&mut c.xh2, e * hid), grow(&mut c.rs2, e));
         ops::layernorm_fwd(&c.r2, hid, pr(self.o_g2, hid), pr(self.o_be2, hid), m, xh2, rs2);
         let h0 = zeroed(&mut c.h0, r * hid);
-        for k in 0..e {
-            let i = c.recv[k] as usize;
-            for (a, b) in h0[i * hid..(i + 1) * hid].iter_mut().zip(&c.m[k * hid..(k + 1) * hid]) {
-                *a += b;
+        if let Some(o) = self.o_attn0 {
+            // h0_i = sum_j a_ij m_ij, a_i. = softmax over i's edges of w . m_ij
+            let w = pr(o, hid);
+            let a0 = grow(&mut c.a0, e);
+            for i in 0..r {
+                let (lo, hi) = (g.offsets[i] as usize, g.offsets[i + 1] as usize);
+                if lo == hi {
+                    continue;
+                }
+                let mut mx = f32::NEG_INFINITY;
+                for k in lo..hi {
+                    let sc: f32 = w.iter().zip(&c.m[k * hid..(k + 1) * hid]).map(|(a, b)| a * b).sum();
+                    a0[k] = sc;
+                    mx = mx.max(sc);
+                }
+                let mut sum = 0.0f32;
+                for v in &mut a0[lo..hi] {
+                    *v = crate::ops::exp(*v - mx);
+                    sum += *v;
+                }
+                let inv = 1.0 / sum;
+                let hrow = &mut h0[i * hid..(i + 1) * hid];
+                for k in lo..hi {
+                    a0[k] *= inv;
+                    let wk = a0[k];
+                    for (a, b) in hrow.iter_mut().zip(&c.m[k * hid..(k + 1) * hid]) {
+                        *a += wk * b;
+                    }
+                }
             }
+            flops_add(e * (4 * hid + 6));
+        } else {
+            for k in 0..e {
+                let i = c.recv[k] as usize;
+                for (a, b) in h0[i * hid..(i + 1) * hid].iter_mut().zip(&c.m[k * hid..(k + 1) * hid]) {
+                    *a += b;
+                }
+            }
+            flops_add(e * hid);
         }
-        flops_add(e * hid);
-        if self.layer0_agg != Layer0Agg::Sum {
+        if matches!(self.layer0_agg, Layer0Agg::Mean | Layer0Agg::SqrtScaled) {
             for i in 0..r {
                 let f = self.layer0_agg.scale((g.offsets[i + 1] - g.offsets[i]) as usize);
                 h0[i * hid..(i + 1) * hid].iter_mut().for_each(|v| *v *= f);
@@ -456,7 +497,37 @@ impl Gnn {
             let i = c.recv[k] as usize;
             dm[k * hid..(k + 1) * hid].copy_from_slice(&c.dh[i * hid..(i + 1) * hid]);
         }
-        if self.layer0_agg != Layer0Agg::Sum {
+        if let Some(o) = self.o_attn0 {
+            // h = sum_k a_k m_k, a = softmax(s), s_k = w . m_k:
+            // dm_k = a_k dh + ds_k w, ds_k = a_k (dh . m_k - sum_l a_l dh . m_l), dw = sum_k ds_k m_k
+            let w = &params[o..o + hid];
+            let dw = zeroed(&mut c.dw0, hid);
+            for i in 0..c.r {
+                let (lo, hi) = (c.offsets[i] as usize, c.offsets[i + 1] as usize);
+                if lo == hi {
+                    continue;
+                }
+                let dh = &c.dh[i * hid..(i + 1) * hid];
+                let dot = |k: usize| -> f32 { dh.iter().zip(&c.m[k * hid..(k + 1) * hid]).map(|(a, b)| a * b).sum() };
+                let mean_da: f32 = (lo..hi).map(|k| c.a0[k] * dot(k)).sum();
+                for k in lo..hi {
+                    let ak = c.a0[k];
+                    let ds = ak * (dot(k) - mean_da);
+                    let dmk = &mut dm[k * hid..(k + 1) * hid];
+                    for ((d, &x), &wv) in dmk.iter_mut().zip(dh).zip(w) {
+                        *d = ak * x + ds * wv;
+                    }
+                    for (g, &mv) in dw.iter_mut().zip(&c.m[k * hid..(k + 1) * hid]) {
+                        *g += ds * mv;
+                    }
+                }
+            }
+            for (g, d) in grads[o..o + hid].iter_mut().zip(dw.iter()) {
+                *g += d;
+            }
+            flops_add(e * 8 * hid);
+        }
+        if matches!(self.layer0_agg, Layer0Agg::Mean | Layer0Agg::SqrtScaled) {
             for i in 0..c.r {
                 let (a, b) = (c.offsets[i] as usize, c.offsets[i + 1] as usize);
                 let f = self.layer0_agg.scale(b - a);
@@ -659,12 +730,42 @@ mod tests {
     fn gnn_backward_matches_finite_differences_with_mean_and_sqrt_layer0() {
         // (Seeds where no ReLU pre-activation lies within the FD step of its kink; seed 11
         // puts one channel of conv1's skip bias there under the mean.)
-        for agg in [Layer0Agg::Mean, Layer0Agg::SqrtScaled] {
+        for (agg, seed_a, seed_b) in
+            [(Layer0Agg::Mean, 21, 25), (Layer0Agg::SqrtScaled, 21, 25), (Layer0Agg::Attention, 21, 12)]
+        {
             let paper = ModelConfig { layer0_agg: agg, ..tiny(EdgeFeatures::Distance, EntityState0::Zero) };
-            check_gnn_gradient(paper, 21);
+            check_gnn_gradient(paper, seed_a);
             let options = ModelConfig { layer0_agg: agg, ..tiny(EdgeFeatures::RelPosDistance, EntityState0::PerType) };
-            check_gnn_gradient(options, 25);
+            check_gnn_gradient(options, seed_b);
         }
+    }
+
+    #[test]
+    fn attention_layer0_starts_as_the_mean_and_learns_to_weigh() {
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(16);
+        let (_, g) = random_batch(&mut rng, 3, 4, 3, 1.0);
+        let out = |agg: Layer0Agg, attn: f32| {
+            let cfg = ModelConfig { layer0_agg: agg, gnn_layers: 0, ..Default::default() };
+            let mut layout = ParamLayout::new();
+            let gnn = Gnn::new(&cfg, "", &mut layout);
+            let mut params = vec![0.0; layout.len()];
+            layout.init(&mut params, &mut rand_pcg::Pcg64Mcg::seed_from_u64(3));
+            if let Some(o) = gnn.o_attn0 {
+                // (a constant vector would score every LayerNorm output alike: they sum to 0)
+                for (c, p) in params[o..o + cfg.gnn_hidden].iter_mut().enumerate() {
+                    *p = attn * c as f32;
+                }
+            }
+            let mut c = GnnCache::default();
+            gnn.forward(&params, &g, &mut c);
+            c.out(&gnn).to_vec()
+        };
+        let (mean, att0, att1) =
+            (out(Layer0Agg::Mean, 0.0), out(Layer0Agg::Attention, 0.0), out(Layer0Agg::Attention, 1.0));
+        for (a, b) in mean.iter().zip(&att0) {
+            assert!((a - b).abs() < 1e-5, "zero attention weights give the mean: {a} vs {b}");
+        }
+        assert!(mean.iter().zip(&att1).any(|(a, b)| (a - b).abs() > 1e-3), "learned weights change the pooling");
     }
 
     #[test]
@@ -678,7 +779,12 @@ mod tests {
             many.push_edge(NOT_AGENT, shm_types::TYPE_GOAL, [0.0, 0.0, 0.3, 0.1, 0.3, 0.1], 0.316);
         }
         many.end_receiver();
-        for (agg, ratio) in [(Layer0Agg::Sum, 7.0f32), (Layer0Agg::Mean, 1.0), (Layer0Agg::SqrtScaled, 7.0f32.sqrt())] {
+        for (agg, ratio) in [
+            (Layer0Agg::Sum, 7.0f32),
+            (Layer0Agg::Mean, 1.0),
+            (Layer0Agg::SqrtScaled, 7.0f32.sqrt()),
+            (Layer0Agg::Attention, 1.0),
+        ] {
             let cfg = ModelConfig { layer0_agg: agg, gnn_layers: 0, ..Default::default() };
             let mut layout = ParamLayout::new();
             let gnn = Gnn::new(&cfg, "", &mut layout);

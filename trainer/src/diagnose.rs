@@ -112,6 +112,8 @@ pub struct Diagnosis {
     pub agent_col_en_route: f32,
     /// Agent-obstacle overlap steps per episode.
     pub obstacle_col: f32,
+    /// Of those: steps where the agent was within 0.15 of its own goal.
+    pub obstacle_col_at_goal: f32,
 }
 
 /// Runs the diagnosis of `model` in `env` over `episodes` episodes.
@@ -232,7 +234,7 @@ pub fn diagnose(
     let (mut failed, mut hovered, mut near_goal, mut near_obs, mut far) = (0usize, 0, 0, 0, 0);
     let (mut all_near_goal, mut all_near_obs) = (0usize, 0usize);
     let (mut rev_ok, mut n_ok, mut rev_bad) = (0usize, 0usize, 0usize);
-    let (mut col_goal, mut col_route, mut col_obs) = (0usize, 0usize, 0usize);
+    let (mut col_goal, mut col_route, mut col_obs, mut col_obs_goal) = (0usize, 0usize, 0usize, 0usize);
     let r_agent = world_server::physics::AGENT_RADIUS;
     let r_ent = world_server::physics::ENTITY_RADIUS;
     for w in 0..episodes {
@@ -288,7 +290,9 @@ pub fn diagnose(
                         }
                     }
                 }
-                col_obs += ox.iter().zip(oy).any(|(&x, &y)| dist(pi, (x, y)) < r_agent + r_ent) as usize;
+                let on_obstacle = ox.iter().zip(oy).any(|(&x, &y)| dist(pi, (x, y)) < r_agent + r_ent);
+                col_obs += on_obstacle as usize;
+                col_obs_goal += (on_obstacle && near_i) as usize;
             }
         }
     }
@@ -306,6 +310,7 @@ pub fn diagnose(
     d.agent_col_at_goal = col_goal as f32 / e;
     d.agent_col_en_route = col_route as f32 / e;
     d.obstacle_col = col_obs as f32 / e;
+    d.obstacle_col_at_goal = col_obs_goal as f32 / e;
     // Our count of overlaps must be the world's #col.
     let world_col: f32 = ro.episodes.iter().map(|m| m.col).sum::<f32>() / e;
     let ours = d.agent_col_at_goal + d.agent_col_en_route + d.obstacle_col;
@@ -369,6 +374,7 @@ pub fn table(ds: &[Diagnosis]) -> String {
     row("agent overlaps per episode: near a goal", &|d| format!("{:.1}", d.agent_col_at_goal));
     row("  en route", &|d| format!("{:.1}", d.agent_col_en_route));
     row("obstacle overlaps per episode", &|d| format!("{:.1}", d.obstacle_col));
+    row("  of them near the agent's goal", &|d| format!("{:.1}", d.obstacle_col_at_goal));
     out += "(in parentheses: the same share over all agents' goals)\n";
     out
 }

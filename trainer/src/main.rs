@@ -93,6 +93,7 @@ enum Layer0Arg {
     Sum,
     Mean,
     Sqrt,
+    Attention,
 }
 
 /// Flat observation mode of the RMAPPO baseline.
@@ -189,7 +190,8 @@ struct TrainArgs {
     /// Train on the team reward divided by the agent count (one return scale across agent counts).
     #[arg(long)]
     reward_per_agent: bool,
-    /// Layer-0 aggregation over the sensed entities: the paper's sum, the mean, or sum / sqrt(count)
+    /// Layer-0 aggregation over the sensed entities: the paper's sum, the mean, sum / sqrt(count),
+    /// or attention pooling
     /// (default: the preset's; paper and fast: sum).
     #[arg(long, value_enum)]
     layer0: Option<Layer0Arg>,
@@ -413,6 +415,7 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
                 Layer0Arg::Sum => policy::Layer0Agg::Sum,
                 Layer0Arg::Mean => policy::Layer0Agg::Mean,
                 Layer0Arg::Sqrt => policy::Layer0Agg::SqrtScaled,
+                Layer0Arg::Attention => policy::Layer0Agg::Attention,
             };
         }
     } else if let ObsSource::Flat(mode) = spec.source {
