@@ -13,6 +13,7 @@ use policy::{ActorCache, SeqInput};
 use shm_types::{GraphBatch, LOCAL_OBS_DIM, NUM_ACTIONS};
 use std::path::Path;
 use trainer::model::{Model, ObsSource};
+use crate::worlds::{Worlds, WorldsSpec};
 use trainer::run::RunSpec;
 use world_server::ObsMode;
 
@@ -162,6 +163,29 @@ impl PolicyRunner {
     }
 }
 
+/// The Rust reference of the Python loop: `steps` greedy steps of the worlds
+/// of `spec` (reset first; with auto-reset the worlds run on), the runner
+/// acting on each step's local observation and graph, `starts` = the
+/// previous step's truncations. Returns every step's logits `[steps * K * N * 5]`.
+pub fn greedy_rollout(runner: &mut PolicyRunner, spec: WorldsSpec, steps: usize) -> Result<Vec<f32>, String> {
+    let mut w = Worlds::new(WorldsSpec { obs_mode: runner.obs_mode().unwrap_or(ObsMode::Local), ..spec })?;
+    w.reset(None, None)?;
+    runner.reset();
+    let (k, n) = (w.worlds(), w.agents());
+    let (mut obs, mut g) = (vec![0.0; k * n * w.obs_dim()], GraphBatch::default());
+    let (mut acts, mut rew, mut trunc, mut ended) = (vec![0u8; k * n], vec![0.0; k * n], vec![false; k], vec![]);
+    let mut out = Vec::with_capacity(steps * k * n * NUM_ACTIONS);
+    for _ in 0..steps {
+        w.observe(&mut obs);
+        w.build_graph(&mut g);
+        let graph = runner.uses_graph().then_some(&g);
+        let starts = trunc.clone();
+        out.extend_from_slice(runner.act(k, n, &obs, graph, Some(&starts), &mut acts)?);
+        w.step(&acts, &mut rew, &mut trunc, &mut ended)?;
+    }
+    Ok(out)
+}
+
 /// Checks the input (the message names the field) and runs the actor once
 /// over `K` worlds with flushed subnormals, as the trainer does.
 #[allow(clippy::too_many_arguments)]
@@ -193,7 +217,6 @@ fn forward(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::worlds::{Worlds, WorldsSpec};
     use std::path::PathBuf;
     use world_server::MetricsSummary;
 

@@ -220,7 +220,15 @@ pub fn check_action_shape(shape: &[usize], k: usize, n: usize) -> Result<(), Str
     if shape == [k, n] || shape == [k * n] {
         Ok(())
     } else {
-        Err(format!("actions: expected shape ({k}, {n}) (worlds, agents) or ({},), got {shape:?}", k * n))
+        Err(format!("actions: expected shape ({k}, {n}) (worlds, agents) or ({},), got {}", k * n, shape_str(shape)))
+    }
+}
+
+/// A shape as Python prints it: `(4, 3)`, `(12,)`, `()`.
+pub fn shape_str(shape: &[usize]) -> String {
+    match shape {
+        [one] => format!("({one},)"),
+        _ => format!("({})", shape.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(", ")),
     }
 }
 
