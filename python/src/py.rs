@@ -92,7 +92,11 @@ fn read_actions(py: Python<'_>, v: &Bound<'_, PyAny>, k: usize, n: usize, out: &
                 let ro = a.try_readonly().map_err(|e| value_err(format!("actions: {e}")))?;
                 let view = ro.as_array();
                 check_action_shape(view.shape(), k, n).map_err(value_err)?;
-                return check_actions(view.iter().copied(), n, out).map_err(value_err);
+                return match view.as_slice() {
+                    Some(s) => check_actions(s.iter().copied(), n, out),
+                    None => check_actions(view.iter().copied(), n, out),
+                }
+                .map_err(value_err);
             }
         )*};
     }
