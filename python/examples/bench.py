@@ -17,17 +17,17 @@ import numpy as np
 POOL = 37  # pre-drawn action steps (prime, as world-server bench)
 
 
-def timed(step, k, seconds, trials):
-    """Median env-steps/s of `step()` (one call = K env-steps) over trials of >= `seconds`."""
-    for _ in range(50):  # warm-up
+def timed(step, k, seconds, trials, batch=25):
+    """Median env-steps/s of `step()` (one call = `k` env-steps) over trials of >= `seconds`."""
+    for _ in range(5):  # warm-up (and compilation)
         step()
     rates = []
     for _ in range(trials):
         n, t0 = 0, time.perf_counter()
         while True:
-            for _ in range(25):
+            for _ in range(batch):
                 step()
-            n += 25
+            n += batch
             dt = time.perf_counter() - t0
             if dt >= seconds:
                 break
@@ -70,30 +70,38 @@ def bench_vmas(k, n, seconds, trials):
     return timed(step, k, seconds, trials)
 
 
-def bench_jaxmarl(k, n, seconds, trials):
+def bench_jaxmarl(k, n, seconds, trials, scan=1):
+    """`scan` steps per jitted call (lax.scan): 1 = stepped from Python like the
+    others; larger = JaxMARL's own rollout loop on the device."""
+    import os
+
+    # One thread, like the others (set before jax is first imported).
+    os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
     import jax
     import jaxmarl
 
     env = jaxmarl.make("MPE_simple_spread_v3", num_agents=n, num_landmarks=n)
-    key = jax.random.PRNGKey(0)
-    keys = jax.random.split(key, k)
-    _, state = jax.vmap(env.reset)(keys)
+    _, state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), k))
 
-    @jax.jit
-    def step(state, key):
+    def one_step(state, key):
         ka, ks = jax.random.split(key)
         acts = {a: jax.random.randint(jax.random.fold_in(ka, i), (k,), 0, 5) for i, a in enumerate(env.agents)}
-        obs, state, rew, dones, info = jax.vmap(env.step)(jax.random.split(ks, k), state, acts)  # auto-resets
+        _, state, rew, _, _ = jax.vmap(env.step)(jax.random.split(ks, k), state, acts)  # auto-resets
+        return state, rew[env.agents[0]]
+
+    @jax.jit
+    def run(state, key):
+        state, rew = jax.lax.scan(one_step, state, jax.random.split(key, scan))
         return state, rew
 
-    holder = [state, key]
+    holder = [state, jax.random.PRNGKey(1)]
 
-    def one():
+    def call():
         holder[1], sub = jax.random.split(holder[1])
-        holder[0], rew = step(holder[0], sub)
-        rew[env.agents[0]].block_until_ready()
+        holder[0], rew = run(holder[0], sub)
+        rew.block_until_ready()
 
-    return timed(one, k, seconds, trials)
+    return timed(call, k * scan, seconds, trials, batch=1)
 
 
 def main():
@@ -108,7 +116,8 @@ def main():
         ("informarl VecEnv (obs + graph)", lambda k: bench_informarl(k, a.agents, a.seconds, a.trials, True)),
         ("informarl VecEnv (obs only)", lambda k: bench_informarl(k, a.agents, a.seconds, a.trials, False)),
         ("VMAS simple_spread (torch CPU, 1 thread)", lambda k: bench_vmas(k, a.agents, a.seconds, a.trials)),
-        ("JaxMARL MPE_simple_spread_v3 (jit + vmap)", lambda k: bench_jaxmarl(k, a.agents, a.seconds, a.trials)),
+        ("JaxMARL MPE_simple_spread_v3 (jit, vmap, 1 step/call)", lambda k: bench_jaxmarl(k, a.agents, a.seconds, a.trials)),
+        ("JaxMARL MPE_simple_spread_v3 (jit, vmap, scan 100)", lambda k: bench_jaxmarl(k, a.agents, a.seconds, a.trials, 100)),
     ]
     for name, fn in cases:
         for k in a.worlds:
@@ -120,7 +129,7 @@ def main():
             if a.json:
                 print(json.dumps({"case": name, "agents": a.agents, "worlds": k, "env_steps_per_s": rate}))
             else:
-                print(f"{name:<45} N={a.agents} K={k:<5} {rate:>12,.0f} env-steps/s")
+                print(f"{name:<52} N={a.agents} K={k:<5} {rate:>12,.0f} env-steps/s")
 
 
 if __name__ == "__main__":

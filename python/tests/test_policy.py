@@ -2,6 +2,7 @@
 written from python/README.md, with the Rust eval (trainer eval), the GRU
 state handling, and clear exceptions for bad checkpoints and inputs."""
 
+import os
 import pathlib
 import subprocess
 import sys
@@ -13,7 +14,8 @@ import safetensors.numpy
 import informarl
 import reference as ref
 
-EXAMPLES = pathlib.Path(__file__).resolve().parents[1] / "examples"
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+EXAMPLES = ROOT / "python" / "examples"
 sys.path.insert(0, str(EXAMPLES))
 
 
@@ -225,3 +227,40 @@ def test_bad_inputs_raise_clear_exceptions(asset):
     assert policy.act(o1, i1["graph"]).shape == (1, 3)
     with pytest.raises(ValueError, match="shape"):
         policy.forward(o1, i1["graph"], np.zeros((1, 3, 5), np.float32))
+
+
+@pytest.fixture(scope="session")
+def trainer_bin():
+    """The trainer binary that scripts/test.sh's cargo test builds."""
+    b = pathlib.Path(os.environ.get("CARGO_TARGET_DIR", ROOT / "target")) / "release" / "trainer"
+    if not b.is_file():
+        pytest.fail(f"{b} is missing: build it with `cargo build --release -p trainer` (scripts/test.sh's cargo test does)")
+    return b
+
+
+@pytest.mark.parametrize("mode", ["global", "nbd", "local"])
+def test_rmappo_policies_act_on_their_flat_mode(trainer_bin, tmp_path, mode):
+    """A baseline checkpoint (one training iteration) reads the flat mode it
+    was trained on, in VecEnv and in parallel_env, and reproduces trainer eval."""
+    import eval_parallel
+
+    run = tmp_path / f"rmappo-{mode}"
+    subprocess.run(
+        [str(trainer_bin), "train", "--task", "target", "--model", "rmappo", "--obs-mode", mode,
+         "--env-steps", "3200", "--out", str(run), "--quiet"],
+        check=True, capture_output=True, timeout=600,
+    )
+    policy = informarl.load_policy(run)
+    assert policy.obs_mode == mode and policy.state_dim == 64
+    env = informarl.VecEnv("target", 3, worlds=4, obs_mode=mode, graph=False, seed=2)
+    obs, _ = env.reset()
+    assert policy.obs_dim == env.obs_dim
+    assert policy.act(obs).shape == (4, 3)
+    with pytest.raises(ValueError, match="width"):
+        policy.act(np.zeros((4, 3, env.obs_dim + 2), np.float32))
+    ours = eval_parallel.evaluate(run, 20, 3)
+    theirs = informarl.trainer_eval(run, episodes=20, seed=3)
+    for key in ("reward", "T", "col", "S"):
+        assert ours[key] == pytest.approx(theirs[key], rel=1e-6, abs=1e-5), key
+    with pytest.raises(ValueError, match="obs_mode"):
+        policy.act_parallel(informarl.parallel_env(obs_mode="graph").reset(seed=0)[0])
