@@ -61,7 +61,10 @@ fn one_hot(ty: u8) -> [f32; 3] {
 pub fn from_graph(env: &VecEnv, g: &GraphBatch, out: &mut EntityGraph) -> Result<(), String> {
     let (k, n) = (env.worlds(), env.agents());
     if g.worlds != k || g.agents != n || g.offsets.len() != k * n + 1 {
-        return Err(format!("entity graph: graph of {} x {} worlds x agents, worlds are {k} x {n}", g.worlds, g.agents));
+        return Err(format!(
+            "entity graph: graph of {} x {} worlds x agents, worlds are {k} x {n}",
+            g.worlds, g.agents
+        ));
     }
     out.x.clear();
     out.ptr.clear();
@@ -103,8 +106,10 @@ pub fn from_graph(env: &VecEnv, g: &GraphBatch, out: &mut EntityGraph) -> Result
                 let f = &g.feat[e];
                 let local = match g.src_type[e] {
                     TYPE_AGENT if g.src_agent[e] != NOT_AGENT => g.src_agent[e] as usize - w * n,
-                    TYPE_GOAL => n + find_sender(v.target_x, v.target_y, v.pos_x[i], v.pos_y[i], f)
-                        .ok_or_else(|| unmatched(w, i, e, "goal"))?,
+                    TYPE_GOAL => {
+                        n + find_sender(v.target_x, v.target_y, v.pos_x[i], v.pos_y[i], f)
+                            .ok_or_else(|| unmatched(w, i, e, "goal"))?
+                    }
                     TYPE_OBSTACLE => {
                         2 * n
                             + find_sender(v.obstacle_x, v.obstacle_y, v.pos_x[i], v.pos_y[i], f)

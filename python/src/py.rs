@@ -14,9 +14,7 @@ use crate::worlds::{
     check_action_shape, check_actions, obs_mode_name, parse_obs_mode, shape_str, Ended, Worlds, WorldsSpec,
 };
 use numpy::ndarray::{Array1, Array2, Array3};
-use numpy::{
-    PyArray1, PyArray2, PyArray3, PyArrayDyn, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods,
-};
+use numpy::{PyArray1, PyArray2, PyArray3, PyArrayDyn, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyFileNotFoundError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -72,6 +70,11 @@ fn parse_obstacles(v: Option<&Bound<'_, PyAny>>) -> PyResult<(usize, usize)> {
     if let Ok((lo, hi)) = v.extract::<(i64, i64)>() {
         return Ok((count("obstacles", lo)?, count("obstacles", hi)?));
     }
+    if let Ok(pair) = v.extract::<Vec<i64>>() {
+        if let [lo, hi] = pair[..] {
+            return Ok((count("obstacles", lo)?, count("obstacles", hi)?));
+        }
+    }
     if let Ok(s) = v.extract::<String>() {
         let parts: Vec<_> = s.split("..").map(|p| p.trim().parse::<usize>()).collect();
         match parts.as_slice() {
@@ -85,7 +88,8 @@ fn parse_obstacles(v: Option<&Bound<'_, PyAny>>) -> PyResult<(usize, usize)> {
 
 /// Reads integer actions of shape `(K, N)` or `(K * N,)` into `out`, checking every value.
 fn read_actions(py: Python<'_>, v: &Bound<'_, PyAny>, k: usize, n: usize, out: &mut [u8]) -> PyResult<()> {
-    let arr = as_ndarray(py, v).map_err(|_| type_err(format!("actions: expected an integer array, got {}", describe(v))))?;
+    let arr =
+        as_ndarray(py, v).map_err(|_| type_err(format!("actions: expected an integer array, got {}", describe(v))))?;
     macro_rules! try_dtype {
         ($($t:ty),*) => {$(
             if let Ok(a) = arr.cast::<PyArrayDyn<$t>>() {
@@ -160,7 +164,8 @@ fn read_graph(v: &Bound<'_, PyAny>, out: &mut GraphBatch, scratch: &mut Vec<f32>
 
 /// Reads a 1-D bool array of `k` flags.
 fn read_flags(v: &Bound<'_, PyAny>, what: &str, k: usize, out: &mut Vec<bool>) -> PyResult<()> {
-    let bad = || type_err(format!("{what}: expected a 1-D bool array of {k} flags (one per world), got {}", describe(v)));
+    let bad =
+        || type_err(format!("{what}: expected a 1-D bool array of {k} flags (one per world), got {}", describe(v)));
     let a = v.cast::<PyArrayDyn<bool>>().map_err(|_| bad())?;
     let ro = a.try_readonly().map_err(|e| value_err(format!("{what}: {e}")))?;
     let view = ro.as_array();
@@ -637,6 +642,9 @@ impl PyPolicy {
     }
 }
 
+/// `(logits [K, N, 5], h [K, N, H])` of `Policy.forward`.
+type ForwardOut<'py> = (Bound<'py, PyArray3<f32>>, Bound<'py, PyArray3<f32>>);
+
 #[pymethods]
 impl PyPolicy {
     /// Greedy actions uint8 `[K, N]` for one step of K worlds (class docs).
@@ -675,7 +683,7 @@ impl PyPolicy {
         graph: Option<&Bound<'py, PyAny>>,
         h: Option<&Bound<'py, PyAny>>,
         starts: Option<&Bound<'py, PyAny>>,
-    ) -> PyResult<(Bound<'py, PyArray3<f32>>, Bound<'py, PyArray3<f32>>)> {
+    ) -> PyResult<ForwardOut<'py>> {
         let (k, n, has_graph) = self.read_inputs(obs, graph, starts)?;
         let hd = self.r.state_dim();
         match h {
@@ -712,7 +720,8 @@ impl PyPolicy {
             return Ok(None);
         }
         let (k, n) = self.logits_shape;
-        let l = Array3::from_shape_vec((k, n, NUM_ACTIONS), self.logits.clone()).map_err(|e| value_err(e.to_string()))?;
+        let l =
+            Array3::from_shape_vec((k, n, NUM_ACTIONS), self.logits.clone()).map_err(|e| value_err(e.to_string()))?;
         Ok(Some(PyArray3::from_owned_array(py, l)))
     }
 
@@ -889,7 +898,8 @@ pub fn rust_rollout_logits<'py>(
     };
     let mut r = py.detach(|| runner_from_path(&path))?;
     let l = py.detach(|| crate::runner::greedy_rollout(&mut r, spec, steps)).map_err(value_err)?;
-    let a = numpy::ndarray::Array::from_shape_vec(vec![steps, k, n, NUM_ACTIONS], l).map_err(|e| value_err(e.to_string()))?;
+    let a = numpy::ndarray::Array::from_shape_vec(vec![steps, k, n, NUM_ACTIONS], l)
+        .map_err(|e| value_err(e.to_string()))?;
     Ok(PyArrayDyn::from_owned_array(py, a))
 }
 

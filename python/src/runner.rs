@@ -8,12 +8,12 @@
 //! agent takes `policy::categorical::greedy` of its logits (argmax, first
 //! maximum) — exactly the trainer's evaluation (`trainer::rollout`, greedy).
 
+use crate::worlds::{Worlds, WorldsSpec};
 use policy::fpmode::FlushGuard;
 use policy::{ActorCache, SeqInput};
 use shm_types::{GraphBatch, LOCAL_OBS_DIM, NUM_ACTIONS};
 use std::path::Path;
 use trainer::model::{Model, ObsSource};
-use crate::worlds::{Worlds, WorldsSpec};
 use trainer::run::RunSpec;
 use world_server::ObsMode;
 
@@ -203,7 +203,9 @@ fn forward(
         return Err(format!("need at least one world and one agent, got {k} x {n}"));
     }
     let graph = match (model.uses_graph(), graph) {
-        (true, None) => return Err("graph: this InforMARL policy reads the agent-entity graph; pass the step's graph".into()),
+        (true, None) => {
+            return Err("graph: this InforMARL policy reads the agent-entity graph; pass the step's graph".into())
+        }
         (true, g) => g,
         (false, _) => None,
     };
@@ -308,8 +310,7 @@ mod tests {
         assert!(err.contains("reset"), "{err}");
         a.reset();
         let mut g2 = GraphBatch::default();
-        let mut w2 =
-            Worlds::new(WorldsSpec { worlds: 2, ..w.spec().clone() }).unwrap();
+        let mut w2 = Worlds::new(WorldsSpec { worlds: 2, ..w.spec().clone() }).unwrap();
         w2.reset(None, None).unwrap();
         w2.build_graph(&mut g2);
         let mut o2 = vec![0.0; 2 * n * 6];

@@ -119,8 +119,8 @@ impl Worlds {
     pub fn reset(&mut self, seed: Option<u64>, episode: Option<u64>) -> Result<(), String> {
         if let Some(s) = seed {
             self.spec.seed = s;
-            self.env = VecEnv::new(&self.spec.cfg, s, self.spec.first_world, self.spec.worlds)
-                .map_err(|e| e.to_string())?;
+            self.env =
+                VecEnv::new(&self.spec.cfg, s, self.spec.first_world, self.spec.worlds).map_err(|e| e.to_string())?;
         }
         match episode {
             Some(e) => (0..self.spec.worlds).for_each(|w| self.env.start_episode_number(w, e)),
