@@ -206,6 +206,16 @@ def test_bad_configs_raise_clear_exceptions(kwargs, exc, words):
     assert words in str(e.value)
 
 
+@pytest.mark.parametrize("obstacles,lo,hi", [(2, 2, 2), ((0, 4), 0, 4), ([1, 3], 1, 3), ("0..5", 0, 5)])
+def test_obstacle_counts_are_drawn_in_the_given_range(obstacles, lo, hi):
+    env = informarl.VecEnv("target", 3, worlds=64, obstacles=obstacles, seed=1)
+    assert (env.config["obstacles_min"], env.config["obstacles_max"]) == (lo, hi)
+    env.reset()
+    counts = env.entity_graph()["ptr"]
+    m = np.diff(counts) - 6  # nodes per world minus agents and goals
+    assert m.min() >= lo and m.max() <= hi and (lo == hi or m.min() < m.max())
+
+
 def test_step_before_reset_and_bad_reset_arguments():
     env = informarl.VecEnv("target", 3, worlds=2)
     with pytest.raises(ValueError, match="reset"):
