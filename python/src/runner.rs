@@ -264,7 +264,7 @@ mod tests {
             let ours = python_style_eval(&mut runner, episodes, seed);
             let rep = trainer::eval::evaluate(&runner.model, &runner.spec.env, episodes, seed, 2).unwrap();
             assert_eq!(rep.episodes, episodes);
-            assert_eq!(100.0 * ours.success_rate, rep.s, "S% (seed {seed})");
+            assert_eq!(ours.s, rep.s, "S% (seed {seed})");
             assert_eq!(ours.reward, rep.reward, "reward (seed {seed})");
             assert_eq!(ours.t, rep.t, "T (seed {seed})");
             assert_eq!(ours.col, rep.col, "#col (seed {seed})");
