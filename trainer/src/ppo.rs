@@ -266,6 +266,7 @@ impl Learner {
         cfg: &TrainConfig,
         iteration: u64,
     ) -> Result<UpdateStats, NanError> {
+        let _flush = policy::fpmode::FlushGuard::new();
         // 1. GAE, then advantages normalised over the whole batch.
         self.compute_gae(ro, cfg);
         let m = ro.adv.len() as f64;

@@ -441,6 +441,7 @@ impl Collector {
         greedy: bool,
         threads: usize,
     ) -> Rollout {
+        let _flush = policy::fpmode::FlushGuard::new();
         let ep_len = self.episode_len;
         let outs: Vec<ShardOut> = if threads > 1 && self.shards.len() > 1 {
             std::thread::scope(|sc| {
@@ -470,6 +471,7 @@ impl Collector {
         bootstrap: bool,
         source: &mut dyn ActionSource,
     ) -> Result<Rollout, String> {
+        let _flush = policy::fpmode::FlushGuard::new();
         let ep_len = self.episode_len;
         let mut outs: Vec<ShardOut> = self.shards.iter_mut().map(|s| s.begin(model, t_len)).collect();
         for t in 0..t_len {
