@@ -59,7 +59,7 @@ pub struct TrainConfig {
     /// Stop early once a periodic greedy evaluation reaches this success rate in percent (None: run the whole budget).
     #[serde(default)]
     pub stop_at_success: Option<f32>,
-    /// Agent counts to train with, one drawn per iteration (all worlds of an
+    /// Agent counts to train with, one per iteration in turn (all worlds of an
     /// iteration share it); empty: the environment's agent count only (authors).
     /// InforMARL's network does not depend on N, so one policy learns from all.
     #[serde(default)]
@@ -146,7 +146,7 @@ impl Preset {
     }
 }
 
-/// Agent counts the transfer preset trains with (one drawn per iteration).
+/// Agent counts the transfer preset trains with (one per iteration in turn).
 pub const TRANSFER_AGENT_MIX: [usize; 5] = [3, 5, 7, 10, 15];
 /// The transfer preset's env-step budget.
 pub const TRANSFER_ENV_STEPS: u64 = 960_000;
@@ -163,16 +163,14 @@ impl std::fmt::Display for InvalidTrainConfig {
 impl std::error::Error for InvalidTrainConfig {}
 
 impl TrainConfig {
-    /// The agent count of iteration `iteration` (0-based): a draw from `agent_mix`
-    /// (from the seed and the iteration only), or `default` when the mix is empty.
+    /// The agent count of iteration `iteration` (0-based): `agent_mix` in turn
+    /// (round robin, so that every stretch of iterations sees each count equally
+    /// often), or `default` when the mix is empty.
     pub fn agents_at(&self, iteration: u64, default: usize) -> usize {
-        use rand::{Rng, SeedableRng};
         if self.agent_mix.is_empty() {
             return default;
         }
-        let mut rng =
-            rand_pcg::Pcg64Mcg::seed_from_u64(self.seed ^ iteration.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0xA6E7);
-        self.agent_mix[rng.random_range(0..self.agent_mix.len())]
+        self.agent_mix[(iteration % self.agent_mix.len() as u64) as usize]
     }
 
     /// World-steps in one rollout (`worlds * rollout_len`).

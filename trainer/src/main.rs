@@ -184,7 +184,7 @@ struct TrainArgs {
     /// Give goals and obstacles a learned per-type layer-0 state.
     #[arg(long)]
     per_type_state: bool,
-    /// Agent counts to train with, one drawn per iteration, e.g. `3,5,7,10,15` (default: --agents only).
+    /// Agent counts to train with, one per iteration in turn, e.g. `3,5,7,10,15` (default: --agents only).
     #[arg(long, value_delimiter = ',')]
     agent_mix: Option<Vec<usize>>,
     /// Train on the team reward divided by the agent count (one return scale across agent counts).

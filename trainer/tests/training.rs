@@ -59,9 +59,34 @@ fn a_tiny_run_lowers_the_value_loss_and_beats_random() {
 
 #[test]
 fn resume_continues_bit_for_bit() {
-    let spec = easy_spec(6);
-    let a = tmp("resume-a");
-    let b = tmp("resume-b");
+    check_resume(easy_spec(6), "plain");
+}
+
+#[test]
+fn a_run_that_mixes_agent_counts_resumes_bit_for_bit_and_trains_each_count_in_turn() {
+    let mut spec = easy_spec(6);
+    spec.train.agent_mix = vec![2, 1, 3];
+    spec.train.reward_per_agent = true;
+    check_resume(spec.clone(), "mix");
+    let out = tmp("mix-counts");
+    train(&spec, &RunOptions { out: out.clone(), ..Default::default() }).unwrap();
+    let agents: Vec<usize> = trainer::plot::read_metrics(&out).unwrap().iter().map(|l| l.agents).collect();
+    assert_eq!(agents, vec![2, 1, 3, 2, 1, 3]);
+    // The per-agent reward scales the training signal only: the logged team reward is the world's.
+    let plain = tmp("mix-plain");
+    let mut spec_plain = spec.clone();
+    spec_plain.train.reward_per_agent = false;
+    train(&spec_plain, &RunOptions { out: plain.clone(), max_iterations: Some(1), ..Default::default() }).unwrap();
+    let (x, y) = (&trainer::plot::read_metrics(&out).unwrap()[0], &trainer::plot::read_metrics(&plain).unwrap()[0]);
+    assert_eq!(x.train_reward, y.train_reward);
+    assert_ne!(x.stats.mappo().unwrap().value_loss, y.stats.mappo().unwrap().value_loss);
+    let _ = std::fs::remove_dir_all(&out);
+    let _ = std::fs::remove_dir_all(&plain);
+}
+
+fn check_resume(spec: RunSpec, name: &str) {
+    let a = tmp(&format!("resume-a-{name}"));
+    let b = tmp(&format!("resume-b-{name}"));
     let mut spec_b = spec.clone();
     spec_b.train.checkpoint_every = 3;
     let mut spec_a = spec.clone();
