@@ -10,7 +10,7 @@
 //! reward against the swarm's, so a rollout is exactly what the in-process
 //! collector would have stored for the same actions. The PPO ratio uses the
 //! log-probabilities recomputed by the trainer's batched network (the
-//! agents' own agree to ~1e-6; the largest gap is reported).
+//! agents' own differ by float rounding; the largest gap is reported).
 
 use crate::model::Model;
 use crate::rollout::{ActionSource, Collector, Rollout};
