@@ -1,9 +1,10 @@
 //! Random Target-like worlds and their graphs, for tests and benchmarks while the real
 //! world is elsewhere: N agents, N goals (goal i belongs to agent i), M obstacles, all at
-//! `U[-1,1]^2`, agent velocities `U[-0.5,0.5]^2`; features exactly as
-//! [`shm_types::graph`] documents them.
+//! `U[-1,1]^2`, agent velocities `U[-0.5,0.5]^2`; edges by the rule of
+//! [`shm_types::edge`], the one the world and the agent processes apply.
 
 use rand::Rng;
+use shm_types::edge::{edge, static_entity, EntityState};
 use shm_types::graph::NOT_AGENT;
 use shm_types::{GraphBatch, LOCAL_OBS_DIM, TYPE_AGENT, TYPE_GOAL, TYPE_OBSTACLE};
 
@@ -49,36 +50,33 @@ impl RandomWorld {
         debug_assert_eq!(out.len() % LOCAL_OBS_DIM, 0);
     }
 
+    /// Agent `i`'s `[v, p, g]` as the edge rule reads it.
+    fn agent_state(&self, i: usize) -> EntityState {
+        let (p, v, g) = (self.agent_pos[i], self.agent_vel[i], self.goal_pos[i]);
+        [v[0], v[1], p[0], p[1], g[0], g[1]]
+    }
+
     /// Appends this world's receivers to `g` (whose `agents` must match): an edge
-    /// `j -> i` for every entity `j != i` with `|p_j - p_i| < rho`, in entity order
-    /// agents, goals, obstacles. `instance` is this world's index in `g`.
+    /// `j -> i` for every entity `j != i` that `i` senses ([`shm_types::edge::edge`]),
+    /// in entity order agents, goals, obstacles. `instance` is this world's index in `g`.
     pub fn push_graph(&self, rho: f32, instance: usize, g: &mut GraphBatch) {
         let n = self.agents();
         assert_eq!(g.agents, n, "push_graph: agent count");
         for i in 0..n {
-            let (pi, vi) = (self.agent_pos[i], self.agent_vel[i]);
-            let mut add = |src: u32, ty: u8, p: [f32; 2], v: [f32; 2], goal: [f32; 2]| {
-                let d = [p[0] - pi[0], p[1] - pi[1]];
-                let dist = (d[0] * d[0] + d[1] * d[1]).sqrt();
-                if dist < rho {
-                    g.push_edge(
-                        src,
-                        ty,
-                        [v[0] - vi[0], v[1] - vi[1], d[0], d[1], goal[0] - pi[0], goal[1] - pi[1]],
-                        dist,
-                    );
+            let me = self.agent_state(i);
+            let mut add = |src: u32, ty: u8, sender: EntityState| {
+                if let Some((feat, dist)) = edge(&me, &sender, rho) {
+                    g.push_edge(src, ty, feat, dist);
                 }
             };
-            for j in 0..n {
-                if j != i {
-                    add((instance * n + j) as u32, TYPE_AGENT, self.agent_pos[j], self.agent_vel[j], self.goal_pos[j]);
-                }
+            for j in (0..n).filter(|&j| j != i) {
+                add((instance * n + j) as u32, TYPE_AGENT, self.agent_state(j));
             }
             for &p in &self.goal_pos {
-                add(NOT_AGENT, TYPE_GOAL, p, [0.0; 2], p);
+                add(NOT_AGENT, TYPE_GOAL, static_entity(p));
             }
             for &p in &self.obstacle_pos {
-                add(NOT_AGENT, TYPE_OBSTACLE, p, [0.0; 2], p);
+                add(NOT_AGENT, TYPE_OBSTACLE, static_entity(p));
             }
             g.end_receiver();
         }

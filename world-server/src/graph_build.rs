@@ -2,11 +2,12 @@
 //! into a [`GraphBatch`].
 //!
 //! Agent i senses entity j (another agent, any goal entity, an obstacle) when
-//! `|p_j - p_i| < rho`. Agent-agent edges therefore appear both ways; goals
+//! `|p_j - p_i|^2 < rho^2`. Agent-agent edges therefore appear both ways; goals
 //! and obstacles only send. Edge features are relative to the receiver:
 //! `[v_j - v_i, p_j - p_i, g_j - p_i]` with `v_j = 0`, `g_j = p_j` for goal
 //! entities and obstacles, and for an agent j `g_j` its assigned goal (Target:
 //! its own goal; other tasks: this step's assignment). Edge distance `|p_j - p_i|`.
+//! The rule is [`shm_types::edge`]'s, the one the agent processes apply.
 //!
 //! Small worlds test every (receiver, entity) pair; larger ones take the
 //! candidates from a grid with cells of width rho, so the cost follows the
@@ -17,6 +18,7 @@
 //! index; grid = by cell. Both give the same edge set.
 
 use crate::vec_env::{Scratch, State};
+use shm_types::edge::{edge_features, senses, squared_distance, static_entity};
 use shm_types::graph::NOT_AGENT;
 use shm_types::{GraphBatch, TYPE_AGENT, TYPE_GOAL, TYPE_OBSTACLE};
 
@@ -38,7 +40,6 @@ pub(crate) fn build_world(
     let m = st.n_obs[w] as usize;
     let o0 = w * m_max;
     let p = 2 * n + m;
-    let r2 = rho * rho;
     let Scratch { ex, ey, ent, d2, sel, sel_r, sel_d2, grid, .. } = sc;
 
     // Entity table P = 2N + M: agents, goal entities, obstacles.
@@ -52,7 +53,7 @@ pub(crate) fn build_world(
     ey.extend_from_slice(&st.ty[a0..a0 + n]);
     ey.extend_from_slice(&st.oy[o0..o0 + m]);
     ent.extend((a0..a0 + n).map(|r| [st.vx[r], st.vy[r], st.px[r], st.py[r], st.gx[r], st.gy[r]]));
-    ent.extend((n..p).map(|e| [0.0, 0.0, ex[e], ey[e], ex[e], ey[e]]));
+    ent.extend((n..p).map(|e| static_entity([ex[e], ey[e]])));
     d2.resize(p, 0.0);
     // Worst case every receiver senses every other entity.
     sel.resize(n * p, 0);
@@ -76,25 +77,23 @@ pub(crate) fn build_world(
         let (pix, piy) = (ex[i], ey[i]);
         if brute {
             for e in 0..p {
-                let (dx, dy) = (ex[e] - pix, ey[e] - piy);
-                d2[e] = dx * dx + dy * dy;
+                d2[e] = squared_distance([pix, piy], [ex[e], ey[e]]);
             }
             d2[i] = f32::INFINITY;
             for (e, &q) in d2.iter().enumerate() {
                 sel[cnt] = e as u32;
                 sel_r[cnt] = i as u32;
                 sel_d2[cnt] = q;
-                cnt += (q < r2) as usize;
+                cnt += senses(q, rho) as usize;
             }
         } else {
             for row in grid.near(pix, piy) {
                 for &e in row {
-                    let (dx, dy) = (ex[e as usize] - pix, ey[e as usize] - piy);
-                    let q = dx * dx + dy * dy;
+                    let q = squared_distance([pix, piy], [ex[e as usize], ey[e as usize]]);
                     sel[cnt] = e;
                     sel_r[cnt] = i as u32;
                     sel_d2[cnt] = q;
-                    cnt += ((q < r2) & (e as usize != i)) as usize;
+                    cnt += (senses(q, rho) & (e as usize != i)) as usize;
                 }
             }
         }
@@ -112,9 +111,6 @@ pub(crate) fn build_world(
             TYPE_OBSTACLE
         }
     }));
-    out.feat.extend(sel.iter().zip(sel_r).map(|(&e, &i)| {
-        let (me, f) = (ent[i as usize], ent[e as usize]);
-        [f[0] - me[0], f[1] - me[1], f[2] - me[2], f[3] - me[3], f[4] - me[2], f[5] - me[3]]
-    }));
+    out.feat.extend(sel.iter().zip(sel_r).map(|(&e, &i)| edge_features(&ent[i as usize], &ent[e as usize])));
     out.dist.extend(sel_d2[..cnt].iter().map(|q| q.sqrt()));
 }
