@@ -39,11 +39,6 @@ impl Task {
             Task::Line => "line",
         }
     }
-
-    /// Whether the agent-to-goal assignment is re-solved every step (all but Target).
-    pub fn uses_assignment(self) -> bool {
-        !matches!(self, Task::Target)
-    }
 }
 
 impl fmt::Display for Task {

@@ -6,10 +6,13 @@
 //! - [`config`]: [`EnvConfig`], [`Task`], [`ConfigError`].
 //! - [`physics`]: constants, soft contacts, integration (docs/REFERENCE.md).
 //! - [`vec_env`]: [`VecEnv`], the K worlds (struct of arrays), step and reset.
-//! - [`spawn`]: episode starts per task. [`contacts`]: the per-step contact pass.
+//! - [`scenarios`]: the tasks, one [`scenarios::Scenario`] per file (spawn of
+//!   goals and landmarks, assignment, reward, T and success).
+//! - [`spawn`]: episode starts (obstacles, agents, then the task's goals).
+//!   [`contacts`]: the per-step contact pass.
 //! - [`graph_build`]: the agent-entity graph into `shm_types::GraphBatch`.
 //! - [`obs`]: local / global / neighbourhood observations.
-//! - [`metrics`]: [`EpisodeMetrics`]. [`seeding`]: per-(seed, world, episode) streams.
+//! - [`metrics`]: [`EpisodeMetrics`], [`MetricsSummary`]. [`seeding`]: per-(seed, world, episode) streams.
 //! - [`grid`]: the spatial grid. [`replay`]: replaying recorded episodes.
 //! - [`render`]: GIF rendering of frames. [`bench`]: throughput measurement.
 //! - [`serve`]: the world server of the swarm runtime (`swarm::WorldSim` over a `VecEnv`).
@@ -26,6 +29,7 @@ pub mod obs;
 pub mod physics;
 pub mod render;
 pub mod replay;
+pub mod scenarios;
 pub mod seeding;
 pub mod serve;
 pub mod spawn;

@@ -1,14 +1,18 @@
-//! Evaluation metrics of one episode (docs/REFERENCE.md "Evaluation metrics").
+//! Evaluation metrics (docs/REFERENCE.md "Metrics"): [`EpisodeMetrics`] of
+//! one episode, [`MetricsSummary`] the paper's table row over episodes (the
+//! one summary type of the project: evaluation, training logs, the swarm's
+//! report).
 //!
+//! Every task counts two of them the same way:
 //! - `reward`: team return, the sum over steps of the shared team reward
-//!   (= the mean over agents of what each received).
-//! - `t`: Target: mean over agents of (first step within 0.05 of its goal) /
-//!   episode_len, 1 if never. Coverage, Formation, Line: first step at which
-//!   every agent is within 0.05 of its assigned goal, / episode_len, 1 if never.
+//!   (= the mean over agents of what each received);
 //! - `col`: sum over agents of (steps overlapping any obstacle) + (number of
 //!   (step, other agent) overlaps); an agent-agent contact counts twice.
-//! - `success`: Target: every agent reached its goal at some step;
-//!   other tasks: every assigned distance was < 0.05 at the same step.
+//!
+//! `t` (T) and `success` follow the task's rule, in its scenario file
+//! ([`crate::scenarios`]), from the bookkeeping in [`EpisodeProgress`]: Target
+//! takes each agent's first reach of its own goal, the assignment tasks the
+//! first step at which every agent was at its assigned goal at once.
 
 use serde::{Deserialize, Serialize};
 
@@ -23,6 +27,60 @@ pub struct EpisodeMetrics {
     pub col: f32,
     /// Whether the task was completed.
     pub success: bool,
+}
+
+/// What a world recorded of its episode so far: the input of a task's
+/// [`crate::scenarios::Scenario::episode_metrics`].
+#[derive(Clone, Copy, Debug)]
+pub struct EpisodeProgress<'a> {
+    /// Team return so far.
+    pub reward: f32,
+    /// Collisions so far (#col).
+    pub col: u32,
+    /// Per agent: the first step (1-based) at which it was within [`GOAL_DIST`](crate::physics::GOAL_DIST)
+    /// of its assigned goal, 0 if not yet `[N]`.
+    pub first_reach: &'a [u32],
+    /// The first step (1-based) at which every agent was within [`GOAL_DIST`](crate::physics::GOAL_DIST)
+    /// of its assigned goal at once, 0 if not yet.
+    pub complete: u32,
+    /// Steps per episode.
+    pub episode_len: usize,
+}
+
+impl EpisodeProgress<'_> {
+    /// `step / episode_len` (at most 1), or 1 for step 0 (never).
+    pub fn time_fraction(&self, step: u32) -> f32 {
+        if step == 0 {
+            1.0
+        } else {
+            (step as f32 / self.episode_len as f32).min(1.0)
+        }
+    }
+
+    /// Mean over agents of the time fraction of each one's first reach (Target's T).
+    pub fn mean_reach_time(&self) -> f32 {
+        self.first_reach.iter().map(|&s| self.time_fraction(s)).sum::<f32>() / self.first_reach.len() as f32
+    }
+
+    /// Whether every agent reached its goal at some step (Target's success).
+    pub fn all_reached(&self) -> bool {
+        self.first_reach.iter().all(|&s| s > 0)
+    }
+
+    /// The time fraction of the first step with every agent at its goal (the assignment tasks' T).
+    pub fn completion_time(&self) -> f32 {
+        self.time_fraction(self.complete)
+    }
+
+    /// Whether every agent was at its goal at the same step (the assignment tasks' success).
+    pub fn completed(&self) -> bool {
+        self.complete > 0
+    }
+
+    /// The episode's metrics with T `t` and `success` by the task's rule.
+    pub fn metrics(&self, t: f32, success: bool) -> EpisodeMetrics {
+        EpisodeMetrics { reward: self.reward, t, col: self.col as f32, success }
+    }
 }
 
 /// The paper's table row: means of [`EpisodeMetrics`] over episodes. The one
@@ -79,6 +137,20 @@ impl MetricsSummary {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn per_agent_reach_and_completion_at_once_are_different_rules() {
+        // Agent 0 reached at step 5, agent 1 at step 10, never both at once.
+        let ep = EpisodeProgress { reward: -3.0, col: 2, first_reach: &[5, 10], complete: 0, episode_len: 25 };
+        assert_eq!((ep.mean_reach_time(), ep.all_reached()), ((0.2 + 0.4) / 2.0, true));
+        assert_eq!((ep.completion_time(), ep.completed()), (1.0, false));
+        let one_missing = EpisodeProgress { first_reach: &[5, 0], complete: 0, ..ep };
+        assert_eq!((one_missing.mean_reach_time(), one_missing.all_reached()), ((0.2 + 1.0) / 2.0, false));
+        let at_once = EpisodeProgress { complete: 30, ..ep };
+        assert_eq!((at_once.completion_time(), at_once.completed()), (1.0, true), "past the episode length: 1");
+        let m = ep.metrics(0.5, true);
+        assert_eq!(m, EpisodeMetrics { reward: -3.0, t: 0.5, col: 2.0, success: true });
+    }
 
     #[test]
     fn the_summary_averages_each_field_and_gives_s_in_percent() {

@@ -21,17 +21,15 @@ pub const MAX_SPEED: f32 = 2.0;
 pub const ACCEL: f32 = 5.0;
 /// Mass of every entity.
 pub const MASS: f32 = 1.0;
-/// Radius of agents in Target, Coverage and Formation.
+/// Radius of agents (the authors' environment; a task may use another, see
+/// [`crate::scenarios::Scenario::agent_radius`]).
 pub const AGENT_RADIUS: f32 = 0.05;
-/// Radius of agents in Line (EMP's Line scenario).
-pub const LINE_AGENT_RADIUS: f32 = 0.03;
 /// Radius of goals and obstacles.
 pub const ENTITY_RADIUS: f32 = 0.05;
-/// Goal-reached threshold on the distance to the goal.
+/// Goal-reached threshold on the distance to the goal (every task).
 pub const GOAL_DIST: f32 = 0.05;
-/// Reward for being at the goal (Target).
-pub const GOAL_REWARD: f32 = 5.0;
-/// Penalty per collision event.
+/// The paper's penalty per collision event (the default of
+/// [`crate::EnvConfig::collision_penalty`]).
 pub const COLLISION_PENALTY: f32 = 5.0;
 
 /// Beyond `(d - dmin) / k > SOFTPLUS_CUTOFF` the contact force is below
@@ -79,7 +77,7 @@ pub mod exact {
     pub const ENTITY_RADIUS: f64 = 0.05;
     /// See [`super::GOAL_DIST`].
     pub const GOAL_DIST: f64 = 0.05;
-    /// See [`super::GOAL_REWARD`].
+    /// See [`crate::scenarios::target::GOAL_REWARD`].
     pub const GOAL_REWARD: f64 = 5.0;
     /// See [`super::COLLISION_PENALTY`].
     pub const COLLISION_PENALTY: f64 = 5.0;
@@ -235,7 +233,7 @@ mod tests {
         assert_eq!(exact::AGENT_RADIUS as f32, AGENT_RADIUS);
         assert_eq!(exact::ENTITY_RADIUS as f32, ENTITY_RADIUS);
         assert_eq!(exact::GOAL_DIST as f32, GOAL_DIST);
-        assert_eq!(exact::GOAL_REWARD as f32, GOAL_REWARD);
+        assert_eq!(exact::GOAL_REWARD as f32, crate::scenarios::target::GOAL_REWARD);
         assert_eq!(exact::COLLISION_PENALTY as f32, COLLISION_PENALTY);
     }
 

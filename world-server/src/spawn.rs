@@ -1,37 +1,29 @@
-//! Episode starts: where entities are placed, per task (docs/REFERENCE.md).
+//! Episode starts: where entities are placed (docs/REFERENCE.md).
 //!
-//! All tasks place obstacles first at `0.8 s * U[-1,1]^2` (they may overlap
+//! Every task places obstacles first at `0.8 s * U[-1,1]^2` (they may overlap
 //! each other) and agents at `s * U[-1,1]^2`, rejecting an agent that
 //! overlaps an obstacle or an earlier agent (`s` = `spawn_scale`, 1 in the
-//! paper). Then the goal entities:
-//! - Target, Coverage: goals at `0.8 s * U[-1,1]^2`, rejected if overlapping
-//!   an obstacle or an earlier goal.
-//! - Formation: landmark at `s * U[-0.5,0.5]^2`; slot k at angle `2 pi k / N`
-//!   on the circle of radius 0.5 around it.
-//! - Line: landmark 0 at `s * U[-0.25,0.25]^2`, landmark 1 at distance 1.25 in
-//!   a uniformly random direction; slots evenly spaced from one to the other
-//!   (N = 1: the midpoint).
+//! paper). Then the task's [`Scenario::reset`] places the goal entities and
+//! landmarks through a [`GoalSpawn`] (the tasks' own files say where).
 //!
 //! Rejection sampling gives up after [`MAX_TRIES`] draws for one entity and
 //! keeps the last draw (counted in `VecEnv::spawn_overlaps`): the authors'
 //! loop would never end in very crowded configs.
 
-use crate::config::{EnvConfig, Task};
+use crate::config::EnvConfig;
 use crate::grid::Bins;
 use crate::physics::ENTITY_RADIUS;
+use crate::scenarios::Scenario;
 use crate::seeding::WorldRng;
 use crate::vec_env::State;
 use rand::Rng;
 
 /// Draws per entity before rejection sampling accepts an overlapping spot.
 pub const MAX_TRIES: usize = 1000;
-/// Formation polygon radius.
-pub const FORMATION_RADIUS: f32 = 0.5;
-/// Line length between the two landmarks.
-pub const LINE_LENGTH: f32 = 1.25;
 
+/// A point uniform in `half * [-1, 1]^2` (x drawn first, then y).
 #[inline]
-fn uniform2(rng: &mut WorldRng, half: f32) -> (f32, f32) {
+pub fn uniform2(rng: &mut WorldRng, half: f32) -> (f32, f32) {
     let x = rng.random_range(-1.0f32..1.0) * half;
     let y = rng.random_range(-1.0f32..1.0) * half;
     (x, y)
@@ -64,6 +56,54 @@ fn sample(rng: &mut WorldRng, half: f32, bad: impl Fn(f32, f32) -> bool) -> (f32
     }
 }
 
+/// Where a [`Scenario::reset`] puts one world's goal entities and landmarks,
+/// after the obstacles and agents of the episode were placed.
+pub struct GoalSpawn<'a> {
+    /// Spawn box scale `s` ([`EnvConfig::spawn_scale`]).
+    pub scale: f32,
+    /// The goal entities' x coordinates `[N]`, to be set.
+    pub goal_x: &'a mut [f32],
+    /// The goal entities' y coordinates `[N]`, to be set.
+    pub goal_y: &'a mut [f32],
+    /// The world's landmarks `[Scenario::landmarks()]`, to be set.
+    pub landmarks: &'a mut [[f32; 2]],
+    obstacle_x: &'a [f32],
+    obstacle_y: &'a [f32],
+    obstacle_bins: &'a Bins,
+    goal_bins: &'a mut Bins,
+    use_bins: bool,
+    overlaps: u32,
+}
+
+impl GoalSpawn<'_> {
+    /// Places every goal entity by rejection sampling at `half * U[-1,1]^2`,
+    /// rejecting a draw that overlaps an obstacle or an earlier goal (Target's
+    /// and Coverage's goals, with `half = 0.8 s`).
+    pub fn place_apart(&mut self, rng: &mut WorldRng, half: f32) {
+        let d_gg = 2.0 * ENTITY_RADIUS;
+        let (ox, oy, bo, use_bins) = (self.obstacle_x, self.obstacle_y, self.obstacle_bins, self.use_bins);
+        for k in 0..self.goal_x.len() {
+            let (x, y, forced) = {
+                let (tx, ty) = (&self.goal_x[..k], &self.goal_y[..k]);
+                let bg = &*self.goal_bins;
+                sample(rng, half, |x, y| {
+                    if use_bins {
+                        bo.any_within(x, y, d_gg) || bg.any_within(x, y, d_gg)
+                    } else {
+                        overlaps(x, y, ox, oy, d_gg) || overlaps(x, y, tx, ty, d_gg)
+                    }
+                })
+            };
+            self.overlaps += forced as u32;
+            if use_bins {
+                self.goal_bins.insert(x, y);
+            }
+            self.goal_x[k] = x;
+            self.goal_y[k] = y;
+        }
+    }
+}
+
 /// Places all entities of world `w` for a new episode; velocities zero.
 /// Returns how many entities were accepted overlapping after `MAX_TRIES`.
 /// `bins` (obstacles, agents, goals) is scratch memory.
@@ -72,12 +112,13 @@ pub(crate) fn spawn_world(
     st: &mut State,
     bins: &mut [Bins; 3],
     cfg: &EnvConfig,
+    scenario: &dyn Scenario,
     w: usize,
     n: usize,
     m_max: usize,
-    ra: f32,
     rng: &mut WorldRng,
 ) -> u32 {
+    let ra = scenario.agent_radius();
     let s = cfg.spawn_scale;
     let m = if cfg.obstacles_min == cfg.obstacles_max {
         cfg.obstacles_min
@@ -104,7 +145,7 @@ pub(crate) fn spawn_world(
         }
     }
     let (ox, oy) = (&st.ox[o0..o0 + m], &st.oy[o0..o0 + m]);
-    let (d_ao, d_aa, d_gg) = (ra + ENTITY_RADIUS, 2.0 * ra, 2.0 * ENTITY_RADIUS);
+    let (d_ao, d_aa) = (ra + ENTITY_RADIUS, 2.0 * ra);
     for i in 0..n {
         let (x, y, forced) = {
             let (px, py) = (&st.px[a0..a0 + i], &st.py[a0..a0 + i]);
@@ -125,48 +166,19 @@ pub(crate) fn spawn_world(
         st.vx[a0 + i] = 0.0;
         st.vy[a0 + i] = 0.0;
     }
-    match cfg.task {
-        Task::Target | Task::Coverage => {
-            for k in 0..n {
-                let (x, y, forced) = {
-                    let (tx, ty) = (&st.tx[a0..a0 + k], &st.ty[a0..a0 + k]);
-                    sample(rng, 0.8 * s, |x, y| {
-                        if use_bins {
-                            bo.any_within(x, y, d_gg) || bg.any_within(x, y, d_gg)
-                        } else {
-                            overlaps(x, y, ox, oy, d_gg) || overlaps(x, y, tx, ty, d_gg)
-                        }
-                    })
-                };
-                overlaps_left += forced as u32;
-                if use_bins {
-                    bg.insert(x, y);
-                }
-                st.tx[a0 + k] = x;
-                st.ty[a0 + k] = y;
-            }
-        }
-        Task::Formation => {
-            let (cx, cy) = uniform2(rng, 0.5 * s);
-            st.lm[2 * w] = [cx, cy];
-            for k in 0..n {
-                let a = std::f32::consts::TAU * k as f32 / n as f32;
-                st.tx[a0 + k] = cx + FORMATION_RADIUS * a.cos();
-                st.ty[a0 + k] = cy + FORMATION_RADIUS * a.sin();
-            }
-        }
-        Task::Line => {
-            let (x0, y0) = uniform2(rng, 0.25 * s);
-            let a = rng.random_range(0.0f32..std::f32::consts::TAU);
-            let (x1, y1) = (x0 + LINE_LENGTH * a.cos(), y0 + LINE_LENGTH * a.sin());
-            st.lm[2 * w] = [x0, y0];
-            st.lm[2 * w + 1] = [x1, y1];
-            for k in 0..n {
-                let f = if n == 1 { 0.5 } else { k as f32 / (n - 1) as f32 };
-                st.tx[a0 + k] = x0 + f * (x1 - x0);
-                st.ty[a0 + k] = y0 + f * (y1 - y0);
-            }
-        }
-    }
-    overlaps_left
+    let nl = scenario.landmarks();
+    let mut goals = GoalSpawn {
+        scale: s,
+        goal_x: &mut st.tx[a0..a0 + n],
+        goal_y: &mut st.ty[a0..a0 + n],
+        landmarks: &mut st.lm[w * nl..(w + 1) * nl],
+        obstacle_x: ox,
+        obstacle_y: oy,
+        obstacle_bins: bo,
+        goal_bins: bg,
+        use_bins,
+        overlaps: overlaps_left,
+    };
+    scenario.reset(&mut goals, rng);
+    goals.overlaps
 }

@@ -2,16 +2,21 @@
 //!
 //! Layout: agent arrays are `[K * N]` (world-major, `w * N + i`), goal
 //! entities `[K * N]`, obstacles `[K * M_max]` with a per-world count, all
-//! `f32`. Persistent state ([`State`]) is kept apart from scratch memory
+//! `f32`, landmarks `[K * L]` (L = the task's [`Scenario::landmarks`]).
+//! Persistent state ([`State`]) is kept apart from scratch memory
 //! ([`Scratch`]); after the first step nothing is allocated in `step` or
 //! `build_graph` for Target (the assignment tasks call the `lsap` solver,
 //! which allocates its own small work arrays).
+//!
+//! The task's rules come from its [`Scenario`] (`crate::scenarios`), called
+//! once per world per step; everything else here is the same for every task.
 
-use crate::config::{ConfigError, EnvConfig, Task};
+use crate::config::{ConfigError, EnvConfig};
 use crate::contacts::contact_pass;
 use crate::grid::{Bins, Grid};
-use crate::metrics::EpisodeMetrics;
-use crate::physics::{self, ACCEL, ACTION_DIRS, GOAL_DIST, GOAL_REWARD, MASS};
+use crate::metrics::{EpisodeMetrics, EpisodeProgress};
+use crate::physics::{self, ACCEL, ACTION_DIRS, GOAL_DIST, MASS};
+use crate::scenarios::{Assignment, Scenario, StepOutcome};
 use crate::seeding::episode_rng;
 use crate::spawn::spawn_world;
 use shm_types::{GraphBatch, NUM_ACTIONS};
@@ -40,7 +45,7 @@ pub(crate) struct State {
     pub ox: Vec<f32>,
     pub oy: Vec<f32>,
     pub n_obs: Vec<u32>,
-    /// Landmarks `[K * 2]` (Formation uses 1, Line 2, others none).
+    /// Landmarks `[K * L]`, L = the task's [`Scenario::landmarks`]; world w uses `[w * L, (w + 1) * L)`.
     pub lm: Vec<[f32; 2]>,
     /// Episode number of the current episode of each world `[K]`.
     pub episode: Vec<u64>,
@@ -130,7 +135,7 @@ pub struct WorldView<'a> {
     pub obstacle_x: &'a [f32],
     /// See `obstacle_x`.
     pub obstacle_y: &'a [f32],
-    /// Landmarks (Formation: centre; Line: both ends; else empty).
+    /// The task's landmarks `[L]` (Formation: the centre; Line: both ends; else none).
     pub landmarks: &'a [[f32; 2]],
     /// Agent radius of this task.
     pub agent_radius: f32,
@@ -166,18 +171,13 @@ pub struct VecEnv {
     pub(crate) n: usize,
     /// M_max
     pub(crate) m_max: usize,
+    /// The task's rules.
+    pub(crate) scenario: &'static dyn Scenario,
+    /// Landmarks per world L.
+    pub(crate) landmarks: usize,
     pub(crate) agent_radius: f32,
     pub(crate) st: State,
     pub(crate) sc: Scratch,
-}
-
-/// Number of landmarks per task.
-pub(crate) fn landmark_count(task: Task) -> usize {
-    match task {
-        Task::Target | Task::Coverage => 0,
-        Task::Formation => 1,
-        Task::Line => 2,
-    }
 }
 
 impl VecEnv {
@@ -192,7 +192,8 @@ impl VecEnv {
             return Err(ConfigError::new("worlds", "worlds * agents must stay below 2^32"));
         }
         let (k, n, m) = (count, cfg.agents, cfg.obstacles_max);
-        let agent_radius = if cfg.task == Task::Line { physics::LINE_AGENT_RADIUS } else { physics::AGENT_RADIUS };
+        let scenario = cfg.task.scenario();
+        let (agent_radius, landmarks) = (scenario.agent_radius(), scenario.landmarks());
         let z = |len: usize| vec![0.0f32; len];
         let st = State {
             px: z(k * n),
@@ -209,7 +210,7 @@ impl VecEnv {
             ox: z(k * m),
             oy: z(k * m),
             n_obs: vec![0; k],
-            lm: vec![[0.0; 2]; k * 2],
+            lm: vec![[0.0; 2]; k * landmarks],
             episode: vec![0; k],
             steps: vec![0; k],
             ret: z(k),
@@ -228,7 +229,8 @@ impl VecEnv {
             cost: vec![0.0; n * n],
             ..Default::default()
         };
-        let mut env = VecEnv { cfg: cfg.clone(), seed, first_world, k, n, m_max: m, agent_radius, st, sc };
+        let mut env =
+            VecEnv { cfg: cfg.clone(), seed, first_world, k, n, m_max: m, scenario, landmarks, agent_radius, st, sc };
         for w in 0..k {
             env.start_episode(w, 0);
         }
@@ -293,7 +295,7 @@ impl VecEnv {
         let mut rng = episode_rng(self.seed, (self.first_world + w) as u64, e);
         self.st.episode[w] = e;
         let overlaps =
-            spawn_world(&mut self.st, &mut self.sc.bins, &self.cfg, w, self.n, self.m_max, self.agent_radius, &mut rng);
+            spawn_world(&mut self.st, &mut self.sc.bins, &self.cfg, self.scenario, w, self.n, self.m_max, &mut rng);
         self.st.spawn_overlaps[w] = overlaps;
         self.begin(w);
     }
@@ -301,6 +303,7 @@ impl VecEnv {
     /// Clears the episode bookkeeping and derived state after positions are set.
     fn begin(&mut self, w: usize) {
         let (n, a0) = (self.n, w * self.n);
+        let own = self.scenario.assignment() == Assignment::Own;
         self.st.steps[w] = 0;
         self.st.ret[w] = 0.0;
         self.st.complete[w] = 0;
@@ -308,14 +311,14 @@ impl VecEnv {
             self.st.agent_cols[r] = 0;
             self.st.obst_cols[r] = 0;
             self.st.first_reach[r] = 0;
-            if !self.cfg.task.uses_assignment() {
+            if own {
                 self.st.assign[r] = (r - a0) as u32;
             }
         }
-        if self.cfg.task.uses_assignment() {
-            self.solve_assignment(w);
-        } else {
+        if own {
             self.update_goals(w);
+        } else {
+            self.solve_assignment(w);
         }
         contact_pass(&mut self.st, &mut self.sc, w, n, self.m_max, self.agent_radius);
     }
@@ -422,7 +425,7 @@ impl VecEnv {
     fn post_step(&mut self, w: usize) -> f32 {
         let (n, a0) = (self.n, w * self.n);
         contact_pass(&mut self.st, &mut self.sc, w, n, self.m_max, self.agent_radius);
-        if self.cfg.task.uses_assignment() {
+        if self.scenario.assignment() == Assignment::EveryStep {
             self.solve_assignment(w);
         }
         let step = self.st.steps[w] + 1;
@@ -431,8 +434,6 @@ impl VecEnv {
         let sc = &mut self.sc;
         let mut all_close = true;
         let mut collisions = 0u32;
-        let mut target_reward = 0.0f32;
-        let penalty = self.cfg.collision_penalty;
         for i in 0..n {
             let r = a0 + i;
             let (dx, dy) = (st.px[r] - st.gx[r], st.py[r] - st.gy[r]);
@@ -447,42 +448,33 @@ impl VecEnv {
             st.agent_cols[r] += ca;
             st.obst_cols[r] += co;
             collisions += ca + co;
-            // Target: +5 at the goal else -distance; -5 (collision_penalty) per touching agent; -5 once if on an obstacle.
-            target_reward += if close { GOAL_REWARD } else { -d } - penalty * (ca + co) as f32;
         }
         if all_close && st.complete[w] == 0 {
             st.complete[w] = step;
         }
-        let nf = n as f32;
-        let team = match self.cfg.task {
-            Task::Target => target_reward,
-            Task::Coverage => -sc.dist[..n].iter().sum::<f32>() / nf - penalty * collisions as f32,
-            Task::Formation | Task::Line => -sc.dist[..n].iter().map(|d| d.clamp(0.0, 2.0)).sum::<f32>() / nf,
-        };
+        let team = self.scenario.team_reward(&StepOutcome {
+            dist: &sc.dist[..n],
+            agent_overlaps: &sc.col_a[..n],
+            on_obstacle: &sc.col_o[..n],
+            collisions,
+            collision_penalty: self.cfg.collision_penalty,
+        });
         st.ret[w] += team;
         team
     }
 
-    /// Metrics of world `w`'s current episode so far (docs/REFERENCE.md).
+    /// Metrics of world `w`'s current episode so far (docs/REFERENCE.md; T
+    /// and success by the task's [`Scenario::episode_metrics`]).
     pub fn episode_metrics(&self, w: usize) -> EpisodeMetrics {
         let (n, a0) = (self.n, w * self.n);
-        let len = self.cfg.episode_len as f32;
-        let frac = |s: u32| {
-            if s == 0 {
-                1.0
-            } else {
-                (s as f32 / len).min(1.0)
-            }
-        };
         let col: u32 = (a0..a0 + n).map(|r| self.st.agent_cols[r] + self.st.obst_cols[r]).sum();
-        let (t, success) = match self.cfg.task {
-            Task::Target => {
-                let reach = &self.st.first_reach[a0..a0 + n];
-                (reach.iter().map(|&s| frac(s)).sum::<f32>() / n as f32, reach.iter().all(|&s| s > 0))
-            }
-            _ => (frac(self.st.complete[w]), self.st.complete[w] > 0),
-        };
-        EpisodeMetrics { reward: self.st.ret[w], t, col: col as f32, success }
+        self.scenario.episode_metrics(&EpisodeProgress {
+            reward: self.st.ret[w],
+            col,
+            first_reach: &self.st.first_reach[a0..a0 + n],
+            complete: self.st.complete[w],
+            episode_len: self.cfg.episode_len,
+        })
     }
 
     /// Cumulative agent-agent overlaps per agent of world `w` `[N]` (an
@@ -504,7 +496,7 @@ impl VecEnv {
     pub fn world(&self, w: usize) -> WorldView<'_> {
         let (a, b) = (w * self.n, (w + 1) * self.n);
         let (o0, m) = (w * self.m_max, self.st.n_obs[w] as usize);
-        let nl = landmark_count(self.cfg.task);
+        let nl = self.landmarks;
         WorldView {
             pos_x: &self.st.px[a..b],
             pos_y: &self.st.py[a..b],
@@ -517,7 +509,7 @@ impl VecEnv {
             target_y: &self.st.ty[a..b],
             obstacle_x: &self.st.ox[o0..o0 + m],
             obstacle_y: &self.st.oy[o0..o0 + m],
-            landmarks: &self.st.lm[w * 2..w * 2 + nl],
+            landmarks: &self.st.lm[w * nl..(w + 1) * nl],
             agent_radius: self.agent_radius,
             entity_radius: physics::ENTITY_RADIUS,
             sensing_radius: self.cfg.sensing_radius,

@@ -247,6 +247,39 @@ fn formation_and_line_slots_have_the_published_geometry() {
 }
 
 #[test]
+fn every_world_keeps_its_own_landmarks() {
+    // Landmarks are stored K * L; each world's slots derive from its own landmarks.
+    for (task, want) in [(Task::Target, 0), (Task::Coverage, 0), (Task::Formation, 1), (Task::Line, 2)] {
+        assert_eq!(task.scenario().landmarks(), want, "{task}");
+        let mut env = VecEnv::new(&EnvConfig::new(task, 4, 2), 3, 0, 5).unwrap();
+        for _ in 0..2 {
+            let mut seen = Vec::new();
+            for w in 0..5 {
+                let v = env.world(w);
+                assert_eq!(v.landmarks.len(), want, "{task}");
+                let slots = pts(v.target_x, v.target_y);
+                match task {
+                    Task::Formation => {
+                        let centre = slots.iter().fold([0.0f32; 2], |c, s| [c[0] + s[0] / 4.0, c[1] + s[1] / 4.0]);
+                        assert!(dist(centre, v.landmarks[0]) < 1e-5, "world {w}: {centre:?} vs {:?}", v.landmarks);
+                    }
+                    Task::Line => {
+                        assert!(dist(slots[0], v.landmarks[0]) < 1e-6 && dist(slots[3], v.landmarks[1]) < 1e-5);
+                    }
+                    _ => {}
+                }
+                seen.extend_from_slice(v.landmarks);
+            }
+            seen.dedup();
+            assert_eq!(seen.len(), 5 * want, "{task}: the worlds' landmarks differ");
+            env.reset_all();
+        }
+    }
+    assert_eq!(Task::Line.scenario().agent_radius(), 0.03);
+    assert_eq!(Task::Formation.scenario().agent_radius(), 0.05);
+}
+
+#[test]
 fn observation_modes_have_the_documented_layout() {
     let cfg = EnvConfig { nbd_dist: 1.0, max_nbd_entities: 3, ..EnvConfig::new(Task::Target, 3, 2) };
     let mut env = VecEnv::new(&cfg, 0, 0, 1).unwrap();
