@@ -6,10 +6,12 @@ use std::fmt;
 use std::path::Path;
 use std::str::FromStr;
 
-/// Largest agent count a config may ask for (keeps graph indices in `u32`).
-pub const MAX_AGENTS: usize = 100_000;
-/// Largest obstacle count a config may ask for.
-pub const MAX_OBSTACLES: usize = 100_000;
+/// Most agents per world an [`EnvConfig`] may ask for (keeps graph indices in
+/// `u32`). Not the swarm's limit: `shm_types::payload` bounds the agents one
+/// shared-memory payload carries.
+pub const MAX_WORLD_AGENTS: usize = 100_000;
+/// Most obstacles per world an [`EnvConfig`] may ask for.
+pub const MAX_WORLD_OBSTACLES: usize = 100_000;
 
 /// Which scenario the worlds run (docs/REFERENCE.md, paper section 4).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -204,13 +206,13 @@ impl EnvConfig {
         if self.agents == 0 {
             return Err(ConfigError::new("agents", "must be at least 1, got 0"));
         }
-        if self.agents > MAX_AGENTS {
-            return Err(ConfigError::new("agents", format!("at most {MAX_AGENTS}, got {}", self.agents)));
+        if self.agents > MAX_WORLD_AGENTS {
+            return Err(ConfigError::new("agents", format!("at most {MAX_WORLD_AGENTS}, got {}", self.agents)));
         }
-        if self.obstacles_max > MAX_OBSTACLES {
+        if self.obstacles_max > MAX_WORLD_OBSTACLES {
             return Err(ConfigError::new(
                 "obstacles_max",
-                format!("at most {MAX_OBSTACLES}, got {}", self.obstacles_max),
+                format!("at most {MAX_WORLD_OBSTACLES}, got {}", self.obstacles_max),
             ));
         }
         if self.obstacles_min > self.obstacles_max {
@@ -293,6 +295,8 @@ mod tests {
     fn bad_values_are_named() {
         for (field, value) in [
             ("agents", "0"),
+            ("agents", "100001"), // MAX_WORLD_AGENTS + 1
+            ("obstacles_max", "100001"),
             ("sensing_radius", "-1.0"),
             ("sensing_radius", "1e39"), // overflows f32 to infinity
             ("nbd_dist", "0"),
