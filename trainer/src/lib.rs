@@ -9,6 +9,7 @@
 //! - [`ppo`]: the update (epochs of recurrent minibatches, clip, Adam);
 //! - [`run`]: a training run with metrics, checkpoints and resume; [`ckpt`] its files;
 //! - [`eval`]: greedy evaluation and the paper's table; [`plot`]: learning curves;
+//! - [`render`]: one greedy episode as GIF frames;
 //! - [`diagnose`]: what changes inside a policy and its episodes as the agent count grows;
 //! - [`bench`]: training throughput.
 //!
@@ -24,6 +25,7 @@ pub mod loss;
 pub mod model;
 pub mod plot;
 pub mod ppo;
+pub mod render;
 pub mod rollout;
 pub mod run;
 pub mod swarm_collect;

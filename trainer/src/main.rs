@@ -28,6 +28,9 @@ enum Cmd {
     Train(TrainArgs),
     /// Evaluate a checkpoint with greedy actions: reward, T, #col, S% (the paper's table).
     Eval(EvalArgs),
+    /// Render one greedy episode of a checkpoint as an animated GIF (circles: sensing
+    /// radius, lines: graph edges); `world-server render` draws random actions.
+    Render(RenderArgs),
     /// Plot learning curves (reward and success vs env-steps) of one or more runs as a PNG.
     Plot(PlotArgs),
     /// What changes inside a policy and in its episodes as the agent count grows:
@@ -240,6 +243,37 @@ struct EvalArgs {
 }
 
 #[derive(Args)]
+struct RenderArgs {
+    /// A checkpoint file, or a run folder (its latest checkpoint).
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// Output GIF.
+    #[arg(long, default_value = "episode.gif")]
+    out: PathBuf,
+    /// Agents per world (default: as trained).
+    #[arg(long)]
+    agents: Option<usize>,
+    /// Obstacles: a count `M` or an inclusive range `A..B` drawn per episode (default: as trained).
+    #[arg(long)]
+    obstacles: Option<String>,
+    /// Scale of the spawn boxes (default: as trained).
+    #[arg(long)]
+    spawn_scale: Option<f32>,
+    /// Run seed of the world (world 0, its first episode).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Image size in pixels.
+    #[arg(long, default_value_t = 480)]
+    size: u16,
+    /// Do not draw graph edges.
+    #[arg(long)]
+    no_edges: bool,
+    /// Do not draw sensing circles.
+    #[arg(long)]
+    no_sensing: bool,
+}
+
+#[derive(Args)]
 struct DiagnoseArgs {
     /// A checkpoint file, or a run folder (its latest checkpoint).
     #[arg(long)]
@@ -436,30 +470,42 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
     Ok(())
 }
 
-fn cmd_eval(a: EvalArgs) -> Result<(), Usage> {
-    let path = trainer::ckpt::resolve(&a.checkpoint).map_err(Usage)?;
-    let (spec, model) = trainer::ckpt::load_model(&path).map_err(Usage)?;
+/// A checkpoint's model and the worlds to run it in: its training worlds with
+/// the paper's reward, with the agent count, obstacles and spawn scale overridden.
+fn load_for_eval(
+    checkpoint: &std::path::Path,
+    agents: Option<usize>,
+    obstacles: Option<&str>,
+    spawn_scale: Option<f32>,
+) -> Result<(trainer::model::Model, EnvConfig), Usage> {
+    let path = trainer::ckpt::resolve(checkpoint).map_err(|e| Usage(format!("--checkpoint: {e}")))?;
+    let (spec, model) = trainer::ckpt::load_model(&path).map_err(|e| Usage(format!("--checkpoint: {e}")))?;
     let mut env = spec.env.with_paper_reward();
-    if let Some(n) = a.agents {
+    if let Some(n) = agents {
         env.agents = n;
     }
-    if let Some(v) = a.spawn_scale {
+    if let Some(v) = spawn_scale {
         env.spawn_scale = v;
     }
-    if let Some(s) = &a.obstacles {
+    if let Some(s) = obstacles {
         let (lo, hi) = parse_obstacles(s)?;
         env.obstacles_min = lo;
         env.obstacles_max = hi;
     }
     env.validate().map_err(|e| Usage(e.to_string()))?;
-    if a.episodes == 0 {
-        return Err(Usage("--episodes must be at least 1".into()));
-    }
     if !model.uses_graph() && env.agents != spec.env.agents {
         return Err(Usage(format!(
             "this RMAPPO checkpoint was trained with {} agents and its critic and global observation fix that number; only InforMARL transfers to other N",
             spec.env.agents
         )));
+    }
+    Ok((model, env))
+}
+
+fn cmd_eval(a: EvalArgs) -> Result<(), Usage> {
+    let (model, env) = load_for_eval(&a.checkpoint, a.agents, a.obstacles.as_deref(), a.spawn_scale)?;
+    if a.episodes == 0 {
+        return Err(Usage("--episodes must be at least 1".into()));
     }
     let rep = evaluate(&model, &env, a.episodes, a.seed, a.threads).map_err(Usage)?;
     if a.json {
@@ -471,6 +517,26 @@ fn cmd_eval(a: EvalArgs) -> Result<(), Usage> {
             rep.row(&format!("{} N={} M={}..{}", env.task.name(), env.agents, env.obstacles_min, env.obstacles_max))
         );
     }
+    Ok(())
+}
+
+fn cmd_render(a: RenderArgs) -> Result<(), Usage> {
+    use world_server::render::{write_gif, RenderOptions};
+    let (model, env) = load_for_eval(&a.checkpoint, a.agents, a.obstacles.as_deref(), a.spawn_scale)?;
+    let ep = trainer::render::greedy_episode(&model, &env, a.seed).map_err(Usage)?;
+    let opts =
+        RenderOptions { size: a.size, show_edges: !a.no_edges, show_sensing: !a.no_sensing, ..Default::default() };
+    write_gif(&a.out, &ep.frames, &opts).map_err(|e| Usage(format!("--out: cannot write {}: {e}", a.out.display())))?;
+    let m = ep.metrics;
+    eprintln!(
+        "wrote {} ({} frames); reward {:.2}, T {:.2}, #col {}, success {}",
+        a.out.display(),
+        ep.frames.len(),
+        m.reward,
+        m.t,
+        m.col,
+        m.success
+    );
     Ok(())
 }
 
@@ -580,6 +646,7 @@ fn main() -> ExitCode {
     let res = match cli.cmd {
         Cmd::Train(a) => cmd_train(a),
         Cmd::Eval(a) => cmd_eval(a),
+        Cmd::Render(a) => cmd_render(a),
         Cmd::Plot(a) => {
             trainer::plot::plot(&a.runs, &a.out).map(|_| println!("wrote {}", a.out.display())).map_err(Usage)
         }

@@ -39,11 +39,9 @@ enum Cmd {
         /// Replay input file (`*.input.json`).
         file: PathBuf,
     },
-    /// Render one episode as an animated GIF: random actions, or a trained policy's greedy actions with --checkpoint.
+    /// Render one episode with random actions as an animated GIF (a trained
+    /// policy's greedy episode: `trainer render --checkpoint RUN`).
     Render {
-        /// A policy checkpoint file or a trainer run folder (its newest checkpoint): its actor acts greedily.
-        #[arg(long)]
-        checkpoint: Option<PathBuf>,
         /// Output GIF path.
         #[arg(long, default_value = "episode.gif")]
         out: PathBuf,
@@ -192,9 +190,6 @@ fn serve(a: ServeArgs) -> Result<(), ConfigError> {
 }
 
 fn main() -> ExitCode {
-    // Subnormal floats flushed to zero on every thread of the process (policy::fpmode):
-    // the renderer runs the network, and the served worlds step as the trainer's do.
-    policy::fpmode::enable_for_this_thread();
     let cli = Cli::parse();
     match run(cli.cmd) {
         Ok(()) => ExitCode::SUCCESS,
@@ -217,7 +212,7 @@ fn run(cmd: Cmd) -> Result<(), ConfigError> {
             let cfg = EnvConfig::load(&file)?;
             println!("{}", serde_json::to_string_pretty(&cfg).expect("serialising plain data"));
         }
-        Cmd::Render { checkpoint, out, config, task, agents, obstacles, seed, size, no_edges, no_sensing } => {
+        Cmd::Render { out, config, task, agents, obstacles, seed, size, no_edges, no_sensing } => {
             let cfg = match config {
                 Some(p) => EnvConfig::load(&p)?,
                 None => EnvConfig::new(task, agents, obstacles),
@@ -227,17 +222,10 @@ fn run(cmd: Cmd) -> Result<(), ConfigError> {
             let (mut graph, mut frames) = (GraphBatch::default(), Vec::new());
             let mut rewards = vec![0.0; env.agents()];
             let mut actions = vec![0u8; env.agents()];
-            let mut brain = match &checkpoint {
-                Some(c) => Some(GreedyActor::load(c)?),
-                None => None,
-            };
-            for t in 0..cfg.episode_len {
+            for _ in 0..cfg.episode_len {
                 env.build_graph(&mut graph);
                 frames.push(Frame::capture(&env, 0, Some(&graph)));
-                match &mut brain {
-                    Some(b) => b.act(&env, &graph, t == 0, &mut actions),
-                    None => actions.iter_mut().for_each(|a| *a = rng.random_range(0..5)),
-                }
+                actions.iter_mut().for_each(|a| *a = rng.random_range(0..5));
                 env.step(&actions, &mut rewards);
             }
             env.build_graph(&mut graph);
@@ -300,46 +288,4 @@ fn run(cmd: Cmd) -> Result<(), ConfigError> {
         }
     }
     Ok(())
-}
-
-/// A trained actor taking greedy actions in one world (for `render --checkpoint`).
-struct GreedyActor {
-    actor: policy::Actor,
-    params: Vec<f32>,
-    cache: policy::ActorCache,
-    obs: Vec<f32>,
-    h: Vec<f32>,
-}
-
-impl GreedyActor {
-    fn load(path: &std::path::Path) -> Result<Self, ConfigError> {
-        let bad = |e: String| ConfigError::new("checkpoint", e);
-        let file = policy::checkpoint::resolve(path).map_err(|e| bad(e.to_string()))?;
-        let ck = policy::checkpoint::load(&file).map_err(|e| bad(e.to_string()))?;
-        if ck.config.kind != policy::ModelKind::InforMarl {
-            return Err(bad(
-                "only InforMARL checkpoints can be rendered (the baselines read other observations)".into()
-            ));
-        }
-        let actor = policy::Actor::new(&ck.config);
-        Ok(GreedyActor { actor, params: ck.actor, cache: Default::default(), obs: Vec::new(), h: Vec::new() })
-    }
-
-    fn act(&mut self, env: &VecEnv, graph: &GraphBatch, start: bool, actions: &mut [u8]) {
-        let n = env.agents();
-        self.obs.resize(n * shm_types::LOCAL_OBS_DIM, 0.0);
-        env.local_obs(&mut self.obs);
-        self.h.resize(n * self.actor.state_dim(), 0.0);
-        if start {
-            self.h.fill(0.0);
-        }
-        let x = policy::SeqInput { t: 1, c: 1, n, obs: &self.obs, graph: Some(graph), reset: &[start], h0: &self.h };
-        self.actor.forward(&self.params, &mut self.cache, &x);
-        let logits = self.cache.logits();
-        for (i, a) in actions.iter_mut().enumerate() {
-            *a = policy::categorical::argmax(&logits[i * shm_types::NUM_ACTIONS..(i + 1) * shm_types::NUM_ACTIONS])
-                as u8;
-        }
-        self.h.copy_from_slice(self.cache.h_last());
-    }
 }
