@@ -119,16 +119,6 @@ impl Grid {
         }
         out
     }
-
-    /// Calls `f(p)` for every point returned by [`Grid::near`].
-    #[inline]
-    pub fn for_each_near(&self, x: f32, y: f32, mut f: impl FnMut(u32)) {
-        for row in self.near(x, y) {
-            for &item in row {
-                f(item);
-            }
-        }
-    }
 }
 
 /// Incremental bins for rejection sampling: insert points one by one and ask
@@ -212,6 +202,11 @@ mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
 
+    /// Every candidate [`Grid::near`] returns, in order.
+    fn near(grid: &Grid, x: f32, y: f32) -> Vec<u32> {
+        grid.near(x, y).concat()
+    }
+
     #[test]
     fn finds_exactly_the_brute_force_neighbours() {
         let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(7);
@@ -221,13 +216,11 @@ mod tests {
             let ys: Vec<f32> = (0..p).map(|_| rng.random_range(-spread..=spread)).collect();
             grid.build(&xs, &ys, r);
             for q in 0..p {
-                let mut got = Vec::new();
-                grid.for_each_near(xs[q], ys[q], |j| {
-                    let d2 = (xs[j as usize] - xs[q]).powi(2) + (ys[j as usize] - ys[q]).powi(2);
-                    if d2 < r * r {
-                        got.push(j as usize);
-                    }
-                });
+                let mut got: Vec<usize> = near(&grid, xs[q], ys[q])
+                    .into_iter()
+                    .map(|j| j as usize)
+                    .filter(|&j| (xs[j] - xs[q]).powi(2) + (ys[j] - ys[q]).powi(2) < r * r)
+                    .collect();
                 got.sort();
                 let want: Vec<usize> =
                     (0..p).filter(|&j| (xs[j] - xs[q]).powi(2) + (ys[j] - ys[q]).powi(2) < r * r).collect();
@@ -263,11 +256,8 @@ mod tests {
         let ys = [0.0f32; 6];
         grid.build(&xs, &ys, 0.1);
         assert!(grid.start.len() <= 17, "{}", grid.start.len());
-        let mut got = Vec::new();
-        grid.for_each_near(0.0, 0.0, |j| got.push(j));
+        let got = near(&grid, 0.0, 0.0);
         assert!(got.contains(&2) && got.contains(&3));
-        let mut far = Vec::new();
-        grid.for_each_near(1e30, 0.0, |j| far.push(j));
-        assert!(far.contains(&5));
+        assert!(near(&grid, 1e30, 0.0).contains(&5));
     }
 }

@@ -14,7 +14,7 @@
 //! - [`obs`]: local / global / neighbourhood observations.
 //! - [`metrics`]: [`EpisodeMetrics`], [`MetricsSummary`]. [`seeding`]: per-(seed, world, episode) streams.
 //! - [`grid`]: the spatial grid. [`replay`]: replaying recorded episodes.
-//! - [`render`]: GIF rendering of frames. [`bench`]: throughput measurement.
+//! - [`render`]: GIF rendering of frames. [`bench`](mod@bench): throughput measurement.
 //! - [`serve`]: the world server of the swarm runtime (`swarm::WorldSim` over a `VecEnv`).
 
 #![warn(missing_docs)]

@@ -3,8 +3,8 @@
 //! Layout: agent arrays are `[K * N]` (world-major, `w * N + i`), goal
 //! entities `[K * N]`, obstacles `[K * M_max]` with a per-world count, all
 //! `f32`, landmarks `[K * L]` (L = the task's [`Scenario::landmarks`]).
-//! Persistent state ([`State`]) is kept apart from scratch memory
-//! ([`Scratch`]); after the first step nothing is allocated in `step` or
+//! Persistent state (`State`) is kept apart from scratch memory
+//! (`Scratch`); after the first step nothing is allocated in `step` or
 //! `build_graph` for Target (the assignment tasks call the `lsap` solver,
 //! which allocates its own small work arrays).
 //!
