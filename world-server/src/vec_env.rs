@@ -175,6 +175,8 @@ pub struct VecEnv {
     pub(crate) scenario: &'static dyn Scenario,
     /// Landmarks per world L.
     pub(crate) landmarks: usize,
+    /// The task's assignment rule (cached: asked once per world per step).
+    pub(crate) assignment: Assignment,
     pub(crate) agent_radius: f32,
     pub(crate) st: State,
     pub(crate) sc: Scratch,
@@ -193,7 +195,8 @@ impl VecEnv {
         }
         let (k, n, m) = (count, cfg.agents, cfg.obstacles_max);
         let scenario = cfg.task.scenario();
-        let (agent_radius, landmarks) = (scenario.agent_radius(), scenario.landmarks());
+        let (agent_radius, landmarks, assignment) =
+            (scenario.agent_radius(), scenario.landmarks(), scenario.assignment());
         let z = |len: usize| vec![0.0f32; len];
         let st = State {
             px: z(k * n),
@@ -229,8 +232,20 @@ impl VecEnv {
             cost: vec![0.0; n * n],
             ..Default::default()
         };
-        let mut env =
-            VecEnv { cfg: cfg.clone(), seed, first_world, k, n, m_max: m, scenario, landmarks, agent_radius, st, sc };
+        let mut env = VecEnv {
+            cfg: cfg.clone(),
+            seed,
+            first_world,
+            k,
+            n,
+            m_max: m,
+            scenario,
+            landmarks,
+            assignment,
+            agent_radius,
+            st,
+            sc,
+        };
         for w in 0..k {
             env.start_episode(w, 0);
         }
@@ -303,7 +318,7 @@ impl VecEnv {
     /// Clears the episode bookkeeping and derived state after positions are set.
     fn begin(&mut self, w: usize) {
         let (n, a0) = (self.n, w * self.n);
-        let own = self.scenario.assignment() == Assignment::Own;
+        let own = self.assignment == Assignment::Own;
         self.st.steps[w] = 0;
         self.st.ret[w] = 0.0;
         self.st.complete[w] = 0;
@@ -425,37 +440,42 @@ impl VecEnv {
     fn post_step(&mut self, w: usize) -> f32 {
         let (n, a0) = (self.n, w * self.n);
         contact_pass(&mut self.st, &mut self.sc, w, n, self.m_max, self.agent_radius);
-        if self.scenario.assignment() == Assignment::EveryStep {
+        if self.assignment == Assignment::EveryStep {
             self.solve_assignment(w);
         }
         let step = self.st.steps[w] + 1;
         self.st.steps[w] = step;
         let st = &mut self.st;
-        let sc = &mut self.sc;
+        let agents = a0..a0 + n;
+        // Slices of length N keep the loop free of bounds checks.
+        let (px, py, gx, gy) =
+            (&st.px[agents.clone()], &st.py[agents.clone()], &st.gx[agents.clone()], &st.gy[agents.clone()]);
+        let first_reach = &mut st.first_reach[agents.clone()];
+        let (agent_cols, obst_cols) = (&mut st.agent_cols[agents.clone()], &mut st.obst_cols[agents]);
+        let (dist, col_a, col_o) = (&mut self.sc.dist[..n], &self.sc.col_a[..n], &self.sc.col_o[..n]);
         let mut all_close = true;
         let mut collisions = 0u32;
         for i in 0..n {
-            let r = a0 + i;
-            let (dx, dy) = (st.px[r] - st.gx[r], st.py[r] - st.gy[r]);
+            let (dx, dy) = (px[i] - gx[i], py[i] - gy[i]);
             let d = (dx * dx + dy * dy).sqrt();
-            sc.dist[i] = d;
+            dist[i] = d;
             let close = d < GOAL_DIST;
             all_close &= close;
-            if close && st.first_reach[r] == 0 {
-                st.first_reach[r] = step;
+            if close && first_reach[i] == 0 {
+                first_reach[i] = step;
             }
-            let (ca, co) = (sc.col_a[i], sc.col_o[i] as u32);
-            st.agent_cols[r] += ca;
-            st.obst_cols[r] += co;
+            let (ca, co) = (col_a[i], col_o[i] as u32);
+            agent_cols[i] += ca;
+            obst_cols[i] += co;
             collisions += ca + co;
         }
         if all_close && st.complete[w] == 0 {
             st.complete[w] = step;
         }
         let team = self.scenario.team_reward(&StepOutcome {
-            dist: &sc.dist[..n],
-            agent_overlaps: &sc.col_a[..n],
-            on_obstacle: &sc.col_o[..n],
+            dist,
+            agent_overlaps: col_a,
+            on_obstacle: col_o,
             collisions,
             collision_penalty: self.cfg.collision_penalty,
         });
