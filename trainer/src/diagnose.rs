@@ -235,7 +235,7 @@ pub fn diagnose(
     let (mut all_near_goal, mut all_near_obs) = (0usize, 0usize);
     let (mut rev_ok, mut n_ok, mut rev_bad) = (0usize, 0usize, 0usize);
     let (mut col_goal, mut col_route, mut col_obs, mut col_obs_goal) = (0usize, 0usize, 0usize, 0usize);
-    let r_agent = world_server::physics::AGENT_RADIUS;
+    let r_agent = col.shards[0].env.world(0).agent_radius;
     let r_ent = world_server::physics::ENTITY_RADIUS;
     for w in 0..episodes {
         let (s, lw) = ro.locate(w);

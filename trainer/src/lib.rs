@@ -10,6 +10,7 @@
 //! - [`algo`]: the algorithm seam; [`mappo`]: MAPPO behind it;
 //! - [`run`]: a training run with metrics, checkpoints and resume, for any algorithm; [`ckpt`] MAPPO's files;
 //! - [`eval`]: greedy evaluation and the paper's table; [`plot`]: learning curves;
+//! - [`render`]: one greedy episode as GIF frames;
 //! - [`diagnose`]: what changes inside a policy and its episodes as the agent count grows;
 //! - [`experiment`]: the paper's experiments as commands (runs, tables, plots);
 //! - [`bench`]: training throughput.
@@ -30,6 +31,7 @@ pub mod model;
 pub mod plot;
 pub mod ppo;
 pub mod recipe;
+pub mod render;
 pub mod rollout;
 pub mod run;
 pub mod swarm_collect;
