@@ -367,7 +367,7 @@ fn apply_world_args(w: &WorldArgs, env: &mut EnvConfig) -> Result<(), Usage> {
         env.spawn_scale = v;
     }
     if let Some(v) = w.collision_penalty {
-        env.collision_penalty = v;
+        env.collision_penalty = Some(v);
     }
     env.validate().map_err(|e| Usage(e.to_string()))
 }

@@ -47,7 +47,7 @@ impl Preset {
         if self == Preset::Transfer {
             env.obstacles_min = 0;
             env.obstacles_max = 10;
-            env.collision_penalty = TRANSFER_COLLISION_PENALTY;
+            env.collision_penalty = Some(TRANSFER_COLLISION_PENALTY);
             model.layer0_agg = Layer0Agg::Mean;
         }
     }

@@ -146,15 +146,12 @@ pub struct EnvConfig {
     /// Scale of every spawn box (1.0 = the authors' environment). Larger values
     /// spread entities out, e.g. `sqrt(N / 3)` keeps the paper's N = 3 density.
     pub spawn_scale: f32,
-    /// Reward per agent-agent overlap and for overlapping an obstacle, Target and
-    /// Coverage (paper 5). A training run may raise it; evaluations report the
-    /// paper's reward ([`EnvConfig::with_paper_reward`]).
-    #[serde(default = "paper_collision_penalty")]
-    pub collision_penalty: f32,
-}
-
-fn paper_collision_penalty() -> f32 {
-    crate::physics::COLLISION_PENALTY
+    /// Penalty per collision event (each agent-agent overlap, and an agent on an
+    /// obstacle) in the tasks whose reward has one; `None`: the task's own (Target 5,
+    /// the authors'; Coverage 1). A training run may raise it; evaluations report the
+    /// task's reward ([`EnvConfig::with_paper_reward`]).
+    #[serde(default)]
+    pub collision_penalty: Option<f32>,
 }
 
 impl Default for EnvConfig {
@@ -169,7 +166,7 @@ impl Default for EnvConfig {
             nbd_dist: 1.0,
             max_nbd_entities: 3,
             spawn_scale: 1.0,
-            collision_penalty: paper_collision_penalty(),
+            collision_penalty: None,
         }
     }
 }
@@ -190,18 +187,17 @@ impl EnvConfig {
         EnvConfig { task, agents, obstacles_min: obstacles, obstacles_max: obstacles, ..Default::default() }
     }
 
-    /// The same worlds with the paper's reward function (collision penalty 5).
+    /// The same worlds with the task's own reward (its collision penalty).
     pub fn with_paper_reward(&self) -> EnvConfig {
-        EnvConfig { collision_penalty: paper_collision_penalty(), ..self.clone() }
+        EnvConfig { collision_penalty: None, ..self.clone() }
     }
 
     /// Checks every field; the error names the first bad one.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        if !self.collision_penalty.is_finite() || self.collision_penalty < 0.0 {
-            return Err(ConfigError::new(
-                "collision_penalty",
-                format!("must be a finite number >= 0, got {}", self.collision_penalty),
-            ));
+        if let Some(p) = self.collision_penalty {
+            if !p.is_finite() || p < 0.0 {
+                return Err(ConfigError::new("collision_penalty", format!("must be a finite number >= 0, got {p}")));
+            }
         }
         if self.agents == 0 {
             return Err(ConfigError::new("agents", "must be at least 1, got 0"));

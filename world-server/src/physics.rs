@@ -28,8 +28,7 @@ pub const AGENT_RADIUS: f32 = 0.05;
 pub const ENTITY_RADIUS: f32 = 0.05;
 /// Goal-reached threshold on the distance to the goal (every task).
 pub const GOAL_DIST: f32 = 0.05;
-/// The paper's penalty per collision event (the default of
-/// [`crate::EnvConfig::collision_penalty`]).
+/// The paper's penalty per collision event in Target (the authors' code).
 pub const COLLISION_PENALTY: f32 = 5.0;
 
 /// Beyond `(d - dmin) / k > SOFTPLUS_CUTOFF` the contact force is below

@@ -477,7 +477,7 @@ impl VecEnv {
             agent_overlaps: col_a,
             on_obstacle: col_o,
             collisions,
-            collision_penalty: self.cfg.collision_penalty,
+            collision_penalty: self.cfg.collision_penalty.unwrap_or_else(|| self.scenario.collision_penalty()),
         });
         st.ret[w] += team;
         team

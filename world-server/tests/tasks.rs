@@ -67,7 +67,8 @@ fn expected_reward(env: &VecEnv, task: Task) -> f32 {
             assert!((got - best).abs() < 1e-4, "{task}: assignment cost {got} vs optimum {best}");
             let d: Vec<f32> = (0..n).map(|i| dist(agents[i], goals[v.assignment[i] as usize])).collect();
             match task {
-                Task::Coverage => -d.iter().sum::<f32>() / n as f32 - 5.0 * collisions,
+                // Coverage penalises each collision event by 1 (the particle environment's spread task).
+                Task::Coverage => -d.iter().sum::<f32>() / n as f32 - collisions,
                 _ => -d.iter().map(|x| x.clamp(0.0, 2.0)).sum::<f32>() / n as f32,
             }
         }
@@ -195,8 +196,9 @@ fn the_collision_penalty_is_the_configured_one() {
         goals: vec![[-1.0, 0.0], [1.0, 0.0]],
         obstacles: vec![[0.15, -0.06]],
     };
-    let run_with = |p: f32| {
+    let run_with = |p: Option<f32>| {
         let cfg = EnvConfig { collision_penalty: p, ..EnvConfig::new(Task::Target, 2, 1) };
+        assert!(cfg.validate().is_ok());
         let mut env = VecEnv::new(&cfg, 0, 0, 1).unwrap();
         env.set_world(0, &init).unwrap();
         let mut r = vec![0.0; 2];
@@ -207,15 +209,17 @@ fn the_collision_penalty_is_the_configured_one() {
         }
         (ret, env.episode_metrics(0).col)
     };
-    let (r5, c5) = run_with(5.0);
-    let (r20, c20) = run_with(20.0);
+    let (r5, c5) = run_with(Some(5.0));
+    let (r20, c20) = run_with(Some(20.0));
     assert_eq!(c5, c20);
     assert!(c5 >= 2.0, "the agents touch: #col {c5}");
     assert!((r5 - r20 - 15.0 * c5).abs() < 1e-3, "{r5} vs {r20} with #col {c5}");
-    assert_eq!(EnvConfig::default().collision_penalty, 5.0);
-    let bad = EnvConfig { collision_penalty: -1.0, ..EnvConfig::default() };
+    // No penalty set: the task's own, Target's 5.
+    assert_eq!(EnvConfig::default().collision_penalty, None);
+    assert_eq!(run_with(None), (r5, c5));
+    let bad = EnvConfig { collision_penalty: Some(-1.0), ..EnvConfig::default() };
     assert!(bad.validate().unwrap_err().to_string().contains("collision_penalty"));
-    let raised = EnvConfig { collision_penalty: 20.0, ..EnvConfig::default() };
+    let raised = EnvConfig { collision_penalty: Some(20.0), ..EnvConfig::default() };
     assert_eq!(raised.with_paper_reward(), EnvConfig::default());
 }
 

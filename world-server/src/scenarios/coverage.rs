@@ -6,7 +6,10 @@
 //! - Agents matched to goals by a linear sum assignment on distance,
 //!   re-solved after every step.
 //! - Team reward: minus the mean assigned distance, minus the collision
-//!   penalty per collision event of the step (the events Target penalises).
+//!   penalty per collision event of the step (the events Target penalises),
+//!   1 per event as in the multi-agent particle environment's spread task.
+//!   (With Target's 5, collisions outweighed progress about tenfold and
+//!   greedy S stayed at 0%: trainer/docs/SCALING.md.)
 //! - T: first step at which every assigned distance is below 0.05, / episode
 //!   length (1 if never); success: that happened.
 
@@ -15,6 +18,9 @@ use crate::metrics::{EpisodeMetrics, EpisodeProgress};
 use crate::physics::AGENT_RADIUS;
 use crate::seeding::WorldRng;
 use crate::spawn::GoalSpawn;
+
+/// Coverage's penalty per collision event.
+pub const COVERAGE_COLLISION_PENALTY: f32 = 1.0;
 
 /// The Coverage task.
 #[derive(Clone, Copy, Debug, Default)]
@@ -35,6 +41,10 @@ impl Scenario for Coverage {
 
     fn assignment(&self) -> Assignment {
         Assignment::EveryStep
+    }
+
+    fn collision_penalty(&self) -> f32 {
+        COVERAGE_COLLISION_PENALTY
     }
 
     fn team_reward(&self, s: &StepOutcome<'_>) -> f32 {

@@ -8,7 +8,7 @@
 //! | landmarks per world | [`Scenario::landmarks`] | `VecEnv` sizes its landmark state `K * landmarks()` |
 //! | goal entities and landmarks of a new episode | [`Scenario::reset`] | [`crate::spawn`], after the obstacles and agents |
 //! | agent-to-goal matching | [`Scenario::assignment`] | `VecEnv` at the episode start and after every step |
-//! | team reward of a step | [`Scenario::team_reward`] | `VecEnv::step`, once per world |
+//! | team reward of a step | [`Scenario::team_reward`] (with [`Scenario::collision_penalty`]) | `VecEnv::step`, once per world |
 //! | T and success | [`Scenario::episode_metrics`] | `VecEnv::episode_metrics` |
 //!
 //! What every task shares is not here: the physics ([`crate::physics`],
@@ -56,7 +56,8 @@ pub struct StepOutcome<'a> {
     pub on_obstacle: &'a [bool],
     /// Collision events of the step: the sum over agents of both of the above.
     pub collisions: u32,
-    /// Reward per collision event ([`crate::EnvConfig::collision_penalty`]).
+    /// Reward per collision event: the config's [`crate::EnvConfig::collision_penalty`],
+    /// else the task's own [`Scenario::collision_penalty`].
     pub collision_penalty: f32,
 }
 
@@ -77,6 +78,12 @@ pub trait Scenario: std::fmt::Debug + Sync {
 
     /// How agents are matched to goal entities.
     fn assignment(&self) -> Assignment;
+
+    /// The task's penalty per collision event (used unless a config sets its own;
+    /// 0 for tasks whose reward has no collision term).
+    fn collision_penalty(&self) -> f32 {
+        0.0
+    }
 
     /// The team reward of a step (every agent receives it).
     fn team_reward(&self, step: &StepOutcome<'_>) -> f32;

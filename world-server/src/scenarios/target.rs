@@ -41,6 +41,10 @@ impl Scenario for Target {
         Assignment::Own
     }
 
+    fn collision_penalty(&self) -> f32 {
+        crate::physics::COLLISION_PENALTY
+    }
+
     fn team_reward(&self, s: &StepOutcome<'_>) -> f32 {
         let mut team = 0.0f32;
         for ((&d, &overlaps), &on_obstacle) in s.dist.iter().zip(s.agent_overlaps).zip(s.on_obstacle) {
