@@ -1,5 +1,5 @@
 //! Dense building blocks with their backward passes: linear (faer matmul), LayerNorm,
-//! ReLU, tanh, sigmoid.
+//! ReLU, tanh, ELU, sigmoid.
 //!
 //! Convention for every activation buffer: row-major `[rows, width]`, i.e. one
 //! sample's features are contiguous. In faer terms that is a column-major
@@ -344,6 +344,20 @@ pub fn tanh_bwd(dy: &mut [f32], y: &[f32]) {
     flops_add(dy.len() * 3);
 }
 
+/// In-place ELU (alpha 1, PyTorch `F.elu`): `x` for `x > 0`, else `e^x - 1`.
+pub fn elu_fwd(x: &mut [f32]) {
+    crate::with_avx2!(x.iter_mut().for_each(|v| *v = if *v > 0.0 { *v } else { exp(*v) - 1.0 }));
+    flops_add(x.len() * 10);
+}
+
+/// ELU backward in place from its output `y`: `dy *= 1` where `y > 0`, else `dy *= y + 1` (= e^x).
+pub fn elu_bwd(dy: &mut [f32], y: &[f32]) {
+    crate::with_avx2!(for (d, &v) in dy.iter_mut().zip(y) {
+        *d *= if v > 0.0 { 1.0 } else { v + 1.0 };
+    });
+    flops_add(dy.len() * 2);
+}
+
 /// `e^x` in f32 to about 2 ulp (Cephes `expf`: `x = n ln 2 + r`, |r| <= ln 2 / 2, degree-6 polynomial,
 /// `2^n` by exponent bits), branch-free so that loops over it vectorise. Inputs are
 /// clamped to [-87, 88] (results stay finite and normal).
@@ -420,6 +434,49 @@ pub(crate) mod testutil {
             let err = (fd - an).abs() / floor.max(fd.abs().max(an.abs()));
             worst = worst.max(err);
             assert!(err < tol, "{name}[{k}]: finite difference {fd:.6} vs analytic {an:.6} (rel err {err:.2e})");
+            n += 1;
+        }
+        assert!(n > 0, "{name}: nothing checked");
+        eprintln!("{name}: {n} entries, worst rel err {worst:.2e}");
+    }
+
+    /// [`fd_check`] for functions with kinks (ReLU, `|.|`): each entry's error is the
+    /// smallest over three step sizes (`eps`, `eps / 3`, `eps / 10`). A step that crosses a
+    /// kink spoils one of them, a wrong gradient all.
+    pub fn fd_check_kinked(
+        name: &str,
+        x: &mut [f32],
+        analytic: &[f32],
+        idx: impl IntoIterator<Item = usize>,
+        eps: f32,
+        tol: f64,
+        mut f: impl FnMut(&[f32]) -> f64,
+    ) {
+        let mut worst = 0.0f64;
+        let mut n = 0;
+        for k in idx {
+            let x0 = x[k];
+            let an = analytic[k] as f64;
+            let mut best = (f64::INFINITY, 0.0);
+            for step in [eps, eps / 3.0, eps / 10.0] {
+                x[k] = x0 + step;
+                let fp = f(x);
+                x[k] = x0 - step;
+                let fm = f(x);
+                x[k] = x0;
+                let fd = (fp - fm) / (2.0 * step as f64);
+                let err = (fd - an).abs() / 1f64.max(fd.abs().max(an.abs()));
+                if err < best.0 {
+                    best = (err, fd);
+                }
+            }
+            worst = worst.max(best.0);
+            assert!(
+                best.0 < tol,
+                "{name}[{k}]: finite difference {:.6} vs analytic {an:.6} (rel err {:.2e})",
+                best.1,
+                best.0
+            );
             n += 1;
         }
         assert!(n > 0, "{name}: nothing checked");
@@ -552,9 +609,11 @@ mod tests {
     fn activations_backward_match_finite_differences() {
         let n = 40;
         let c = rand_vec(n, 9);
-        for (name, f, bw) in
-            [("relu", relu_fwd as fn(&mut [f32]), relu_bwd as fn(&mut [f32], &[f32])), ("tanh", tanh_fwd, tanh_bwd)]
-        {
+        for (name, f, bw) in [
+            ("relu", relu_fwd as fn(&mut [f32]), relu_bwd as fn(&mut [f32], &[f32])),
+            ("tanh", tanh_fwd, tanh_bwd),
+            ("elu", elu_fwd, elu_bwd),
+        ] {
             // keep inputs away from the ReLU kink
             let mut x: Vec<f32> = rand_vec(n, 10).iter().map(|v| if v.abs() < 0.05 { 0.3 } else { *v }).collect();
             let mut y = x.clone();
