@@ -152,7 +152,17 @@ pub struct EnvConfig {
     /// task's reward ([`EnvConfig::with_paper_reward`]).
     #[serde(default)]
     pub collision_penalty: Option<f32>,
+    /// Training shaping: the collision penalty also applies to near misses, pairs
+    /// closer than the contact distance plus this margin (0 = contact only, the
+    /// paper; at most [`MAX_COLLISION_MARGIN`]). #col always counts contacts only;
+    /// evaluations use 0 ([`EnvConfig::with_paper_reward`]).
+    #[serde(default)]
+    pub collision_margin: f32,
 }
+
+/// Largest [`EnvConfig::collision_margin`]: the contact pass visits pairs up to
+/// the contact distance plus this (where the soft contact force vanishes).
+pub const MAX_COLLISION_MARGIN: f32 = 0.04;
 
 impl Default for EnvConfig {
     fn default() -> Self {
@@ -167,6 +177,7 @@ impl Default for EnvConfig {
             max_nbd_entities: 3,
             spawn_scale: 1.0,
             collision_penalty: None,
+            collision_margin: 0.0,
         }
     }
 }
@@ -187,13 +198,19 @@ impl EnvConfig {
         EnvConfig { task, agents, obstacles_min: obstacles, obstacles_max: obstacles, ..Default::default() }
     }
 
-    /// The same worlds with the task's own reward (its collision penalty).
+    /// The same worlds with the task's own reward (its collision penalty, no margin).
     pub fn with_paper_reward(&self) -> EnvConfig {
-        EnvConfig { collision_penalty: None, ..self.clone() }
+        EnvConfig { collision_penalty: None, collision_margin: 0.0, ..self.clone() }
     }
 
     /// Checks every field; the error names the first bad one.
     pub fn validate(&self) -> Result<(), ConfigError> {
+        if !(0.0..=MAX_COLLISION_MARGIN).contains(&self.collision_margin) {
+            return Err(ConfigError::new(
+                "collision_margin",
+                format!("must lie in [0, {MAX_COLLISION_MARGIN}], got {}", self.collision_margin),
+            ));
+        }
         if let Some(p) = self.collision_penalty {
             if !p.is_finite() || p < 0.0 {
                 return Err(ConfigError::new("collision_penalty", format!("must be a finite number >= 0, got {p}")));

@@ -16,8 +16,11 @@ pub const BRUTE_FORCE_PAIRS: usize = 256;
 pub const CONTACT_CELLS_PER_POINT: usize = 16;
 
 /// Fills `st.cfx/cfy` for world `w`'s agents and `sc.col_a` (other agents
-/// closer than the contact distance), `sc.col_o` (touching any obstacle).
-pub(crate) fn contact_pass(st: &mut State, sc: &mut Scratch, w: usize, n: usize, m_max: usize, ra: f32) {
+/// closer than the contact distance), `sc.col_o` (touching any obstacle), and
+/// the same within the contact distance plus `margin` in `sc.pen_a`, `sc.pen_o`
+/// (what the reward penalises; equal to the former when `margin` is 0).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn contact_pass(st: &mut State, sc: &mut Scratch, w: usize, n: usize, m_max: usize, ra: f32, margin: f32) {
     let a0 = w * n;
     let m = st.n_obs[w] as usize;
     let o0 = w * m_max;
@@ -29,10 +32,15 @@ pub(crate) fn contact_pass(st: &mut State, sc: &mut Scratch, w: usize, n: usize,
     let cfy = &mut st.cfy[a0..a0 + n];
     let col_a = &mut sc.col_a[..n];
     let col_o = &mut sc.col_o[..n];
+    let pen_a = &mut sc.pen_a[..n];
+    let pen_o = &mut sc.pen_o[..n];
     cfx.fill(0.0);
     cfy.fill(0.0);
     col_a.fill(0);
     col_o.fill(false);
+    pen_a.fill(0);
+    pen_o.fill(false);
+    let mut cols = Counts { col_a, col_o, pen_a, pen_o, margin };
 
     let dmin_aa = 2.0 * ra;
     let dmin_ao = ra + ENTITY_RADIUS;
@@ -47,14 +55,14 @@ pub(crate) fn contact_pass(st: &mut State, sc: &mut Scratch, w: usize, n: usize,
                 let (dx, dy) = (pix - px[j], piy - py[j]);
                 let d2 = dx * dx + dy * dy;
                 if d2 < r2_aa {
-                    agent_pair(i, j, dx, dy, d2, dmin_aa, cfx, cfy, col_a);
+                    agent_pair(i, j, dx, dy, d2, dmin_aa, cfx, cfy, &mut cols);
                 }
             }
             for o in 0..m {
                 let (dx, dy) = (pix - ox[o], piy - oy[o]);
                 let d2 = dx * dx + dy * dy;
                 if d2 < r2_ao {
-                    obstacle_pair(i, dx, dy, d2, dmin_ao, cfx, cfy, col_o);
+                    obstacle_pair(i, dx, dy, d2, dmin_ao, cfx, cfy, &mut cols);
                 }
             }
         }
@@ -83,15 +91,24 @@ pub(crate) fn contact_pass(st: &mut State, sc: &mut Scratch, w: usize, n: usize,
                 if wanted != 0 {
                     if e < n {
                         if d2 < r2_aa {
-                            agent_pair(i, e, dx, dy, d2, dmin_aa, cfx, cfy, col_a);
+                            agent_pair(i, e, dx, dy, d2, dmin_aa, cfx, cfy, &mut cols);
                         }
                     } else if d2 < r2_ao {
-                        obstacle_pair(i, dx, dy, d2, dmin_ao, cfx, cfy, col_o);
+                        obstacle_pair(i, dx, dy, d2, dmin_ao, cfx, cfy, &mut cols);
                     }
                 }
             }
         }
     }
+}
+
+/// This step's overlap counts: contacts (#col) and penalised ones (contact + margin).
+struct Counts<'a> {
+    col_a: &'a mut [u32],
+    col_o: &'a mut [bool],
+    pen_a: &'a mut [u32],
+    pen_o: &'a mut [bool],
+    margin: f32,
 }
 
 /// Agents i < j within contact range (`delta = p_i - p_j`): i gets +f, j gets -f (unit masses).
@@ -106,12 +123,16 @@ fn agent_pair(
     dmin: f32,
     cfx: &mut [f32],
     cfy: &mut [f32],
-    col_a: &mut [u32],
+    c: &mut Counts,
 ) {
     let d = d2.sqrt();
     if d < dmin {
-        col_a[i] += 1;
-        col_a[j] += 1;
+        c.col_a[i] += 1;
+        c.col_a[j] += 1;
+    }
+    if d < dmin + c.margin {
+        c.pen_a[i] += 1;
+        c.pen_a[j] += 1;
     }
     let (fx, fy) = contact_force(dx, dy, d, dmin);
     cfx[i] += fx;
@@ -123,10 +144,13 @@ fn agent_pair(
 /// Agent i within contact range of an obstacle (`delta = p_i - p_o`): only the agent moves.
 #[inline]
 #[allow(clippy::too_many_arguments)]
-fn obstacle_pair(i: usize, dx: f32, dy: f32, d2: f32, dmin: f32, cfx: &mut [f32], cfy: &mut [f32], col_o: &mut [bool]) {
+fn obstacle_pair(i: usize, dx: f32, dy: f32, d2: f32, dmin: f32, cfx: &mut [f32], cfy: &mut [f32], c: &mut Counts) {
     let d = d2.sqrt();
     if d < dmin {
-        col_o[i] = true;
+        c.col_o[i] = true;
+    }
+    if d < dmin + c.margin {
+        c.pen_o[i] = true;
     }
     let (fx, fy) = contact_force(dx, dy, d, dmin);
     cfx[i] += fx;

@@ -75,6 +75,10 @@ pub(crate) struct Scratch {
     pub col_a: Vec<u32>,
     /// This step's "overlaps any obstacle" per agent of one world `[N]`.
     pub col_o: Vec<bool>,
+    /// Like `col_a`, `col_o` within the contact distance plus the collision margin (the reward's) `[N]`.
+    pub pen_a: Vec<u32>,
+    /// See `pen_a`.
+    pub pen_o: Vec<bool>,
     /// Distance of each agent of one world to its assigned goal `[N]`.
     pub dist: Vec<f32>,
     /// Point coordinates handed to the grid `[P]`.
@@ -228,6 +232,8 @@ impl VecEnv {
             fy: z(k * n),
             col_a: vec![0; n],
             col_o: vec![false; n],
+            pen_a: vec![0; n],
+            pen_o: vec![false; n],
             dist: z(n),
             cost: vec![0.0; n * n],
             ..Default::default()
@@ -335,7 +341,7 @@ impl VecEnv {
         } else {
             self.solve_assignment(w);
         }
-        contact_pass(&mut self.st, &mut self.sc, w, n, self.m_max, self.agent_radius);
+        contact_pass(&mut self.st, &mut self.sc, w, n, self.m_max, self.agent_radius, self.cfg.collision_margin);
     }
 
     /// Sets world `w` to `init` and restarts its episode bookkeeping (step 0).
@@ -439,7 +445,7 @@ impl VecEnv {
     /// Everything after integration for world `w`; returns the team reward.
     fn post_step(&mut self, w: usize) -> f32 {
         let (n, a0) = (self.n, w * self.n);
-        contact_pass(&mut self.st, &mut self.sc, w, n, self.m_max, self.agent_radius);
+        contact_pass(&mut self.st, &mut self.sc, w, n, self.m_max, self.agent_radius, self.cfg.collision_margin);
         if self.assignment == Assignment::EveryStep {
             self.solve_assignment(w);
         }
@@ -472,11 +478,14 @@ impl VecEnv {
         if all_close && st.complete[w] == 0 {
             st.complete[w] = step;
         }
+        let (pen_a, pen_o) = (&self.sc.pen_a[..n], &self.sc.pen_o[..n]);
+        let penalised = pen_a.iter().sum::<u32>() + pen_o.iter().filter(|&&o| o).count() as u32;
+        debug_assert!(self.cfg.collision_margin > 0.0 || penalised == collisions);
         let team = self.scenario.team_reward(&StepOutcome {
             dist,
-            agent_overlaps: col_a,
-            on_obstacle: col_o,
-            collisions,
+            agent_overlaps: pen_a,
+            on_obstacle: pen_o,
+            collisions: penalised,
             collision_penalty: self.cfg.collision_penalty.unwrap_or_else(|| self.scenario.collision_penalty()),
         });
         st.ret[w] += team;

@@ -224,6 +224,36 @@ fn the_collision_penalty_is_the_configured_one() {
 }
 
 #[test]
+fn the_collision_margin_penalises_near_misses_without_counting_them_as_collisions() {
+    // Two agents 0.12 apart (no contact: 0.1), at rest, far from their goals.
+    let init = WorldInit {
+        pos: vec![[0.0, 0.0], [0.12, 0.0]],
+        vel: vec![[0.0; 2]; 2],
+        goals: vec![[-1.0, 0.0], [1.0, 0.0]],
+        obstacles: vec![[0.5, 0.5]],
+    };
+    let step_with = |margin: f32| {
+        let cfg = EnvConfig { collision_margin: margin, ..EnvConfig::new(Task::Target, 2, 1) };
+        cfg.validate().unwrap();
+        let mut env = VecEnv::new(&cfg, 0, 0, 1).unwrap();
+        env.set_world(0, &init).unwrap();
+        let mut r = vec![0.0; 2];
+        env.step(&[0, 0], &mut r);
+        (r[0], env.episode_metrics(0).col)
+    };
+    let (r0, c0) = step_with(0.0);
+    let (r4, c4) = step_with(0.04);
+    assert_eq!((c0, c4), (0.0, 0.0), "a near miss is not a collision");
+    // Both agents are within 0.1 + 0.04 of each other: two penalised events of 5.
+    assert!((r0 - r4 - 10.0).abs() < 1e-4, "{r0} vs {r4}");
+    assert_eq!(step_with(0.01).0, r0, "0.12 apart is beyond 0.1 + 0.01");
+    let bad = EnvConfig { collision_margin: 0.05, ..EnvConfig::default() };
+    assert!(bad.validate().unwrap_err().to_string().contains("collision_margin"));
+    let shaped = EnvConfig { collision_margin: 0.03, ..EnvConfig::default() };
+    assert_eq!(shaped.with_paper_reward(), EnvConfig::default());
+}
+
+#[test]
 fn formation_and_line_slots_have_the_published_geometry() {
     for seed in 0..20 {
         let env = VecEnv::new(&EnvConfig::new(Task::Formation, 5, 0), seed, 0, 1).unwrap();

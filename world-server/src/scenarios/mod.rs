@@ -50,9 +50,10 @@ pub enum Assignment {
 pub struct StepOutcome<'a> {
     /// Distance of each agent to its assigned goal entity.
     pub dist: &'a [f32],
-    /// Number of other agents overlapping each agent this step.
+    /// Number of other agents overlapping each agent this step (closer than the
+    /// contact distance plus the config's collision margin, 0 in the paper).
     pub agent_overlaps: &'a [u32],
-    /// Whether each agent overlaps any obstacle this step.
+    /// Whether each agent overlaps any obstacle this step (same margin).
     pub on_obstacle: &'a [bool],
     /// Collision events of the step: the sum over agents of both of the above.
     pub collisions: u32,
