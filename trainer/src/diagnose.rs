@@ -114,6 +114,8 @@ pub struct Diagnosis {
     pub obstacle_col: f32,
     /// Of those: steps where the agent was within 0.15 of its own goal.
     pub obstacle_col_at_goal: f32,
+    /// Overlaps (agent and obstacle, as #col) per episode after each of the first 5 steps.
+    pub col_by_early_step: [f32; 5],
 }
 
 /// Runs the diagnosis of `model` in `env` over `episodes` episodes.
@@ -235,6 +237,7 @@ pub fn diagnose(
     let (mut all_near_goal, mut all_near_obs) = (0usize, 0usize);
     let (mut rev_ok, mut n_ok, mut rev_bad) = (0usize, 0usize, 0usize);
     let (mut col_goal, mut col_route, mut col_obs, mut col_obs_goal) = (0usize, 0usize, 0usize, 0usize);
+    let mut early = [0.0f32; 5];
     let r_agent = col.shards[0].env.world(0).agent_radius;
     let r_ent = world_server::physics::ENTITY_RADIUS;
     for w in 0..episodes {
@@ -291,6 +294,10 @@ pub fn diagnose(
                     }
                 }
                 let on_obstacle = ox.iter().zip(oy).any(|(&x, &y)| dist(pi, (x, y)) < r_agent + r_ent);
+                if t <= 5 {
+                    let agents_here = (0..n).filter(|&j| j != i && dist(pi, pos(t, j)) < 2.0 * r_agent).count();
+                    early[t - 1] += (agents_here + on_obstacle as usize) as f32;
+                }
                 col_obs += on_obstacle as usize;
                 col_obs_goal += (on_obstacle && near_i) as usize;
             }
@@ -311,6 +318,7 @@ pub fn diagnose(
     d.agent_col_en_route = col_route as f32 / e;
     d.obstacle_col = col_obs as f32 / e;
     d.obstacle_col_at_goal = col_obs_goal as f32 / e;
+    d.col_by_early_step = early.map(|c| c / e);
     // Our count of overlaps must be the world's #col.
     let world_col: f32 = ro.episodes.iter().map(|m| m.col).sum::<f32>() / e;
     let ours = d.agent_col_at_goal + d.agent_col_en_route + d.obstacle_col;
@@ -375,6 +383,7 @@ pub fn table(ds: &[Diagnosis]) -> String {
     row("  en route", &|d| format!("{:.1}", d.agent_col_en_route));
     row("obstacle overlaps per episode", &|d| format!("{:.1}", d.obstacle_col));
     row("  of them near the agent's goal", &|d| format!("{:.1}", d.obstacle_col_at_goal));
+    row("overlaps after the first 5 steps (of #col)", &|d| format!("{:.1}", d.col_by_early_step.iter().sum::<f32>()));
     out += "(in parentheses: the same share over all agents' goals)\n";
     out
 }
