@@ -377,6 +377,8 @@ impl PyVecEnv {
             nbd_dist,
             max_nbd_entities: count("max_nbd_entities", max_nbd_entities)?,
             spawn_scale,
+            collision_penalty: None,
+            collision_margin: 0.0,
         };
         let spec = WorldsSpec {
             cfg,
