@@ -14,6 +14,7 @@
 //! metric names, and a case in [`start`]; `trainer train --model` selects it.
 
 use crate::mappo::{Mappo, MappoStats};
+use crate::offpolicy::{OffPolicy, OffPolicyStats};
 use crate::run::{RunOptions, RunSpec, TrainError};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -26,6 +27,22 @@ pub enum AlgorithmKind {
     /// (Recurrent) MAPPO: InforMARL with the GNN, or the RMAPPO baselines with flat observations.
     #[default]
     Mappo,
+    /// MADDPG (MLP; [`crate::offpolicy`]).
+    Maddpg,
+    /// MATD3 (MLP).
+    Matd3,
+    /// QMIX (MLP; the authors' `mqmix`).
+    Qmix,
+    /// VDN (MLP; the authors' `mvdn`).
+    Vdn,
+    /// Recurrent MADDPG (not implemented yet).
+    Rmaddpg,
+    /// Recurrent MATD3 (not implemented yet).
+    Rmatd3,
+    /// Recurrent QMIX (the authors' `qmix`; not implemented yet).
+    Rqmix,
+    /// Recurrent VDN (the authors' `vdn`; not implemented yet).
+    Rvdn,
 }
 
 /// The algorithm's own statistics of one iteration, flattened into its metrics
@@ -35,6 +52,8 @@ pub enum AlgorithmKind {
 pub enum AlgoStats {
     /// MAPPO's update statistics.
     Mappo(MappoStats),
+    /// The off-policy baselines' statistics.
+    OffPolicy(OffPolicyStats),
 }
 
 impl Default for AlgoStats {
@@ -48,6 +67,7 @@ impl AlgoStats {
     pub fn mappo(&self) -> Option<&MappoStats> {
         match self {
             AlgoStats::Mappo(s) => Some(s),
+            AlgoStats::OffPolicy(_) => None,
         }
     }
 }
@@ -101,6 +121,10 @@ pub fn start(spec: &RunSpec, opts: &RunOptions) -> Result<(Box<dyn Algorithm>, u
     match spec.algorithm {
         AlgorithmKind::Mappo => {
             let (a, it) = Mappo::start(spec, opts)?;
+            Ok((Box::new(a), it))
+        }
+        _ => {
+            let (a, it) = OffPolicy::start(spec, opts)?;
             Ok((Box::new(a), it))
         }
     }

@@ -7,7 +7,7 @@
 //! - [`gae`], [`valuenorm`]: advantages, returns, value-target normalisation;
 //! - [`loss`]: clipped surrogate, entropy, clipped Huber value loss, their gradients;
 //! - [`ppo`]: the update (epochs of recurrent minibatches, clip, Adam);
-//! - [`algo`]: the algorithm seam; [`mappo`]: MAPPO behind it;
+//! - [`algo`]: the algorithm seam; [`mappo`]: MAPPO behind it; [`offpolicy`]: MADDPG, MATD3, QMIX, VDN behind it;
 //! - [`run`]: a training run with metrics, checkpoints and resume, for any algorithm; [`ckpt`] MAPPO's files;
 //! - [`eval`]: greedy evaluation and the paper's table; [`plot`]: learning curves;
 //! - [`render`]: one greedy episode as GIF frames;
@@ -28,6 +28,7 @@ pub mod gae;
 pub mod loss;
 pub mod mappo;
 pub mod model;
+pub mod offpolicy;
 pub mod plot;
 pub mod ppo;
 pub mod recipe;

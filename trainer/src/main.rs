@@ -3,6 +3,7 @@
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
 use std::process::ExitCode;
+use trainer::algo::AlgorithmKind;
 use trainer::config::{Preset, TrainConfig};
 use trainer::eval::evaluate;
 use trainer::gae::TimeLimit;
@@ -88,6 +89,39 @@ enum ModelArg {
     Informarl,
     /// RMAPPO baseline: MLP/GRU over a flat observation (see --obs-mode).
     Rmappo,
+    /// MADDPG baseline (MLP, off-policy, Gumbel-softmax actors; see --obs-mode).
+    Maddpg,
+    /// MATD3 baseline (MADDPG with twin Q heads, delayed actor, target smoothing).
+    Matd3,
+    /// QMIX baseline (MLP agent Q networks, hypernetwork mixer).
+    Qmix,
+    /// VDN baseline (MLP agent Q networks, summed).
+    Vdn,
+    /// Recurrent MADDPG (not implemented yet).
+    Rmaddpg,
+    /// Recurrent MATD3 (not implemented yet).
+    Rmatd3,
+    /// Recurrent QMIX (not implemented yet).
+    Rqmix,
+    /// Recurrent VDN (not implemented yet).
+    Rvdn,
+}
+
+impl ModelArg {
+    /// The off-policy algorithm this names, if any.
+    fn off_policy(self) -> Option<AlgorithmKind> {
+        Some(match self {
+            ModelArg::Informarl | ModelArg::Rmappo => return None,
+            ModelArg::Maddpg => AlgorithmKind::Maddpg,
+            ModelArg::Matd3 => AlgorithmKind::Matd3,
+            ModelArg::Qmix => AlgorithmKind::Qmix,
+            ModelArg::Vdn => AlgorithmKind::Vdn,
+            ModelArg::Rmaddpg => AlgorithmKind::Rmaddpg,
+            ModelArg::Rmatd3 => AlgorithmKind::Rmatd3,
+            ModelArg::Rqmix => AlgorithmKind::Rqmix,
+            ModelArg::Rvdn => AlgorithmKind::Rvdn,
+        })
+    }
 }
 
 /// Layer-0 aggregation (policy::Layer0Agg).
@@ -167,9 +201,21 @@ struct TrainArgs {
     /// Network family.
     #[arg(long, value_enum, default_value_t = ModelArg::Informarl)]
     model: ModelArg,
-    /// Observation mode of the RMAPPO baseline.
+    /// Observation mode of the flat-observation baselines (RMAPPO and the off-policy ones).
     #[arg(long, value_enum, default_value_t = ObsModeArg::Global)]
     obs_mode: ObsModeArg,
+    /// Off-policy baselines: one network shared by all agents (true) or one per agent
+    /// (false); default the authors' (shared, except RMADDPG's one per agent).
+    #[arg(long)]
+    share_policy: Option<bool>,
+    /// Off-policy baselines: replay capacity in transitions (default the authors': 500k
+    /// MADDPG/MATD3, 5000 QMIX/VDN).
+    #[arg(long)]
+    buffer_size: Option<usize>,
+    /// Off-policy baselines: minibatch in transitions (default the authors': 1000
+    /// MADDPG/MATD3, 32 QMIX/VDN).
+    #[arg(long)]
+    batch_size: Option<usize>,
     /// Actor learning rate.
     #[arg(long)]
     lr: Option<f32>,
@@ -396,13 +442,14 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
     if a.world.agents == 0 {
         return Err(Usage("--agents must be at least 1".into()));
     }
+    let mode = match a.obs_mode {
+        ObsModeArg::Local => ObsMode::Local,
+        ObsModeArg::Global => ObsMode::Global,
+        ObsModeArg::Nbd => ObsMode::Neighbourhood,
+    };
     let method = match a.model {
         ModelArg::Informarl => Method::Informarl,
-        ModelArg::Rmappo => Method::Rmappo(match a.obs_mode {
-            ObsModeArg::Local => ObsMode::Local,
-            ObsModeArg::Global => ObsMode::Global,
-            ObsModeArg::Nbd => ObsMode::Neighbourhood,
-        }),
+        _ => Method::Rmappo(mode),
     };
     // The preset's run, then the command line's overrides.
     let mut spec = recipe::spec(task, a.world.agents, method, a.preset, a.seed).map_err(Usage)?;
@@ -442,7 +489,29 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
     if a.reward_per_agent {
         tc.reward_per_agent = true;
     }
+    if a.model.off_policy().is_some() {
+        // MAPPO's minibatch split does not apply; one "minibatch" passes its check for any --worlds.
+        tc.num_mini_batch = 1;
+    }
     tc.validate().map_err(|e| Usage(e.to_string()))?;
+    if let Some(kind) = a.model.off_policy() {
+        let mut oc = trainer::offpolicy::OffPolicyConfig::authors(kind);
+        oc.share_policy = a.share_policy.unwrap_or(kind != AlgorithmKind::Rmaddpg);
+        if let Some(v) = a.buffer_size {
+            oc.buffer_size = v;
+        }
+        if let Some(v) = a.batch_size {
+            oc.batch_size = v;
+        }
+        if let Some(v) = a.lr {
+            oc.lr = v;
+        }
+        oc.validate().map_err(Usage)?;
+        spec.algorithm = kind;
+        spec.offpolicy = Some(oc);
+    } else if a.share_policy.is_some() || a.buffer_size.is_some() || a.batch_size.is_some() {
+        return Err(Usage("--share-policy, --buffer-size and --batch-size set the off-policy baselines only".into()));
+    }
     if spec.source == ObsSource::Graph {
         let m = &mut spec.model;
         if a.rel_pos_edges {
@@ -482,7 +551,13 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
     }
     eprintln!(
         "training {} on {} with {} agents, obstacles {}..={}, {} worlds, {} env-steps -> {}",
-        if source == ObsSource::Graph { "InforMARL" } else { "RMAPPO" },
+        if source == ObsSource::Graph {
+            "InforMARL"
+        } else if spec.algorithm.is_off_policy() {
+            spec.algorithm.name()
+        } else {
+            "RMAPPO"
+        },
         a.world.task,
         env.agents,
         env.obstacles_min,
@@ -558,11 +633,54 @@ fn load_for_eval(
 }
 
 fn cmd_eval(a: EvalArgs) -> Result<(), Usage> {
+    if trainer::offpolicy::ckpt::is_offpolicy(&a.checkpoint) {
+        return eval_offpolicy(a);
+    }
     let (model, env) = load_for_eval(&a.checkpoint, a.agents, a.obstacles.as_deref(), a.spawn_scale)?;
     if a.episodes == 0 {
         return Err(Usage("--episodes must be at least 1".into()));
     }
     let rep = evaluate(&model, &env, a.episodes, a.seed, a.threads).map_err(Usage)?;
+    if a.json {
+        println!("{}", serde_json::json!({"reward": rep.reward, "T": rep.t, "col": rep.col, "S": rep.s}));
+    } else {
+        println!("{}", MetricsSummary::header());
+        println!(
+            "{}",
+            rep.row(&format!("{} N={} M={}..{}", env.task.name(), env.agents, env.obstacles_min, env.obstacles_max))
+        );
+    }
+    Ok(())
+}
+
+/// `trainer eval` of an off-policy checkpoint (the agent count and the observation
+/// width are fixed by its networks).
+fn eval_offpolicy(a: EvalArgs) -> Result<(), Usage> {
+    let path = trainer::offpolicy::ckpt::resolve(&a.checkpoint).map_err(|e| Usage(format!("--checkpoint: {e}")))?;
+    let (spec, algo, _) = trainer::offpolicy::ckpt::load(&path).map_err(|e| Usage(format!("--checkpoint: {e}")))?;
+    if a.episodes == 0 {
+        return Err(Usage("--episodes must be at least 1".into()));
+    }
+    let mut env = spec.env.with_paper_reward();
+    if let Some(n) = a.agents {
+        if n != spec.env.agents {
+            return Err(Usage(format!(
+                "this {} checkpoint was trained with {} agents; its networks fix that number",
+                spec.algorithm.name(),
+                spec.env.agents
+            )));
+        }
+    }
+    if let Some(v) = a.spawn_scale {
+        env.spawn_scale = v;
+    }
+    if let Some(s) = a.obstacles.as_deref() {
+        let (lo, hi) = parse_obstacles(s)?;
+        env.obstacles_min = lo;
+        env.obstacles_max = hi;
+    }
+    env.validate().map_err(|e| Usage(e.to_string()))?;
+    let rep = algo.evaluate_greedy(&env, a.episodes, a.seed).map_err(Usage)?;
     if a.json {
         println!("{}", serde_json::json!({"reward": rep.reward, "T": rep.t, "col": rep.col, "S": rep.s}));
     } else {

@@ -81,5 +81,5 @@ pub fn spec(task: Task, agents: usize, method: Method, preset: Preset, seed: u64
             ObsSource::Flat(mode)
         }
     };
-    Ok(RunSpec { env, algorithm: AlgorithmKind::Mappo, model, source, train })
+    Ok(RunSpec { env, algorithm: AlgorithmKind::Mappo, model, source, train, offpolicy: None })
 }

@@ -29,8 +29,13 @@ pub struct RunSpec {
     pub model: ModelConfig,
     /// Where the actor's observations come from.
     pub source: ObsSource,
-    /// MAPPO settings.
+    /// MAPPO settings (the off-policy runs use its seed, worlds, budget, evaluation
+    /// and checkpoint fields).
     pub train: TrainConfig,
+    /// Settings of the off-policy baselines (None: MAPPO, or an off-policy run with the
+    /// authors' defaults of its algorithm).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub offpolicy: Option<crate::offpolicy::OffPolicyConfig>,
 }
 
 /// One line of `metrics.jsonl`.
@@ -154,6 +159,7 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
             || saved.algorithm != spec.algorithm
             || saved.model != spec.model
             || saved.source != spec.source
+            || saved.offpolicy != spec.offpolicy
             || !same_algorithm(&saved.train, cfg)
         {
             return Err(TrainError::Invalid(format!(

@@ -37,6 +37,7 @@ fn every_network_call_of_a_run_and_its_evaluation_runs_with_subnormals_flushed()
                 model: policy::ModelConfig::default(),
                 source: ObsSource::Graph,
                 train: tc,
+                offpolicy: None,
             };
             let out =
                 std::env::temp_dir().join(format!("informarl-test-flush-{num_mini_batch}-{}", std::process::id()));

@@ -26,6 +26,7 @@ fn swarm_collector_trains_exactly_as_in_process() {
         model: policy::ModelConfig::default(),
         source: ObsSource::Graph,
         train: tc,
+        offpolicy: None,
     };
     let base = std::env::temp_dir().join(format!("informarl-swarmcol-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&base);

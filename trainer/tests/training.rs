@@ -34,6 +34,7 @@ fn easy_spec(iters: u64) -> RunSpec {
         model: policy::ModelConfig::default(),
         source: ObsSource::Graph,
         train,
+        offpolicy: None,
     }
 }
 

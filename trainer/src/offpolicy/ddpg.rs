@@ -1,0 +1,349 @@
+//! The MADDPG and MATD3 update on one minibatch: centralised critics over all
+//! observations and all one-hot actions, actors differentiated through the
+//! critic by the straight-through Gumbel-softmax ([`policy::gumbel`]), twin Q
+//! heads with the minimum in the target and a delayed actor for MATD3
+//! ([`policy::qloss`]).
+
+use super::buffer::Batch;
+use super::nets::{Stack, StackCache};
+use super::{uniform, OffPolicyConfig, TargetUpdate, SALT_TARGET_GUMBEL, SALT_UPDATE_GUMBEL};
+use policy::gumbel::{gumbel, onehot_argmax, st_bwd, st_fwd};
+use policy::qloss::{mse_heads, td_targets};
+use shm_types::NUM_ACTIONS as A;
+
+/// Networks of MADDPG / MATD3.
+pub struct Ddpg {
+    /// Actors `obs_i -> logits` (one shared, or one per agent).
+    pub actor: Stack,
+    /// Critics `[all obs, all one-hot actions] -> Q` (H heads: 1, or 2 for MATD3).
+    pub critic: Stack,
+    /// Agents.
+    pub n: usize,
+    /// Observation width.
+    pub od: usize,
+    scratch: Scratch,
+}
+
+#[derive(Default)]
+struct Scratch {
+    ca: StackCache,
+    ct: StackCache,
+    cc: StackCache,
+    x: Vec<f32>,
+    onehot: Vec<f32>,
+    soft: Vec<f32>,
+    hard: Vec<f32>,
+    u: Vec<f32>,
+    y: Vec<Vec<f32>>,
+    dq: Vec<f32>,
+    grads: Vec<f32>,
+    dl: Vec<f32>,
+}
+
+/// What one update reports.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct DdpgStats {
+    /// Critic TD loss (summed over heads, mean over critics).
+    pub critic_loss: f32,
+    /// Actor loss `-Q` (when the actor was updated).
+    pub actor_loss: Option<f32>,
+    /// Mean online Q of the batch's actions (head 0).
+    pub q_mean: f32,
+    /// Largest critic gradient norm before clipping.
+    pub critic_grad_norm: f32,
+    /// Largest actor gradient norm before clipping.
+    pub actor_grad_norm: Option<f32>,
+}
+
+/// Writes `x [B, N, od]` agent-major: `[N * B, od]`, block i = agent i's rows.
+pub fn agent_major(obs: &[f32], n: usize, od: usize, out: &mut Vec<f32>) {
+    let b = obs.len() / (n * od);
+    out.resize(n * b * od, 0.0);
+    for s in 0..b {
+        for i in 0..n {
+            out[(i * b + s) * od..(i * b + s + 1) * od].copy_from_slice(&obs[(s * n + i) * od..(s * n + i + 1) * od]);
+        }
+    }
+}
+
+impl Ddpg {
+    /// Fresh networks for `n` agents with `od`-wide observations.
+    pub fn new(cfg: &OffPolicyConfig, n: usize, od: usize, seed: u64) -> Self {
+        let g = if cfg.share_policy { 1 } else { n };
+        let heads = if cfg.twin_q { 2 } else { 1 };
+        let actor = Stack::new("actor", g, od, cfg.hidden, A, 0.01, cfg.lr, cfg.adam_eps, seed ^ 0xA0);
+        let critic = Stack::new("critic", g, n * (od + A), cfg.hidden, heads, 0.01, cfg.lr, cfg.adam_eps, seed ^ 0xC0);
+        Ddpg { actor, critic, n, od, scratch: Scratch::default() }
+    }
+
+    /// Critic inputs `[blocks * B, N od + N A]` from `obs [B, N, od]` and one-hot
+    /// actions `[B, N, A]`, the same rows repeated for each of `blocks` blocks.
+    fn critic_input(obs: &[f32], onehot: &[f32], n: usize, od: usize, blocks: usize, x: &mut Vec<f32>) {
+        let b = obs.len() / (n * od);
+        let w = n * (od + A);
+        x.resize(blocks * b * w, 0.0);
+        for j in 0..blocks {
+            for s in 0..b {
+                let r = &mut x[(j * b + s) * w..(j * b + s + 1) * w];
+                r[..n * od].copy_from_slice(&obs[s * n * od..(s + 1) * n * od]);
+                r[n * od..].copy_from_slice(&onehot[s * n * A..(s + 1) * n * A]);
+            }
+        }
+    }
+
+    /// One critic update (and, every `policy_delay` updates, one actor update and the
+    /// soft target update); `update` counts the critic updates so far (from 0).
+    pub fn update(&mut self, cfg: &OffPolicyConfig, batch: &Batch, seed: u64, update: u64) -> DdpgStats {
+        let (n, od, b) = (self.n, self.od, batch.b);
+        let s = &mut self.scratch;
+        let heads = self.critic.dout();
+        let cblocks = self.critic.trunks.len();
+        let mut st = DdpgStats::default();
+        // Target actions from the target actors: greedy one-hot (MADDPG) or a Gumbel sample (MATD3).
+        agent_major(&batch.next_obs, n, od, &mut s.x);
+        self.actor.forward(true, &mut s.ct, &s.x, n, b);
+        s.onehot.resize(b * n * A, 0.0);
+        for i in 0..n {
+            let z = self.actor.out(&s.ct, i);
+            for r in 0..b {
+                let zr = &z[r * A..(r + 1) * A];
+                let mut pert = [0.0f32; A];
+                for k in 0..A {
+                    pert[k] = if cfg.target_gumbel {
+                        zr[k] + gumbel(uniform(seed ^ SALT_TARGET_GUMBEL, update, r as u64, i as u64, k as u64))
+                    } else {
+                        zr[k]
+                    };
+                }
+                onehot_argmax(&pert, A, &mut s.onehot[(r * n + i) * A..(r * n + i + 1) * A]);
+            }
+        }
+        Self::critic_input(&batch.next_obs, &s.onehot, n, od, cblocks, &mut s.x);
+        self.critic.forward(true, &mut s.ct, &s.x, cblocks, b);
+        s.y.resize(cblocks, Vec::new());
+        for j in 0..cblocks {
+            s.y[j].resize(b, 0.0);
+            td_targets(&batch.rewards, &batch.dones, self.critic.out(&s.ct, j), heads, cfg.gamma, &mut s.y[j]);
+        }
+        // Critic regression on the buffer's actions.
+        s.onehot.fill(0.0);
+        for (k, &a) in batch.actions.iter().enumerate() {
+            s.onehot[k * A + a as usize] = 1.0;
+        }
+        Self::critic_input(&batch.obs, &s.onehot, n, od, cblocks, &mut s.x);
+        self.critic.forward(false, &mut s.cc, &s.x, cblocks, b);
+        s.dq.resize(cblocks * b * heads, 0.0);
+        let mut loss = 0.0;
+        for j in 0..cblocks {
+            let q = self.critic.out(&s.cc, j);
+            st.q_mean += q.chunks_exact(heads).map(|r| r[0]).sum::<f32>() / (b * cblocks) as f32;
+            loss += mse_heads(q, &s.y[j], heads, b, &mut s.dq[j * b * heads..(j + 1) * b * heads]);
+        }
+        st.critic_loss = (loss / cblocks as f64) as f32;
+        s.grads.clear();
+        s.grads.resize(self.critic.params.len(), 0.0);
+        self.critic.backward(&mut s.cc, &s.dq, Some(&mut s.grads));
+        st.critic_grad_norm = self.critic.step(&mut s.grads, cfg.max_grad_norm);
+
+        if (update + 1) % cfg.policy_delay as u64 != 0 {
+            return st;
+        }
+        st.actor_loss = Some(self.actor_grad(batch, seed, update, cfg.actor_logit_reg));
+        let mut grads = std::mem::take(&mut self.scratch.grads);
+        st.actor_grad_norm = Some(self.actor.step(&mut grads, cfg.max_grad_norm));
+        self.scratch.grads = grads;
+        if let TargetUpdate::Soft { tau } = cfg.target_update {
+            self.actor.soft_update(tau);
+            self.critic.soft_update(tau);
+        }
+        st
+    }
+
+    /// The actor loss `-Q_1(s, a)` (agent i's action its straight-through Gumbel sample,
+    /// the others' the buffer's) of `batch`, its gradient left in the scratch gradient.
+    /// The critic's input `[B, w]` of block i is kept for tests.
+    pub fn actor_grad(&mut self, batch: &Batch, seed: u64, update: u64, logit_reg: f32) -> f32 {
+        let (n, od, b) = (self.n, self.od, batch.b);
+        let heads = self.critic.dout();
+        let s = &mut self.scratch;
+        s.onehot.clear();
+        s.onehot.resize(b * n * A, 0.0);
+        for (k, &a) in batch.actions.iter().enumerate() {
+            s.onehot[k * A + a as usize] = 1.0;
+        }
+        // Actor: agent i's action replaced by its straight-through Gumbel sample, the
+        // others' from the buffer; loss -Q (head 0), mean over the samples (and the
+        // agents, when one actor is shared).
+        agent_major(&batch.obs, n, od, &mut s.x);
+        self.actor.forward(false, &mut s.ca, &s.x, n, b);
+        s.soft.resize(n * b * A, 0.0);
+        s.hard.resize(n * b * A, 0.0);
+        s.u.resize(b * A, 0.0);
+        for i in 0..n {
+            for r in 0..b {
+                for k in 0..A {
+                    s.u[r * A + k] = uniform(seed ^ SALT_UPDATE_GUMBEL, update, r as u64, i as u64, k as u64);
+                }
+            }
+            let z = self.actor.out(&s.ca, i);
+            st_fwd(z, &s.u, A, 1.0, &mut s.soft[i * b * A..(i + 1) * b * A], &mut s.hard[i * b * A..(i + 1) * b * A]);
+        }
+        // Critic inputs: block i = the batch with agent i's action replaced.
+        let w = n * (od + A);
+        let ablocks = n;
+        s.x.resize(ablocks * b * w, 0.0);
+        for i in 0..n {
+            for r in 0..b {
+                let row = &mut s.x[(i * b + r) * w..(i * b + r + 1) * w];
+                row[..n * od].copy_from_slice(&batch.obs[r * n * od..(r + 1) * n * od]);
+                row[n * od..].copy_from_slice(&s.onehot[r * n * A..(r + 1) * n * A]);
+                row[n * od + i * A..n * od + (i + 1) * A]
+                    .copy_from_slice(&s.hard[(i * b + r) * A..(i * b + r + 1) * A]);
+            }
+        }
+        // One critic per agent: block i through critic i; a shared critic takes all blocks.
+        self.critic.forward(false, &mut s.cc, &s.x, ablocks, b);
+        let scale = if self.actor.shared() { (n * b) as f32 } else { b as f32 };
+        s.dq.clear();
+        s.dq.resize(ablocks * b * heads, 0.0);
+        let mut aloss = 0.0f64;
+        for i in 0..n {
+            let q = self.critic.out(&s.cc, i);
+            for r in 0..b {
+                aloss -= q[r * heads] as f64;
+                s.dq[(i * b + r) * heads] = -1.0 / scale;
+            }
+        }
+        self.critic.backward(&mut s.cc, &s.dq, None);
+        s.dl.resize(n * b * A, 0.0);
+        for i in 0..n {
+            let dx = self.critic.dx(&s.cc, i);
+            let mut dhard = vec![0.0f32; b * A];
+            for r in 0..b {
+                dhard[r * A..(r + 1) * A].copy_from_slice(&dx[r * w + n * od + i * A..r * w + n * od + (i + 1) * A]);
+            }
+            st_bwd(&s.soft[i * b * A..(i + 1) * b * A], &dhard, A, 1.0, &mut s.dl[i * b * A..(i + 1) * b * A]);
+            // The logit regulariser reg * mean(z^2) (Lowe et al.'s MADDPG: 1e-3).
+            if logit_reg > 0.0 {
+                let z = self.actor.out(&s.ca, i);
+                let f = logit_reg / (scale * A as f32);
+                for (d, &zk) in s.dl[i * b * A..(i + 1) * b * A].iter_mut().zip(z) {
+                    *d += 2.0 * f * zk;
+                    aloss += (f * zk * zk) as f64 * (n * b) as f64;
+                }
+            }
+        }
+        s.grads.clear();
+        s.grads.resize(self.actor.params.len(), 0.0);
+        self.actor.backward(&mut s.ca, &s.dl, Some(&mut s.grads));
+        (aloss / (n * b) as f64) as f32
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::algo::AlgorithmKind;
+    use rand::{Rng, SeedableRng};
+
+    pub(super) fn batch(n: usize, od: usize, b: usize, seed: u64) -> Batch {
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
+        let mut v = |k: usize| (0..k).map(|_| rng.random_range(-1.0f32..1.0)).collect::<Vec<f32>>();
+        let (obs, next_obs, rewards) = (v(b * n * od), v(b * n * od), v(b));
+        let actions = (0..b * n).map(|k| (k * 7 % A) as u8).collect();
+        Batch { b, obs, next_obs, actions, rewards, dones: (0..b).map(|k| k % 3 == 0).collect() }
+    }
+
+    /// The actor loss with agent i's action `hard0 + y(theta) - y(theta0)` (the
+    /// straight-through estimator's function), from actor parameters `theta`.
+    fn st_loss(d: &Ddpg, theta: &[f32], bt: &Batch, seed: u64, update: u64, soft0: &[f32], hard0: &[f32]) -> f64 {
+        let (n, od, b) = (d.n, d.od, bt.b);
+        let mut actor = Stack { params: theta.to_vec(), ..clone_stack(&d.actor) };
+        actor.target = theta.to_vec();
+        let mut x = Vec::new();
+        agent_major(&bt.obs, n, od, &mut x);
+        let mut ca = StackCache::default();
+        actor.forward(false, &mut ca, &x, n, b);
+        let w = n * (od + A);
+        let mut cx = vec![0.0f32; n * b * w];
+        let (mut y, mut h) = (vec![0.0f32; b * A], vec![0.0f32; b * A]);
+        for i in 0..n {
+            let mut u = vec![0.0f32; b * A];
+            for r in 0..b {
+                for k in 0..A {
+                    u[r * A + k] = uniform(seed ^ SALT_UPDATE_GUMBEL, update, r as u64, i as u64, k as u64);
+                }
+            }
+            st_fwd(actor.out(&ca, i), &u, A, 1.0, &mut y, &mut h);
+            for r in 0..b {
+                let row = &mut cx[(i * b + r) * w..(i * b + r + 1) * w];
+                row[..n * od].copy_from_slice(&bt.obs[r * n * od..(r + 1) * n * od]);
+                for j in 0..n {
+                    row[n * od + j * A + bt.actions[r * n + j] as usize] = 1.0;
+                }
+                for k in 0..A {
+                    let e = (i * b + r) * A + k;
+                    row[n * od + i * A + k] = hard0[e] + y[r * A + k] - soft0[e];
+                }
+            }
+        }
+        let mut cc = StackCache::default();
+        d.critic.forward(false, &mut cc, &cx, n, b);
+        let heads = d.critic.dout();
+        let scale = if d.actor.shared() { (n * b) as f64 } else { b as f64 };
+        (0..n).map(|i| d.critic.out(&cc, i).chunks_exact(heads).map(|q| -(q[0] as f64)).sum::<f64>()).sum::<f64>()
+            / scale
+    }
+
+    fn clone_stack(s: &Stack) -> Stack {
+        Stack {
+            trunks: s.trunks.clone(),
+            ranges: s.ranges.clone(),
+            layout: s.layout.clone(),
+            params: s.params.clone(),
+            target: s.target.clone(),
+            adam: s.adam.clone(),
+        }
+    }
+
+    #[test]
+    fn the_actor_gradient_through_critic_and_gumbel_matches_finite_differences() {
+        // Shared and per-agent actors, one and two Q heads: the composed backward (critic
+        // input gradient -> straight-through Gumbel -> actor) against central differences
+        // of the straight-through function.
+        for (kind, share) in [(AlgorithmKind::Maddpg, true), (AlgorithmKind::Matd3, false)] {
+            let mut cfg = OffPolicyConfig::authors(kind);
+            cfg.hidden = 8;
+            cfg.share_policy = share;
+            let (n, od, b) = (2, 3, 6);
+            let mut d = Ddpg::new(&cfg, n, od, 5);
+            // Larger output weights than the 0.01 init, so that the logits matter.
+            let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(9);
+            for p in d.actor.params.iter_mut().chain(d.critic.params.iter_mut()) {
+                *p += rng.random_range(-0.3f32..0.3);
+            }
+            let bt = batch(n, od, b, 3);
+            d.actor_grad(&bt, 11, 4, 0.0);
+            let grads = d.scratch.grads.clone();
+            let (soft0, hard0) = (d.scratch.soft.clone(), d.scratch.hard.clone());
+            let theta0 = d.actor.params.clone();
+            let mut worst = 0.0f64;
+            for k in (0..theta0.len()).step_by(3) {
+                let mut best = f64::INFINITY;
+                for eps in [1e-3f32, 3e-4, 1e-4] {
+                    let mut t = theta0.clone();
+                    t[k] += eps;
+                    let fp = st_loss(&d, &t, &bt, 11, 4, &soft0, &hard0);
+                    t[k] -= 2.0 * eps;
+                    let fm = st_loss(&d, &t, &bt, 11, 4, &soft0, &hard0);
+                    let fd = (fp - fm) / (2.0 * eps as f64);
+                    let g = grads[k] as f64;
+                    best = best.min((fd - g).abs() / 1f64.max(fd.abs().max(g.abs())));
+                }
+                assert!(best < 5e-3, "{kind:?} actor param {k}: rel err {best:.2e}");
+                worst = worst.max(best);
+            }
+            eprintln!("{kind:?}: worst rel err {worst:.2e}");
+        }
+    }
+}
