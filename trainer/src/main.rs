@@ -182,9 +182,10 @@ struct TrainArgs {
     /// Environment-step budget (default: the authors' 2e6 for N <= 3, 5e6 above).
     #[arg(long)]
     env_steps: Option<u64>,
-    /// Parallel worlds per rollout.
-    #[arg(long, default_value_t = 128)]
-    worlds: usize,
+    /// Parallel worlds per rollout (default 128; 1 for the recurrent off-policy
+    /// variants, as the authors').
+    #[arg(long)]
+    worlds: Option<usize>,
     /// Seed of the run.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -455,7 +456,14 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
     let mut spec = recipe::spec(task, a.world.agents, method, a.preset, a.seed).map_err(Usage)?;
     apply_world_args(&a.world, &mut spec.env)?;
     let tc = &mut spec.train;
-    tc.worlds = a.worlds;
+    let recurrent_op = a.model.off_policy().is_some_and(|k| k.is_recurrent());
+    tc.worlds = a.worlds.unwrap_or(if recurrent_op { 1 } else { 128 });
+    if recurrent_op {
+        // One episode per iteration: checkpoints and evaluations as often in env-steps
+        // as with 128 worlds (unless set below).
+        tc.checkpoint_every *= 128;
+        tc.eval_every *= 128;
+    }
     tc.threads = a.threads;
     tc.eval_episodes = a.eval_episodes;
     tc.stop_at_success = a.stop_at_success;
@@ -492,6 +500,7 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
     if a.model.off_policy().is_some() {
         // MAPPO's minibatch split does not apply; one "minibatch" passes its check for any --worlds.
         tc.num_mini_batch = 1;
+        tc.chunk_len = tc.rollout_len;
     }
     tc.validate().map_err(|e| Usage(e.to_string()))?;
     if let Some(kind) = a.model.off_policy() {

@@ -1,4 +1,4 @@
-//! The off-policy baselines end to end: each MLP variant learns Target with one
+//! The off-policy baselines end to end: each (but RMADDPG, RMATD3) learns Target with one
 //! agent and no obstacles (its greedy return rises well above the fresh
 //! network's), its checkpoint is read by `trainer eval`, and a run stopped and
 //! resumed from a checkpoint ends bit-for-bit where an uninterrupted one does.
@@ -26,6 +26,7 @@ fn spec(kind: AlgorithmKind, agents: usize, worlds: usize, env_steps: u64) -> Ru
     s.algorithm = kind;
     s.train.worlds = worlds;
     s.train.num_mini_batch = 1;
+    s.train.chunk_len = s.train.rollout_len;
     s.train.env_steps = env_steps;
     s.train.eval_every = 0;
     s.train.eval_episodes = 100;
@@ -37,7 +38,7 @@ fn spec(kind: AlgorithmKind, agents: usize, worlds: usize, env_steps: u64) -> Ru
 }
 
 #[test]
-fn each_mlp_baseline_learns_one_agent_target_and_eval_reads_its_checkpoint() {
+fn maddpg_matd3_qmix_vdn_rqmix_rvdn_learn_one_agent_target_and_eval_reads_their_checkpoints() {
     // The value-based pair gains some 35 (-39 -> -1 / -4); the Gumbel actor-critics,
     // slower learners here as in the paper, about 9 (-30 -> -21) at this budget.
     for (kind, steps, gain) in [
@@ -45,8 +46,11 @@ fn each_mlp_baseline_learns_one_agent_target_and_eval_reads_its_checkpoint() {
         (AlgorithmKind::Vdn, 40_000, 15.0),
         (AlgorithmKind::Maddpg, 40_000, 5.0),
         (AlgorithmKind::Matd3, 40_000, 5.0),
+        // One world, one update of 32 whole episodes per episode (the authors' recurrent setup).
+        (AlgorithmKind::Rqmix, 20_000, 15.0),
+        (AlgorithmKind::Rvdn, 20_000, 15.0),
     ] {
-        let sp = spec(kind, 1, 8, steps);
+        let sp = spec(kind, 1, if kind.is_recurrent() { 1 } else { 8 }, steps);
         let env = sp.env.with_paper_reward();
         let before = OffPolicy::new(&sp).unwrap().evaluate_greedy(&env, 100, 1).unwrap();
         let out = tmp(kind.name());
@@ -76,13 +80,22 @@ fn each_mlp_baseline_learns_one_agent_target_and_eval_reads_its_checkpoint() {
 #[test]
 fn a_resumed_run_ends_bit_for_bit_where_an_uninterrupted_one_does() {
     // Two agents, shared and per-agent networks, buffers that wrap, MATD3's delayed
-    // actor and Gumbel draws, QMIX's mixer, VDN's hard target copies.
-    for (kind, share) in [(AlgorithmKind::Matd3, false), (AlgorithmKind::Qmix, true), (AlgorithmKind::Vdn, false)] {
-        let mut sp = spec(kind, 2, 4, 4 * 4 * 25);
+    // actor and Gumbel draws, QMIX's mixer, VDN's hard target copies, the recurrent
+    // variants' episode buffer.
+    for (kind, share) in [
+        (AlgorithmKind::Matd3, false),
+        (AlgorithmKind::Qmix, true),
+        (AlgorithmKind::Vdn, false),
+        (AlgorithmKind::Rmatd3, false),
+        (AlgorithmKind::Rqmix, true),
+    ] {
+        let rec = kind.is_recurrent();
+        let mut sp = spec(kind, 2, if rec { 2 } else { 4 }, 4 * if rec { 2 } else { 4 } * 25);
         sp.train.checkpoint_every = 2;
         let oc = sp.offpolicy.as_mut().unwrap();
-        oc.buffer_size = 250;
-        oc.batch_size = 16;
+        // Transitions, or episodes for the recurrent variants.
+        oc.buffer_size = if rec { 5 } else { 250 };
+        oc.batch_size = if rec { 2 } else { 16 };
         oc.share_policy = share;
         let (a, b) = (tmp(&format!("straight-{}", kind.name())), tmp(&format!("resumed-{}", kind.name())));
         train(&sp, &RunOptions { out: a.clone(), ..Default::default() }).unwrap();
@@ -112,11 +125,28 @@ fn a_resumed_run_ends_bit_for_bit_where_an_uninterrupted_one_does() {
 }
 
 #[test]
-fn the_recurrent_variants_say_they_are_not_there_yet() {
-    let o = Command::new(env!("CARGO_BIN_EXE_trainer"))
-        .args(["train", "--model", "rqmix", "--env-steps", "3200", "--out", tmp("rqmix").to_str().unwrap(), "--quiet"])
-        .output()
-        .unwrap();
-    assert_eq!(o.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("not implemented yet"));
+fn the_recurrent_actor_critics_train_and_eval_reads_their_checkpoints() {
+    // RMADDPG (one network per agent, as the authors' script) and RMATD3 on two agents:
+    // GRU actors and critics over whole episodes; no learning claim at this budget.
+    for model in ["rmaddpg", "rmatd3"] {
+        let out = tmp(model);
+        let o = out.to_str().unwrap();
+        let t = Command::new(env!("CARGO_BIN_EXE_trainer"))
+            .args(["train", "--model", model, "--agents", "2", "--obstacles", "1", "--env-steps", "1000"])
+            .args(["--batch-size", "8", "--eval-episodes", "4", "--quiet", "--out", o])
+            .output()
+            .unwrap();
+        assert!(t.status.success(), "{model}: {}", String::from_utf8_lossy(&t.stderr));
+        let spec: RunSpec = serde_json::from_slice(&std::fs::read(out.join("spec.json")).unwrap()).unwrap();
+        assert_eq!(spec.train.worlds, 1);
+        assert_eq!(spec.offpolicy.as_ref().unwrap().share_policy, model == "rmatd3");
+        let e = Command::new(env!("CARGO_BIN_EXE_trainer"))
+            .args(["eval", "--checkpoint", o, "--episodes", "4", "--json"])
+            .output()
+            .unwrap();
+        assert!(e.status.success(), "{model}: {}", String::from_utf8_lossy(&e.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&e.stdout).unwrap();
+        assert!(v["reward"].as_f64().unwrap().is_finite());
+        let _ = std::fs::remove_dir_all(&out);
+    }
 }

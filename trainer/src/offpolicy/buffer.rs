@@ -118,6 +118,132 @@ impl Buffer {
     }
 }
 
+/// The replay buffer of the recurrent variants: a ring of whole episodes of `t`
+/// steps (`t + 1` observations), sampled uniformly with replacement.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EpisodeBuffer {
+    /// Capacity in episodes.
+    pub cap: usize,
+    /// Agents.
+    pub n: usize,
+    /// Observation width of one agent.
+    pub od: usize,
+    /// Steps per episode.
+    pub t: usize,
+    /// Episodes stored (at most `cap`).
+    pub len: usize,
+    /// Next slot to write.
+    pub head: usize,
+    /// `[cap, t + 1, N, od]` observations.
+    pub obs: Vec<f32>,
+    /// `[cap, t, N]` actions.
+    pub actions: Vec<u8>,
+    /// `[cap, t]` team rewards.
+    pub rewards: Vec<f32>,
+    /// `[cap, t]` terminal flags (1 or 0).
+    pub dones: Vec<f32>,
+}
+
+/// A sampled minibatch of whole episodes, step-major for the networks.
+#[derive(Clone, Debug, Default)]
+pub struct SeqBatch {
+    /// Episodes.
+    pub b: usize,
+    /// Steps.
+    pub t: usize,
+    /// `[t + 1, N, B, od]` observations (agent-major blocks per step).
+    pub obs: Vec<f32>,
+    /// `[t + 1, B, N, od]` observations (the centralised input per step and sample).
+    pub state: Vec<f32>,
+    /// `[t, B, N]` actions.
+    pub actions: Vec<u8>,
+    /// `[t, B]` normalised rewards.
+    pub rewards: Vec<f32>,
+    /// `[t, B]` terminal flags.
+    pub dones: Vec<bool>,
+}
+
+impl EpisodeBuffer {
+    /// An empty buffer.
+    pub fn new(cap: usize, n: usize, od: usize, t: usize) -> Self {
+        EpisodeBuffer {
+            cap,
+            n,
+            od,
+            t,
+            len: 0,
+            head: 0,
+            obs: Vec::new(),
+            actions: Vec::new(),
+            rewards: Vec::new(),
+            dones: Vec::new(),
+        }
+    }
+
+    /// Stores one episode: `obs [t + 1, N, od]`, `actions [t, N]`, `rewards [t]`, `dones [t]`.
+    pub fn push(&mut self, obs: &[f32], actions: &[u8], rewards: &[f32], dones: &[f32]) {
+        let (wo, wa, t) = ((self.t + 1) * self.n * self.od, self.t * self.n, self.t);
+        assert!(obs.len() == wo && actions.len() == wa && rewards.len() == t && dones.len() == t);
+        if self.head == self.len && self.len < self.cap {
+            self.obs.extend_from_slice(obs);
+            self.actions.extend_from_slice(actions);
+            self.rewards.extend_from_slice(rewards);
+            self.dones.extend_from_slice(dones);
+        } else {
+            let h = self.head;
+            self.obs[h * wo..(h + 1) * wo].copy_from_slice(obs);
+            self.actions[h * wa..(h + 1) * wa].copy_from_slice(actions);
+            self.rewards[h * t..(h + 1) * t].copy_from_slice(rewards);
+            self.dones[h * t..(h + 1) * t].copy_from_slice(dones);
+        }
+        self.head = (self.head + 1) % self.cap;
+        self.len = (self.len + 1).min(self.cap);
+    }
+
+    /// Samples `b` episodes uniformly with replacement; rewards normalised as the
+    /// transition buffer's, over every stored step.
+    pub fn sample(&self, b: usize, normalise: bool, rng: &mut impl Rng, out: &mut SeqBatch) {
+        assert!(self.len > 0, "EpisodeBuffer::sample: empty buffer");
+        let (n, od, t) = (self.n, self.od, self.t);
+        let (mean, std) = if normalise {
+            let r = &self.rewards[..self.len * t];
+            let c = r.len() as f64;
+            let m = r.iter().map(|&v| v as f64).sum::<f64>() / c;
+            let v = r.iter().map(|&v| (v as f64 - m).powi(2)).sum::<f64>() / c;
+            (m as f32, v.sqrt() as f32)
+        } else {
+            (0.0, 1.0)
+        };
+        let inv = if std > 1e-6 { 1.0 / std } else { 1.0 };
+        let picks: Vec<usize> = (0..b).map(|_| rng.random_range(0..self.len)).collect();
+        out.b = b;
+        out.t = t;
+        out.obs.resize((t + 1) * n * b * od, 0.0);
+        out.state.resize((t + 1) * b * n * od, 0.0);
+        out.actions.resize(t * b * n, 0);
+        out.rewards.resize(t * b, 0.0);
+        out.dones.resize(t * b, false);
+        let wo = (t + 1) * n * od;
+        for (s, &e) in picks.iter().enumerate() {
+            for tt in 0..=t {
+                for i in 0..n {
+                    let src = e * wo + (tt * n + i) * od;
+                    let v = &self.obs[src..src + od];
+                    out.obs[((tt * n + i) * b + s) * od..((tt * n + i) * b + s + 1) * od].copy_from_slice(v);
+                    out.state[((tt * b + s) * n + i) * od..((tt * b + s) * n + i + 1) * od].copy_from_slice(v);
+                }
+            }
+            for tt in 0..t {
+                for i in 0..n {
+                    out.actions[(tt * b + s) * n + i] = self.actions[e * t * n + tt * n + i];
+                }
+                out.rewards[tt * b + s] = (self.rewards[e * t + tt] - mean) * inv;
+                out.dones[tt * b + s] = self.dones[e * t + tt] != 0.0;
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

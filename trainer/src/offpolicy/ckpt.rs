@@ -1,6 +1,7 @@
 //! Checkpoints of the off-policy runs: `checkpoints/iter-NNNNNN.offpolicy`, one
 //! file holding the spec, the counters, every network's online and target
-//! parameters and Adam state, and the replay buffer (a bit-for-bit resume
+//! parameters and Adam state, and the replay buffer of transitions or of whole
+//! episodes (a bit-for-bit resume
 //! needs all of it).
 //!
 //! Layout: the line `INFORMARL-OFFPOLICY 1`, a little-endian u64 header length,
@@ -27,6 +28,8 @@ struct Header {
     last_hard: u64,
     buffer_len: usize,
     buffer_head: usize,
+    episodes_len: usize,
+    episodes_head: usize,
     adam_t: Vec<(String, u64)>,
     tensors: Vec<(String, usize)>,
     checksum: String,
@@ -78,6 +81,12 @@ pub fn save(out: &Path, me: &OffPolicy, iteration: u64) -> Result<(), TrainError
     tensors.push(("buffer.actions".into(), b.actions.iter().map(|&a| a as f32).collect()));
     tensors.push(("buffer.rewards".into(), b.rewards.clone()));
     tensors.push(("buffer.dones".into(), b.dones.clone()));
+    if let Some(e) = &me.episodes {
+        tensors.push(("episodes.obs".into(), e.obs.clone()));
+        tensors.push(("episodes.actions".into(), e.actions.iter().map(|&a| a as f32).collect()));
+        tensors.push(("episodes.rewards".into(), e.rewards.clone()));
+        tensors.push(("episodes.dones".into(), e.dones.clone()));
+    }
     let mut data = Vec::new();
     for (_, t) in &tensors {
         for x in t {
@@ -92,6 +101,8 @@ pub fn save(out: &Path, me: &OffPolicy, iteration: u64) -> Result<(), TrainError
         last_hard: me.last_hard,
         buffer_len: b.len,
         buffer_head: b.head,
+        episodes_len: me.episodes.as_ref().map_or(0, |e| e.len),
+        episodes_head: me.episodes.as_ref().map_or(0, |e| e.head),
         adam_t,
         tensors: tensors.iter().map(|(n, t)| (n.clone(), t.len())).collect(),
         checksum: fnv(&data),
@@ -180,6 +191,17 @@ pub fn load(path: &Path) -> Result<(RunSpec, OffPolicy, u64), String> {
     b.head = header.buffer_head;
     if b.rewards.len() != b.len || b.obs.len() != b.len * b.n * b.od {
         return Err(bad("buffer sizes do not match its length"));
+    }
+    if let Some(e) = &mut me.episodes {
+        e.obs = take("episodes.obs", None)?;
+        e.actions = take("episodes.actions", None)?.into_iter().map(|a| a as u8).collect();
+        e.rewards = take("episodes.rewards", None)?;
+        e.dones = take("episodes.dones", None)?;
+        e.len = header.episodes_len;
+        e.head = header.episodes_head;
+        if e.rewards.len() != e.len * e.t || e.obs.len() != e.len * (e.t + 1) * e.n * e.od {
+            return Err(bad("episode buffer sizes do not match its length"));
+        }
     }
     me.env_steps = header.env_steps;
     me.updates = header.updates;

@@ -4,7 +4,7 @@
 //! heads with the minimum in the target and a delayed actor for MATD3
 //! ([`policy::qloss`]).
 
-use super::buffer::Batch;
+use super::buffer::{Batch, SeqBatch};
 use super::nets::{Stack, StackCache};
 use super::{uniform, OffPolicyConfig, TargetUpdate, SALT_TARGET_GUMBEL, SALT_UPDATE_GUMBEL};
 use policy::gumbel::{gumbel, onehot_argmax, st_bwd, st_fwd};
@@ -67,12 +67,23 @@ pub fn agent_major(obs: &[f32], n: usize, od: usize, out: &mut Vec<f32>) {
 }
 
 impl Ddpg {
-    /// Fresh networks for `n` agents with `od`-wide observations.
-    pub fn new(cfg: &OffPolicyConfig, n: usize, od: usize, seed: u64) -> Self {
+    /// Fresh networks for `n` agents with `od`-wide observations (GRU networks when `recurrent`).
+    pub fn new(cfg: &OffPolicyConfig, n: usize, od: usize, recurrent: bool, seed: u64) -> Self {
         let g = if cfg.share_policy { 1 } else { n };
         let heads = if cfg.twin_q { 2 } else { 1 };
-        let actor = Stack::new("actor", g, od, cfg.hidden, A, 0.01, cfg.lr, cfg.adam_eps, seed ^ 0xA0);
-        let critic = Stack::new("critic", g, n * (od + A), cfg.hidden, heads, 0.01, cfg.lr, cfg.adam_eps, seed ^ 0xC0);
+        let actor = Stack::new("actor", g, od, cfg.hidden, A, 0.01, recurrent, cfg.lr, cfg.adam_eps, seed ^ 0xA0);
+        let critic = Stack::new(
+            "critic",
+            g,
+            n * (od + A),
+            cfg.hidden,
+            heads,
+            0.01,
+            recurrent,
+            cfg.lr,
+            cfg.adam_eps,
+            seed ^ 0xC0,
+        );
         Ddpg { actor, critic, n, od, scratch: Scratch::default() }
     }
 
@@ -101,7 +112,7 @@ impl Ddpg {
         let mut st = DdpgStats::default();
         // Target actions from the target actors: greedy one-hot (MADDPG) or a Gumbel sample (MATD3).
         agent_major(&batch.next_obs, n, od, &mut s.x);
-        self.actor.forward(true, &mut s.ct, &s.x, n, b);
+        self.actor.forward(true, &mut s.ct, &s.x, 1, n, b);
         s.onehot.resize(b * n * A, 0.0);
         for i in 0..n {
             let z = self.actor.out(&s.ct, i);
@@ -119,7 +130,7 @@ impl Ddpg {
             }
         }
         Self::critic_input(&batch.next_obs, &s.onehot, n, od, cblocks, &mut s.x);
-        self.critic.forward(true, &mut s.ct, &s.x, cblocks, b);
+        self.critic.forward(true, &mut s.ct, &s.x, 1, cblocks, b);
         s.y.resize(cblocks, Vec::new());
         for j in 0..cblocks {
             s.y[j].resize(b, 0.0);
@@ -131,7 +142,7 @@ impl Ddpg {
             s.onehot[k * A + a as usize] = 1.0;
         }
         Self::critic_input(&batch.obs, &s.onehot, n, od, cblocks, &mut s.x);
-        self.critic.forward(false, &mut s.cc, &s.x, cblocks, b);
+        self.critic.forward(false, &mut s.cc, &s.x, 1, cblocks, b);
         s.dq.resize(cblocks * b * heads, 0.0);
         let mut loss = 0.0;
         for j in 0..cblocks {
@@ -159,6 +170,166 @@ impl Ddpg {
         st
     }
 
+    /// One update on whole episodes (RMADDPG, RMATD3): actors and critics are GRU
+    /// networks run over each episode from a zero state. The critic reads, at step
+    /// `tt`, all observations and all one-hot actions of that step; the target of step
+    /// `tt < t` is `r + gamma (1 - done) min_h Q'_h` at step `tt + 1` of the target
+    /// critic run over the whole episode with the target actors' actions.
+    pub fn update_seq(&mut self, cfg: &OffPolicyConfig, sb: &SeqBatch, seed: u64, update: u64) -> DdpgStats {
+        let (n, od, b, t) = (self.n, self.od, sb.b, sb.t);
+        let heads = self.critic.dout();
+        let cblocks = self.critic.trunks.len();
+        let w = n * (od + A);
+        let mut st = DdpgStats::default();
+        let s = &mut self.scratch;
+        // Critic inputs `[steps, blocks, B, w]` from per-step one-hot actions `[steps, B, N, A]`.
+        let fill = |x: &mut Vec<f32>, onehot: &[f32], steps: usize, blocks: usize| {
+            x.resize(steps * blocks * b * w, 0.0);
+            for tt in 0..steps {
+                for j in 0..blocks {
+                    for r in 0..b {
+                        let row = &mut x[((tt * blocks + j) * b + r) * w..((tt * blocks + j) * b + r + 1) * w];
+                        row[..n * od].copy_from_slice(&sb.state[(tt * b + r) * n * od..(tt * b + r + 1) * n * od]);
+                        row[n * od..].copy_from_slice(&onehot[(tt * b + r) * n * A..(tt * b + r + 1) * n * A]);
+                    }
+                }
+            }
+        };
+        // Target actions at every step.
+        self.actor.forward(true, &mut s.ct, &sb.obs, t + 1, n, b);
+        let mut oh_t = vec![0.0f32; (t + 1) * b * n * A];
+        for tt in 0..=t {
+            for i in 0..n {
+                let z = self.actor.out_at(&s.ct, tt, i);
+                for r in 0..b {
+                    let mut p = [0.0f32; A];
+                    for k in 0..A {
+                        p[k] = z[r * A + k];
+                        if cfg.target_gumbel {
+                            let key =
+                                uniform(seed ^ SALT_TARGET_GUMBEL, update, (tt * b + r) as u64, i as u64, k as u64);
+                            p[k] += gumbel(key);
+                        }
+                    }
+                    let o = ((tt * b + r) * n + i) * A;
+                    onehot_argmax(&p, A, &mut oh_t[o..o + A]);
+                }
+            }
+        }
+        fill(&mut s.x, &oh_t, t + 1, cblocks);
+        self.critic.forward(true, &mut s.ct, &s.x, t + 1, cblocks, b);
+        s.y.resize(cblocks, Vec::new());
+        for j in 0..cblocks {
+            s.y[j].resize(t * b, 0.0);
+            for tt in 0..t {
+                let q1 = self.critic.out_at(&s.ct, tt + 1, j);
+                let (r0, r1) = (tt * b, (tt + 1) * b);
+                td_targets(&sb.rewards[r0..r1], &sb.dones[r0..r1], q1, heads, cfg.gamma, &mut s.y[j][r0..r1]);
+            }
+        }
+        // Online critic on the buffer's actions.
+        let mut oh_b = vec![0.0f32; t * b * n * A];
+        for (k, &a) in sb.actions.iter().enumerate() {
+            oh_b[k * A + a as usize] = 1.0;
+        }
+        fill(&mut s.x, &oh_b, t, cblocks);
+        self.critic.forward(false, &mut s.cc, &s.x, t, cblocks, b);
+        s.dq.clear();
+        s.dq.resize(t * cblocks * b * heads, 0.0);
+        let mut loss = 0.0;
+        for tt in 0..t {
+            for j in 0..cblocks {
+                let q = self.critic.out_at(&s.cc, tt, j);
+                st.q_mean += q.chunks_exact(heads).map(|r| r[0]).sum::<f32>() / (t * b * cblocks) as f32;
+                let o = (tt * cblocks + j) * b * heads;
+                loss += mse_heads(q, &s.y[j][tt * b..(tt + 1) * b], heads, t * b, &mut s.dq[o..o + b * heads]);
+            }
+        }
+        st.critic_loss = (loss / cblocks as f64) as f32;
+        s.grads.clear();
+        s.grads.resize(self.critic.params.len(), 0.0);
+        self.critic.backward(&mut s.cc, &s.dq, Some(&mut s.grads));
+        st.critic_grad_norm = self.critic.step(&mut s.grads, cfg.max_grad_norm);
+        if (update + 1) % cfg.policy_delay as u64 != 0 {
+            return st;
+        }
+        // Actor: at every step, agent i's action its straight-through Gumbel sample.
+        self.actor.forward(false, &mut s.ca, &sb.obs[..t * n * b * od], t, n, b);
+        s.soft.resize(t * n * b * A, 0.0);
+        s.hard.resize(t * n * b * A, 0.0);
+        s.u.resize(b * A, 0.0);
+        for tt in 0..t {
+            for i in 0..n {
+                for r in 0..b {
+                    for k in 0..A {
+                        let key = uniform(seed ^ SALT_UPDATE_GUMBEL, update, (tt * b + r) as u64, i as u64, k as u64);
+                        s.u[r * A + k] = key;
+                    }
+                }
+                let o = (tt * n + i) * b * A;
+                let z = self.actor.out_at(&s.ca, tt, i);
+                st_fwd(z, &s.u, A, 1.0, &mut s.soft[o..o + b * A], &mut s.hard[o..o + b * A]);
+            }
+        }
+        fill(&mut s.x, &oh_b, t, n);
+        for tt in 0..t {
+            for i in 0..n {
+                for r in 0..b {
+                    let row = ((tt * n + i) * b + r) * w;
+                    let h = ((tt * n + i) * b + r) * A;
+                    s.x[row + n * od + i * A..row + n * od + (i + 1) * A].copy_from_slice(&s.hard[h..h + A]);
+                }
+            }
+        }
+        self.critic.forward(false, &mut s.cc, &s.x, t, n, b);
+        let scale = if self.actor.shared() { (t * n * b) as f32 } else { (t * b) as f32 };
+        s.dq.clear();
+        s.dq.resize(t * n * b * heads, 0.0);
+        let mut aloss = 0.0f64;
+        for tt in 0..t {
+            for i in 0..n {
+                let q = self.critic.out_at(&s.cc, tt, i);
+                for r in 0..b {
+                    aloss -= q[r * heads] as f64;
+                    s.dq[((tt * n + i) * b + r) * heads] = -1.0 / scale;
+                }
+            }
+        }
+        self.critic.backward(&mut s.cc, &s.dq, None);
+        s.dl.resize(t * n * b * A, 0.0);
+        let mut dhard = vec![0.0f32; b * A];
+        let f = cfg.actor_logit_reg / (scale * A as f32);
+        for tt in 0..t {
+            for i in 0..n {
+                let dx = self.critic.dx_at(&s.cc, tt, i);
+                for r in 0..b {
+                    dhard[r * A..(r + 1) * A]
+                        .copy_from_slice(&dx[r * w + n * od + i * A..r * w + n * od + (i + 1) * A]);
+                }
+                let o = (tt * n + i) * b * A;
+                st_bwd(&s.soft[o..o + b * A], &dhard, A, 1.0, &mut s.dl[o..o + b * A]);
+                if f > 0.0 {
+                    let z = self.actor.out_at(&s.ca, tt, i);
+                    for (d, &zk) in s.dl[o..o + b * A].iter_mut().zip(z) {
+                        *d += 2.0 * f * zk;
+                    }
+                }
+            }
+        }
+        st.actor_loss = Some((aloss / (t * n * b) as f64) as f32);
+        s.grads.clear();
+        s.grads.resize(self.actor.params.len(), 0.0);
+        self.actor.backward(&mut s.ca, &s.dl, Some(&mut s.grads));
+        let mut grads = std::mem::take(&mut s.grads);
+        st.actor_grad_norm = Some(self.actor.step(&mut grads, cfg.max_grad_norm));
+        self.scratch.grads = grads;
+        if let TargetUpdate::Soft { tau } = cfg.target_update {
+            self.actor.soft_update(tau);
+            self.critic.soft_update(tau);
+        }
+        st
+    }
+
     /// The actor loss `-Q_1(s, a)` (agent i's action its straight-through Gumbel sample,
     /// the others' the buffer's) of `batch`, its gradient left in the scratch gradient.
     /// The critic's input `[B, w]` of block i is kept for tests.
@@ -175,7 +346,7 @@ impl Ddpg {
         // others' from the buffer; loss -Q (head 0), mean over the samples (and the
         // agents, when one actor is shared).
         agent_major(&batch.obs, n, od, &mut s.x);
-        self.actor.forward(false, &mut s.ca, &s.x, n, b);
+        self.actor.forward(false, &mut s.ca, &s.x, 1, n, b);
         s.soft.resize(n * b * A, 0.0);
         s.hard.resize(n * b * A, 0.0);
         s.u.resize(b * A, 0.0);
@@ -202,7 +373,7 @@ impl Ddpg {
             }
         }
         // One critic per agent: block i through critic i; a shared critic takes all blocks.
-        self.critic.forward(false, &mut s.cc, &s.x, ablocks, b);
+        self.critic.forward(false, &mut s.cc, &s.x, 1, ablocks, b);
         let scale = if self.actor.shared() { (n * b) as f32 } else { b as f32 };
         s.dq.clear();
         s.dq.resize(ablocks * b * heads, 0.0);
@@ -263,7 +434,7 @@ mod tests {
         let mut x = Vec::new();
         agent_major(&bt.obs, n, od, &mut x);
         let mut ca = StackCache::default();
-        actor.forward(false, &mut ca, &x, n, b);
+        actor.forward(false, &mut ca, &x, 1, n, b);
         let w = n * (od + A);
         let mut cx = vec![0.0f32; n * b * w];
         let (mut y, mut h) = (vec![0.0f32; b * A], vec![0.0f32; b * A]);
@@ -288,7 +459,7 @@ mod tests {
             }
         }
         let mut cc = StackCache::default();
-        d.critic.forward(false, &mut cc, &cx, n, b);
+        d.critic.forward(false, &mut cc, &cx, 1, n, b);
         let heads = d.critic.dout();
         let scale = if d.actor.shared() { (n * b) as f64 } else { b as f64 };
         (0..n).map(|i| d.critic.out(&cc, i).chunks_exact(heads).map(|q| -(q[0] as f64)).sum::<f64>()).sum::<f64>()
@@ -316,7 +487,7 @@ mod tests {
             cfg.hidden = 8;
             cfg.share_policy = share;
             let (n, od, b) = (2, 3, 6);
-            let mut d = Ddpg::new(&cfg, n, od, 5);
+            let mut d = Ddpg::new(&cfg, n, od, false, 5);
             // Larger output weights than the 0.01 init, so that the logits matter.
             let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(9);
             for p in d.actor.params.iter_mut().chain(d.critic.params.iter_mut()) {

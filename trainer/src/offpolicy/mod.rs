@@ -21,7 +21,7 @@ use crate::algo::{AlgoStats, Algorithm, AlgorithmKind, IterationReport};
 use crate::eval::EVAL_SEED_OFFSET;
 use crate::model::ObsSource;
 use crate::run::{RunOptions, RunSpec, TrainError};
-use buffer::{Batch, Buffer};
+use buffer::{Batch, Buffer, EpisodeBuffer, SeqBatch};
 use ddpg::{agent_major, Ddpg};
 use nets::{Stack, StackCache};
 use policy::gumbel::{argmax, gumbel};
@@ -77,9 +77,11 @@ pub struct OffPolicyConfig {
     pub gamma: f32,
     /// Gradient-norm clip (authors: 10).
     pub max_grad_norm: f32,
-    /// Replay capacity in transitions (authors: 500k MADDPG/MATD3, 5000 QMIX/VDN).
+    /// Replay capacity in transitions (authors: 500k MADDPG/MATD3, 5000 QMIX/VDN); in
+    /// whole episodes for the recurrent variants (authors: 5000).
     pub buffer_size: usize,
-    /// Minibatch in transitions (authors: 1000 MADDPG/MATD3, 32 QMIX/VDN).
+    /// Minibatch in transitions (authors: 1000 MADDPG/MATD3, 32 QMIX/VDN); in whole
+    /// episodes for the recurrent variants (authors: 32).
     pub batch_size: usize,
     /// Target updates.
     pub target_update: TargetUpdate,
@@ -111,18 +113,35 @@ pub struct OffPolicyConfig {
 impl OffPolicyConfig {
     /// The authors' settings of `kind` (an off-policy kind).
     pub fn authors(kind: AlgorithmKind) -> Self {
-        let ddpg = matches!(kind, AlgorithmKind::Maddpg | AlgorithmKind::Matd3);
-        let td3 = kind == AlgorithmKind::Matd3;
+        use AlgorithmKind as K;
+        let ddpg = matches!(kind, K::Maddpg | K::Matd3 | K::Rmaddpg | K::Rmatd3);
+        let td3 = matches!(kind, K::Matd3 | K::Rmatd3);
+        let rec = kind.is_recurrent();
         OffPolicyConfig {
             hidden: 64,
             lr: 7e-4,
             adam_eps: 1e-5,
             gamma: 0.99,
             max_grad_norm: 10.0,
-            buffer_size: if ddpg { 500_000 } else { 5000 },
-            batch_size: if ddpg { 1000 } else { 32 },
-            target_update: if kind == AlgorithmKind::Vdn {
+            buffer_size: if rec {
+                5000
+            } else if ddpg {
+                500_000
+            } else {
+                5000
+            },
+            batch_size: if rec {
+                32
+            } else if ddpg {
+                1000
+            } else {
+                32
+            },
+            target_update: if kind == K::Vdn {
                 TargetUpdate::Hard { every_env_steps: 200 }
+            } else if kind == K::Rvdn {
+                // The authors' every 200 episodes, of 25 steps.
+                TargetUpdate::Hard { every_env_steps: 200 * 25 }
             } else {
                 TargetUpdate::Soft { tau: 0.005 }
             },
@@ -130,7 +149,7 @@ impl OffPolicyConfig {
             epsilon_finish: 0.05,
             epsilon_anneal_env_steps: 50_000,
             reward_normalisation: true,
-            share_policy: true,
+            share_policy: kind != K::Rmaddpg,
             twin_q: td3,
             policy_delay: if td3 { 2 } else { 1 },
             target_gumbel: td3,
@@ -244,8 +263,10 @@ pub struct OffPolicy {
     pub od: usize,
     /// Networks.
     pub nets: Nets,
-    /// Replay buffer.
+    /// Replay buffer of transitions (MLP variants).
     pub buffer: Buffer,
+    /// Replay buffer of whole episodes (recurrent variants).
+    pub episodes: Option<EpisodeBuffer>,
     /// Updates done.
     pub updates: u64,
     /// Env-steps done.
@@ -254,18 +275,13 @@ pub struct OffPolicy {
     pub last_hard: u64,
     env: Option<VecEnv>,
     batch: Batch,
+    seq_batch: SeqBatch,
 }
 
 impl OffPolicy {
     /// Fresh networks and an empty buffer for `spec`.
     pub fn new(spec: &RunSpec) -> Result<Self, String> {
         let kind = spec.algorithm;
-        if kind.is_recurrent() {
-            return Err(format!(
-                "--model {}: the recurrent off-policy variants are not implemented yet (the MLP ones are: maddpg, matd3, qmix, vdn)",
-                kind.name()
-            ));
-        }
         let cfg = spec.offpolicy.clone().unwrap_or_else(|| OffPolicyConfig::authors(kind));
         cfg.validate()?;
         let mode = match spec.source {
@@ -276,14 +292,22 @@ impl OffPolicy {
         let (n, od) = (spec.env.agents, probe.obs_dim(mode));
         let seed = spec.train.seed;
         let nets = match kind {
-            AlgorithmKind::Maddpg | AlgorithmKind::Matd3 => Nets::Ddpg(Ddpg::new(&cfg, n, od, seed)),
-            AlgorithmKind::Qmix => Nets::Qmix(Qmix::new(&cfg, n, od, true, seed)),
-            AlgorithmKind::Vdn => Nets::Qmix(Qmix::new(&cfg, n, od, false, seed)),
-            _ => unreachable!("checked above"),
+            AlgorithmKind::Maddpg | AlgorithmKind::Matd3 | AlgorithmKind::Rmaddpg | AlgorithmKind::Rmatd3 => {
+                Nets::Ddpg(Ddpg::new(&cfg, n, od, kind.is_recurrent(), seed))
+            }
+            AlgorithmKind::Qmix | AlgorithmKind::Rqmix => {
+                Nets::Qmix(Qmix::new(&cfg, n, od, true, kind.is_recurrent(), seed))
+            }
+            AlgorithmKind::Vdn | AlgorithmKind::Rvdn => {
+                Nets::Qmix(Qmix::new(&cfg, n, od, false, kind.is_recurrent(), seed))
+            }
+            AlgorithmKind::Mappo => return Err("MAPPO is not an off-policy algorithm".into()),
         };
         Ok(OffPolicy {
             spec: spec.clone(),
-            buffer: Buffer::new(cfg.buffer_size, n, od),
+            buffer: Buffer::new(if kind.is_recurrent() { 1 } else { cfg.buffer_size }, n, od),
+            episodes: kind.is_recurrent().then(|| EpisodeBuffer::new(cfg.buffer_size, n, od, spec.env.episode_len)),
+            seq_batch: SeqBatch::default(),
             cfg,
             mode,
             n,
@@ -329,12 +353,25 @@ impl OffPolicy {
     /// Actions `[K, N]` of the worlds of `env` from observations `obs [K, N, od]`: greedy,
     /// or explored (uniform with probability epsilon, else a Gumbel sample of the
     /// actor (MADDPG, MATD3) or the argmax of Q (QMIX, VDN)).
-    fn act(&self, env: &VecEnv, obs: &[f32], cache: &mut StackCache, eps: Option<f32>, actions: &mut [u8]) {
+    /// `h [N, K, hidden]`: the recurrent variants' states, carried from step to step.
+    fn act(
+        &self,
+        env: &VecEnv,
+        obs: &[f32],
+        cache: &mut StackCache,
+        eps: Option<f32>,
+        h: &mut [f32],
+        actions: &mut [u8],
+    ) {
         let (n, od, k) = (self.n, self.od, env.worlds());
         let mut x = Vec::new();
         agent_major(obs, n, od, &mut x);
         let net = self.nets.acting();
-        net.forward(false, cache, &x, n, k);
+        if net.recurrent() {
+            net.forward_step(cache, &x, n, k, h);
+        } else {
+            net.forward(false, cache, &x, 1, n, k);
+        }
         let seed = self.spec.train.seed;
         let gumbel_explore = matches!(self.nets, Nets::Ddpg(_));
         for i in 0..n {
@@ -370,14 +407,27 @@ impl OffPolicy {
         let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(
             (seed ^ SALT_SAMPLE).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ self.updates.wrapping_mul(0xBF58_476D_1CE4_E5B9),
         );
-        self.buffer.sample(self.cfg.batch_size, self.cfg.reward_normalisation, &mut rng, &mut self.batch);
+        let seq = match &self.episodes {
+            Some(eb) => {
+                eb.sample(self.cfg.batch_size, self.cfg.reward_normalisation, &mut rng, &mut self.seq_batch);
+                true
+            }
+            None => {
+                self.buffer.sample(self.cfg.batch_size, self.cfg.reward_normalisation, &mut rng, &mut self.batch);
+                false
+            }
+        };
         let out = match &mut self.nets {
             Nets::Ddpg(d) => {
-                let s = d.update(&self.cfg, &self.batch, seed, self.updates);
+                let s = if seq {
+                    d.update_seq(&self.cfg, &self.seq_batch, seed, self.updates)
+                } else {
+                    d.update(&self.cfg, &self.batch, seed, self.updates)
+                };
                 (s.critic_loss, s.actor_loss, s.q_mean, s.critic_grad_norm)
             }
             Nets::Qmix(q) => {
-                let s = q.update(&self.cfg, &self.batch);
+                let s = if seq { q.update_seq(&self.cfg, &self.seq_batch) } else { q.update(&self.cfg, &self.batch) };
                 if let TargetUpdate::Soft { tau } = self.cfg.target_update {
                     q.soft_update(tau);
                 }
@@ -418,9 +468,10 @@ impl OffPolicy {
         let (mut actions, mut rewards) = (vec![0u8; k * n], vec![0.0; k * n]);
         let mut cache = StackCache::default();
         let mut eps = Vec::new();
+        let mut h = vec![0.0f32; n * k * self.nets.acting().hidden()];
         for _ in 0..env.episode_len {
             venv.obs(self.mode, &mut obs);
-            self.act(&venv, &obs, &mut cache, None, &mut actions);
+            self.act(&venv, &obs, &mut cache, None, &mut h, &mut actions);
             venv.step(&actions, &mut rewards);
         }
         for w in 0..k {
@@ -462,22 +513,64 @@ impl Algorithm for OffPolicy {
         let (mut sums, mut pi_sum, mut pi_count, mut count) = ([0.0f64; 3], 0.0f64, 0u32, 0u32);
         let mut update_s = 0.0;
         env.obs(self.mode, &mut obs);
-        for _ in 0..ep_len {
+        let recurrent = self.episodes.is_some();
+        let mut h = vec![0.0f32; if recurrent { n * k * self.nets.acting().hidden() } else { 0 }];
+        // Recurrent variants: each world's episode, `[K, T + 1, N, od]` observations etc.
+        let (wo, wa) = ((ep_len + 1) * n * od, ep_len * n);
+        let mut ep_obs = vec![0.0f32; if recurrent { k * wo } else { 0 }];
+        let mut ep_act = vec![0u8; if recurrent { k * wa } else { 0 }];
+        let mut ep_rew = vec![0.0f32; if recurrent { k * ep_len } else { 0 }];
+        let mut ep_done = vec![0.0f32; if recurrent { k * ep_len } else { 0 }];
+        for t in 0..ep_len {
             let eps = self.epsilon(self.env_steps);
-            self.act(&env, &obs, &mut cache, Some(eps), &mut actions);
+            self.act(&env, &obs, &mut cache, Some(eps), &mut h, &mut actions);
             env.step(&actions, &mut rewards);
             env.obs(self.mode, &mut next);
             for w in 0..k {
                 let done = env.steps_done(w) >= ep_len;
                 let (o, a) = (&obs[w * n * od..(w + 1) * n * od], &actions[w * n..(w + 1) * n]);
-                self.buffer.push(o, a, rewards[w * n], &next[w * n * od..(w + 1) * n * od], done);
+                if recurrent {
+                    ep_obs[w * wo + t * n * od..w * wo + (t + 1) * n * od].copy_from_slice(o);
+                    if t + 1 == ep_len {
+                        ep_obs[w * wo + (t + 1) * n * od..(w + 1) * wo]
+                            .copy_from_slice(&next[w * n * od..(w + 1) * n * od]);
+                    }
+                    ep_act[w * wa + t * n..w * wa + (t + 1) * n].copy_from_slice(a);
+                    ep_rew[w * ep_len + t] = rewards[w * n];
+                    ep_done[w * ep_len + t] = if done { 1.0 } else { 0.0 };
+                } else {
+                    self.buffer.push(o, a, rewards[w * n], &next[w * n * od..(w + 1) * n * od], done);
+                }
                 if done {
                     episodes.push(env.episode_metrics(w));
                 }
             }
             self.env_steps += k as u64;
             std::mem::swap(&mut obs, &mut next);
-            if self.buffer.len >= self.cfg.batch_size {
+            // Recurrent variants: the episodes go in at the end, one update per episode.
+            let updates_now = if recurrent {
+                if t + 1 < ep_len {
+                    0
+                } else {
+                    let eb = self.episodes.as_mut().expect("recurrent");
+                    for w in 0..k {
+                        eb.push(
+                            &ep_obs[w * wo..(w + 1) * wo],
+                            &ep_act[w * wa..(w + 1) * wa],
+                            &ep_rew[w * ep_len..(w + 1) * ep_len],
+                            &ep_done[w * ep_len..(w + 1) * ep_len],
+                        );
+                    }
+                    if eb.len >= self.cfg.batch_size {
+                        k
+                    } else {
+                        0
+                    }
+                }
+            } else {
+                usize::from(self.buffer.len >= self.cfg.batch_size)
+            };
+            for _ in 0..updates_now {
                 let t1 = Instant::now();
                 let (l, pi, q, g) = self.learn();
                 update_s += t1.elapsed().as_secs_f64();
@@ -503,7 +596,7 @@ impl Algorithm for OffPolicy {
             q_grad_norm: (sums[2] / c) as f32,
             epsilon: self.epsilon(self.env_steps),
             updates: self.updates,
-            buffer_len: self.buffer.len,
+            buffer_len: self.episodes.as_ref().map_or(self.buffer.len, |e| e.len),
         };
         let total = t0.elapsed().as_secs_f64();
         Ok(IterationReport {

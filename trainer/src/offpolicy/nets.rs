@@ -2,9 +2,10 @@
 //! buffer: one network shared by every agent (`count` 1) or one per agent
 //! (`count` N), with their target copy and Adam state.
 //!
-//! Inputs are agent-major blocks of `b` rows: block `j` (rows `j * b .. (j + 1) * b`)
-//! goes through trunk `j` when there is one per block, all blocks through trunk 0
-//! in one pass when it is shared.
+//! Inputs are `t` steps (1 for the MLP variants) of agent-major blocks of `b`
+//! rows, `[t, blocks, b, din]`: block `j` goes through trunk `j` when there is one
+//! per block, all blocks through trunk 0 in one pass when it is shared. Recurrent
+//! trunks (a GRU after the MLP) start every sequence from a zero state at step 0.
 
 use policy::layout::ParamLayout;
 use policy::optim::{clip_grad_norm, Adam};
@@ -36,11 +37,15 @@ pub struct StackCache {
     b: usize,
     /// Blocks of the last pass.
     blocks: usize,
+    /// Steps of the last pass.
+    t: usize,
+    /// Gather scratch (per-agent networks over several steps).
+    tmp: Vec<f32>,
 }
 
 impl Stack {
-    /// `count` trunks `din -> 64 ReLU -> 64 ReLU -> dout` (LayerNorms as [`Trunk`]),
-    /// output gain `out_gain`, tensors named `{prefix}{j}.`, initialised from `seed`.
+    /// `count` trunks `din -> 64 ReLU -> 64 ReLU [-> GRU(64)] -> dout` (LayerNorms as
+    /// [`Trunk`]), output gain `out_gain`, tensors named `{prefix}{j}.`, initialised from `seed`.
     #[allow(clippy::too_many_arguments)]
     pub fn new(
         prefix: &str,
@@ -49,6 +54,7 @@ impl Stack {
         hidden: usize,
         dout: usize,
         out_gain: f32,
+        recurrent: bool,
         lr: f32,
         eps: f32,
         seed: u64,
@@ -63,7 +69,7 @@ impl Stack {
                 hidden,
                 dout,
                 out_gain,
-                false,
+                recurrent,
                 Activation::Relu,
                 &mut layout,
             ));
@@ -80,6 +86,16 @@ impl Stack {
         self.trunks[0].din()
     }
 
+    /// Whether the trunks carry a GRU state.
+    pub fn recurrent(&self) -> bool {
+        self.trunks[0].recurrent()
+    }
+
+    /// Recurrent state width.
+    pub fn hidden(&self) -> usize {
+        self.trunks[0].hidden()
+    }
+
     /// Output width.
     pub fn dout(&self) -> usize {
         self.trunks[0].dout()
@@ -90,59 +106,115 @@ impl Stack {
         self.trunks.len() == 1
     }
 
-    /// Forward of `blocks` blocks of `b` rows `x [blocks * b, din]` with the online
-    /// (`target` false) or target parameters.
-    pub fn forward(&self, target: bool, c: &mut StackCache, x: &[f32], blocks: usize, b: usize) {
+    /// Forward of `t` steps of `blocks` blocks of `b` rows, `x [t, blocks, b, din]`, with
+    /// the online (`target` false) or target parameters.
+    pub fn forward(&self, target: bool, c: &mut StackCache, x: &[f32], t: usize, blocks: usize, b: usize) {
         let p = if target { &self.target } else { &self.params };
-        let din = self.din();
-        assert_eq!(x.len(), blocks * b * din, "Stack::forward: input length");
+        let (din, hid) = (self.din(), self.trunks[0].hidden());
+        assert_eq!(x.len(), t * blocks * b * din, "Stack::forward: input length");
+        assert!(self.shared() || blocks == self.trunks.len(), "Stack::forward: one block per network");
         c.b = b;
         c.blocks = blocks;
+        c.t = t;
         let passes = if self.shared() { 1 } else { blocks };
-        assert!(self.shared() || blocks == self.trunks.len(), "Stack::forward: one block per network");
         c.caches.resize_with(passes.max(c.caches.len()), TrunkCache::default);
-        let rows = if self.shared() { blocks * b } else { b };
+        let seqs = if self.shared() { blocks * b } else { b };
+        let mut reset = vec![false; t * seqs];
+        reset[..seqs].fill(true);
+        let h0 = vec![0.0f32; if self.trunks[0].recurrent() { seqs * hid } else { 0 }];
         for j in 0..passes {
             let cache = &mut c.caches[j];
-            cache.input(rows, din).copy_from_slice(&x[j * rows * din..(j + 1) * rows * din]);
-            self.trunks[j].forward(p, cache, 1, rows, &vec![false; rows], 1, &[]);
+            let z = cache.input(t * seqs, din);
+            if self.shared() {
+                z.copy_from_slice(x);
+            } else {
+                for tt in 0..t {
+                    let src = ((tt * blocks + j) * b) * din;
+                    z[tt * b * din..(tt + 1) * b * din].copy_from_slice(&x[src..src + b * din]);
+                }
+            }
+            self.trunks[j].forward(p, cache, t, seqs, &reset, 1, &h0);
         }
     }
 
-    /// `[b, dout]` output of block `j` of the last pass.
+    /// One step of recurrent trunks from the states `h [blocks, b, hidden]` (updated in
+    /// place; zero them where an episode starts), online parameters, `x [blocks, b, din]`;
+    /// outputs as after [`Stack::forward`] with one step.
+    pub fn forward_step(&self, c: &mut StackCache, x: &[f32], blocks: usize, b: usize, h: &mut [f32]) {
+        let (din, hid) = (self.din(), self.trunks[0].hidden());
+        assert!(self.trunks[0].recurrent() && h.len() == blocks * b * hid, "Stack::forward_step: recurrent states");
+        c.b = b;
+        c.blocks = blocks;
+        c.t = 1;
+        let passes = if self.shared() { 1 } else { blocks };
+        c.caches.resize_with(passes.max(c.caches.len()), TrunkCache::default);
+        let seqs = if self.shared() { blocks * b } else { b };
+        let reset = vec![false; seqs];
+        for j in 0..passes {
+            let cache = &mut c.caches[j];
+            cache.input(seqs, din).copy_from_slice(&x[j * seqs * din..(j + 1) * seqs * din]);
+            let hj = &mut h[j * seqs * hid..(j + 1) * seqs * hid];
+            self.trunks[j].forward(&self.params, cache, 1, seqs, &reset, 1, hj);
+            hj.copy_from_slice(cache.h_last());
+        }
+    }
+
+    /// `[b, dout]` output of block `j` of the last (one-step) pass.
     pub fn out<'a>(&self, c: &'a StackCache, j: usize) -> &'a [f32] {
+        self.out_at(c, 0, j)
+    }
+
+    /// `[b, dout]` output of block `j` at step `tt` of the last pass.
+    pub fn out_at<'a>(&self, c: &'a StackCache, tt: usize, j: usize) -> &'a [f32] {
         let (b, d) = (c.b, self.dout());
         if self.shared() {
-            &c.caches[0].out()[j * b * d..(j + 1) * b * d]
+            let o = (tt * c.blocks + j) * b * d;
+            &c.caches[0].out()[o..o + b * d]
         } else {
-            c.caches[j].out()
+            &c.caches[j].out()[tt * b * d..(tt + 1) * b * d]
         }
     }
 
-    /// Backward of the last online pass from `dout [blocks * b, dout]`: accumulates the
+    /// Backward of the last online pass from `dout [t, blocks, b, dout]`: accumulates the
     /// parameter gradient into `grads` when given, else only the input gradient
     /// (then read by [`Stack::dx`]).
     pub fn backward(&self, c: &mut StackCache, dout: &[f32], grads: Option<&mut [f32]>) {
-        let (b, d) = (c.b, self.dout());
-        let passes = if self.shared() { 1 } else { c.blocks };
-        let rows = if self.shared() { c.blocks * b } else { b };
+        let (b, d, t, blocks) = (c.b, self.dout(), c.t, c.blocks);
+        assert_eq!(dout.len(), t * blocks * b * d, "Stack::backward: output gradient length");
         let mut grads = grads;
-        for j in 0..passes {
-            let dj = &dout[j * rows * d..(j + 1) * rows * d];
+        if self.shared() {
             match grads.as_deref_mut() {
-                Some(g) => self.trunks[j].backward(&self.params, &mut c.caches[j], dj, g),
-                None => self.trunks[j].backward_input(&self.params, &mut c.caches[j], dj),
+                Some(g) => self.trunks[0].backward(&self.params, &mut c.caches[0], dout, g),
+                None => self.trunks[0].backward_input(&self.params, &mut c.caches[0], dout),
+            }
+            return;
+        }
+        for j in 0..blocks {
+            c.tmp.resize(t * b * d, 0.0);
+            for tt in 0..t {
+                let src = ((tt * blocks + j) * b) * d;
+                c.tmp[tt * b * d..(tt + 1) * b * d].copy_from_slice(&dout[src..src + b * d]);
+            }
+            match grads.as_deref_mut() {
+                Some(g) => self.trunks[j].backward(&self.params, &mut c.caches[j], &c.tmp, g),
+                None => self.trunks[j].backward_input(&self.params, &mut c.caches[j], &c.tmp),
             }
         }
     }
 
-    /// `[b, din]` input gradient of block `j` after [`Stack::backward`].
+    /// `[b, din]` input gradient of block `j` (one-step pass) after [`Stack::backward`].
     pub fn dx<'a>(&self, c: &'a StackCache, j: usize) -> &'a [f32] {
+        self.dx_at(c, 0, j)
+    }
+
+    /// `[b, din]` input gradient of block `j` at step `tt` after [`Stack::backward`].
+    pub fn dx_at<'a>(&self, c: &'a StackCache, tt: usize, j: usize) -> &'a [f32] {
         let (b, d) = (c.b, self.din());
         if self.shared() {
-            &c.caches[0].dz()[j * b * d..(j + 1) * b * d]
+            let o = (tt * c.blocks + j) * b * d;
+            &c.caches[0].dz()[o..o + b * d]
         } else {
-            c.caches[j].dz()
+            &c.caches[j].dz()[tt * b * d..(tt + 1) * b * d]
         }
     }
 

@@ -4,7 +4,7 @@
 //! (QMIX's hypernetworks over the concatenated observations, or VDN's sum), one
 //! optimiser and one gradient-norm clip over agents and mixer together.
 
-use super::buffer::Batch;
+use super::buffer::{Batch, SeqBatch};
 use super::ddpg::agent_major;
 use super::nets::{Stack, StackCache};
 use super::OffPolicyConfig;
@@ -72,10 +72,11 @@ pub struct QmixStats {
 }
 
 impl Qmix {
-    /// Fresh networks for `n` agents with `od`-wide observations; QMIX when `mix`, else VDN.
-    pub fn new(cfg: &OffPolicyConfig, n: usize, od: usize, mix: bool, seed: u64) -> Self {
+    /// Fresh networks for `n` agents with `od`-wide observations; QMIX when `mix`, else
+    /// VDN; GRU agent networks when `recurrent`.
+    pub fn new(cfg: &OffPolicyConfig, n: usize, od: usize, mix: bool, recurrent: bool, seed: u64) -> Self {
         let g = if cfg.share_policy { 1 } else { n };
-        let q = Stack::new("q", g, od, cfg.hidden, A, 0.01, cfg.lr, cfg.adam_eps, seed ^ 0x90);
+        let q = Stack::new("q", g, od, cfg.hidden, A, 0.01, recurrent, cfg.lr, cfg.adam_eps, seed ^ 0x90);
         let mixer = mix.then(|| {
             let mut layout = ParamLayout::new();
             let mixer = QMixer::new("mixer.", n, n * od, cfg.hypernet_hidden, cfg.mixer_embed, &mut layout);
@@ -93,7 +94,7 @@ impl Qmix {
         let s = &mut self.s;
         // Chosen-action values q [B, N].
         agent_major(&batch.obs, n, od, &mut s.x);
-        self.q.forward(false, &mut s.c_obs, &s.x, n, b);
+        self.q.forward(false, &mut s.c_obs, &s.x, 1, n, b);
         s.q.resize(b * n, 0.0);
         for i in 0..n {
             let z = self.q.out(&s.c_obs, i);
@@ -103,8 +104,8 @@ impl Qmix {
         }
         // Double Q: argmax of the online network, value of the target network.
         agent_major(&batch.next_obs, n, od, &mut s.x);
-        self.q.forward(false, &mut s.c_next, &s.x, n, b);
-        self.q.forward(true, &mut s.c_tgt, &s.x, n, b);
+        self.q.forward(false, &mut s.c_next, &s.x, 1, n, b);
+        self.q.forward(true, &mut s.c_tgt, &s.x, 1, n, b);
         s.qn.resize(b * n, 0.0);
         for i in 0..n {
             let (zo, zt) = (self.q.out(&s.c_next, i), self.q.out(&s.c_tgt, i));
@@ -159,7 +160,14 @@ impl Qmix {
             }
         }
         self.q.backward(&mut s.c_obs, &s.dl, Some(&mut s.gq));
-        // One clip over agents and mixer (the authors' one optimiser).
+        st.grad_norm = self.clip_and_step(cfg);
+        st
+    }
+
+    /// One clip over agents and mixer (the authors' one optimiser), then the Adam steps;
+    /// returns the norm before clipping.
+    fn clip_and_step(&mut self, cfg: &OffPolicyConfig) -> f32 {
+        let s = &mut self.s;
         let has_mixer = self.mixer.is_some();
         let sumsq: f64 =
             s.gq.iter().chain(if has_mixer { s.gm.iter() } else { [].iter() }).map(|&g| (g as f64).powi(2)).sum();
@@ -169,11 +177,88 @@ impl Qmix {
             s.gq.iter_mut().for_each(|g| *g *= f);
             s.gm.iter_mut().for_each(|g| *g *= f);
         }
-        st.grad_norm = norm;
         self.q.adam.step(&mut self.q.params, &s.gq);
         if let Some(m) = &mut self.mixer {
             m.adam.step(&mut m.params, &s.gm);
         }
+        norm
+    }
+
+    /// One update on whole episodes (the recurrent variants): the agent networks run
+    /// over the `t + 1` observations of each episode from a zero state, the TD error of
+    /// every step `tt < t` counts once (mean over steps and episodes).
+    pub fn update_seq(&mut self, cfg: &OffPolicyConfig, sb: &SeqBatch) -> QmixStats {
+        let (n, od, b, t) = (self.n, self.od, sb.b, sb.t);
+        let rows = t * b;
+        let s = &mut self.s;
+        self.q.forward(false, &mut s.c_obs, &sb.obs, t + 1, n, b);
+        self.q.forward(true, &mut s.c_tgt, &sb.obs, t + 1, n, b);
+        s.q.resize(rows * n, 0.0);
+        s.qn.resize(rows * n, 0.0);
+        for tt in 0..t {
+            for i in 0..n {
+                let zo = self.q.out_at(&s.c_obs, tt, i);
+                let zo1 = self.q.out_at(&s.c_obs, tt + 1, i);
+                let zt1 = self.q.out_at(&s.c_tgt, tt + 1, i);
+                for r in 0..b {
+                    let k = (tt * b + r) * n + i;
+                    s.q[k] = zo[r * A + sb.actions[k] as usize];
+                    s.qn[k] = zt1[r * A + argmax(&zo1[r * A..(r + 1) * A])];
+                }
+            }
+        }
+        let sw = n * od;
+        let (st_now, st_next) = (&sb.state[..rows * sw], &sb.state[b * sw..(t + 1) * b * sw]);
+        s.tot.resize(rows, 0.0);
+        let mut y = vec![0.0f32; rows];
+        match &self.mixer {
+            Some(m) => {
+                m.mixer.forward(&m.target, &mut s.m_tgt, &s.qn, st_next, rows);
+                y.copy_from_slice(s.m_tgt.out());
+                m.mixer.forward(&m.params, &mut s.m_on, &s.q, st_now, rows);
+                s.tot.copy_from_slice(s.m_on.out());
+            }
+            None => {
+                vdn_fwd(&s.qn, n, &mut y);
+                vdn_fwd(&s.q, n, &mut s.tot);
+            }
+        }
+        for k in 0..rows {
+            y[k] = sb.rewards[k] + if sb.dones[k] { 0.0 } else { cfg.gamma * y[k] };
+        }
+        let mut st = QmixStats::default();
+        s.dtot.resize(rows, 0.0);
+        s.dq.resize(rows * n, 0.0);
+        let mut loss = 0.0f64;
+        for k in 0..rows {
+            let e = s.tot[k] - y[k];
+            loss += (e as f64).powi(2);
+            s.dtot[k] = 2.0 * e / rows as f32;
+            st.q_mean += s.tot[k] / rows as f32;
+        }
+        st.loss = (loss / rows as f64) as f32;
+        s.gq.clear();
+        s.gq.resize(self.q.params.len(), 0.0);
+        match &self.mixer {
+            Some(m) => {
+                s.gm.clear();
+                s.gm.resize(m.params.len(), 0.0);
+                m.mixer.backward(&m.params, &mut s.m_on, &s.dtot, &mut s.gm, &mut s.dq);
+            }
+            None => vdn_bwd(&s.dtot, n, &mut s.dq),
+        }
+        s.dl.clear();
+        s.dl.resize((t + 1) * n * b * A, 0.0);
+        for tt in 0..t {
+            for i in 0..n {
+                for r in 0..b {
+                    let k = (tt * b + r) * n + i;
+                    s.dl[((tt * n + i) * b + r) * A + sb.actions[k] as usize] = s.dq[k];
+                }
+            }
+        }
+        self.q.backward(&mut s.c_obs, &s.dl, Some(&mut s.gq));
+        st.grad_norm = self.clip_and_step(cfg);
         st
     }
 
