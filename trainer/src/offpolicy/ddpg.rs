@@ -253,6 +253,43 @@ impl Ddpg {
         if (update + 1) % cfg.policy_delay as u64 != 0 {
             return st;
         }
+        st.actor_loss = Some(self.actor_grad_seq(sb, seed, update, cfg.actor_logit_reg));
+        let s = &mut self.scratch;
+        let mut grads = std::mem::take(&mut s.grads);
+        st.actor_grad_norm = Some(self.actor.step(&mut grads, cfg.max_grad_norm));
+        self.scratch.grads = grads;
+        if let TargetUpdate::Soft { tau } = cfg.target_update {
+            self.actor.soft_update(tau);
+            self.critic.soft_update(tau);
+        }
+        st
+    }
+
+    /// RMADDPG's actor loss over whole episodes (agent i's action at every step its
+    /// straight-through Gumbel sample, the others' the buffer's), its gradient left in
+    /// the scratch gradient.
+    pub fn actor_grad_seq(&mut self, sb: &SeqBatch, seed: u64, update: u64, logit_reg: f32) -> f32 {
+        let (n, od, b, t) = (self.n, self.od, sb.b, sb.t);
+        let heads = self.critic.dout();
+        let w = n * (od + A);
+        let s = &mut self.scratch;
+        // Critic inputs `[steps, blocks, B, w]` from per-step one-hot actions `[steps, B, N, A]`.
+        let fill = |x: &mut Vec<f32>, onehot: &[f32], steps: usize, blocks: usize| {
+            x.resize(steps * blocks * b * w, 0.0);
+            for tt in 0..steps {
+                for j in 0..blocks {
+                    for r in 0..b {
+                        let row = &mut x[((tt * blocks + j) * b + r) * w..((tt * blocks + j) * b + r + 1) * w];
+                        row[..n * od].copy_from_slice(&sb.state[(tt * b + r) * n * od..(tt * b + r + 1) * n * od]);
+                        row[n * od..].copy_from_slice(&onehot[(tt * b + r) * n * A..(tt * b + r + 1) * n * A]);
+                    }
+                }
+            }
+        };
+        let mut oh_b = vec![0.0f32; t * b * n * A];
+        for (k, &a) in sb.actions.iter().enumerate() {
+            oh_b[k * A + a as usize] = 1.0;
+        }
         // Actor: at every step, agent i's action its straight-through Gumbel sample.
         self.actor.forward(false, &mut s.ca, &sb.obs[..t * n * b * od], t, n, b);
         s.soft.resize(t * n * b * A, 0.0);
@@ -298,7 +335,7 @@ impl Ddpg {
         self.critic.backward(&mut s.cc, &s.dq, None);
         s.dl.resize(t * n * b * A, 0.0);
         let mut dhard = vec![0.0f32; b * A];
-        let f = cfg.actor_logit_reg / (scale * A as f32);
+        let f = logit_reg / (scale * A as f32);
         for tt in 0..t {
             for i in 0..n {
                 let dx = self.critic.dx_at(&s.cc, tt, i);
@@ -316,18 +353,10 @@ impl Ddpg {
                 }
             }
         }
-        st.actor_loss = Some((aloss / (t * n * b) as f64) as f32);
         s.grads.clear();
         s.grads.resize(self.actor.params.len(), 0.0);
         self.actor.backward(&mut s.ca, &s.dl, Some(&mut s.grads));
-        let mut grads = std::mem::take(&mut s.grads);
-        st.actor_grad_norm = Some(self.actor.step(&mut grads, cfg.max_grad_norm));
-        self.scratch.grads = grads;
-        if let TargetUpdate::Soft { tau } = cfg.target_update {
-            self.actor.soft_update(tau);
-            self.critic.soft_update(tau);
-        }
-        st
+        (aloss / (t * n * b) as f64) as f32
     }
 
     /// The actor loss `-Q_1(s, a)` (agent i's action its straight-through Gumbel sample,
@@ -514,6 +543,125 @@ mod tests {
                 assert!(best < 5e-3, "{kind:?} actor param {k}: rel err {best:.2e}");
                 worst = worst.max(best);
             }
+            assert!(grads.iter().any(|g| g.abs() > 1e-4), "{kind:?}: a vanishing gradient checks nothing");
+            eprintln!("{kind:?}: worst rel err {worst:.2e}");
+        }
+    }
+
+    fn seq_batch(n: usize, od: usize, b: usize, t: usize, seed: u64) -> SeqBatch {
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
+        // [B, t + 1, N, od] episodes, laid out as the buffer's sample does.
+        let ep: Vec<f32> = (0..b * (t + 1) * n * od).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+        let mut sb = SeqBatch {
+            b,
+            t,
+            obs: vec![0.0; (t + 1) * n * b * od],
+            state: vec![0.0; (t + 1) * b * n * od],
+            actions: (0..t * b * n).map(|k| (k * 3 % A) as u8).collect(),
+            rewards: (0..t * b).map(|_| rng.random_range(-1.0f32..1.0)).collect(),
+            dones: (0..t * b).map(|k| k / b == t - 1).collect(),
+        };
+        for r in 0..b {
+            for tt in 0..=t {
+                for i in 0..n {
+                    let v = &ep[((r * (t + 1) + tt) * n + i) * od..((r * (t + 1) + tt) * n + i + 1) * od];
+                    sb.obs[((tt * n + i) * b + r) * od..((tt * n + i) * b + r + 1) * od].copy_from_slice(v);
+                    sb.state[((tt * b + r) * n + i) * od..((tt * b + r) * n + i + 1) * od].copy_from_slice(v);
+                }
+            }
+        }
+        sb
+    }
+
+    fn st_loss_seq(
+        d: &Ddpg,
+        theta: &[f32],
+        sb: &SeqBatch,
+        seed: u64,
+        update: u64,
+        soft0: &[f32],
+        hard0: &[f32],
+    ) -> f64 {
+        let (n, od, b, t) = (d.n, d.od, sb.b, sb.t);
+        let mut actor = clone_stack(&d.actor);
+        actor.params = theta.to_vec();
+        let mut ca = StackCache::default();
+        actor.forward(false, &mut ca, &sb.obs[..t * n * b * od], t, n, b);
+        let w = n * (od + A);
+        let mut cx = vec![0.0f32; t * n * b * w];
+        let (mut y, mut h) = (vec![0.0f32; b * A], vec![0.0f32; b * A]);
+        for tt in 0..t {
+            for i in 0..n {
+                let mut u = vec![0.0f32; b * A];
+                for r in 0..b {
+                    for k in 0..A {
+                        u[r * A + k] =
+                            uniform(seed ^ SALT_UPDATE_GUMBEL, update, (tt * b + r) as u64, i as u64, k as u64);
+                    }
+                }
+                st_fwd(actor.out_at(&ca, tt, i), &u, A, 1.0, &mut y, &mut h);
+                for r in 0..b {
+                    let row = &mut cx[((tt * n + i) * b + r) * w..((tt * n + i) * b + r + 1) * w];
+                    row[..n * od].copy_from_slice(&sb.state[(tt * b + r) * n * od..(tt * b + r + 1) * n * od]);
+                    for j in 0..n {
+                        row[n * od + j * A + sb.actions[(tt * b + r) * n + j] as usize] = 1.0;
+                    }
+                    for k in 0..A {
+                        let e = ((tt * n + i) * b + r) * A + k;
+                        row[n * od + i * A + k] = hard0[e] + y[r * A + k] - soft0[e];
+                    }
+                }
+            }
+        }
+        let mut cc = StackCache::default();
+        d.critic.forward(false, &mut cc, &cx, t, n, b);
+        let heads = d.critic.dout();
+        let scale = if d.actor.shared() { (t * n * b) as f64 } else { (t * b) as f64 };
+        let mut l = 0.0;
+        for tt in 0..t {
+            for i in 0..n {
+                l -= d.critic.out_at(&cc, tt, i).chunks_exact(heads).map(|q| q[0] as f64).sum::<f64>();
+            }
+        }
+        l / scale
+    }
+
+    #[test]
+    fn the_recurrent_actor_gradient_through_gru_critic_and_gumbel_matches_finite_differences() {
+        // RMADDPG (per-agent networks) and RMATD3 (shared, two heads): GRU actor and critic
+        // over 3-step episodes; the composed backward against central differences.
+        for (kind, share) in [(AlgorithmKind::Rmaddpg, false), (AlgorithmKind::Rmatd3, true)] {
+            let mut cfg = OffPolicyConfig::authors(kind);
+            cfg.hidden = 6;
+            cfg.share_policy = share;
+            let (n, od, b, t) = (2, 3, 4, 3);
+            let mut d = Ddpg::new(&cfg, n, od, true, 8);
+            let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(10);
+            for p in d.actor.params.iter_mut().chain(d.critic.params.iter_mut()) {
+                *p += rng.random_range(-0.3f32..0.3);
+            }
+            let sb = seq_batch(n, od, b, t, 4);
+            d.actor_grad_seq(&sb, 12, 5, 0.0);
+            let grads = d.scratch.grads.clone();
+            let (soft0, hard0) = (d.scratch.soft.clone(), d.scratch.hard.clone());
+            let theta0 = d.actor.params.clone();
+            let mut worst = 0.0f64;
+            for k in (0..theta0.len()).step_by(3) {
+                let mut best = f64::INFINITY;
+                for eps in [1e-3f32, 3e-4, 1e-4] {
+                    let mut th = theta0.clone();
+                    th[k] += eps;
+                    let fp = st_loss_seq(&d, &th, &sb, 12, 5, &soft0, &hard0);
+                    th[k] -= 2.0 * eps;
+                    let fm = st_loss_seq(&d, &th, &sb, 12, 5, &soft0, &hard0);
+                    let fd = (fp - fm) / (2.0 * eps as f64);
+                    let g = grads[k] as f64;
+                    best = best.min((fd - g).abs() / 1f64.max(fd.abs().max(g.abs())));
+                }
+                assert!(best < 5e-3, "{kind:?} actor param {k}: rel err {best:.2e}");
+                worst = worst.max(best);
+            }
+            assert!(grads.iter().any(|g| g.abs() > 1e-4), "{kind:?}: a vanishing gradient checks nothing");
             eprintln!("{kind:?}: worst rel err {worst:.2e}");
         }
     }
