@@ -1,24 +1,34 @@
 #!/usr/bin/env bash
 # The main job on built-in defaults: builds the workspace, trains InforMARL on the
-# Target task (3 agents, 3 obstacles, the authors' MAPPO settings) and prints the
-# evaluation table, then runs the trained policy as a swarm (world-server and one
-# agent-proc per agent over iceoryx2 shared memory, 20 greedy episodes) and prints
-# its metrics and decentralisation latency.
+# Target task with 3 agents and the transfer recipe (`--preset transfer`: the mean
+# in layer 0, obstacles drawn from 0..10 per episode; trainer/SCALING.md), prints
+# its evaluation table, then evaluates the same policy with 3, 7, 10 and 15 agents
+# (obstacles 0..10, 100 greedy episodes each), and finally runs it with 15 agents
+# as a swarm (one agent process each over iceoryx2 shared memory, 20 greedy
+# episodes) and prints the swarm's metrics and decentralisation latency.
 #
-#   scripts/main.sh [TRAINER_TRAIN_ARGS...]    e.g. --preset fast --stop-at-success 99 --eval-every 5
+#   scripts/main.sh [TRAINER_TRAIN_ARGS...]    e.g. --preset paper (the authors' settings, 2M env-steps)
 #
-# Extra arguments go to `trainer train` (see `trainer train --help`); the run lands
-# in runs/main-<date>-<time>/.
+# Extra arguments go to `trainer train` (see `trainer train --help`); without a
+# `--preset` the transfer preset is used. The run lands in runs/main-<date>-<time>/.
+# SWARM_AGENTS=N changes the swarm's agent count (default 15).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo build --release --workspace
 BIN="${CARGO_TARGET_DIR:-target}/release"
 OUT="runs/main-$(date +%Y%m%d-%H%M%S)"
-"$BIN/trainer" train --task target --out "$OUT" "$@"
-# The swarm serves the run's agents and obstacles (spec.json: env).
-field() { grep -o "\"$1\": *[0-9]*" "$OUT/spec.json" | head -1 | grep -o '[0-9]*$'; }
-AGENTS="$(field agents)"
-OBSTACLES="$(field obstacles_min)..$(field obstacles_max)"
+PRESET=(--preset transfer)
+for a in "$@"; do
+    case "$a" in --preset | --preset=*) PRESET=() ;; esac
+done
+"$BIN/trainer" train --task target --out "$OUT" "${PRESET[@]}" "$@"
 echo
-echo "running the trained policy as a swarm: world-server + $AGENTS agent processes, 20 greedy episodes"
-scripts/launch-swarm.sh --agents "$AGENTS" --obstacles "$OBSTACLES" --episodes 20 --greedy --checkpoint "$OUT" --bin-dir "$BIN"
+echo "the same policy with more agents than it was trained with (obstacles drawn from 0..10, 100 greedy episodes each):"
+printf '%-8s %s\n' "agents" "summary"
+for m in 3 7 10 15; do
+    printf '%-8s %s\n' "$m" "$("$BIN/trainer" eval --checkpoint "$OUT" --agents "$m" --obstacles 0..10 --json)"
+done
+SWARM_AGENTS="${SWARM_AGENTS:-15}"
+echo
+echo "running the trained policy as a swarm: a world server + $SWARM_AGENTS agent processes, obstacles 0..10, 20 greedy episodes"
+scripts/launch-swarm.sh --agents "$SWARM_AGENTS" --obstacles 0..10 --episodes 20 --greedy --checkpoint "$OUT" --bin-dir "$BIN"

@@ -113,9 +113,9 @@ pub enum Preset {
     /// (the whole rollout), which learns Target several times faster per
     /// env-step and per second here (see trainer/README.md for the runs).
     Fast,
-    /// Trained once, run with any number of agents: the fast setting with agent
-    /// counts mixed per iteration, rewards per agent, obstacles 0..10, a raised
-    /// collision penalty and the mean in layer 0 (trainer/docs/SCALING.md).
+    /// Trained once, run with any number of agents: the fast setting with the
+    /// mean in layer 0, obstacles drawn from 0..10 per episode and a training
+    /// collision penalty of 10, 640k env-steps (trainer/SCALING.md).
     Transfer,
 }
 
@@ -125,13 +125,9 @@ impl Preset {
         match self {
             Preset::Paper => TrainConfig::default(),
             Preset::Fast => TrainConfig { num_mini_batch: 1, ..TrainConfig::default() },
-            Preset::Transfer => TrainConfig {
-                num_mini_batch: 1,
-                agent_mix: TRANSFER_AGENT_MIX.to_vec(),
-                reward_per_agent: true,
-                env_steps: TRANSFER_ENV_STEPS,
-                ..TrainConfig::default()
-            },
+            Preset::Transfer => {
+                TrainConfig { num_mini_batch: 1, env_steps: TRANSFER_ENV_STEPS, ..TrainConfig::default() }
+            }
         }
     }
 
@@ -146,10 +142,8 @@ impl Preset {
     }
 }
 
-/// Agent counts the transfer preset trains with (one per iteration in turn).
-pub const TRANSFER_AGENT_MIX: [usize; 5] = [3, 5, 7, 10, 15];
 /// The transfer preset's env-step budget.
-pub const TRANSFER_ENV_STEPS: u64 = 960_000;
+pub const TRANSFER_ENV_STEPS: u64 = 640_000;
 
 /// A config that cannot run, naming the field and what to do.
 #[derive(Debug, Clone, PartialEq)]

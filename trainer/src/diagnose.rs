@@ -17,7 +17,7 @@
 //!   the two is within 0.15 of its own goal, and obstacle overlaps;
 //! - the success rate with sampled instead of greedy actions.
 //!
-//! Trainer docs (`trainer/docs/SCALING.md`) hold what it found.
+//! Trainer docs (`trainer/SCALING.md`) hold what it found.
 
 use crate::eval::EVAL_SEED_OFFSET;
 use crate::model::Model;

@@ -63,7 +63,7 @@ pub struct Options {
     pub seeds: u64,
     /// Output folder.
     pub out: PathBuf,
-    /// Settings of every job (the transfer experiment's fixed-n columns drop the preset's agent mix).
+    /// Settings of every job (`--preset transfer`: the transfer recipe for every n).
     pub preset: Preset,
     /// Env-step budget of every job (default: the preset's for the job's N).
     pub env_steps: Option<u64>,
@@ -130,11 +130,8 @@ pub struct Plan {
     pub note: &'static str,
 }
 
-fn job_spec(task: Task, n: usize, method: Method, o: &Options, seed: u64, keep_mix: bool) -> Result<RunSpec, String> {
+fn job_spec(task: Task, n: usize, method: Method, o: &Options, seed: u64) -> Result<RunSpec, String> {
     let mut spec = recipe::spec(task, n, method, o.preset, seed)?;
-    if !keep_mix {
-        spec.train.agent_mix.clear();
-    }
     if let Some(s) = o.env_steps {
         spec.train.env_steps = s;
     }
@@ -169,7 +166,7 @@ pub fn plan(o: &Options) -> Result<Plan, String> {
             for n in [3usize, 7, 10] {
                 for (m, name) in methods {
                     let group = format!("{}-target-n{n}", m.label());
-                    add_group(group.clone(), &|s| job_spec(Task::Target, n, m, o, s, false))?;
+                    add_group(group.clone(), &|s| job_spec(Task::Target, n, m, o, s))?;
                     let p = match (m, n) {
                         (Method::Informarl, 3) => paper(205.24, 0.17, 1.45, 100.0),
                         (Method::Informarl, 7) => paper(399.01, 0.37, 3.72, 100.0),
@@ -179,7 +176,7 @@ pub fn plan(o: &Options) -> Result<Plan, String> {
                         (Method::Rmappo(ObsMode::Global), 10) => paper(366.81, 0.44, 6.93, 79.0),
                         _ => Paper::default(),
                     };
-                    let test = job_spec(Task::Target, n, m, o, 1, false)?.env.with_paper_reward();
+                    let test = job_spec(Task::Target, n, m, o, 1)?.env.with_paper_reward();
                     cells.push(Cell { group, label: format!("{name}, N={n}"), test, per_agent: false, paper: p });
                 }
             }
@@ -205,24 +202,16 @@ pub fn plan(o: &Options) -> Result<Plan, String> {
                 };
                 paper(v.0, v.1, v.2, v.3)
             };
-            let mut trainings: Vec<(String, String, usize, bool)> = [3usize, 7, 10]
-                .iter()
-                .map(|&n| (format!("informarl-target-n{n}"), format!("trained n={n}"), n, false))
-                .collect();
-            if !o.preset.config().agent_mix.is_empty() {
-                trainings.push(("informarl-target-mix".into(), "trained with the preset's mix".into(), 3, true));
-            }
-            for (group, name, n, mix) in &trainings {
-                let (n, mix) = (*n, *mix);
-                add_group(group.clone(), &|s| job_spec(Task::Target, n, Method::Informarl, o, s, mix))?;
+            for n in [3usize, 7, 10] {
+                let group = format!("informarl-target-n{n}");
+                add_group(group.clone(), &|s| job_spec(Task::Target, n, Method::Informarl, o, s))?;
                 for m in [3usize, 7, 10, 15] {
-                    let p = if mix { Paper::default() } else { table2(n, m) };
                     cells.push(Cell {
                         group: group.clone(),
-                        label: format!("{name}, tested m={m}"),
+                        label: format!("trained n={n}, tested m={m}"),
                         test: target_test(m, (0, 10)),
                         per_agent: true,
-                        paper: p,
+                        paper: table2(n, m),
                     });
                 }
             }
@@ -250,8 +239,8 @@ pub fn plan(o: &Options) -> Result<Plan, String> {
             };
             for task in [Task::Coverage, Task::Formation, Task::Line] {
                 let g = format!("informarl-{}-n3", task.name());
-                add_group(g.clone(), &|s| job_spec(task, 3, Method::Informarl, o, s, false))?;
-                let base = job_spec(task, 3, Method::Informarl, o, 1, false)?.env.with_paper_reward();
+                add_group(g.clone(), &|s| job_spec(task, 3, Method::Informarl, o, s))?;
+                let base = job_spec(task, 3, Method::Informarl, o, 1)?.env.with_paper_reward();
                 for m in [3usize, 7] {
                     cells.push(Cell {
                         group: g.clone(),
@@ -264,8 +253,8 @@ pub fn plan(o: &Options) -> Result<Plan, String> {
                 for n in [3usize, 7] {
                     let g = format!("rmappo-global-{}-n{n}", task.name());
                     let method = Method::Rmappo(ObsMode::Global);
-                    add_group(g.clone(), &|s| job_spec(task, n, method, o, s, false))?;
-                    let test = job_spec(task, n, method, o, 1, false)?.env.with_paper_reward();
+                    add_group(g.clone(), &|s| job_spec(task, n, method, o, s))?;
+                    let test = job_spec(task, n, method, o, 1)?.env.with_paper_reward();
                     cells.push(Cell {
                         group: g,
                         label: format!("{}: RMAPPO global trained and tested m={n}", task.name()),
@@ -281,7 +270,7 @@ pub fn plan(o: &Options) -> Result<Plan, String> {
             for rho in [0.1f32, 0.2, 0.5, 1.0, 2.0, 5.0] {
                 let g = format!("informarl-target-n3-rho{rho}");
                 let spec_of = |s| -> Result<RunSpec, String> {
-                    let mut sp = job_spec(Task::Target, 3, Method::Informarl, o, s, false)?;
+                    let mut sp = job_spec(Task::Target, 3, Method::Informarl, o, s)?;
                     sp.env.sensing_radius = rho;
                     Ok(sp)
                 };
@@ -303,8 +292,8 @@ pub fn plan(o: &Options) -> Result<Plan, String> {
                 (Method::InformarlConcatCritic, "concatenated observations"),
             ] {
                 let g = format!("{}-target-n3", m.label());
-                add_group(g.clone(), &|s| job_spec(Task::Target, 3, m, o, s, false))?;
-                let test = job_spec(Task::Target, 3, m, o, 1, false)?.env.with_paper_reward();
+                add_group(g.clone(), &|s| job_spec(Task::Target, 3, m, o, s))?;
+                let test = job_spec(Task::Target, 3, m, o, 1)?.env.with_paper_reward();
                 cells.push(Cell { group: g, label: name.into(), test, per_agent: false, paper: Paper::default() });
             }
             note =
@@ -608,12 +597,14 @@ mod tests {
     }
 
     #[test]
-    fn the_transfer_plan_adds_the_mix_column_only_for_a_mixing_preset() {
+    fn the_transfer_plan_trains_each_n_with_the_presets_network_and_tests_every_m() {
         let fast = plan(&opts(Name::Transfer)).unwrap();
         assert_eq!(fast.cells.len(), 12);
+        assert!(fast.jobs.iter().all(|j| j.spec.model.layer0_agg == policy::Layer0Agg::Sum));
         let tr = plan(&Options { preset: Preset::Transfer, ..opts(Name::Transfer) }).unwrap();
-        assert_eq!(tr.cells.len(), 16);
-        assert!(tr.jobs.iter().filter(|j| j.group.ends_with("-mix")).all(|j| !j.spec.train.agent_mix.is_empty()));
-        assert!(tr.jobs.iter().filter(|j| !j.group.ends_with("-mix")).all(|j| j.spec.train.agent_mix.is_empty()));
+        assert_eq!(tr.cells.len(), 12);
+        assert!(tr.jobs.iter().all(|j| j.spec.model.layer0_agg == policy::Layer0Agg::Mean
+            && j.spec.env.obstacles_max == 10
+            && j.spec.train.env_steps == crate::config::TRANSFER_ENV_STEPS));
     }
 }

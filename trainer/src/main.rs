@@ -264,7 +264,7 @@ struct ExperimentArgs {
     /// Output folder (default: experiments/NAME).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Settings of every job (transfer: its fixed-n columns drop the preset's agent mix).
+    /// Settings of every job (paper, fast, or transfer: the transfer recipe for every n).
     #[arg(long, value_enum, default_value_t = Preset::Fast)]
     preset: Preset,
     /// Env-step budget of every job (default: the preset's for the job's agent count).

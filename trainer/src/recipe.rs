@@ -41,8 +41,9 @@ impl Method {
 impl Preset {
     /// The preset's choices of world and network (beside its [`Preset::config`]).
     /// `Transfer` trains for any agent count: obstacles drawn from 0..10, a
-    /// collision penalty of [`TRANSFER_COLLISION_PENALTY`], agent counts mixed per
-    /// iteration, rewards per agent, and the mean over sensed entities in layer 0.
+    /// collision penalty of [`TRANSFER_COLLISION_PENALTY`], and the mean over
+    /// sensed entities in layer 0 (the scale of the aggregate does not grow with
+    /// the number of neighbours; trainer/SCALING.md).
     pub fn shape(self, env: &mut EnvConfig, model: &mut ModelConfig) {
         if self == Preset::Transfer {
             env.obstacles_min = 0;

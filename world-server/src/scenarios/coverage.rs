@@ -9,7 +9,7 @@
 //!   penalty per collision event of the step (the events Target penalises),
 //!   1 per event as in the multi-agent particle environment's spread task.
 //!   (With Target's 5, collisions outweighed progress about tenfold and
-//!   greedy S stayed at 0%: trainer/docs/SCALING.md.)
+//!   greedy S stayed at 0%: trainer/SCALING.md.)
 //! - T: first step at which every assigned distance is below 0.05, / episode
 //!   length (1 if never); success: that happened.
 
