@@ -5,11 +5,11 @@
 
 use std::path::PathBuf;
 
-use policy::categorical::{self, action_uniform, sample_with};
-use policy::{Actor, ActorCache, ModelConfig, SeqInput};
+use policy::{Actor, ModelConfig};
 use shm_types::payload::{TransitionHeader, TransitionRow};
-use shm_types::{GraphBatch, NUM_ACTIONS};
-use world_server::{EnvConfig, VecEnv};
+use trainer::model::{Model, ObsSource};
+use trainer::rollout::Collector;
+use world_server::EnvConfig;
 
 /// One step of a rollout, all K worlds: `[K * N]` arrays (`w * N + i`).
 #[derive(Clone, Debug, PartialEq)]
@@ -40,10 +40,11 @@ impl StepRecord {
     }
 }
 
-/// The in-process reference: K worlds `0..K` of `cfg` for run `seed`, every
-/// world reset together before each of `episodes` episodes (so episode e is
-/// `VecEnv` episode e, from 1), the batched actor (`Actor::forward`, T = 1, C = K)
-/// with its GRU state zeroed at each episode start, and the trainer's action draws.
+/// The in-process reference: the trainer's own collector
+/// (`trainer::rollout::Collector`, K worlds `0..K` of `cfg` for run `seed`, the
+/// batched actor, the trainer's action draws, or greedy) over `episodes`
+/// episodes in one rollout, as one record per step (every world resets
+/// together, so episode e is `VecEnv` episode e, from 1).
 pub fn reference_rollout(
     cfg: &EnvConfig,
     seed: u64,
@@ -53,59 +54,31 @@ pub fn reference_rollout(
     params: &[f32],
     greedy: bool,
 ) -> Vec<StepRecord> {
-    let actor = Actor::new(model);
-    let mut env = VecEnv::new(cfg, seed, 0, worlds).expect("reference env");
-    let (k, n, hid) = (worlds, cfg.agents, model.hidden);
-    let mut obs = vec![0.0; k * n * 6];
-    let mut graph = GraphBatch::default();
-    let mut cache = ActorCache::default();
-    let mut h = vec![0.0; k * n * hid];
-    let mut acts = vec![0u8; k * n];
-    let mut rewards = vec![0.0; k * n];
-    let mut out = Vec::new();
-    for _ in 0..episodes {
-        env.reset_all();
-        h.fill(0.0);
-        for t in 0..cfg.episode_len {
-            env.local_obs(&mut obs);
-            env.build_graph(&mut graph);
-            let reset = vec![t == 0; k];
-            actor.forward(
-                params,
-                &mut cache,
-                &SeqInput { t: 1, c: k, n, obs: &obs, graph: Some(&graph), reset: &reset, h0: &h },
-            );
+    let (_, critic) = policy::init_params(model, seed);
+    let m = Model::from_params(model.clone(), ObsSource::Graph, params.to_vec(), critic).expect("reference model");
+    let mut col = Collector::new(cfg, seed, worlds, &m).expect("reference collector");
+    let t_len = cfg.episode_len * episodes as usize;
+    let ro = col.collect(&m, seed, t_len, false, greedy, 1);
+    let (k, n) = (worlds, cfg.agents);
+    (0..t_len)
+        .map(|t| {
             let mut rec = StepRecord {
-                episode: env.episode(0),
-                step: t as u32,
-                actions: vec![0; k * n],
-                logp: vec![0.0; k * n],
-                rewards: vec![],
+                episode: (t / cfg.episode_len) as u64 + 1,
+                step: (t % cfg.episode_len) as u32,
+                actions: Vec::with_capacity(k * n),
+                logp: Vec::with_capacity(k * n),
+                rewards: Vec::with_capacity(k * n),
             };
             for w in 0..k {
-                for i in 0..n {
-                    let r = w * n + i;
-                    let z = &cache.logits()[r * NUM_ACTIONS..(r + 1) * NUM_ACTIONS];
-                    let (a, lp) = if greedy {
-                        categorical::greedy(z)
-                    } else {
-                        sample_with(
-                            z,
-                            action_uniform(seed, env.episode(w), w as u64, i as u64, env.steps_done(w) as u64),
-                        )
-                    };
-                    acts[r] = a as u8;
-                    rec.actions[r] = a as u32;
-                    rec.logp[r] = lp;
-                }
+                let e = (w * t_len + t) * n;
+                rec.actions.extend(ro.actions[e..e + n].iter().map(|&a| a as u32));
+                rec.logp.extend_from_slice(&ro.logp[e..e + n]);
+                // The team reward, which every agent of the world receives.
+                rec.rewards.extend(std::iter::repeat_n(ro.rewards[w * t_len + t], n));
             }
-            h.copy_from_slice(cache.h_last());
-            env.step(&acts, &mut rewards);
-            rec.rewards = rewards.clone();
-            out.push(rec);
-        }
-    }
-    out
+            rec
+        })
+        .collect()
 }
 
 /// Fresh actor parameters of the default model for `seed` (as the trainer

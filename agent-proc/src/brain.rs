@@ -2,11 +2,12 @@
 //! (`policy::decentral`), as a `swarm::AgentBrain`.
 //!
 //! Per step, for each of the K worlds, with L UniMP layers (rounds 0..=L):
-//! - round 0: publish the own goal `g_i` (neighbours need it for their edge
-//!   features; an agent reads no other agent's goal from the world). The goal
-//!   is the message beacon: every message carries it, so the runtime runs this
-//!   round only on an episode's first step (or when a sensed neighbour's goal
-//!   is not in yet, after a rejoin) and skips it on the other steps;
+//! - round 0: publish the own (assigned) goal `g_i` (neighbours need it for
+//!   their edge features; the world hands an agent no other agent's goal). The
+//!   goal is the message beacon: every message carries it, so the runtime runs
+//!   this round only when a sensed neighbour's goal is not in yet (Target: an
+//!   episode's first step, or after a rejoin; the tasks that assign goals at
+//!   every step: every step);
 //! - round 1: from the neighbours' goals build the sensed list (receiver-relative
 //!   `[v_j - v_i, p_j - p_i, g_j - p_i]`, distance; goals and obstacles with
 //!   `v = 0`, `g = p`; all N goal entities are sensed entities, not only one's
@@ -126,11 +127,12 @@ impl PolicyBrain {
         &self.params
     }
 
-    /// Builds world `w`'s sensed list from the frame and the neighbours' goals (their beacons).
+    /// Builds world `w`'s sensed list from the sensor packet and the neighbours'
+    /// goals (their beacons).
     fn build_sensed(&mut self, w: usize, ctx: &StepCtx, goals: &Inbox) {
-        let me = ctx.agent;
-        let (fr, en) = (&ctx.frame[w], &ctx.entities[w]);
-        let (vi, pi, gi) = (fr.vel[me], fr.pos[me], en.goal[me]);
+        let s = ctx.senses;
+        let me = s.me(w);
+        let (vi, pi, gi) = (me.vel, me.pos, me.goal);
         let mine = [vi[0], vi[1], pi[0], pi[1], gi[0], gi[1]];
         let sensed = &mut self.sensed[w];
         let nbr = &mut self.nbr[w];
@@ -143,18 +145,19 @@ impl PolicyBrain {
             let d = (feat[2] * feat[2] + feat[3] * feat[3]).sqrt();
             sensed.push(Sensed { src_type: t, feat, dist: d });
         };
-        for &j in ctx.sensed.agents(w) {
-            let Some(gj) = goals.beacon(j as usize, w) else { continue };
-            let (vj, pj) = (fr.vel[j as usize], fr.pos[j as usize]);
+        for a in s.agents(w) {
+            let j = a.index as usize;
+            let Some(gj) = goals.beacon(j, w) else { continue };
+            let (vj, pj) = (a.vel, a.pos);
             push(TYPE_AGENT, [vj[0], vj[1], pj[0], pj[1], gj[0], gj[1]]);
-            nbr.push(j);
+            nbr.push(j as u16);
         }
-        for &g in ctx.sensed.goals(w) {
-            let p = en.goal[g as usize];
+        for g in s.goals(w) {
+            let p = g.pos;
             push(TYPE_GOAL, [0.0, 0.0, p[0], p[1], p[0], p[1]]);
         }
-        for &o in ctx.sensed.obstacles(w) {
-            let p = en.obstacle[o as usize];
+        for o in s.obstacles(w) {
+            let p = o.pos;
             push(TYPE_OBSTACLE, [0.0, 0.0, p[0], p[1], p[0], p[1]]);
         }
         let present = &mut self.present[w];
@@ -228,9 +231,9 @@ impl AgentBrain for PolicyBrain {
         true
     }
 
-    /// The agent's own goal: what its neighbours cannot sense of it.
+    /// The agent's (assigned) goal: what its neighbours cannot sense of it.
     fn beacon(&self, ctx: &StepCtx, w: usize) -> [f32; shm_types::payload::BEACON_WIDTH] {
-        ctx.entities[w].goal[ctx.agent]
+        ctx.senses.me(w).goal
     }
 
     fn begin_episode(&mut self, ctx: &StepCtx) {
@@ -261,6 +264,7 @@ impl AgentBrain for PolicyBrain {
         let k = ctx.worlds();
         self.ensure_worlds(k);
         let (gh, hid, me) = (self.gh, self.actor.config().hidden, ctx.agent);
+        let s = ctx.senses;
         for w in 0..k {
             if self.layers == 0 {
                 self.build_sensed(w, ctx, inbox);
@@ -268,8 +272,8 @@ impl AgentBrain for PolicyBrain {
             } else {
                 self.layer(w, self.layers, inbox);
             }
-            let (fr, en) = (&ctx.frame[w], &ctx.entities[w]);
-            let (v, p, g) = (fr.vel[me], fr.pos[me], en.goal[me]);
+            let own = s.me(w);
+            let (v, p, g) = (own.vel, own.pos, own.goal);
             let obs: [f32; LOCAL_OBS_DIM] = [v[0], v[1], p[0], p[1], g[0] - p[0], g[1] - p[1]];
             let mut logits = [0.0f32; NUM_ACTIONS];
             act(

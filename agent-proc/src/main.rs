@@ -8,9 +8,9 @@ use std::time::Duration;
 
 use agent_proc::{PolicyBrain, Weights};
 use clap::{Args, Parser, Subcommand};
-use iceoryx2::prelude::ipc;
+use swarm::sensing::WorldSnapshot;
 use swarm::toy::{ToyBrain, ToyWorld};
-use swarm::{run_agent, run_world_server, AgentConfig, WorldConfig, WorldSim};
+use swarm::{run_agent, run_world_server, AgentConfig, Ipc, WorldConfig, WorldSim};
 
 /// One agent of an InforMARL swarm: reads the entities it senses, exchanges
 /// GNN messages with the agents it senses, and sends its action to the world server.
@@ -100,6 +100,9 @@ struct ToyWorldArgs {
     /// Sleep this many ms in every physics step (slows the run down for fault tests).
     #[arg(long, default_value_t = 0.0)]
     pace_ms: f64,
+    /// Spread positions over scale * [-1, 1]^2.
+    #[arg(long, default_value_t = 1.0)]
+    scale: f32,
     /// Print the report as one JSON object.
     #[arg(long)]
     json: bool,
@@ -120,9 +123,13 @@ struct BenchArgs {
     /// round runs on an episode's first step only) instead of the toy brain.
     #[arg(long)]
     policy: bool,
-    /// Round synchronisation: `auto`, `barrier` or `neighbours`.
-    #[arg(long, default_value = "auto")]
-    round_sync: swarm::RoundSync,
+    /// Keep every N in [-1, 1]^2 (every agent senses most others) instead of
+    /// spreading the agents to the density of 3 agents in [-1, 1]^2.
+    #[arg(long)]
+    dense: bool,
+    /// Print one JSON object per N (`agents`, `step_p50_us`, `bare_p50_us`, ...) instead of the table.
+    #[arg(long)]
+    json: bool,
 }
 
 /// The toy world with an optional sleep per step.
@@ -147,11 +154,8 @@ impl WorldSim for Paced {
     fn reset(&mut self, episode: u64) {
         self.inner.reset(episode)
     }
-    fn write_entities(&self, out: &mut [shm_types::payload::EntityStates]) {
-        self.inner.write_entities(out)
-    }
-    fn write_agents(&self, out: &mut [shm_types::payload::AgentStates]) {
-        self.inner.write_agents(out)
+    fn snapshot(&self, w: usize, out: &mut WorldSnapshot) {
+        self.inner.snapshot(w, out)
     }
     fn step(&mut self, actions: &[u32], rewards: &mut [f32]) {
         if !self.pace.is_zero() {
@@ -189,7 +193,7 @@ fn serve(a: ServeArgs) -> ExitCode {
         (Err(e), _) | (_, Err(e)) => return fail(e),
     }
     let report = if a.toy {
-        run_agent::<ipc::Service, _>(&cfg, &mut ToyBrain::new(a.rounds))
+        run_agent(&Ipc::new(), &cfg, &mut ToyBrain::new(a.rounds))
     } else {
         let weights = match a.checkpoint {
             Some(c) => Weights::Checkpoint(c),
@@ -199,13 +203,18 @@ fn serve(a: ServeArgs) -> ExitCode {
             Ok(b) => b,
             Err(e) => return fail(format!("--checkpoint: {e}")),
         };
-        run_agent::<ipc::Service, _>(&cfg, &mut brain)
+        run_agent(&Ipc::new(), &cfg, &mut brain)
     };
     match report {
         Ok(r) => {
             eprintln!(
-                "agent-proc {agent}: {:?} after {} steps ({} missing neighbour messages, goal round on {} steps, weights v{})",
-                r.exit, r.steps, r.missing_messages, r.beacon_rounds, r.weights_version
+                "agent-proc {agent}: {:?} after {} steps ({} missing neighbour messages, goal round on {} steps, weights v{}, farthest sensed {} )",
+                r.exit.unwrap_or(swarm::AgentExit::Shutdown),
+                r.steps,
+                r.missing_messages,
+                r.beacon_rounds,
+                r.weights_version,
+                r.max_sensed_distance
             );
             ExitCode::SUCCESS
         }
@@ -229,10 +238,10 @@ fn toy_world(a: ToyWorldArgs) -> ExitCode {
         return fail(format!("--pace-ms: must be >= 0, got {}", a.pace_ms));
     }
     let mut sim = Paced {
-        inner: ToyWorld::new(a.worlds, a.agents, a.obstacles, a.steps, 1),
+        inner: ToyWorld::new(a.worlds, a.agents, a.obstacles, a.steps, 1).with_scale(a.scale),
         pace: Duration::from_secs_f64(a.pace_ms / 1000.0),
     };
-    match run_world_server::<ipc::Service, _>(&cfg, &mut sim) {
+    match run_world_server(&Ipc::new(), &cfg, &mut sim) {
         Ok(r) => {
             if a.json {
                 println!("{}", r.to_json());
@@ -246,8 +255,8 @@ fn toy_world(a: ToyWorldArgs) -> ExitCode {
 }
 
 fn bench(a: BenchArgs) -> ExitCode {
-    if let Some(&n) = a.agents.iter().find(|&&n| n == 0 || n > shm_types::payload::MAX_AGENTS) {
-        return fail(format!("--agents: {n} is outside 1..={}", shm_types::payload::MAX_AGENTS));
+    if let Some(&n) = a.agents.iter().find(|&&n| n == 0 || n > shm_types::payload::MAX_SWARM_AGENTS) {
+        return fail(format!("--agents: {n} is outside 1..={}", shm_types::payload::MAX_SWARM_AGENTS));
     }
     if a.steps == 0 {
         return fail("--steps: must be at least 1");
@@ -257,9 +266,17 @@ fn bench(a: BenchArgs) -> ExitCode {
         Err(e) => return fail(format!("locating agent-proc itself: {e}")),
     };
     let brain = if a.policy { swarm::bench::BenchBrain::Policy } else { swarm::bench::BenchBrain::Toy(a.rounds) };
-    match swarm::bench::run_bench(&exe, &a.agents, a.steps, brain, a.round_sync) {
+    let json = a.json;
+    let res = swarm::bench::run_bench(&exe, &a.agents, a.steps, brain, a.dense, |row| {
+        if json {
+            println!("{}", row.to_json());
+        }
+    });
+    match res {
         Ok(rows) => {
-            print!("{}", swarm::bench::format_rows(&rows));
+            if !json {
+                print!("{}", swarm::bench::format_rows(&rows));
+            }
             ExitCode::SUCCESS
         }
         Err(e) => fail(e),
@@ -281,12 +298,14 @@ fn main() -> ExitCode {
         None => serve(cli.serve),
         Some(Cmd::ToyWorld(a)) => toy_world(a),
         Some(Cmd::Bench(a)) => bench(a),
-        Some(Cmd::Cleanup { run }) => match swarm::Run::new(&run).and_then(|r| r.cleanup::<ipc::Service>()) {
-            Ok(n) => {
-                eprintln!("agent-proc: run {run:?} cleaned ({n} dead nodes)");
-                ExitCode::SUCCESS
+        Some(Cmd::Cleanup { run }) => {
+            match swarm::Run::new(&run).and_then(|r| r.cleanup::<iceoryx2::prelude::ipc::Service>()) {
+                Ok(n) => {
+                    eprintln!("agent-proc: run {run:?} cleaned ({n} dead nodes)");
+                    ExitCode::SUCCESS
+                }
+                Err(e) => fail(e),
             }
-            Err(e) => fail(e),
-        },
+        }
     }
 }

@@ -9,37 +9,54 @@
 //! derive iceoryx2's `ZeroCopySend`; without it this module has no iceoryx2
 //! dependency, so the world and the network can use the row types freely.
 //!
-//! Sizes are fixed maxima; a run uses the first `agents` / `obstacles`
-//! entries of each array and leaves the rest zero.
+//! Sizes are fixed maxima; a run uses the first `agents` entries of each
+//! array and leaves the rest zero. A sensor packet is a slice of
+//! [`SenseItem`]s of variable length: only what the agent senses.
 
 use bytemuck::{Pod, Zeroable};
 #[cfg(feature = "ipc")]
 use iceoryx2::prelude::ZeroCopySend;
 
-/// Maximum number of agents in one world (N).
-pub const MAX_AGENTS: usize = 64;
+/// Maximum number of agents in one world of the swarm (N). The simulator
+/// itself (`world_server`) has its own, much larger bound.
+pub const MAX_SWARM_AGENTS: usize = 256;
 /// Maximum number of obstacles in one world.
 pub const MAX_OBSTACLES: usize = 16;
-/// Maximum number of world instances in one frame (K).
+/// Maximum number of world instances served at once (K).
 pub const MAX_WORLDS: usize = 128;
+/// Maximum of worlds x agents (K * N) in one swarm: bounds the shared memory
+/// of the per-agent sensor packets and of the transitions.
+pub const MAX_SWARM_AGENT_WORLDS: usize = 8192;
 /// Width of one GNN layer message per world (H).
 pub const MSG_WIDTH: usize = 16;
-/// Width of the per-episode constant every message carries (a goal: 2).
+/// Width of the constant every message carries (a goal: 2).
 pub const BEACON_WIDTH: usize = 2;
 /// Maximum number of message rounds per step (GNN layers exchanged).
 pub const MAX_ROUNDS: usize = 8;
 /// Maximum number of `f32` parameters in one weight blob.
 pub const MAX_WEIGHTS: usize = 1 << 22;
 
-/// Frame flag: this frame is the first step of an episode (the world was reset).
-pub const FRAME_EPISODE_START: u32 = 1;
-/// Frame flag: the world server is shutting down; agents exit cleanly.
-pub const FRAME_SHUTDOWN: u32 = 2;
-/// Frame flag: message rounds are synchronised by the world ("round barrier"):
-/// after publishing a round's message an agent wakes only the world, which wakes
-/// every agent once all live agents have published that round. Without it an
-/// agent wakes each agent it senses.
-pub const FRAME_ROUND_BARRIER: u32 = 4;
+/// Sensor packet flag: this is the first step of an episode (the world was reset).
+pub const SENSES_EPISODE_START: u32 = 1;
+/// Sensor packet flag: the world server is shutting down; agents exit cleanly.
+pub const SENSES_SHUTDOWN: u32 = 2;
+/// Sensor packet flag: assigned goals may change at every step (Coverage,
+/// Formation, Line), so a neighbour's goal (its message beacon) is valid for
+/// one step only; without it a beacon holds for the whole episode (Target).
+pub const SENSES_GOALS_PER_STEP: u32 = 4;
+/// Sensor packet flag: the world counts this agent as dead (it missed a
+/// deadline); nobody senses it until it answers again, so it is handed no
+/// other agent and must act alone to rejoin.
+pub const SENSES_REJOIN: u32 = 8;
+
+/// Sensed item kind: the receiving agent itself (its state and assigned goal).
+pub const SENSE_SELF: u32 = 0;
+/// Sensed item kind: another agent within the sensing radius.
+pub const SENSE_AGENT: u32 = 1;
+/// Sensed item kind: a goal entity within the sensing radius.
+pub const SENSE_GOAL: u32 = 2;
+/// Sensed item kind: an obstacle within the sensing radius.
+pub const SENSE_OBSTACLE: u32 = 3;
 
 /// Action kind: an action for the step named in the header.
 pub const ACTION_ACT: u32 = 0;
@@ -69,87 +86,66 @@ macro_rules! pod {
 }
 
 pod! {
-    /// Header of a world frame (world -> agents, every step).
-    pub struct FrameHeader {
+    /// Header of one agent's sensor packet (world -> that agent, every step).
+    pub struct SensesHeader {
         /// Episode counter, from 1.
         pub episode: u64,
-        /// Monotonic-clock time (ns, system wide) just before the frame was sent.
+        /// Monotonic-clock time (ns, system wide) just before the packets were sent.
         pub publish_ns: u64,
         /// Weight version the agents must use for this episode (0: any / their own).
         pub weights_version: u64,
         /// Step within the episode, from 0.
         pub step: u32,
+        /// The receiving agent's index.
+        pub agent: u32,
         /// Agents per world (N).
         pub agents: u32,
-        /// World instances in the frame (K), equal to the slice length.
+        /// World instances (K).
         pub worlds: u32,
-        /// `FRAME_*` bit flags.
+        /// `SENSES_*` bit flags.
         pub flags: u32,
-        /// Sensing radius rho every agent must use (so that sensing stays symmetric).
+        /// Sensing radius rho the items were selected with.
         pub sensing_radius: f32,
-        /// Padding, zero.
-        pub _pad: u32,
-        /// Per agent: 1 if the world expects that agent to act this step, 0 if it is
-        /// marked dead (others do not wait for its messages).
-        pub alive: [u8; MAX_AGENTS],
     }
 }
 
 pod! {
-    /// One world's agent states in a frame: positions and velocities (first N used).
-    pub struct AgentStates {
-        /// Agent positions `p_i` `[N][2]`.
-        pub pos: [[f32; 2]; MAX_AGENTS],
-        /// Agent velocities `v_i` `[N][2]`.
-        pub vel: [[f32; 2]; MAX_AGENTS],
+    /// One thing an agent is handed in its sensor packet: itself (`SENSE_SELF`,
+    /// with its assigned goal) or an agent, goal entity or obstacle within rho.
+    /// A packet's items are ordered by world, and within a world: self, agents,
+    /// goals, obstacles, each by ascending index.
+    pub struct SenseItem {
+        /// `SENSE_*` kind.
+        pub kind: u32,
+        /// World instance.
+        pub world: u32,
+        /// Index of the agent, goal entity or obstacle within the world.
+        pub index: u32,
+        /// `SENSE_AGENT`: the generation of that agent's message board (its
+        /// process's incarnation: a restarted process writes a new board); zero otherwise.
+        pub gen: u32,
+        /// Position.
+        pub pos: [f32; 2],
+        /// Velocity (zero for goals and obstacles).
+        pub vel: [f32; 2],
+        /// `SENSE_SELF`: the agent's assigned goal; zero otherwise (another
+        /// agent's goal is not sensed: it arrives over that agent's messages).
+        pub goal: [f32; 2],
     }
 }
 
 pod! {
-    /// Header of the one-way goal and obstacle states (world -> agents, once per episode).
-    pub struct EntitiesHeader {
-        /// Episode the entities belong to.
-        pub episode: u64,
-        /// Agents (and goals) per world.
-        pub agents: u32,
-        /// Obstacles per world.
-        pub obstacles: u32,
-        /// World instances (slice length).
-        pub worlds: u32,
-        /// Padding, zero.
-        pub _pad: u32,
-    }
-}
-
-pod! {
-    /// One world's goals and obstacles. Goal `i` belongs to agent `i`; goals and
-    /// obstacles do not move during an episode.
-    pub struct EntityStates {
-        /// Goal positions `g_i` `[N][2]`.
-        pub goal: [[f32; 2]; MAX_AGENTS],
-        /// Obstacle positions `[obstacles][2]`.
-        pub obstacle: [[f32; 2]; MAX_OBSTACLES],
-        /// Obstacles in this world's current episode (at most the header's
-        /// `obstacles`; worlds may differ when the count is drawn per episode).
-        pub obstacles: u32,
-        /// Padding, zero.
-        pub _pad: u32,
-    }
-}
-
-pod! {
-    /// Header of one agent's message for one round (agent -> the agents it senses).
-    pub struct MessageHeader {
-        /// Episode of the step.
+    /// One value of an agent's message board (agent -> the agents that sense it):
+    /// its message of one round for one world, stamped with the step and round.
+    pub struct BoardSlot {
+        /// Episode of the step (0: never written).
         pub episode: u64,
         /// Step within the episode.
         pub step: u32,
         /// Message round (GNN layer) within the step, from 0.
         pub round: u32,
-        /// Sending agent index.
-        pub agent: u32,
-        /// Padding, zero.
-        pub _pad: u32,
+        /// The message.
+        pub row: MessageRow,
     }
 }
 
@@ -186,8 +182,8 @@ pod! {
         pub rounds: u32,
         /// Neighbour messages that did not arrive before the deadline (summed over rounds).
         pub missing_messages: u32,
-        /// Padding, zero.
-        pub _pad: u32,
+        /// Generation of the sender's message board (see [`SenseItem::gen`]).
+        pub board_gen: u32,
     }
 }
 
@@ -230,29 +226,17 @@ pod! {
 }
 
 pod! {
-    /// One world's transition for one step: the state the agents acted on, what
-    /// they did, and the reward that followed.
+    /// One world's transition for one step: what the agents did and the reward
+    /// that followed (the trainer's mirror of the worlds has the states).
     pub struct TransitionRow {
-        /// Agent positions before the step `[N][2]`.
-        pub pos: [[f32; 2]; MAX_AGENTS],
-        /// Agent velocities before the step `[N][2]`.
-        pub vel: [[f32; 2]; MAX_AGENTS],
-        /// Goal positions `[N][2]`.
-        pub goal: [[f32; 2]; MAX_AGENTS],
-        /// Obstacle positions `[obstacles][2]`.
-        pub obstacle: [[f32; 2]; MAX_OBSTACLES],
         /// Actions applied `[N]` (no-op for an agent that did not answer).
-        pub action: [u32; MAX_AGENTS],
+        pub action: [u32; MAX_SWARM_AGENTS],
         /// Log-probabilities reported with them `[N]` (0 where `acted` is 0).
-        pub logp: [f32; MAX_AGENTS],
+        pub logp: [f32; MAX_SWARM_AGENTS],
         /// Per-agent reward after the step `[N]`.
-        pub reward: [f32; MAX_AGENTS],
+        pub reward: [f32; MAX_SWARM_AGENTS],
         /// 1 if the agent's own action was applied, 0 if the world filled a no-op.
-        pub acted: [u8; MAX_AGENTS],
-        /// Obstacles in this world's episode (the first entries of `obstacle`).
-        pub obstacles: u32,
-        /// Padding, zero.
-        pub _pad: u32,
+        pub acted: [u8; MAX_SWARM_AGENTS],
     }
 }
 
@@ -308,11 +292,11 @@ mod tests {
 
     #[test]
     fn rows_have_the_expected_fixed_sizes() {
-        assert_eq!(core::mem::size_of::<AgentStates>(), MAX_AGENTS * 16);
-        assert_eq!(core::mem::size_of::<EntityStates>(), (MAX_AGENTS + MAX_OBSTACLES) * 8 + 8);
+        assert_eq!(core::mem::size_of::<SenseItem>(), 40);
         assert_eq!(core::mem::size_of::<MessageRow>(), (MSG_WIDTH + BEACON_WIDTH) * 4);
+        assert_eq!(core::mem::size_of::<BoardSlot>(), 16 + (MSG_WIDTH + BEACON_WIDTH) * 4);
         assert_eq!(core::mem::size_of::<ActionRow>(), 8);
-        assert_eq!(core::mem::size_of::<FrameHeader>(), 8 * 3 + 4 * 6 + MAX_AGENTS);
+        assert_eq!(core::mem::size_of::<SensesHeader>(), 8 * 3 + 4 * 6);
         // No hidden padding anywhere: Pod would refuse to derive otherwise, and
         // the byte view of a default value is all zeros.
         let t = TransitionRow::default();

@@ -34,16 +34,6 @@ impl ServiceNames {
         &self.prefix
     }
 
-    /// Agent states of every step (pub/sub, world -> agents).
-    pub fn frame(&self) -> String {
-        format!("{}/world/frame", self.prefix)
-    }
-
-    /// Goals and obstacles, once per episode (pub/sub, one way, world -> agents).
-    pub fn entities(&self) -> String {
-        format!("{}/world/entities", self.prefix)
-    }
-
     /// The world server's wake-up event (agents' actions, the trainer's weights).
     pub fn world_wake(&self) -> String {
         format!("{}/world/wake", self.prefix)
@@ -64,12 +54,21 @@ impl ServiceNames {
         format!("{}/world/metrics", self.prefix)
     }
 
-    /// Agent `i`'s GNN message channel (pub/sub, agent i -> the agents that sense it).
-    pub fn agent_messages(&self, i: usize) -> String {
-        format!("{}/agent/{i}/messages", self.prefix)
+    /// Agent `i`'s sensor packet: its own state and what it senses (pub/sub,
+    /// world -> agent i, every step).
+    pub fn agent_senses(&self, i: usize) -> String {
+        format!("{}/agent/{i}/senses", self.prefix)
     }
 
-    /// Agent `i`'s wake-up event (new frame, neighbour messages, new weights).
+    /// Generation `gen` of agent `i`'s message board (blackboard: agent i's
+    /// process writes, the agents that sense it read the keys they need). A
+    /// restarted process creates the next generation: a killed writer keeps
+    /// its entries of the old one.
+    pub fn agent_board(&self, i: usize, gen: u32) -> String {
+        format!("{}/agent/{i}/board/{gen}", self.prefix)
+    }
+
+    /// Agent `i`'s wake-up event (new sensor packet, neighbour messages, new weights).
     pub fn agent_wake(&self, i: usize) -> String {
         format!("{}/agent/{i}/wake", self.prefix)
     }
@@ -108,8 +107,8 @@ mod tests {
     fn names_carry_the_run_and_differ_between_runs() {
         let a = ServiceNames::new("a").unwrap();
         let b = ServiceNames::new("b").unwrap();
-        assert_eq!(a.agent_messages(3), "informarl/a/agent/3/messages");
-        assert_ne!(a.frame(), b.frame());
+        assert_eq!(a.agent_board(3, 1), "informarl/a/agent/3/board/1");
+        assert_ne!(a.agent_senses(0), b.agent_senses(0));
         assert!(a.world_wake().starts_with("informarl/a/"));
     }
 

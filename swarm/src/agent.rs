@@ -1,160 +1,179 @@
 //! One agent's decentralised step loop (`agent-proc`): serves agent `i` in all
 //! K worlds of a run.
 //!
-//! Per step: take the newest frame; compute what it senses; for each message
-//! round publish its message and wait (with a per-step deadline) for the
-//! messages of the agents it senses; run the actor; publish the action.
-//! Between episodes it loads newer weights. It exits cleanly when the world
-//! shuts down or disappears, or on SIGTERM/SIGINT.
+//! The loop is a sequence of named stages over an [`AgentPort`] (the transport
+//! seam): [`AgentLoop::next_packet`] (the newest sensor packet: what the world
+//! says this agent senses), [`AgentLoop::episode_boundary`] (weights),
+//! [`AgentLoop::message_rounds`] (per round: write the message, wake the
+//! sensed agents, wait with the step's deadline for theirs) and
+//! [`AgentLoop::act`]. It exits cleanly when the world shuts down or
+//! disappears, or on SIGTERM/SIGINT.
 
 use core::time::Duration;
 use std::time::Instant;
 
-use iceoryx2::port::listener::Listener;
-use iceoryx2::port::notifier::Notifier;
-use iceoryx2::service::Service;
 use shm_types::payload::*;
 
-use crate::runtime::{monotonic_ns, termination_requested, Deadline, Liveness, Run};
-use crate::sensing::Sensing;
-use crate::services::*;
+use crate::runtime::{monotonic_ns, termination_requested, Deadline, Liveness};
+use crate::sensing::Senses;
+use crate::transport::{AgentPort, OpenError, Transport};
 
-/// What a brain sees of one step, for all K worlds.
+/// What a brain sees of one step, for all K worlds: only what this agent senses.
 pub struct StepCtx<'a> {
     /// This agent's index i.
     pub agent: usize,
     /// Agents per world (N).
     pub agents: usize,
-    /// Obstacles per world.
-    pub obstacles: usize,
     /// Episode (from 1).
     pub episode: u64,
     /// Step within the episode (from 0).
     pub step: u32,
-    /// Agent states, K rows (a zero-copy view of the world's frame). Read only
-    /// one's own entry and those of the agents in `sensed`.
-    pub frame: &'a [AgentStates],
-    /// Goals and obstacles, K rows. Read only one's own goal and what `sensed` lists.
-    pub entities: &'a [EntityStates],
-    /// What this agent senses in each world.
-    pub sensed: &'a Sensing,
+    /// This step's sensor packet: itself (with its assigned goal) and the agents,
+    /// goal entities and obstacles within rho, per world.
+    pub senses: &'a Senses,
 }
 
 impl StepCtx<'_> {
     /// Number of worlds K.
     pub fn worlds(&self) -> usize {
-        self.frame.len()
+        self.senses.worlds()
     }
 }
 
 /// The messages the sensed agents sent in one round (or none, before round 0),
-/// and the beacons they sent this episode.
+/// and the beacons they sent.
 pub struct Inbox<'a> {
     store: Option<&'a MessageStore>,
     round: Option<usize>,
-    episode: u64,
-    step: u32,
 }
 
 impl Inbox<'_> {
     /// An inbox with no messages and no beacons.
     pub fn empty() -> Inbox<'static> {
-        Inbox { store: None, round: None, episode: 0, step: 0 }
+        Inbox { store: None, round: None }
     }
 
     /// Agent `j`'s message for world `w`, or `None` if it did not arrive before
     /// the deadline (treat the neighbour as absent).
     pub fn get(&self, j: usize, w: usize) -> Option<&MessageRow> {
         let (store, round) = (self.store?, self.round?);
-        store.get(j, round, self.episode, self.step).and_then(|rows| rows.get(w))
+        store.get(j, round, w)
     }
 
-    /// Agent `j`'s beacon for world `w` in this episode (from any of its messages
-    /// of this episode), or `None` if none arrived (treat the neighbour as absent).
+    /// Agent `j`'s beacon for world `w` (valid for this episode, or this step
+    /// when goals are assigned every step), or `None` if none arrived.
     pub fn beacon(&self, j: usize, w: usize) -> Option<[f32; BEACON_WIDTH]> {
         let store = self.store?;
-        store.has_beacon(j, self.episode).then(|| store.beacons[j].get(w).copied()).flatten()
+        store.beacon(j, w)
     }
 }
 
-/// Received messages, one slot per (sender, round), stamped with the step; and
-/// per sender the beacons of its newest message, stamped with the episode.
+/// Received messages, one slot per (sender, round, world) stamped with the
+/// step; and per sender the beacons of its messages with their validity.
 pub struct MessageStore {
     rounds: usize,
-    stamp: Vec<Option<(u64, u32)>>,
-    rows: Vec<Vec<MessageRow>>,
-    beacon_episode: Vec<u64>,
-    beacons: Vec<Vec<[f32; BEACON_WIDTH]>>,
+    worlds: usize,
+    now: (u64, u32),
+    per_step_beacons: bool,
+    stamp: Vec<(u64, u32)>,
+    rows: Vec<MessageRow>,
+    beacon_stamp: Vec<(u64, u32)>,
+    beacons: Vec<[f32; BEACON_WIDTH]>,
 }
 
 impl MessageStore {
     fn new(agents: usize, rounds: usize, worlds: usize) -> Self {
-        let slots = agents * rounds.max(1);
+        let slots = agents * rounds.max(1) * worlds;
         MessageStore {
             rounds: rounds.max(1),
-            stamp: vec![None; slots],
-            rows: (0..slots).map(|_| vec![MessageRow::default(); worlds]).collect(),
-            beacon_episode: vec![0; agents],
-            beacons: vec![vec![[0.0; BEACON_WIDTH]; worlds]; agents],
+            worlds,
+            now: (0, 0),
+            per_step_beacons: false,
+            stamp: vec![(0, 0); slots],
+            rows: vec![MessageRow::default(); slots],
+            beacon_stamp: vec![(0, 0); agents * worlds],
+            beacons: vec![[0.0; BEACON_WIDTH]; agents * worlds],
         }
     }
 
-    fn get(&self, j: usize, round: usize, episode: u64, step: u32) -> Option<&[MessageRow]> {
-        let s = j * self.rounds + round;
-        (self.stamp.get(s)? == &Some((episode, step))).then(|| self.rows[s].as_slice())
+    fn at(&self, j: usize, round: usize, w: usize) -> usize {
+        (j * self.rounds + round) * self.worlds + w
     }
 
-    fn has(&self, j: usize, round: usize, episode: u64, step: u32) -> bool {
-        self.get(j, round, episode, step).is_some()
-    }
-
-    /// Whether agent `j`'s beacons of `episode` are in (episodes count from 1).
-    fn has_beacon(&self, j: usize, episode: u64) -> bool {
-        self.beacon_episode.get(j) == Some(&episode)
-    }
-
-    /// Stores a received message unless older than the current step; its
-    /// beacons are kept if they are from the current episode.
-    fn put(&mut self, h: &MessageHeader, rows: &[MessageRow], now: (u64, u32)) {
-        let (j, r) = (h.agent as usize, h.round as usize);
-        if j < self.beacon_episode.len() && h.episode == now.0 && self.beacon_episode[j] != now.0 {
-            for (b, row) in self.beacons[j].iter_mut().zip(rows) {
-                *b = row.beacon;
-            }
-            self.beacon_episode[j] = now.0;
+    fn get(&self, j: usize, round: usize, w: usize) -> Option<&MessageRow> {
+        if round >= self.rounds || w >= self.worlds {
+            return None;
         }
-        if r >= self.rounds || (h.episode, h.step) < now {
+        let s = self.at(j, round, w);
+        (self.stamp.get(s)? == &self.now).then(|| &self.rows[s])
+    }
+
+    /// Whether agent `j` sent round `round` of this step in every world.
+    fn has(&self, j: usize, round: usize) -> bool {
+        (0..self.worlds).all(|w| self.get(j, round, w).is_some())
+    }
+
+    fn beacon_valid(&self, stamp: (u64, u32)) -> bool {
+        if self.per_step_beacons {
+            stamp == self.now
+        } else {
+            stamp.0 == self.now.0
+        }
+    }
+
+    /// Whether agent `j`'s beacons are in and still valid in every world.
+    fn has_beacon(&self, j: usize) -> bool {
+        (0..self.worlds).all(|w| self.beacon(j, w).is_some())
+    }
+
+    /// Agent `j`'s beacon for world `w` if in and still valid.
+    fn beacon(&self, j: usize, w: usize) -> Option<[f32; BEACON_WIDTH]> {
+        if w >= self.worlds {
+            return None;
+        }
+        let s = j * self.worlds + w;
+        let stamp = *self.beacon_stamp.get(s)?;
+        (stamp.0 != 0 && self.beacon_valid(stamp)).then(|| self.beacons[s])
+    }
+
+    /// Takes a slot read from agent `j`'s board for world `w`: keeps its message
+    /// if it is of this step, and its beacon if still valid.
+    fn put(&mut self, j: usize, w: usize, slot: &BoardSlot) {
+        let stamp = (slot.episode, slot.step);
+        if slot.episode == 0 || w >= self.worlds {
             return;
         }
-        let s = j * self.rounds + r;
-        if s >= self.stamp.len() {
-            return;
+        if self.beacon_valid(stamp) {
+            let b = j * self.worlds + w;
+            self.beacons[b] = slot.row.beacon;
+            self.beacon_stamp[b] = stamp;
         }
-        let dst = &mut self.rows[s];
-        let n = dst.len().min(rows.len());
-        dst[..n].copy_from_slice(&rows[..n]);
-        self.stamp[s] = Some((h.episode, h.step));
+        if stamp == self.now && (slot.round as usize) < self.rounds {
+            let s = self.at(j, slot.round as usize, w);
+            self.rows[s] = slot.row;
+            self.stamp[s] = stamp;
+        }
     }
 }
 
 /// The decision-making part of an agent process: the GNN layers and the actor
-/// (the integrator implements it over `policy::decentral`; [`crate::toy::ToyBrain`]
+/// (`agent_proc::PolicyBrain` over `policy::decentral`; [`crate::toy::ToyBrain`]
 /// is a stand-in).
 pub trait AgentBrain {
-    /// Number of message rounds per step (0: act on the frame alone).
+    /// Number of message rounds per step (0: act on the packet alone).
     fn rounds(&self) -> usize;
 
     /// Whether round 0 only exchanges beacons (see [`Self::beacon`]). The runtime
-    /// then runs round 0 only when the beacon of a sensed agent is not in yet for
-    /// this episode (the episode's first step; after a neighbour rejoins) and
-    /// skips it otherwise: beacons are constant within an episode and every
-    /// message carries its sender's.
+    /// then runs round 0 only when the beacon of a sensed agent is not in yet
+    /// (an episode's first step; every step when goals are assigned every step;
+    /// after a neighbour rejoins) and skips it otherwise: every message carries
+    /// its sender's beacon.
     fn beacon_round(&self) -> bool {
         false
     }
 
-    /// This agent's per-episode constant for world `w` (e.g. its goal), sent with
-    /// every message it publishes.
+    /// This agent's beacon for world `w` (e.g. its assigned goal), sent with
+    /// every message it writes.
     fn beacon(&self, _ctx: &StepCtx, _w: usize) -> [f32; BEACON_WIDTH] {
         [0.0; BEACON_WIDTH]
     }
@@ -182,19 +201,18 @@ pub struct AgentConfig {
     pub run: String,
     /// Agent index i.
     pub agent: usize,
-    /// Wait this long for the world server's services and its first frame.
+    /// Wait this long for the world server's services and its first packet.
     pub startup_timeout: Duration,
-    /// Per step, wait at most this long (from the frame) for neighbours' messages.
+    /// Per step, wait at most this long (from the packet) for neighbours' messages.
     pub message_deadline: Duration,
-    /// With no new frame, check the world's liveness this often.
+    /// With no new packet, wake up this often (to re-announce a join, check the world).
     pub idle_tick: Duration,
-    /// With no new frame, check whether the world's process still lives this often
-    /// (listing the nodes parses one file per process: with 65 processes polling
-    /// every 100 ms that alone starved the start-up of a 64-agent swarm).
+    /// With no new packet, check whether the world's process still lives this often
+    /// (listing the nodes parses one file per process).
     pub liveness_interval: Duration,
-    /// Give up when no frame arrived for this long while the world lives.
+    /// Give up when no packet arrived for this long while the world lives.
     pub idle_timeout: Duration,
-    /// Wait this long for the weight version a frame asks for.
+    /// Wait this long for the weight version a packet asks for.
     pub weights_timeout: Duration,
     /// Leave after serving this many steps (tests: an agent that vanishes).
     pub max_steps: Option<u64>,
@@ -229,17 +247,17 @@ pub enum AgentExit {
     WorldGone,
     /// SIGTERM or SIGINT.
     Terminated,
-    /// No frame for `idle_timeout`.
+    /// No packet for `idle_timeout`.
     IdleTimeout,
     /// `max_steps` served.
     StepLimit,
 }
 
 /// What an agent loop did.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Default)]
 pub struct AgentReport {
-    /// Why it ended.
-    pub exit: AgentExit,
+    /// Why it ended (None while running).
+    pub exit: Option<AgentExit>,
     /// Steps served.
     pub steps: u64,
     /// Neighbour messages given up on after the deadline.
@@ -248,6 +266,9 @@ pub struct AgentReport {
     pub weights_version: u64,
     /// Steps on which a beacons-only round 0 ran (see [`AgentBrain::beacon_round`]).
     pub beacon_rounds: u64,
+    /// Largest distance from this agent of anything a packet handed it (tests:
+    /// nothing beyond the sensing radius).
+    pub max_sensed_distance: f32,
 }
 
 /// Failures of [`run_agent`].
@@ -256,79 +277,41 @@ pub enum AgentError {
     /// Impossible settings (names the field).
     #[error("agent config: {0}")]
     Config(String),
-    /// The world server's services did not appear, or no first frame came.
+    /// The world server's services did not appear, or no first packet came.
     #[error("agent startup: {0}")]
     Startup(String),
-    /// A shared-memory operation failed.
-    #[error("agent ipc: {0}")]
+    /// A transport operation failed.
+    #[error("agent transport: {0}")]
     Ipc(String),
     /// Weights the world asked for did not arrive or did not fit the brain.
     #[error("agent weights: {0}")]
     Weights(String),
 }
 
-/// Moves every waiting message of the agents `from` into `store`.
-fn drain_messages<S: Service>(
-    subs: &[Option<RowSubscriber<S, MessageRow, MessageHeader>>],
-    from: &[u16],
-    store: &mut MessageStore,
-    now: (u64, u32),
-) -> Result<(), AgentError> {
-    for &j in from {
-        if let Some(sub) = &subs[j as usize] {
-            while let Some(s) = sub.receive().map_err(ipc)? {
-                store.put(s.user_header(), s.payload(), now);
-            }
-        }
-    }
-    Ok(())
-}
-
-fn ipc(e: impl core::fmt::Debug) -> AgentError {
-    AgentError::Ipc(format!("{e:?}"))
-}
-
-/// Runs agent `cfg.agent` of run `cfg.run` until the world shuts down or goes away.
-/// Generic over the iceoryx2 service type: `ipc::Service` between processes,
-/// `local::Service` for roles as threads in tests.
-/// On return the run's iceoryx2 root folder is removed if this was the last
-/// process using it.
-pub fn run_agent<S: Service, B: AgentBrain>(cfg: &AgentConfig, brain: &mut B) -> Result<AgentReport, AgentError> {
-    let res = agent_loop::<S, B>(cfg, brain);
-    if let Ok(run) = Run::new(&cfg.run) {
-        run.remove_root_if_empty();
-    }
-    res
-}
-
-fn agent_loop<S: Service, B: AgentBrain>(cfg: &AgentConfig, brain: &mut B) -> Result<AgentReport, AgentError> {
-    let run = Run::new(&cfg.run).map_err(AgentError::Config)?;
+/// Runs agent `cfg.agent` of run `cfg.run` over `transport` until the world
+/// shuts down or goes away.
+pub fn run_agent<T: Transport, B: AgentBrain>(
+    transport: &T,
+    cfg: &AgentConfig,
+    brain: &mut B,
+) -> Result<AgentReport, AgentError> {
     if brain.rounds() > MAX_ROUNDS {
         return Err(AgentError::Config(format!("rounds: {} exceeds MAX_ROUNDS {MAX_ROUNDS}", brain.rounds())));
     }
-    let me = cfg.agent;
-    let node = run.node::<S>(&run.names.agent_node(me)).map_err(AgentError::Ipc)?;
-    let world_node = run.names.world_node();
-
+    let trace = std::env::var_os("INFORMARL_TRACE_STARTUP").is_some();
+    let t_start = Instant::now();
     // The world server creates the services; wait for them (not spinning: 20 ms naps).
     let startup = Deadline::after(cfg.startup_timeout);
-    let t_start = Instant::now();
-    let trace = std::env::var_os("INFORMARL_TRACE_STARTUP").is_some();
-    let svc = loop {
-        match RunServices::open(&node, &run) {
-            Ok(s) => break s,
-            Err(e) => {
+    let port = loop {
+        match transport.agent(&cfg.run, cfg.agent) {
+            Ok(p) => break p,
+            Err(OpenError::Fatal(e)) => return Err(AgentError::Config(e)),
+            Err(OpenError::NotYet(e)) => {
                 if trace {
-                    eprintln!("agent {me}: open failed after {:?}: {e}", t_start.elapsed());
+                    eprintln!("agent {}: open failed after {:?}: {e}", cfg.agent, t_start.elapsed());
                 }
                 if termination_requested() {
-                    return Ok(AgentReport {
-                        exit: AgentExit::Terminated,
-                        steps: 0,
-                        missing_messages: 0,
-                        weights_version: 0,
-                        beacon_rounds: 0,
-                    });
+                    return Ok(AgentReport { exit: Some(AgentExit::Terminated), ..Default::default() });
                 }
                 if startup.remaining().is_none() {
                     return Err(AgentError::Startup(format!("world server of run {:?} not found: {e}", cfg.run)));
@@ -338,324 +321,341 @@ fn agent_loop<S: Service, B: AgentBrain>(cfg: &AgentConfig, brain: &mut B) -> Re
         }
     };
     if trace {
-        eprintln!("agent {me}: services open after {:?}", t_start.elapsed());
+        eprintln!("agent {}: ports open after {:?}", cfg.agent, t_start.elapsed());
     }
-    let RunShape { agents: n, worlds: k, .. } = svc.shape;
-    if me >= n {
-        return Err(AgentError::Config(format!("agent: index {me} out of range for a run with {n} agents")));
-    }
-    let rounds = brain.rounds();
-
-    let msg_pub = row_publisher(&svc.messages[me], k).map_err(AgentError::Ipc)?;
-    let act_pub = row_publisher(&svc.actions, k).map_err(AgentError::Ipc)?;
-    let frame_sub = svc.frame.subscriber_builder().buffer_size(FRAME_BUFFER).create().map_err(ipc)?;
-    let ent_sub = svc.entities.subscriber_builder().create().map_err(ipc)?;
-    let w_sub = svc.weights.subscriber_builder().create().map_err(ipc)?;
-    let mut msg_subs = Vec::with_capacity(n);
-    for j in 0..n {
-        msg_subs.push(if j == me {
-            None
-        } else {
-            Some(svc.messages[j].subscriber_builder().buffer_size(MESSAGE_BUFFER).create().map_err(ipc)?)
-        });
-    }
-    let wake: Listener<S> = listener(&svc.agent_wake[me]).map_err(AgentError::Ipc)?;
-    let world_wake: Notifier<S> = notifier(&svc.world_wake).map_err(AgentError::Ipc)?;
-    let mut peers: Vec<Option<Notifier<S>>> = Vec::with_capacity(n);
-    for j in 0..n {
-        peers.push(if j == me { None } else { Some(notifier(&svc.agent_wake[j]).map_err(AgentError::Ipc)?) });
-    }
-
-    let send_join = || -> Result<(), AgentError> {
-        let s = act_pub.loan_slice_uninit(k).map_err(ipc)?;
-        let mut s = s.write_from_fn(|_| ActionRow::default());
-        *s.user_header_mut() = ActionHeader { agent: me as u32, kind: ACTION_JOIN, ..Default::default() };
-        s.send().map_err(ipc)?;
-        let _ = world_wake.notify();
-        Ok(())
-    };
-    if trace {
-        eprintln!("agent {me}: ports created after {:?}", t_start.elapsed());
-    }
-    send_join()?;
-
-    let mut store = MessageStore::new(n, rounds, k);
-    let mut sensing = Sensing::default();
-    let mut entities = vec![EntityStates::default(); k];
-    let mut entities_episode = 0u64;
-    let mut obstacles = 0usize;
-    let mut version = cfg.initial_weights_version;
-    let mut weights_buf: Vec<f32> = Vec::new();
-    let mut served: Option<(u64, u32)> = None;
-    let mut episode = 0u64;
-    let (mut steps, mut missing_total) = (0u64, 0u64);
-    let mut last_frame = Instant::now();
-    let mut last_check = Instant::now();
-    let mut last_join = Instant::now();
-    let beacon_rounds = std::cell::Cell::new(0u64);
-    let report = |exit, steps, missing_messages, weights_version| {
-        Ok(AgentReport { exit, steps, missing_messages, weights_version, beacon_rounds: beacon_rounds.get() })
-    };
-
+    let mut lp = AgentLoop::new(cfg, port, brain);
+    lp.send_join()?;
     loop {
-        if termination_requested() {
-            return report(AgentExit::Terminated, steps, missing_total, version);
+        let Some(hdr) = lp.next_packet()? else { break };
+        if !lp.episode_boundary(&hdr)? {
+            continue;
         }
-        // The newest frame; older ones are dropped.
-        let mut newest = None;
-        while let Some(s) = frame_sub.receive().map_err(ipc)? {
-            newest = Some(s);
+        if lp.report.exit.is_some() {
+            break;
         }
-        let frame = match newest {
-            Some(f) if Some((f.user_header().episode, f.user_header().step)) != served => f,
-            _ => {
-                let _ = wake.timed_wait(|_| {}, cfg.idle_tick);
-                if served.is_none() && last_join.elapsed() > Duration::from_millis(200) {
-                    send_join()?;
-                    last_join = Instant::now();
-                }
-                if last_check.elapsed() >= cfg.liveness_interval && last_frame.elapsed() >= cfg.idle_tick {
-                    last_check = Instant::now();
-                    if run.node_liveness::<S>(&world_node) != Liveness::Alive {
-                        return report(AgentExit::WorldGone, steps, missing_total, version);
-                    }
-                    if served.is_none() {
-                        if last_frame.elapsed() > cfg.startup_timeout {
-                            return Err(AgentError::Startup("no frame from the world server".into()));
+        let round_done = lp.message_rounds(&hdr)?;
+        lp.act(&hdr, round_done)?;
+        if cfg.max_steps.is_some_and(|m| lp.report.steps >= m) {
+            lp.report.exit = Some(AgentExit::StepLimit);
+            break;
+        }
+    }
+    lp.report.weights_version = lp.version;
+    Ok(lp.report)
+}
+
+/// The state of one agent process, advanced stage by stage.
+pub struct AgentLoop<'a, P: AgentPort, B: AgentBrain> {
+    cfg: &'a AgentConfig,
+    port: P,
+    brain: &'a mut B,
+    me: usize,
+    n: usize,
+    k: usize,
+    rounds: usize,
+    senses: Senses,
+    store: MessageStore,
+    slots: Vec<BoardSlot>,
+    msg_rows: Vec<MessageRow>,
+    act_rows: Vec<ActionRow>,
+    weights_buf: Vec<f32>,
+    version: u64,
+    episode: u64,
+    served: Option<(u64, u32)>,
+    last_packet: Instant,
+    last_check: Instant,
+    last_join: Instant,
+    missing: u32,
+    /// What the agent did so far.
+    pub report: AgentReport,
+}
+
+impl<'a, P: AgentPort, B: AgentBrain> AgentLoop<'a, P, B> {
+    fn new(cfg: &'a AgentConfig, port: P, brain: &'a mut B) -> Self {
+        let shape = port.shape();
+        let (n, k, rounds) = (shape.agents, shape.worlds, brain.rounds());
+        AgentLoop {
+            cfg,
+            me: cfg.agent,
+            n,
+            k,
+            rounds,
+            port,
+            brain,
+            senses: Senses::default(),
+            store: MessageStore::new(n, rounds, k),
+            slots: vec![BoardSlot::default(); k],
+            msg_rows: vec![MessageRow::default(); k],
+            act_rows: vec![ActionRow::default(); k],
+            weights_buf: Vec::new(),
+            version: cfg.initial_weights_version,
+            episode: 0,
+            served: None,
+            last_packet: Instant::now(),
+            last_check: Instant::now(),
+            last_join: Instant::now(),
+            missing: 0,
+            report: AgentReport::default(),
+        }
+    }
+
+    fn send_join(&mut self) -> Result<(), AgentError> {
+        let h = ActionHeader {
+            agent: self.me as u32,
+            kind: ACTION_JOIN,
+            board_gen: self.port.generation(),
+            ..Default::default()
+        };
+        self.port.send_action(&h, &vec![ActionRow::default(); self.k]).map_err(AgentError::Ipc)
+    }
+
+    /// Stage: the newest sensor packet of a step not served yet (its items loaded
+    /// into `senses`). None when the loop must end (`report.exit` says why).
+    pub fn next_packet(&mut self) -> Result<Option<SensesHeader>, AgentError> {
+        loop {
+            if termination_requested() {
+                self.report.exit = Some(AgentExit::Terminated);
+                return Ok(None);
+            }
+            let mut got: Option<SensesHeader> = None;
+            let mut bad = None;
+            let (senses, k, n) = (&mut self.senses, self.k, self.n);
+            self.port
+                .take_senses(&mut |h, items| {
+                    if h.flags & SENSES_SHUTDOWN == 0 {
+                        if let Err(e) = senses.load(items, k, n) {
+                            bad = Some(e.0);
                         }
-                    } else if last_frame.elapsed() > cfg.idle_timeout {
-                        return report(AgentExit::IdleTimeout, steps, missing_total, version);
                     }
-                }
-                continue;
+                    got = Some(*h);
+                })
+                .map_err(AgentError::Ipc)?;
+            if let Some(e) = bad {
+                return Err(AgentError::Ipc(format!("malformed sensor packet: {e}")));
             }
-        };
-        last_frame = Instant::now();
-        let hdr = *frame.user_header();
-        if hdr.flags & FRAME_SHUTDOWN != 0 {
-            return report(AgentExit::Shutdown, steps, missing_total, version);
+            match got {
+                Some(h) if h.flags & SENSES_SHUTDOWN != 0 => {
+                    self.report.exit = Some(AgentExit::Shutdown);
+                    return Ok(None);
+                }
+                Some(h) if Some((h.episode, h.step)) != self.served => {
+                    if h.agents as usize != self.n || h.worlds as usize != self.k || h.agent as usize != self.me {
+                        return Err(AgentError::Ipc(format!(
+                            "packet for agent {} of {}x{} differs from this agent {} of {} agents x {} worlds",
+                            h.agent, h.agents, h.worlds, self.me, self.n, self.k
+                        )));
+                    }
+                    self.last_packet = Instant::now();
+                    for it in self.senses.items() {
+                        let me = self.senses.me(it.world as usize).pos;
+                        let d = ((it.pos[0] - me[0]).powi(2) + (it.pos[1] - me[1]).powi(2)).sqrt();
+                        if it.kind != SENSE_SELF && !(d <= self.report.max_sensed_distance) {
+                            self.report.max_sensed_distance = d;
+                        }
+                    }
+                    return Ok(Some(h));
+                }
+                _ => {}
+            }
+            let _ = self.port.wait(self.cfg.idle_tick).map_err(AgentError::Ipc)?;
+            if self.served.is_none() && self.last_join.elapsed() > Duration::from_millis(200) {
+                self.send_join()?;
+                self.last_join = Instant::now();
+            }
+            if self.last_check.elapsed() >= self.cfg.liveness_interval
+                && self.last_packet.elapsed() >= self.cfg.idle_tick
+            {
+                self.last_check = Instant::now();
+                if self.port.world_liveness() != Liveness::Alive {
+                    self.report.exit = Some(AgentExit::WorldGone);
+                    return Ok(None);
+                }
+                if self.served.is_none() {
+                    if self.last_packet.elapsed() > self.cfg.startup_timeout {
+                        return Err(AgentError::Startup("no sensor packet from the world server".into()));
+                    }
+                } else if self.last_packet.elapsed() > self.cfg.idle_timeout {
+                    self.report.exit = Some(AgentExit::IdleTimeout);
+                    return Ok(None);
+                }
+            }
         }
-        if hdr.agents as usize != n || frame.payload().len() != k {
-            return Err(AgentError::Ipc(format!(
-                "frame shape {}x{} differs from the run's {n} agents x {k} worlds",
-                hdr.agents,
-                frame.payload().len()
-            )));
+    }
+
+    /// Stage: at an episode's first packet, load the weights the world asks for
+    /// and tell the brain. Returns false if the packet is to be skipped.
+    pub fn episode_boundary(&mut self, hdr: &SensesHeader) -> Result<bool, AgentError> {
+        self.store.now = (hdr.episode, hdr.step);
+        self.store.per_step_beacons = hdr.flags & SENSES_GOALS_PER_STEP != 0;
+        if hdr.episode == self.episode {
+            return Ok(true);
         }
+        let wait_until = Deadline::after(self.cfg.weights_timeout);
+        loop {
+            if let Some(h) = self.port.take_weights(self.version, &mut self.weights_buf).map_err(AgentError::Ipc)? {
+                if weights_checksum(&self.weights_buf) != h.checksum {
+                    return Err(AgentError::Weights(format!("weights v{}: checksum mismatch", h.version)));
+                }
+                self.brain.load_weights(h.version, &self.weights_buf).map_err(AgentError::Weights)?;
+                self.version = h.version;
+            }
+            if self.version >= hdr.weights_version {
+                break;
+            }
+            if termination_requested() {
+                self.report.exit = Some(AgentExit::Terminated);
+                return Ok(true);
+            }
+            match wait_until.remaining() {
+                // Short naps: late subscribers get the blob when the trainer's
+                // publisher refreshes its connections.
+                Some(d) => {
+                    let _ = self.port.wait(d.min(Duration::from_millis(10))).map_err(AgentError::Ipc)?;
+                }
+                None => {
+                    return Err(AgentError::Weights(format!(
+                        "weights v{} asked for by episode {} did not arrive (have v{})",
+                        hdr.weights_version, hdr.episode, self.version
+                    )))
+                }
+            }
+        }
+        let ctx =
+            StepCtx { agent: self.me, agents: self.n, episode: hdr.episode, step: hdr.step, senses: &self.senses };
+        self.brain.begin_episode(&ctx);
+        self.episode = hdr.episode;
+        Ok(true)
+    }
+
+    /// Reads what the agents `from` wrote in the board slots of `round`'s parity.
+    fn read_boards(&mut self, from: &[u16], round: usize) -> Result<(), AgentError> {
+        for &j in from {
+            let gen = self.senses.generation(j as usize);
+            for w in 0..self.k {
+                let s = self.port.read_message(j as usize, gen, w, round).map_err(AgentError::Ipc)?;
+                self.store.put(j as usize, w, &s);
+            }
+        }
+        Ok(())
+    }
+
+    /// Stage: the message rounds. Per round: write this agent's message, wake the
+    /// agents it senses, wait (until the step's deadline) for theirs. Returns when
+    /// each round finished (monotonic ns).
+    pub fn message_rounds(&mut self, hdr: &SensesHeader) -> Result<[u64; MAX_ROUNDS], AgentError> {
         let now = (hdr.episode, hdr.step);
-        let deadline = Deadline::after(cfg.message_deadline);
-
-        // Episode boundary: goals/obstacles of this episode, then weights.
-        let new_episode = hdr.episode != episode;
-        if new_episode {
-            let wait_until = Deadline::after(cfg.weights_timeout);
-            loop {
-                while let Some(s) = ent_sub.receive().map_err(ipc)? {
-                    let h = s.user_header();
-                    if h.episode >= hdr.episode {
-                        let rows = s.payload();
-                        let m = rows.len().min(k);
-                        entities[..m].copy_from_slice(&rows[..m]);
-                        entities_episode = h.episode;
-                        obstacles = (h.obstacles as usize).min(MAX_OBSTACLES);
-                    }
-                }
-                if entities_episode >= hdr.episode {
-                    break;
-                }
-                if termination_requested() {
-                    return report(AgentExit::Terminated, steps, missing_total, version);
-                }
-                if run.node_liveness::<S>(&world_node) != Liveness::Alive {
-                    return report(AgentExit::WorldGone, steps, missing_total, version);
-                }
-                match wait_until.remaining() {
-                    Some(d) => {
-                        let _ = wake.timed_wait(|_| {}, d.min(cfg.idle_tick));
-                    }
-                    None => return Err(AgentError::Ipc(format!("no goals/obstacles for episode {}", hdr.episode))),
-                }
-            }
-            if entities_episode > hdr.episode {
-                // This frame is from an episode already over: wait for a newer one.
-                continue;
-            }
-            loop {
-                let mut got = None;
-                while let Some(s) = w_sub.receive().map_err(ipc)? {
-                    let h = *s.user_header();
-                    if h.version > version && h.len as usize == s.payload().len() {
-                        weights_buf.clear();
-                        weights_buf.extend_from_slice(s.payload());
-                        got = Some(h);
-                    }
-                }
-                if let Some(h) = got {
-                    if weights_checksum(&weights_buf) != h.checksum {
-                        return Err(AgentError::Weights(format!("weights v{}: checksum mismatch", h.version)));
-                    }
-                    brain.load_weights(h.version, &weights_buf).map_err(AgentError::Weights)?;
-                    version = h.version;
-                }
-                if version >= hdr.weights_version {
-                    break;
-                }
-                if termination_requested() {
-                    return report(AgentExit::Terminated, steps, missing_total, version);
-                }
-                match wait_until.remaining() {
-                    Some(d) => {
-                        // Short naps: late subscribers get the blob when the
-                        // trainer's publisher refreshes its connections.
-                        let _ = wake.timed_wait(|_| {}, d.min(Duration::from_millis(10)));
-                    }
-                    None => {
-                        return Err(AgentError::Weights(format!(
-                            "weights v{} asked for by episode {} did not arrive (have v{version})",
-                            hdr.weights_version, hdr.episode
-                        )))
-                    }
-                }
-            }
-        }
-
-        let rows = frame.payload();
-        let rho = if hdr.sensing_radius > 0.0 { hdr.sensing_radius } else { shm_types::DEFAULT_SENSING_RADIUS };
-        sensing.compute(me, n, obstacles, rho, rows, &entities, &hdr.alive[..n]);
-        let ctx = StepCtx {
-            agent: me,
-            agents: n,
-            obstacles,
-            episode: hdr.episode,
-            step: hdr.step,
-            frame: rows,
-            entities: &entities,
-            sensed: &sensing,
-        };
-        if new_episode {
-            brain.begin_episode(&ctx);
-            episode = hdr.episode;
-        }
-
-        let barrier = hdr.flags & FRAME_ROUND_BARRIER != 0;
-        let beacon_round = brain.beacon_round();
+        let deadline = Deadline::after(self.cfg.message_deadline);
+        let union: Vec<u16> = self.senses.union().to_vec();
         let mut round_done = [0u64; MAX_ROUNDS];
-        let mut missing = 0u32;
+        self.missing = 0;
         let mut gave_up = false;
-        for r in 0..rounds {
+        for r in 0..self.rounds {
             // Round 0 of a beacon-round brain: skipped when every sensed agent's
-            // beacon of this episode is already in (from its earlier messages).
-            let beacons_only = r == 0 && beacon_round;
+            // beacon is already in (from any of its messages still valid).
+            let beacons_only = r == 0 && self.brain.beacon_round();
             if beacons_only {
-                drain_messages(&msg_subs, sensing.union(), &mut store, now)?;
-                if sensing.union().iter().all(|&j| store.has_beacon(j as usize, now.0)) {
+                let missing: Vec<u16> = union.iter().copied().filter(|&j| !self.store.has_beacon(j as usize)).collect();
+                self.read_boards(&missing, 0)?;
+                self.read_boards(&missing, 1)?;
+                if union.iter().all(|&j| self.store.has_beacon(j as usize)) {
                     round_done[0] = monotonic_ns();
                     continue;
                 }
-                beacon_rounds.set(beacon_rounds.get() + 1);
+                self.report.beacon_rounds += 1;
             }
             {
-                let inbox = Inbox { store: Some(&store), round: r.checked_sub(1), episode: now.0, step: now.1 };
-                let s = msg_pub.loan_slice_uninit(k).map_err(ipc)?;
-                let mut s = s.write_from_fn(|_| MessageRow::default());
-                brain.message(r, &ctx, &inbox, s.payload_mut());
-                for (w, row) in s.payload_mut().iter_mut().enumerate() {
-                    row.beacon = brain.beacon(&ctx, w);
-                }
-                *s.user_header_mut() =
-                    MessageHeader { episode: now.0, step: now.1, round: r as u32, agent: me as u32, _pad: 0 };
-                s.send().map_err(ipc)?;
-            }
-            if barrier {
-                // The world wakes everyone once all live agents have published this round.
-                let _ = world_wake.notify();
-            } else {
-                for &j in sensing.union() {
-                    if let Some(p) = &peers[j as usize] {
-                        let _ = p.notify();
-                    }
+                let ctx = StepCtx { agent: self.me, agents: self.n, episode: now.0, step: now.1, senses: &self.senses };
+                let inbox = Inbox { store: Some(&self.store), round: r.checked_sub(1) };
+                self.msg_rows.fill(MessageRow::default());
+                self.brain.message(r, &ctx, &inbox, &mut self.msg_rows);
+                for (w, row) in self.msg_rows.iter_mut().enumerate() {
+                    row.beacon = self.brain.beacon(&ctx, w);
+                    self.slots[w] = BoardSlot { episode: now.0, step: now.1, round: r as u32, row: *row };
                 }
             }
+            self.port.write_messages(&self.slots).map_err(AgentError::Ipc)?;
+            self.port.notify(&union).map_err(AgentError::Ipc)?;
             // Wait for round r from every sensed agent (until the step's deadline).
-            // With the barrier, the world may see a sender's message (and wake us)
-            // while that sender's `send` is still delivering to the other
-            // subscribers: a wake-up that finds messages still missing is followed
-            // by short naps (doubling from 50 us to 5 ms), since no further
-            // wake-up will come for this round.
-            // A beacons-only round 0 waits for the beacons, which a neighbour that
-            // skipped the round sends with its round-1 message: no wake-up is due
-            // for it in barrier mode, so that wait naps from the start.
-            let mut nap: Option<Duration> = (beacons_only && barrier).then(|| Duration::from_micros(50));
+            // A beacons-only round 0 accepts the beacon from any message of the
+            // sender that is still valid (a neighbour that skipped the round sends
+            // it with its round-1 message).
             loop {
-                drain_messages(&msg_subs, sensing.union(), &mut store, now)?;
-                let pending = sensing
-                    .union()
+                let pending: Vec<u16> = union
                     .iter()
-                    .filter(|&&j| {
+                    .copied()
+                    .filter(|&j| {
                         let j = j as usize;
                         if beacons_only {
-                            !store.has_beacon(j, now.0)
+                            !self.store.has_beacon(j)
                         } else {
-                            !store.has(j, r, now.0, now.1)
+                            !self.store.has(j, r)
+                        }
+                    })
+                    .collect();
+                if !pending.is_empty() {
+                    self.read_boards(&pending, r)?;
+                    if beacons_only {
+                        self.read_boards(&pending, r + 1)?;
+                    }
+                }
+                let left = pending
+                    .iter()
+                    .filter(|&&j| {
+                        if beacons_only {
+                            !self.store.has_beacon(j as usize)
+                        } else {
+                            !self.store.has(j as usize, r)
                         }
                     })
                     .count();
-                if pending == 0 {
+                if left == 0 {
                     break;
                 }
                 if gave_up {
-                    missing += pending as u32;
+                    self.missing += left as u32;
                     break;
                 }
                 match deadline.remaining() {
                     Some(d) => {
-                        let woken = match nap {
-                            Some(t) => {
-                                nap = Some((t * 2).min(Duration::from_millis(5)));
-                                wake.timed_wait(|_| {}, d.min(t))
-                            }
-                            None => wake.timed_wait(|_| {}, d),
-                        };
-                        if barrier && nap.is_none() && woken.is_ok_and(|n| n > 0) {
-                            nap = Some(Duration::from_micros(50));
-                        }
+                        let _ = self.port.wait(d).map_err(AgentError::Ipc)?;
                     }
                     None => {
                         gave_up = true;
-                        missing += pending as u32;
+                        self.missing += left as u32;
                         break;
                     }
                 }
             }
             round_done[r] = monotonic_ns();
         }
+        Ok(round_done)
+    }
 
+    /// Stage: run the actor on the last round's messages and send the actions.
+    pub fn act(&mut self, hdr: &SensesHeader, round_done: [u64; MAX_ROUNDS]) -> Result<(), AgentError> {
+        let now = (hdr.episode, hdr.step);
         {
-            let inbox = Inbox { store: Some(&store), round: rounds.checked_sub(1), episode: now.0, step: now.1 };
-            let s = act_pub.loan_slice_uninit(k).map_err(ipc)?;
-            let mut s = s.write_from_fn(|_| ActionRow::default());
-            brain.act(&ctx, &inbox, s.payload_mut());
-            *s.user_header_mut() = ActionHeader {
-                episode: now.0,
-                weights_version: version,
-                round_done_ns: round_done,
-                sent_ns: monotonic_ns(),
-                step: now.1,
-                agent: me as u32,
-                kind: ACTION_ACT,
-                rounds: rounds as u32,
-                missing_messages: missing,
-                _pad: 0,
-            };
-            s.send().map_err(ipc)?;
-            let _ = world_wake.notify();
+            let ctx = StepCtx { agent: self.me, agents: self.n, episode: now.0, step: now.1, senses: &self.senses };
+            let inbox = Inbox { store: Some(&self.store), round: self.rounds.checked_sub(1) };
+            self.act_rows.fill(ActionRow::default());
+            self.brain.act(&ctx, &inbox, &mut self.act_rows);
         }
-        drop(frame);
-        served = Some(now);
-        steps += 1;
-        missing_total += missing as u64;
-        if cfg.max_steps.is_some_and(|m| steps >= m) {
-            return report(AgentExit::StepLimit, steps, missing_total, version);
-        }
+        let h = ActionHeader {
+            episode: now.0,
+            weights_version: self.version,
+            round_done_ns: round_done,
+            sent_ns: monotonic_ns(),
+            step: now.1,
+            agent: self.me as u32,
+            kind: ACTION_ACT,
+            rounds: self.rounds as u32,
+            missing_messages: self.missing,
+            board_gen: self.port.generation(),
+        };
+        self.port.send_action(&h, &self.act_rows).map_err(AgentError::Ipc)?;
+        self.served = Some(now);
+        self.report.steps += 1;
+        self.report.missing_messages += self.missing as u64;
+        Ok(())
     }
 }

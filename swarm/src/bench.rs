@@ -2,16 +2,17 @@
 //! publishes, N agent processes answer at once: the toy brain with 0 rounds)
 //! next to a whole decentralised step (the toy brain with message rounds, or
 //! the real policy brain: `agent-proc` without `--toy`), both on the toy world
-//! (positions uniform in [-1, 1]^2 as the Target spawn, so the same density).
+//! with positions uniform in `s * [-1, 1]^2`, `s = sqrt(N / 3)`: the density of
+//! the paper's 3 agents in `[-1, 1]^2` at every N (about two sensed agents
+//! each), as a swarm that grows by covering more ground. `--dense` keeps
+//! `s = 1` (every agent senses most others: the cost then grows with N).
 
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 
-use iceoryx2::prelude::ipc;
-
 use crate::stats::Percentiles;
 use crate::toy::ToyWorld;
-use crate::world::{run_world_server, RoundSync, WorldConfig};
+use crate::world::{run_world_server, WorldConfig};
 
 /// Which brain the whole-step measurement runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -35,11 +36,28 @@ pub struct BenchRow {
     pub step: Percentiles,
 }
 
+impl BenchRow {
+    /// The row as one JSON object: `agents`, `step_p50_us`, `bare_p50_us`, and the other percentiles.
+    pub fn to_json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "agents": self.agents,
+            "rounds": self.rounds,
+            "step_p50_us": self.step.p50,
+            "bare_p50_us": self.bare.p50,
+            "ratio": self.step.p50 / self.bare.p50.max(1e-9),
+            "step_us": self.step,
+            "bare_us": self.bare,
+        })
+    }
+}
+
 fn spawn_agents(exe: &Path, run: &str, n: usize, brain: BenchBrain) -> Result<Vec<Child>, String> {
-    let extra: Vec<String> = match brain {
+    let mut extra: Vec<String> = match brain {
         BenchBrain::Toy(r) => vec!["--toy".into(), "--rounds".into(), r.to_string()],
         BenchBrain::Policy => vec![],
     };
+    extra.extend(["--message-deadline-ms".into(), (500 + 10 * n).to_string()]);
+    extra.extend(["--startup-timeout-s".into(), (30 + n / 2).to_string()]);
     (0..n)
         .map(|i| {
             Command::new(exe)
@@ -53,23 +71,23 @@ fn spawn_agents(exe: &Path, run: &str, n: usize, brain: BenchBrain) -> Result<Ve
         .collect()
 }
 
-fn one(exe: &Path, n: usize, brain: BenchBrain, episodes: u64, sync: RoundSync) -> Result<Percentiles, String> {
+fn one(exe: &Path, n: usize, brain: BenchBrain, episodes: u64, dense: bool) -> Result<Percentiles, String> {
     let tag = match brain {
         BenchBrain::Toy(r) => format!("r{r}"),
         BenchBrain::Policy => "p".into(),
     };
     let run = format!("bench{}n{n}{tag}", std::process::id());
     let mut children = spawn_agents(exe, &run, n, brain)?;
-    let mut sim = ToyWorld::new(1, n, 3, 25, 11);
-    let mut cfg = WorldConfig::new(&run, episodes);
-    cfg.step_deadline = core::time::Duration::from_secs(2);
-    cfg.round_sync = sync;
-    let res = run_world_server::<ipc::Service, _>(&cfg, &mut sim);
+    let scale = if dense { 1.0 } else { (n as f32 / 3.0).sqrt().max(1.0) };
+    let mut sim = ToyWorld::new(1, n, 3, 25, 11).with_scale(scale);
+    let mut cfg = WorldConfig::new(&run, episodes).scaled_for(n);
+    cfg.step_deadline = core::time::Duration::from_millis(2000 + 20 * n as u64);
+    let res = run_world_server(&crate::Ipc::new(), &cfg, &mut sim);
     for c in children.iter_mut() {
         let _ = c.wait();
     }
     if let Ok(r) = crate::runtime::Run::new(&run) {
-        let _ = r.cleanup::<ipc::Service>();
+        let _ = r.cleanup::<iceoryx2::prelude::ipc::Service>();
     }
     let rep = res.map_err(|e| e.to_string())?;
     if !rep.faults.is_empty() {
@@ -79,13 +97,15 @@ fn one(exe: &Path, n: usize, brain: BenchBrain, episodes: u64, sync: RoundSync) 
 }
 
 /// Runs, for each N in `agents`, `steps` steps of the bare cycle and of the
-/// whole step with `brain`, spawning `agent_exe` processes, rounds synchronised by `sync`.
+/// whole step with `brain`, spawning `agent_exe` processes; `dense` keeps every
+/// N in `[-1, 1]^2`. `each` sees every row as soon as it is measured.
 pub fn run_bench(
     agent_exe: &Path,
     agents: &[usize],
     steps: usize,
     brain: BenchBrain,
-    sync: RoundSync,
+    dense: bool,
+    mut each: impl FnMut(&BenchRow),
 ) -> Result<Vec<BenchRow>, String> {
     let episodes = steps.div_ceil(25).max(1) as u64;
     let rounds = match brain {
@@ -94,9 +114,11 @@ pub fn run_bench(
     };
     let mut rows = Vec::new();
     for &n in agents {
-        let bare = one(agent_exe, n, BenchBrain::Toy(0), episodes, sync)?;
-        let step = one(agent_exe, n, brain, episodes, sync)?;
-        rows.push(BenchRow { agents: n, rounds, bare, step });
+        let bare = one(agent_exe, n, BenchBrain::Toy(0), episodes, dense)?;
+        let step = one(agent_exe, n, brain, episodes, dense)?;
+        let row = BenchRow { agents: n, rounds, bare, step };
+        each(&row);
+        rows.push(row);
     }
     Ok(rows)
 }

@@ -11,8 +11,10 @@ use iceoryx2::prelude::{CallbackProgression, FileName, LogLevel, NodeName, Path,
 use iceoryx2::service::Service;
 use iceoryx2_bb_posix::clock::{ClockType, Time};
 use iceoryx2_bb_posix::signal::SignalHandler;
-use shm_types::payload::MAX_AGENTS;
+use shm_types::payload::MAX_SWARM_AGENTS;
 use shm_types::payload_names::ServiceNames;
+
+pub use crate::transport::Liveness;
 
 /// Extra publisher/subscriber/node slots beyond N: ports of a killed process stay
 /// registered until its dead node is cleaned up, and a restarted process needs room.
@@ -146,17 +148,6 @@ impl Run {
     }
 }
 
-/// What the node list says about a process's node.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Liveness {
-    /// Its process is running.
-    Alive,
-    /// Its process died without cleaning up (e.g. SIGKILL).
-    Dead,
-    /// No such node (never started, or exited cleanly).
-    Absent,
-}
-
 /// Parses a service name (all of ours are valid; the error names the service).
 pub(crate) fn service_name(name: &str) -> Result<ServiceName, String> {
     ServiceName::new(name).map_err(|e| format!("service name {name:?}: {e:?}"))
@@ -176,10 +167,10 @@ pub struct Limits {
 }
 
 impl Limits {
-    /// Limits for N agents; N must be in `1..=MAX_AGENTS`.
+    /// Limits for N agents; N must be in `1..=MAX_SWARM_AGENTS`.
     pub fn new(agents: usize) -> Result<Self, String> {
-        if agents == 0 || agents > MAX_AGENTS {
-            return Err(format!("agents: must be 1..={MAX_AGENTS}, got {agents}"));
+        if agents == 0 || agents > MAX_SWARM_AGENTS {
+            return Err(format!("agents: must be 1..={MAX_SWARM_AGENTS}, got {agents}"));
         }
         Ok(Limits { agents })
     }
@@ -189,9 +180,9 @@ impl Limits {
         self.agents + SPARE_PORTS
     }
 
-    /// Nodes that may open one service: world, trainer, N agents, spares.
+    /// Nodes that may open one service: world, trainer, bridge, N agents, spares.
     pub fn nodes(&self) -> usize {
-        self.agents + 2 + 2 * SPARE_PORTS
+        self.agents + 3 + 2 * SPARE_PORTS
     }
 }
 
@@ -221,14 +212,15 @@ pub fn termination_requested() -> bool {
 
 /// A point in time a wait must not pass.
 #[derive(Clone, Copy, Debug)]
-pub(crate) struct Deadline(std::time::Instant);
+pub struct Deadline(std::time::Instant);
 
 impl Deadline {
-    pub(crate) fn after(d: Duration) -> Self {
+    /// `d` from now.
+    pub fn after(d: Duration) -> Self {
         Deadline(std::time::Instant::now() + d)
     }
     /// Time left, `None` once passed.
-    pub(crate) fn remaining(&self) -> Option<Duration> {
+    pub fn remaining(&self) -> Option<Duration> {
         let now = std::time::Instant::now();
         if now >= self.0 {
             None

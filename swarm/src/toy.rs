@@ -10,7 +10,7 @@ use rand_pcg::Pcg64Mcg;
 use shm_types::payload::*;
 
 use crate::agent::{AgentBrain, Inbox, StepCtx};
-use crate::sensing::Sensing;
+use crate::sensing::{Senses, WorldSensors, WorldSnapshot};
 use crate::world::WorldSim;
 
 /// Unit direction of a discrete action (0 no-op, 1 +x, 2 -x, 3 +y, 4 -y).
@@ -30,6 +30,7 @@ pub struct ToyWorld {
     k: usize,
     n: usize,
     m: usize,
+    scale: f32,
     len: usize,
     seed: u64,
     pos: Vec<[f32; 2]>,
@@ -46,6 +47,7 @@ impl ToyWorld {
     /// `worlds` worlds of `agents` agents and `obstacles` obstacles, `episode_len` steps.
     pub fn new(worlds: usize, agents: usize, obstacles: usize, episode_len: usize, seed: u64) -> Self {
         ToyWorld {
+            scale: 1.0,
             k: worlds,
             n: agents,
             m: obstacles,
@@ -60,6 +62,15 @@ impl ToyWorld {
             team_return: 0.0,
             collisions: 0.0,
         }
+    }
+}
+
+impl ToyWorld {
+    /// Spreads every position by `scale` (positions uniform in `scale * [-1, 1]^2`):
+    /// `sqrt(N / 3)` keeps the density of 3 agents in `[-1, 1]^2` for any N.
+    pub fn with_scale(mut self, scale: f32) -> Self {
+        self.scale = scale;
+        self
     }
 }
 
@@ -82,7 +93,8 @@ impl WorldSim for ToyWorld {
     }
     fn reset(&mut self, episode: u64) {
         let mut rng = Pcg64Mcg::seed_from_u64(self.seed ^ episode.wrapping_mul(0x9E37_79B9_7F4A_7C15));
-        let mut u = || [rng.random_range(-1.0f32..1.0), rng.random_range(-1.0f32..1.0)];
+        let sc = self.scale;
+        let mut u = || [sc * rng.random_range(-1.0f32..1.0), sc * rng.random_range(-1.0f32..1.0)];
         for p in self.pos.iter_mut() {
             *p = u();
         }
@@ -100,18 +112,18 @@ impl WorldSim for ToyWorld {
         self.team_return = 0.0;
         self.collisions = 0.0;
     }
-    fn write_entities(&self, out: &mut [EntityStates]) {
-        for (w, row) in out.iter_mut().enumerate() {
-            row.goal[..self.n].copy_from_slice(&self.goal[w * self.n..(w + 1) * self.n]);
-            row.obstacle[..self.m].copy_from_slice(&self.obstacle[w * self.m..(w + 1) * self.m]);
-            row.obstacles = self.m as u32;
-        }
-    }
-    fn write_agents(&self, out: &mut [AgentStates]) {
-        for (w, row) in out.iter_mut().enumerate() {
-            row.pos[..self.n].copy_from_slice(&self.pos[w * self.n..(w + 1) * self.n]);
-            row.vel[..self.n].copy_from_slice(&self.vel[w * self.n..(w + 1) * self.n]);
-        }
+    fn snapshot(&self, w: usize, out: &mut WorldSnapshot) {
+        let (a, b) = (w * self.n, (w + 1) * self.n);
+        out.pos.clear();
+        out.pos.extend_from_slice(&self.pos[a..b]);
+        out.vel.clear();
+        out.vel.extend_from_slice(&self.vel[a..b]);
+        out.goal.clear();
+        out.goal.extend_from_slice(&self.goal[a..b]);
+        out.targets.clear();
+        out.targets.extend_from_slice(&self.goal[a..b]);
+        out.obstacles.clear();
+        out.obstacles.extend_from_slice(&self.obstacle[w * self.m..(w + 1) * self.m]);
     }
     fn step(&mut self, actions: &[u32], rewards: &mut [f32]) {
         for (x, &a) in actions.iter().enumerate() {
@@ -159,15 +171,17 @@ impl WorldSim for ToyWorld {
     }
 }
 
-/// Round-0 message of agent i in one world: `[g_i - p_i, #goals, #obstacles / 10, v_i.x, #agents, 0...]`.
-pub fn toy_initial(me: usize, w: usize, frame: &[AgentStates], ents: &[EntityStates], s: &Sensing) -> [f32; MSG_WIDTH] {
-    let (p, g) = (frame[w].pos[me], ents[w].goal[me]);
+/// Round-0 message of an agent in world `w` from its packet:
+/// `[g_i - p_i, #goals, #obstacles / 10, v_i.x, #agents, 0...]`.
+pub fn toy_initial(w: usize, s: &Senses) -> [f32; MSG_WIDTH] {
+    let me = s.me(w);
+    let (p, g) = (me.pos, me.goal);
     let mut h = [0.0; MSG_WIDTH];
     h[0] = g[0] - p[0];
     h[1] = g[1] - p[1];
     h[2] = s.goals(w).len() as f32;
     h[3] = s.obstacles(w).len() as f32 * 0.1;
-    h[4] = frame[w].vel[me][0];
+    h[4] = me.vel[0];
     h[5] = s.agents(w).len() as f32;
     h
 }
@@ -225,7 +239,10 @@ impl ToyBrain {
     }
 
     fn next(&self, w: usize, ctx: &StepCtx, inbox: &Inbox) -> [f32; MSG_WIDTH] {
-        toy_layer(&self.own[w], ctx.sensed.agents(w).iter().filter_map(|&j| inbox.get(j as usize, w).map(|m| &m.h)))
+        toy_layer(
+            &self.own[w],
+            ctx.senses.agents(w).iter().filter_map(|j| inbox.get(j.index as usize, w).map(|m| &m.h)),
+        )
     }
 }
 
@@ -238,22 +255,14 @@ impl AgentBrain for ToyBrain {
     }
     fn message(&mut self, round: usize, ctx: &StepCtx, inbox: &Inbox, out: &mut [MessageRow]) {
         for w in 0..ctx.worlds() {
-            let h = if round == 0 {
-                toy_initial(ctx.agent, w, ctx.frame, ctx.entities, ctx.sensed)
-            } else {
-                self.next(w, ctx, inbox)
-            };
+            let h = if round == 0 { toy_initial(w, ctx.senses) } else { self.next(w, ctx, inbox) };
             self.own[w] = h;
             out[w].h = h;
         }
     }
     fn act(&mut self, ctx: &StepCtx, inbox: &Inbox, out: &mut [ActionRow]) {
         for w in 0..ctx.worlds() {
-            let h = if self.rounds == 0 {
-                toy_initial(ctx.agent, w, ctx.frame, ctx.entities, ctx.sensed)
-            } else {
-                self.next(w, ctx, inbox)
-            };
+            let h = if self.rounds == 0 { toy_initial(w, ctx.senses) } else { self.next(w, ctx, inbox) };
             out[w] = toy_action(&h, self.bias);
         }
     }
@@ -268,32 +277,29 @@ impl AgentBrain for ToyBrain {
 }
 
 /// The toy brain computed centrally for every agent of every world: what the
-/// swarm must produce for this frame (`actions[w * N + i]`).
-pub fn reference_actions(
-    agents: usize,
-    obstacles: usize,
-    rho: f32,
-    rounds: usize,
-    bias: [f32; 2],
-    frame: &[AgentStates],
-    ents: &[EntityStates],
-) -> Vec<ActionRow> {
-    let k = frame.len();
-    let alive = vec![1u8; agents];
-    let sensing: Vec<Sensing> = (0..agents)
+/// swarm must produce for these worlds (`actions[w * N + i]`), every agent alive.
+pub fn reference_actions(rho: f32, rounds: usize, bias: [f32; 2], worlds: &[WorldSnapshot]) -> Vec<ActionRow> {
+    let k = worlds.len();
+    let agents = worlds.first().map_or(0, |w| w.pos.len());
+    let alive = vec![true; agents];
+    let (mut items, mut union) = (Vec::new(), Vec::new());
+    let senses: Vec<Senses> = (0..agents)
         .map(|i| {
-            let mut s = Sensing::default();
-            s.compute(i, agents, obstacles, rho, frame, ents, &alive);
+            WorldSensors::packet(i, worlds, &alive, &vec![0; agents], false, rho, &mut items, &mut union);
+            let mut s = Senses::default();
+            s.load(&items, k, agents).expect("a packet of WorldSensors is well formed");
             s
         })
         .collect();
     // h[i][w]
     let mut h: Vec<Vec<[f32; MSG_WIDTH]>> =
-        (0..agents).map(|i| (0..k).map(|w| toy_initial(i, w, frame, ents, &sensing[i])).collect()).collect();
+        (0..agents).map(|i| (0..k).map(|w| toy_initial(w, &senses[i])).collect()).collect();
     for _ in 1..=rounds {
         let next: Vec<Vec<[f32; MSG_WIDTH]>> = (0..agents)
             .map(|i| {
-                (0..k).map(|w| toy_layer(&h[i][w], sensing[i].agents(w).iter().map(|&j| &h[j as usize][w]))).collect()
+                (0..k)
+                    .map(|w| toy_layer(&h[i][w], senses[i].agents(w).iter().map(|j| &h[j.index as usize][w])))
+                    .collect()
             })
             .collect();
         h = next;

@@ -1,80 +1,56 @@
-//! The world server's step loop (`world-server serve`): owns K worlds,
-//! publishes each step's agent states and, one way, the goals and obstacles,
-//! waits (with a deadline) for every live agent's action, steps, and publishes
-//! the transition and, per episode, the task metrics.
+//! The world server's step loop (`swarm serve`): owns K worlds and plays the
+//! agents' sensors. Each step it hands every agent its sensor packet (its own
+//! state and assigned goal, and the agents, goal entities and obstacles within
+//! rho), waits (with a deadline) for every live agent's action, steps, and
+//! publishes the transition and, per episode, the task metrics.
 //!
-//! Faults: an agent that misses the deadline is reported and marked dead in
-//! the next frames (the others stop waiting for its messages); the world acts
-//! no-op for it until a process with the same index answers again.
+//! The loop is a sequence of named stages over a [`WorldPort`] (the transport
+//! seam): [`WorldLoop::join`], [`WorldLoop::await_weights`],
+//! [`WorldLoop::publish_senses`], [`WorldLoop::collect_actions`],
+//! [`WorldLoop::account_faults`], [`WorldLoop::step_and_publish`],
+//! [`WorldLoop::shutdown`].
+//!
+//! Faults: an agent that misses the deadline is reported and marked dead: from
+//! the next step on nobody senses it (so nobody waits for its messages) and it
+//! is handed no other agent; the world acts no-op for it until it answers again.
 
 use core::time::Duration;
 use std::time::Instant;
 
-use iceoryx2::port::listener::Listener;
-use iceoryx2::port::notifier::Notifier;
-use iceoryx2::service::Service;
 use serde::Serialize;
 use shm_types::payload::*;
 use shm_types::NUM_ACTIONS;
+use world_server::MetricsSummary;
 
-use crate::runtime::{monotonic_ns, termination_requested, Deadline, Liveness, Run};
-use crate::services::*;
+use crate::runtime::{monotonic_ns, termination_requested, Deadline, Liveness};
+use crate::sensing::{WorldSensors, WorldSnapshot};
 use crate::stats::Percentiles;
+use crate::transport::{RunShape, Transport, WorldPort};
 
-/// K parallel worlds as the world server drives them (the integrator
-/// implements it over `world_server::VecEnv`; [`crate::toy::ToyWorld`] is a stand-in).
+/// K parallel worlds as the world server drives them ([`crate::sim::VecEnvSim`]
+/// over `world_server::VecEnv`; [`crate::toy::ToyWorld`] is a stand-in).
 pub trait WorldSim {
     /// World instances K.
     fn worlds(&self) -> usize;
     /// Agents per world N.
     fn agents(&self) -> usize;
-    /// Obstacles per world.
+    /// Most obstacles a world can have.
     fn obstacles(&self) -> usize;
     /// Steps per episode T.
     fn episode_len(&self) -> usize;
+    /// Whether assigned goals may change at every step (goal assignment tasks).
+    fn goals_per_step(&self) -> bool {
+        false
+    }
     /// Starts episode `episode` (from `WorldConfig::first_episode`, default 1) in all worlds.
     fn reset(&mut self, episode: u64);
-    /// Writes goals and obstacles into `out` (K rows, zeroed).
-    fn write_entities(&self, out: &mut [EntityStates]);
-    /// Writes agent positions and velocities into `out` (K rows, zeroed).
-    fn write_agents(&self, out: &mut [AgentStates]);
+    /// Writes world `w`'s current state into `out` (resizing its vectors).
+    fn snapshot(&self, w: usize, out: &mut WorldSnapshot);
     /// Steps all worlds: `actions[w * N + i]`; writes `rewards[w * N + i]`.
     fn step(&mut self, actions: &[u32], rewards: &mut [f32]);
     /// Task metrics of the episode just finished, over all worlds (the loop fills `episode` and `noop_fills`).
     fn episode_metrics(&self) -> EpisodeMetrics;
 }
-
-/// How the agents of a step learn that their neighbours' messages of a round are in.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub enum RoundSync {
-    /// `Neighbours` for N <= [`AUTO_BARRIER_FROM`] - 1 agents, `Barrier` from
-    /// there on (the default; measured: at N = 3 the extra hop through the world
-    /// costs more than the few direct wake-ups, from N = 10 on the barrier wins).
-    #[default]
-    Auto,
-    /// After publishing, an agent wakes only the world; once every live agent has
-    /// published round r the world wakes every agent once. About 2N wake-ups per
-    /// round whatever the density.
-    Barrier,
-    /// After publishing, an agent wakes each agent it senses: N x degree
-    /// wake-ups per round, no role for the world.
-    Neighbours,
-}
-
-impl core::str::FromStr for RoundSync {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "auto" => Ok(RoundSync::Auto),
-            "barrier" => Ok(RoundSync::Barrier),
-            "neighbours" | "neighbors" => Ok(RoundSync::Neighbours),
-            _ => Err(format!("round sync: expected `auto`, `barrier` or `neighbours`, got {s:?}")),
-        }
-    }
-}
-
-/// [`RoundSync::Auto`] uses the barrier from this many agents on.
-pub const AUTO_BARRIER_FROM: usize = 5;
 
 /// Settings of the world server loop.
 #[derive(Clone, Debug)]
@@ -85,9 +61,9 @@ pub struct WorldConfig {
     pub episodes: u64,
     /// Number of the first episode (default 1); the episodes run are
     /// `first_episode .. first_episode + episodes`. The number is stamped on every
-    /// frame and transition and handed to [`WorldSim::reset`].
+    /// packet and transition and handed to [`WorldSim::reset`].
     pub first_episode: u64,
-    /// Sensing radius rho, sent to the agents in every frame.
+    /// Sensing radius rho.
     pub sensing_radius: f32,
     /// Per step, wait at most this long for the actions of live agents.
     pub step_deadline: Duration,
@@ -97,8 +73,6 @@ pub struct WorldConfig {
     pub sync_weights: bool,
     /// How long to wait for such weights.
     pub weights_timeout: Duration,
-    /// How message rounds are synchronised (announced to the agents in every frame).
-    pub round_sync: RoundSync,
 }
 
 impl WorldConfig {
@@ -113,8 +87,15 @@ impl WorldConfig {
             join_timeout: Duration::from_secs(30),
             sync_weights: false,
             weights_timeout: Duration::from_secs(600),
-            round_sync: RoundSync::Auto,
         }
+    }
+
+    /// Deadlines that grow with N: every agent process may have to wait its turn
+    /// for a core (2 cores, N + 1 processes), and all of them start at once.
+    pub fn scaled_for(mut self, agents: usize) -> Self {
+        self.step_deadline = Duration::from_millis(250 + 5 * agents as u64);
+        self.join_timeout = Duration::from_secs(30 + agents as u64 / 2);
+        self
     }
 }
 
@@ -129,7 +110,7 @@ pub struct Fault {
     pub agent: usize,
     /// `"missed-deadline"`, `"rejoined"` or `"bad-action"`.
     pub kind: &'static str,
-    /// What the node list said about the agent's process: alive, dead, absent.
+    /// What the transport said about the agent's process: alive, dead, absent.
     pub process: &'static str,
 }
 
@@ -140,8 +121,9 @@ pub struct ServeReport {
     pub agents: usize,
     /// Worlds.
     pub worlds: usize,
-    /// Per-episode task metrics.
-    pub episodes: Vec<EpisodeMetricsJson>,
+    /// Per-episode task metrics (means over the K worlds, the wire form).
+    #[serde(skip)]
+    pub episodes: Vec<EpisodeMetrics>,
     /// Steps run.
     pub steps: u64,
     /// Steps in which every live agent answered (the latency sample).
@@ -158,44 +140,40 @@ pub struct ServeReport {
     pub interrupted: bool,
 }
 
-/// [`EpisodeMetrics`] for reports.
-#[derive(Clone, Copy, Debug, Default, Serialize)]
-pub struct EpisodeMetricsJson {
-    /// Episode.
-    pub episode: u64,
-    /// Team return.
-    pub reward: f32,
-    /// T.
-    #[serde(rename = "T")]
-    pub t: f32,
-    /// #col.
-    pub col: f32,
-    /// S (%).
-    #[serde(rename = "S")]
-    pub s: f32,
+/// The project's one episode summary of a run's episodes: each wire record is
+/// the mean over K worlds of one episode number, so each counts K episodes.
+pub fn summary_of(episodes: &[EpisodeMetrics]) -> MetricsSummary {
+    let n = episodes.len().max(1) as f64;
+    let m = |f: fn(&EpisodeMetrics) -> f32| (episodes.iter().map(|e| f(e) as f64).sum::<f64>() / n) as f32;
+    MetricsSummary {
+        reward: m(|e| e.reward),
+        t: m(|e| e.time_fraction),
+        col: m(|e| e.collisions),
+        s: 100.0 * m(|e| e.success),
+        episodes: episodes.iter().map(|e| e.worlds.max(1) as usize).sum(),
+    }
 }
 
 impl ServeReport {
-    /// Means over episodes of (reward, T, col, S%).
-    pub fn means(&self) -> (f64, f64, f64, f64) {
-        let n = self.episodes.len().max(1) as f64;
-        let m = |f: fn(&EpisodeMetricsJson) -> f32| self.episodes.iter().map(|e| f(e) as f64).sum::<f64>() / n;
-        (m(|e| e.reward), m(|e| e.t), m(|e| e.col), m(|e| e.s))
+    /// The episodes as the project's summary (reward, T, #col, S in percent).
+    pub fn summary(&self) -> MetricsSummary {
+        summary_of(&self.episodes)
     }
 
     /// The launch script's JSON object: `agents`, `reward`, `T`, `col`, `S`,
-    /// `latency_us` {p50, p90, p99, max}, plus `rounds_us`, `steps`, `noop_fills`, `faults`.
+    /// `episodes`, `latency_us` {p50, p90, p99, max}, plus `rounds_us`, `steps`,
+    /// `noop_fills`, `faults`.
     pub fn to_json(&self) -> serde_json::Value {
-        let (reward, t, col, s) = self.means();
+        let s = self.summary();
         let lat = |p: &Percentiles| serde_json::json!({"p50": p.p50, "p90": p.p90, "p99": p.p99, "max": p.max});
         serde_json::json!({
             "agents": self.agents,
             "worlds": self.worlds,
-            "episodes": self.episodes.len(),
-            "reward": reward,
-            "T": t,
-            "col": col,
-            "S": s,
+            "episodes": s.episodes,
+            "reward": s.reward,
+            "T": s.t,
+            "col": s.col,
+            "S": s.s,
             "latency_us": lat(&self.latency_us),
             "rounds_us": self.rounds_us.iter().map(lat).collect::<Vec<_>>(),
             "steps": self.steps,
@@ -208,13 +186,15 @@ impl ServeReport {
 
     /// A human-readable summary.
     pub fn to_text(&self) -> String {
-        let (reward, t, col, s) = self.means();
+        let s = self.summary();
         let mut out = format!(
-            "agents {}  worlds {}  episodes {}  steps {}\nreward {reward:.2}  T {t:.3}  #col {col:.2}  S {s:.1}%\n",
+            "agents {}  worlds {}  episodes {}  steps {}\n{}\n{}\n",
             self.agents,
             self.worlds,
-            self.episodes.len(),
-            self.steps
+            s.episodes,
+            self.steps,
+            MetricsSummary::header(),
+            s.row("swarm")
         );
         let p = &self.latency_us;
         out += &format!(
@@ -254,345 +234,365 @@ pub enum WorldError {
         /// The weights timeout.
         timeout: Duration,
     },
-    /// A shared-memory operation failed.
-    #[error("world ipc: {0}")]
+    /// A transport operation failed.
+    #[error("world transport: {0}")]
     Ipc(String),
 }
 
-fn ipc(e: impl core::fmt::Debug) -> WorldError {
-    WorldError::Ipc(format!("{e:?}"))
-}
-
-fn liveness_str(l: Liveness) -> &'static str {
-    match l {
-        Liveness::Alive => "alive",
-        Liveness::Dead => "dead",
-        Liveness::Absent => "absent",
-    }
-}
-
-/// Runs `cfg.episodes` episodes of `sim` as the world server of run `cfg.run`.
-/// Generic over the iceoryx2 service type (see [`crate::agent::run_agent`]).
-/// On return every port and the node are dropped and the run's iceoryx2 root
-/// folder is removed if this was the last process using it.
-pub fn run_world_server<S: Service, W: WorldSim>(cfg: &WorldConfig, sim: &mut W) -> Result<ServeReport, WorldError> {
-    let res = serve::<S, W>(cfg, sim);
-    if let Ok(run) = Run::new(&cfg.run) {
-        run.remove_root_if_empty();
-    }
-    res
-}
-
-fn serve<S: Service, W: WorldSim>(cfg: &WorldConfig, sim: &mut W) -> Result<ServeReport, WorldError> {
-    let run = Run::new(&cfg.run).map_err(WorldError::Config)?;
+fn validate<W: WorldSim>(cfg: &WorldConfig, sim: &W) -> Result<RunShape, WorldError> {
     let (k, n, m, t_len) = (sim.worlds(), sim.agents(), sim.obstacles(), sim.episode_len());
+    let bad = |m: String| Err(WorldError::Config(m));
     if k == 0 || k > MAX_WORLDS {
-        return Err(WorldError::Config(format!("worlds: must be 1..={MAX_WORLDS}, got {k}")));
+        return bad(format!("worlds: must be 1..={MAX_WORLDS}, got {k}"));
     }
-    if n == 0 || n > MAX_AGENTS {
-        return Err(WorldError::Config(format!("agents: must be 1..={MAX_AGENTS}, got {n}")));
+    if n == 0 || n > MAX_SWARM_AGENTS {
+        return bad(format!("agents: must be 1..={MAX_SWARM_AGENTS}, got {n}"));
+    }
+    if k * n > MAX_SWARM_AGENT_WORLDS {
+        return bad(format!("worlds x agents: at most {MAX_SWARM_AGENT_WORLDS}, got {k} x {n}"));
     }
     if m > MAX_OBSTACLES {
-        return Err(WorldError::Config(format!("obstacles: at most {MAX_OBSTACLES}, got {m}")));
+        return bad(format!("obstacles: at most {MAX_OBSTACLES}, got {m}"));
     }
     if t_len == 0 {
-        return Err(WorldError::Config("episode_len: must be at least 1".into()));
+        return bad("episode_len: must be at least 1".into());
     }
     if cfg.episodes == 0 {
-        return Err(WorldError::Config("episodes: must be at least 1".into()));
+        return bad("episodes: must be at least 1".into());
     }
     if cfg.first_episode == 0 || cfg.first_episode.checked_add(cfg.episodes).is_none() {
-        return Err(WorldError::Config(format!("first_episode: must be at least 1, got {}", cfg.first_episode)));
+        return bad(format!("first_episode: must be at least 1, got {}", cfg.first_episode));
     }
     if !cfg.sensing_radius.is_finite() || cfg.sensing_radius <= 0.0 {
-        return Err(WorldError::Config(format!("sensing_radius: must be positive, got {}", cfg.sensing_radius)));
+        return bad(format!("sensing_radius: must be positive, got {}", cfg.sensing_radius));
     }
+    Ok(RunShape { agents: n, worlds: k, episode_len: t_len })
+}
 
-    let node = run.node::<S>(&run.names.world_node()).map_err(WorldError::Ipc)?;
-    let svc = RunServices::create(&node, &run, RunShape { agents: n, worlds: k, episode_len: t_len })
-        .map_err(WorldError::Ipc)?;
-    let frame_pub = row_publisher(&svc.frame, k).map_err(WorldError::Ipc)?;
-    let ent_pub = row_publisher(&svc.entities, k).map_err(WorldError::Ipc)?;
-    let tr_pub = row_publisher(&svc.transitions, k).map_err(WorldError::Ipc)?;
-    let met_pub = svc.metrics.publisher_builder().create().map_err(ipc)?;
-    let act_sub = svc.actions.subscriber_builder().buffer_size(ACTION_BUFFER).create().map_err(ipc)?;
-    let w_sub = svc.weights.subscriber_builder().create().map_err(ipc)?;
-    let wake: Listener<S> = listener(&svc.world_wake).map_err(WorldError::Ipc)?;
-    let agent_wake: Vec<Notifier<S>> =
-        svc.agent_wake.iter().map(notifier).collect::<Result<_, _>>().map_err(WorldError::Ipc)?;
-    let trainer_wake: Notifier<S> = notifier(&svc.trainer_wake).map_err(WorldError::Ipc)?;
-    let barrier = match cfg.round_sync {
-        RoundSync::Barrier => true,
-        RoundSync::Neighbours => false,
-        RoundSync::Auto => n >= AUTO_BARRIER_FROM,
-    };
-    let msg_subs = if barrier {
-        svc.messages
-            .iter()
-            .map(|m| m.subscriber_builder().buffer_size(MESSAGE_BUFFER).create().map_err(ipc))
-            .collect::<Result<Vec<_>, _>>()?
-    } else {
-        Vec::new()
-    };
-    // Per agent: message rounds published for the current step (barrier mode).
-    let mut published = vec![0usize; n];
-    let notify_agents = || {
-        for nt in &agent_wake {
-            let _ = nt.notify();
-        }
-    };
-
-    let mut report = ServeReport { agents: n, worlds: k, ..Default::default() };
-    let mut alive = vec![false; n];
-    let mut seen = vec![false; n];
-
-    // Startup: every agent announces itself (JOIN) before the first frame.
-    let join = Deadline::after(cfg.join_timeout);
-    loop {
-        while let Some(s) = act_sub.receive().map_err(ipc)? {
-            let j = s.user_header().agent as usize;
-            if j < n {
-                alive[j] = true;
-            }
-        }
-        if alive.iter().all(|&a| a) {
+/// Runs `cfg.episodes` episodes of `sim` as the world server of run `cfg.run`
+/// over `transport` (e.g. [`crate::iox::Iox2`]). On return every port is closed.
+pub fn run_world_server<T: Transport, W: WorldSim>(
+    transport: &T,
+    cfg: &WorldConfig,
+    sim: &mut W,
+) -> Result<ServeReport, WorldError> {
+    let shape = validate(cfg, sim)?;
+    let port = transport.world(&cfg.run, shape).map_err(WorldError::Ipc)?;
+    let mut lp = WorldLoop::new(cfg, port, sim, shape);
+    if !lp.join()? {
+        return Ok(lp.finish());
+    }
+    'episodes: for episode in cfg.first_episode..cfg.first_episode + cfg.episodes {
+        if !lp.await_weights()? {
             break;
         }
-        if termination_requested() {
-            report.interrupted = true;
-            return Ok(report);
-        }
-        match join.remaining() {
-            Some(d) => {
-                let _ = wake.timed_wait(|_| {}, d.min(Duration::from_millis(100)));
+        lp.sim.reset(episode);
+        lp.episode_noops = 0;
+        for step in 0..shape.episode_len as u32 {
+            let t0 = lp.publish_senses(episode, step)?;
+            lp.collect_actions(episode, step, t0)?;
+            lp.account_faults(episode, step, t0);
+            lp.step_and_publish(episode, step)?;
+            if termination_requested() {
+                lp.report.interrupted = true;
+                break 'episodes;
             }
-            None => {
-                let missing = (0..n).filter(|&j| !alive[j]).collect();
-                return Err(WorldError::JoinTimeout { missing, timeout: cfg.join_timeout });
+        }
+        lp.finish_episode(episode)?;
+    }
+    lp.shutdown()?;
+    Ok(lp.finish())
+}
+
+/// The state of one world server run, advanced stage by stage.
+pub struct WorldLoop<'a, P: WorldPort, W: WorldSim> {
+    cfg: &'a WorldConfig,
+    port: P,
+    /// The worlds.
+    pub sim: &'a mut W,
+    shape: RunShape,
+    alive: Vec<bool>,
+    gens: Vec<u32>,
+    got: Vec<bool>,
+    seen: Vec<bool>,
+    snapshots: Vec<WorldSnapshot>,
+    items: Vec<SenseItem>,
+    union: Vec<u16>,
+    actions: Vec<u32>,
+    logp: Vec<f32>,
+    rewards: Vec<f32>,
+    round_max: [u64; MAX_ROUNDS],
+    step_rounds: usize,
+    last_at: Instant,
+    weights_version: u64,
+    prev_version: u64,
+    seq: u64,
+    episode_noops: u32,
+    lat: Vec<f64>,
+    round_lat: Vec<Vec<f64>>,
+    /// What the run measured so far.
+    pub report: ServeReport,
+}
+
+impl<'a, P: WorldPort, W: WorldSim> WorldLoop<'a, P, W> {
+    fn new(cfg: &'a WorldConfig, port: P, sim: &'a mut W, shape: RunShape) -> Self {
+        let (n, k) = (shape.agents, shape.worlds);
+        WorldLoop {
+            cfg,
+            port,
+            sim,
+            shape,
+            alive: vec![false; n],
+            gens: vec![0; n],
+            got: vec![false; n],
+            seen: vec![false; n],
+            snapshots: (0..k).map(|_| WorldSnapshot::with_agents(n)).collect(),
+            items: Vec::new(),
+            union: Vec::new(),
+            actions: vec![NOOP_ACTION; k * n],
+            logp: vec![0.0; k * n],
+            rewards: vec![0.0; k * n],
+            round_max: [0; MAX_ROUNDS],
+            step_rounds: usize::MAX,
+            last_at: Instant::now(),
+            weights_version: 0,
+            prev_version: 0,
+            seq: 0,
+            episode_noops: 0,
+            lat: Vec::new(),
+            round_lat: Vec::new(),
+            report: ServeReport { agents: n, worlds: k, ..Default::default() },
+        }
+    }
+
+    /// Stage: wait until every agent announced itself (JOIN). False if interrupted.
+    pub fn join(&mut self) -> Result<bool, WorldError> {
+        let n = self.shape.agents;
+        let join = Deadline::after(self.cfg.join_timeout);
+        loop {
+            let (alive, gens) = (&mut self.alive, &mut self.gens);
+            self.port
+                .drain_actions(&mut |h, _| {
+                    if (h.agent as usize) < n {
+                        alive[h.agent as usize] = true;
+                        gens[h.agent as usize] = h.board_gen;
+                    }
+                })
+                .map_err(WorldError::Ipc)?;
+            if self.alive.iter().all(|&a| a) {
+                return Ok(true);
+            }
+            if termination_requested() {
+                self.report.interrupted = true;
+                return Ok(false);
+            }
+            match join.remaining() {
+                Some(d) => self.port.wait(d.min(Duration::from_millis(100))).map_err(WorldError::Ipc)?,
+                None => {
+                    let missing = (0..n).filter(|&j| !self.alive[j]).collect();
+                    return Err(WorldError::JoinTimeout { missing, timeout: self.cfg.join_timeout });
+                }
             }
         }
     }
 
-    let mut states = vec![AgentStates::default(); k];
-    let mut ents = vec![EntityStates::default(); k];
-    let mut actions = vec![NOOP_ACTION; k * n];
-    let mut logp = vec![0f32; k * n];
-    let mut rewards = vec![0f32; k * n];
-    let mut got = vec![false; n];
-    let mut round_max;
-    let mut lat: Vec<f64> = Vec::new();
-    let mut round_lat: Vec<Vec<f64>> = Vec::new();
-    let mut max_rounds = 0usize;
-    let mut weights_version = 0u64;
-    let mut seq = 0u64;
-    let mut prev_version = 0u64;
-
-    'episodes: for episode in cfg.first_episode..cfg.first_episode + cfg.episodes {
-        if cfg.sync_weights {
-            let until = Deadline::after(cfg.weights_timeout);
+    /// Stage (with `sync_weights`): wait for weights newer than the last episode's.
+    /// False if interrupted.
+    pub fn await_weights(&mut self) -> Result<bool, WorldError> {
+        if self.cfg.sync_weights {
+            let until = Deadline::after(self.cfg.weights_timeout);
             loop {
-                while let Some(s) = w_sub.receive().map_err(ipc)? {
-                    weights_version = weights_version.max(s.user_header().version);
+                if let Some(v) = self.port.drain_weights().map_err(WorldError::Ipc)? {
+                    self.weights_version = self.weights_version.max(v);
                 }
-                // Each episode (training iteration) needs weights newer than the last one's.
-                if weights_version > prev_version {
+                if self.weights_version > self.prev_version {
                     break;
                 }
                 if termination_requested() {
-                    report.interrupted = true;
-                    break 'episodes;
+                    self.report.interrupted = true;
+                    return Ok(false);
                 }
                 match until.remaining() {
-                    Some(d) => {
-                        let _ = wake.timed_wait(|_| {}, d.min(Duration::from_millis(100)));
-                    }
+                    Some(d) => self.port.wait(d.min(Duration::from_millis(100))).map_err(WorldError::Ipc)?,
                     None => {
-                        return Err(WorldError::WeightsTimeout { have: weights_version, timeout: cfg.weights_timeout })
+                        return Err(WorldError::WeightsTimeout {
+                            have: self.weights_version,
+                            timeout: self.cfg.weights_timeout,
+                        })
                     }
                 }
             }
         }
-        prev_version = weights_version;
-        sim.reset(episode);
-        {
-            let s = ent_pub.loan_slice_uninit(k).map_err(ipc)?;
-            let mut s = s.write_from_fn(|_| EntityStates::default());
-            sim.write_entities(s.payload_mut());
-            ents.copy_from_slice(s.payload());
-            *s.user_header_mut() =
-                EntitiesHeader { episode, agents: n as u32, obstacles: m as u32, worlds: k as u32, _pad: 0 };
-            s.send().map_err(ipc)?;
+        self.prev_version = self.weights_version;
+        Ok(true)
+    }
+
+    /// Stage: hand every agent what it senses (the world plays the sensors).
+    /// Returns the publish time.
+    pub fn publish_senses(&mut self, episode: u64, step: u32) -> Result<(Instant, u64), WorldError> {
+        let (n, k) = (self.shape.agents, self.shape.worlds);
+        for w in 0..k {
+            self.sim.snapshot(w, &mut self.snapshots[w]);
         }
-        let mut episode_noops = 0u32;
-        for step in 0..t_len as u32 {
-            // Publish the frame.
-            let mut alive_mask = [0u8; MAX_AGENTS];
-            for j in 0..n {
-                alive_mask[j] = alive[j] as u8;
+        let t0 = (Instant::now(), monotonic_ns());
+        let mut flags = if step == 0 { SENSES_EPISODE_START } else { 0 };
+        if self.sim.goals_per_step() {
+            flags |= SENSES_GOALS_PER_STEP;
+        }
+        for i in 0..n {
+            let alone = !self.alive[i];
+            WorldSensors::packet(
+                i,
+                &self.snapshots,
+                &self.alive,
+                &self.gens,
+                alone,
+                self.cfg.sensing_radius,
+                &mut self.items,
+                &mut self.union,
+            );
+            let h = SensesHeader {
+                episode,
+                publish_ns: t0.1,
+                weights_version: if self.cfg.sync_weights { self.weights_version } else { 0 },
+                step,
+                agent: i as u32,
+                agents: n as u32,
+                worlds: k as u32,
+                flags: flags | if alone { SENSES_REJOIN } else { 0 },
+                sensing_radius: self.cfg.sensing_radius,
+            };
+            self.port.send_senses(i, &h, &self.items).map_err(WorldError::Ipc)?;
+        }
+        Ok(t0)
+    }
+
+    /// Stage: wait until every live agent acted on this step or the deadline passed.
+    pub fn collect_actions(&mut self, episode: u64, step: u32, t0: (Instant, u64)) -> Result<(), WorldError> {
+        let (n, k) = (self.shape.agents, self.shape.worlds);
+        self.actions.fill(NOOP_ACTION);
+        self.logp.fill(0.0);
+        self.got.fill(false);
+        self.seen.fill(false);
+        self.round_max = [0; MAX_ROUNDS];
+        self.step_rounds = usize::MAX;
+        self.last_at = t0.0;
+        let deadline = Deadline::after(self.cfg.step_deadline);
+        loop {
+            let Self { port, got, seen, gens, actions, logp, report, round_max, step_rounds, last_at, .. } = self;
+            port.drain_actions(&mut |h, rows| {
+                let j = h.agent as usize;
+                if j >= n {
+                    return;
+                }
+                seen[j] = true;
+                gens[j] = h.board_gen;
+                if h.kind != ACTION_ACT || (h.episode, h.step) != (episode, step) || got[j] {
+                    return;
+                }
+                got[j] = true;
+                *last_at = Instant::now();
+                for (w, row) in rows.iter().take(k).enumerate() {
+                    if (row.action as usize) < NUM_ACTIONS && row.logp.is_finite() {
+                        actions[w * n + j] = row.action;
+                        logp[w * n + j] = row.logp;
+                    } else {
+                        report.faults.push(Fault { episode, step, agent: j, kind: "bad-action", process: "alive" });
+                    }
+                }
+                let r = (h.rounds as usize).min(MAX_ROUNDS);
+                *step_rounds = (*step_rounds).min(r);
+                for (q, &ns) in h.round_done_ns[..r].iter().enumerate() {
+                    round_max[q] = round_max[q].max(ns);
+                }
+            })
+            .map_err(WorldError::Ipc)?;
+            if (0..n).all(|j| !self.alive[j] || self.got[j]) {
+                return Ok(());
             }
-            let t0;
-            {
-                let s = frame_pub.loan_slice_uninit(k).map_err(ipc)?;
-                let mut s = s.write_from_fn(|_| AgentStates::default());
-                sim.write_agents(s.payload_mut());
-                states.copy_from_slice(s.payload());
-                let publish_ns = monotonic_ns();
-                *s.user_header_mut() = FrameHeader {
+            match deadline.remaining() {
+                Some(d) => self.port.wait(d).map_err(WorldError::Ipc)?,
+                None => return Ok(()),
+            }
+        }
+    }
+
+    /// Stage: faults and rejoins decide who is expected next step; latency of a complete step.
+    pub fn account_faults(&mut self, episode: u64, step: u32, t0: (Instant, u64)) {
+        let n = self.shape.agents;
+        let mut complete = true;
+        for j in 0..n {
+            if self.alive[j] && !self.got[j] {
+                complete = false;
+                self.alive[j] = false;
+                let l = self.port.agent_liveness(j);
+                let f = Fault { episode, step, agent: j, kind: "missed-deadline", process: l.as_str() };
+                eprintln!(
+                    "world: agent {j} missed the {:?} deadline at episode {episode} step {step} (process {}); acting no-op for it",
+                    self.cfg.step_deadline, f.process
+                );
+                self.report.faults.push(f);
+            } else if !self.alive[j] && (self.got[j] || self.seen[j]) {
+                self.alive[j] = true;
+                eprintln!("world: agent {j} rejoined at episode {episode} step {step}");
+                self.report.faults.push(Fault {
                     episode,
-                    publish_ns,
-                    weights_version: if cfg.sync_weights { weights_version } else { 0 },
                     step,
-                    agents: n as u32,
-                    worlds: k as u32,
-                    flags: if step == 0 { FRAME_EPISODE_START } else { 0 }
-                        | if barrier { FRAME_ROUND_BARRIER } else { 0 },
-                    sensing_radius: cfg.sensing_radius,
-                    _pad: 0,
-                    alive: alive_mask,
-                };
-                t0 = (Instant::now(), publish_ns);
-                s.send().map_err(ipc)?;
+                    agent: j,
+                    kind: "rejoined",
+                    process: Liveness::Alive.as_str(),
+                });
             }
-            notify_agents();
+        }
+        let fills = (0..n).filter(|&j| !self.got[j]).count() * self.shape.worlds;
+        self.episode_noops += fills as u32;
+        self.report.noop_fills += fills as u64;
+        if complete {
+            self.report.complete_steps += 1;
+            self.lat.push((self.last_at - t0.0).as_secs_f64() * 1e6);
+            if self.step_rounds != usize::MAX {
+                let r = self.step_rounds;
+                if self.round_lat.len() < r {
+                    self.round_lat.resize_with(r, Vec::new);
+                }
+                for q in 0..r {
+                    self.round_lat[q].push(self.round_max[q].saturating_sub(t0.1) as f64 / 1e3);
+                }
+            }
+        }
+    }
 
-            // Collect the actions.
-            actions.fill(NOOP_ACTION);
-            logp.fill(0.0);
-            got.fill(false);
-            seen.fill(false);
-            round_max = [0; MAX_ROUNDS];
-            let mut last_at = t0.0;
-            let mut step_rounds = usize::MAX;
-            let deadline = Deadline::after(cfg.step_deadline);
-            published.fill(0);
-            let mut released = 0usize;
-            loop {
-                while let Some(s) = act_sub.receive().map_err(ipc)? {
-                    let h = *s.user_header();
-                    let j = h.agent as usize;
-                    if j >= n {
-                        continue;
-                    }
-                    seen[j] = true;
-                    if h.kind != ACTION_ACT || (h.episode, h.step) != (episode, step) || got[j] {
-                        continue;
-                    }
-                    got[j] = true;
-                    last_at = Instant::now();
-                    for (w, row) in s.payload().iter().take(k).enumerate() {
-                        if (row.action as usize) < NUM_ACTIONS && row.logp.is_finite() {
-                            actions[w * n + j] = row.action;
-                            logp[w * n + j] = row.logp;
-                        } else {
-                            report.faults.push(Fault { episode, step, agent: j, kind: "bad-action", process: "alive" });
-                        }
-                    }
-                    let r = (h.rounds as usize).min(MAX_ROUNDS);
-                    step_rounds = step_rounds.min(r);
-                    for (q, &ns) in h.round_done_ns[..r].iter().enumerate() {
-                        round_max[q] = round_max[q].max(ns);
-                    }
-                }
-                if (0..n).all(|j| !alive[j] || got[j]) {
-                    break;
-                }
-                if barrier {
-                    for sub in &msg_subs {
-                        while let Some(s) = sub.receive().map_err(ipc)? {
-                            let h = s.user_header();
-                            let j = h.agent as usize;
-                            if j < n && (h.episode, h.step) == (episode, step) {
-                                published[j] = published[j].max(h.round as usize + 1);
-                            }
-                        }
-                    }
-                    // Release every round that all live agents still in the step have published.
-                    let mut woke = false;
-                    while released < MAX_ROUNDS && (0..n).all(|j| !alive[j] || got[j] || published[j] > released) {
-                        released += 1;
-                        woke = true;
-                    }
-                    if woke {
-                        notify_agents();
-                        continue;
-                    }
-                }
-                match deadline.remaining() {
-                    Some(d) => {
-                        let _ = wake.timed_wait(|_| {}, d);
-                    }
-                    None => break,
-                }
-            }
+    fn metrics(&self, episode: u64) -> EpisodeMetrics {
+        let mut met = self.sim.episode_metrics();
+        met.episode = episode;
+        met.noop_fills = self.episode_noops;
+        met.agents = self.shape.agents as u32;
+        met.worlds = self.shape.worlds as u32;
+        met
+    }
 
-            // Faults and rejoins decide who is expected next step.
-            let mut complete = true;
-            let mut rejoined = false;
-            for j in 0..n {
-                if alive[j] && !got[j] {
-                    complete = false;
-                    alive[j] = false;
-                    let l = run.node_liveness::<S>(&run.names.agent_node(j));
-                    if l == Liveness::Dead {
-                        node.try_cleanup_dead_nodes();
-                    }
-                    let f = Fault { episode, step, agent: j, kind: "missed-deadline", process: liveness_str(l) };
-                    eprintln!(
-                        "world: agent {j} missed the {:?} deadline at episode {episode} step {step} (process {}); acting no-op for it",
-                        cfg.step_deadline, f.process
-                    );
-                    report.faults.push(f);
-                } else if !alive[j] && (got[j] || seen[j]) {
-                    alive[j] = true;
-                    rejoined = true;
-                    eprintln!("world: agent {j} rejoined at episode {episode} step {step}");
-                    report.faults.push(Fault { episode, step, agent: j, kind: "rejoined", process: "alive" });
-                }
-            }
-            if rejoined {
-                // Re-send this episode's goals and obstacles: a restarted agent's
-                // subscriber gets them (and the history) on this send.
-                let s = ent_pub.loan_slice_uninit(k).map_err(ipc)?;
-                let mut s = s.write_from_slice(&ents);
-                *s.user_header_mut() =
-                    EntitiesHeader { episode, agents: n as u32, obstacles: m as u32, worlds: k as u32, _pad: 0 };
-                s.send().map_err(ipc)?;
-            }
-            let fills = (0..n).filter(|&j| !got[j]).count() * k;
-            episode_noops += fills as u32;
-            report.noop_fills += fills as u64;
-            if complete {
-                report.complete_steps += 1;
-                lat.push((last_at - t0.0).as_secs_f64() * 1e6);
-                if step_rounds != usize::MAX {
-                    max_rounds = max_rounds.max(step_rounds);
-                    round_lat.resize_with(max_rounds, Vec::new);
-                    for q in 0..step_rounds {
-                        round_lat[q].push(round_max[q].saturating_sub(t0.1) as f64 / 1e3);
-                    }
-                }
-            }
-
-            sim.step(&actions, &mut rewards);
-            report.steps += 1;
-            let last_step = step as usize + 1 == t_len;
-            let mut met = EpisodeMetrics::default();
-            if last_step {
-                met = sim.episode_metrics();
-                met.episode = episode;
-                met.noop_fills = episode_noops;
-                met.agents = n as u32;
-                met.worlds = k as u32;
-            }
-            {
-                let s = tr_pub.loan_slice_uninit(k).map_err(ipc)?;
-                let mut s = s.write_from_fn(|_| TransitionRow::default());
-                for (w, row) in s.payload_mut().iter_mut().enumerate() {
-                    row.pos = states[w].pos;
-                    row.vel = states[w].vel;
-                    row.goal = ents[w].goal;
-                    row.obstacle = ents[w].obstacle;
-                    row.obstacles = ents[w].obstacles;
+    /// Stage: step the worlds with the actions and send the transition.
+    pub fn step_and_publish(&mut self, episode: u64, step: u32) -> Result<(), WorldError> {
+        let (n, k, t_len) = (self.shape.agents, self.shape.worlds, self.shape.episode_len);
+        self.sim.step(&self.actions, &mut self.rewards);
+        self.report.steps += 1;
+        let last_step = step as usize + 1 == t_len;
+        let h = TransitionHeader {
+            episode,
+            seq: self.seq,
+            weights_version: self.weights_version,
+            step,
+            agents: n as u32,
+            obstacles: self.sim.obstacles() as u32,
+            worlds: k as u32,
+            flags: if last_step { TRANSITION_LAST_STEP } else { 0 },
+            _pad: 0,
+            metrics: if last_step { self.metrics(episode) } else { EpisodeMetrics::default() },
+        };
+        let (actions, logp, rewards, got) = (&self.actions, &self.logp, &self.rewards, &self.got);
+        self.port
+            .send_transition(&h, &mut |rows| {
+                for (w, row) in rows.iter_mut().enumerate() {
                     for j in 0..n {
                         row.action[j] = actions[w * n + j];
                         row.logp[j] = logp[w * n + j];
@@ -600,58 +600,42 @@ fn serve<S: Service, W: WorldSim>(cfg: &WorldConfig, sim: &mut W) -> Result<Serv
                         row.acted[j] = got[j] as u8;
                     }
                 }
-                *s.user_header_mut() = TransitionHeader {
-                    episode,
-                    seq,
-                    weights_version,
-                    step,
-                    agents: n as u32,
-                    obstacles: m as u32,
-                    worlds: k as u32,
-                    flags: if last_step { TRANSITION_LAST_STEP } else { 0 },
-                    _pad: 0,
-                    metrics: met,
-                };
-                s.send().map_err(ipc)?;
-                seq += 1;
-                let _ = trainer_wake.notify();
-            }
-            if termination_requested() {
-                report.interrupted = true;
-                break 'episodes;
-            }
-        }
-        let mut met = sim.episode_metrics();
-        met.episode = episode;
-        met.noop_fills = episode_noops;
-        met.agents = n as u32;
-        met.worlds = k as u32;
-        met_pub.send_copy(met).map_err(ipc)?;
-        let _ = trainer_wake.notify();
-        report.episodes.push(EpisodeMetricsJson {
-            episode,
-            reward: met.reward,
-            t: met.time_fraction,
-            col: met.collisions,
-            s: met.success * 100.0,
-        });
+            })
+            .map_err(WorldError::Ipc)?;
+        self.seq += 1;
+        Ok(())
     }
 
-    // Tell the agents to leave.
-    {
-        let s = frame_pub.loan_slice_uninit(k).map_err(ipc)?;
-        let mut s = s.write_from_fn(|_| AgentStates::default());
-        *s.user_header_mut() = FrameHeader {
-            episode: u64::MAX,
-            flags: FRAME_SHUTDOWN,
-            agents: n as u32,
-            worlds: k as u32,
-            ..Default::default()
-        };
-        s.send().map_err(ipc)?;
+    /// Stage: an episode ended: publish and record its metrics.
+    pub fn finish_episode(&mut self, episode: u64) -> Result<(), WorldError> {
+        let met = self.metrics(episode);
+        self.port.send_metrics(&met).map_err(WorldError::Ipc)?;
+        self.report.episodes.push(met);
+        Ok(())
     }
-    notify_agents();
-    report.latency_us = Percentiles::of(&mut lat);
-    report.rounds_us = round_lat.iter_mut().map(|v| Percentiles::of(v)).collect();
-    Ok(report)
+
+    /// Stage: tell the agents to leave (a shutdown packet each).
+    pub fn shutdown(&mut self) -> Result<(), WorldError> {
+        let (n, k) = (self.shape.agents, self.shape.worlds);
+        let items: Vec<SenseItem> =
+            (0..k).map(|w| SenseItem { kind: SENSE_SELF, world: w as u32, ..Default::default() }).collect();
+        for i in 0..n {
+            let h = SensesHeader {
+                episode: u64::MAX,
+                flags: SENSES_SHUTDOWN,
+                agent: i as u32,
+                agents: n as u32,
+                worlds: k as u32,
+                ..Default::default()
+            };
+            self.port.send_senses(i, &h, &items).map_err(WorldError::Ipc)?;
+        }
+        Ok(())
+    }
+
+    fn finish(mut self) -> ServeReport {
+        self.report.latency_us = Percentiles::of(&mut self.lat);
+        self.report.rounds_us = self.round_lat.iter_mut().map(|v| Percentiles::of(v)).collect();
+        self.report
+    }
 }

@@ -1,11 +1,12 @@
-//! Roles as threads over `local` services: the message flow end to end, and
-//! the world's no-op for an agent that vanished, then its rejoin.
+//! Roles as threads over the iceoryx2 transport with `local` services: the
+//! message flow end to end, and the world's no-op for an agent that vanished,
+//! then its rejoin.
 
 use std::thread;
 use std::time::Duration;
 
-use iceoryx2::prelude::local;
 use shm_types::payload::*;
+use swarm::sensing::WorldSnapshot;
 use swarm::toy::{reference_actions, ToyBrain, ToyWorld};
 use swarm::*;
 
@@ -19,31 +20,34 @@ fn rand_suffix() -> u32 {
     N.fetch_add(1, Ordering::Relaxed)
 }
 
-fn frame_of(rows: &[TransitionRow]) -> (Vec<AgentStates>, Vec<EntityStates>) {
-    let f = rows.iter().map(|r| AgentStates { pos: r.pos, vel: r.vel }).collect();
-    let e = rows
-        .iter()
-        .map(|r| EntityStates { goal: r.goal, obstacle: r.obstacle, obstacles: r.obstacles, _pad: 0 })
-        .collect();
-    (f, e)
+fn snapshots(sim: &ToyWorld) -> Vec<WorldSnapshot> {
+    (0..sim.worlds())
+        .map(|w| {
+            let mut s = WorldSnapshot::default();
+            sim.snapshot(w, &mut s);
+            s
+        })
+        .collect()
 }
 
 /// Every transition's actions equal the centrally computed toy brain on the
-/// same states, with the weights of that episode: frames, one-way entities,
-/// every message round, actions, transitions, metrics and weights all flowed.
-fn flow(rounds: usize, agents: usize, worlds: usize) {
+/// same states (a mirror of the toy worlds stepped with the swarm's actions),
+/// with the weights of that episode: sensor packets, every message round,
+/// actions, transitions, metrics and weights all flowed; no agent was handed
+/// anything beyond its sensing radius. Generic over the transport.
+fn flow<T: Transport + Default + 'static>(rounds: usize, agents: usize, worlds: usize, scale: f32) {
     let run = unique("flow");
     let (episodes, len, obstacles) = (3u64, 6usize, 2usize);
     let biases = [[0.0f32, 0.0], [3.0, 0.0], [0.0, -3.0]];
 
     let wrun = run.clone();
     let world = thread::spawn(move || {
-        let mut sim = ToyWorld::new(worlds, agents, obstacles, len, 7);
+        let mut sim = ToyWorld::new(worlds, agents, obstacles, len, 7).with_scale(scale);
         let mut cfg = WorldConfig::new(&wrun, episodes);
         cfg.sync_weights = true;
         cfg.step_deadline = Duration::from_secs(5);
         cfg.weights_timeout = Duration::from_secs(20);
-        run_world_server::<local::Service, _>(&cfg, &mut sim)
+        run_world_server(&T::default(), &cfg, &mut sim)
     });
     let agent_threads: Vec<_> = (0..agents)
         .map(|i| {
@@ -51,12 +55,14 @@ fn flow(rounds: usize, agents: usize, worlds: usize) {
             thread::spawn(move || {
                 let mut cfg = AgentConfig::new(&r, i);
                 cfg.message_deadline = Duration::from_secs(5);
-                run_agent::<local::Service, _>(&cfg, &mut ToyBrain::new(rounds))
+                run_agent(&T::default(), &cfg, &mut ToyBrain::new(rounds))
             })
         })
         .collect();
 
-    let mut col = Collector::<local::Service>::connect(&run, Duration::from_secs(20)).unwrap();
+    let mut mirror = ToyWorld::new(worlds, agents, obstacles, len, 7).with_scale(scale);
+    let mut rewards = vec![0.0; worlds * agents];
+    let mut col = TrainerLink::connect(&T::default(), &run, Duration::from_secs(20)).unwrap();
     assert_eq!(col.shape().agents, agents);
     col.publish_weights(1, &biases[0]).unwrap();
     let mut checked = 0;
@@ -68,9 +74,13 @@ fn flow(rounds: usize, agents: usize, worlds: usize) {
             .recv_transition(Duration::from_secs(20), |h, rows| {
                 assert_eq!(rows.len(), worlds);
                 assert_eq!(h.weights_version, h.episode, "episode {} used weights v{}", h.episode, h.weights_version);
-                let (f, e) = frame_of(rows);
+                if h.step == 0 {
+                    mirror.reset(h.episode);
+                }
                 let bias = biases[(h.episode - 1) as usize];
-                let want = reference_actions(agents, obstacles, 1.0, rounds, bias, &f, &e);
+                let want = reference_actions(1.0, rounds, bias, &snapshots(&mirror));
+                let acts: Vec<u32> = rows.iter().flat_map(|r| r.action[..agents].to_vec()).collect();
+                mirror.step(&acts, &mut rewards);
                 for (w, row) in rows.iter().enumerate() {
                     for i in 0..agents {
                         assert_eq!(row.acted[i], 1, "agent {i} did not act at {h:?}");
@@ -80,6 +90,7 @@ fn flow(rounds: usize, agents: usize, worlds: usize) {
                             "action of agent {i} world {w} at {h:?}"
                         );
                         assert_eq!(row.logp[i], want[w * agents + i].logp, "logp of agent {i} world {w}");
+                        assert_eq!(row.reward[i], rewards[w * agents + i], "reward of agent {i} world {w}");
                     }
                 }
                 if h.flags & TRANSITION_LAST_STEP != 0 {
@@ -110,7 +121,8 @@ fn flow(rounds: usize, agents: usize, worlds: usize) {
     assert_eq!(report.episodes.len(), episodes as usize);
     for a in agent_threads {
         let r = a.join().unwrap().unwrap();
-        assert_eq!(r.exit, AgentExit::Shutdown);
+        assert_eq!(r.exit, Some(AgentExit::Shutdown));
+        assert!(r.max_sensed_distance < 1.0, "an agent was handed something {} away", r.max_sensed_distance);
         assert_eq!(r.steps, episodes * len as u64);
         assert_eq!(r.weights_version, episodes);
         assert_eq!(r.missing_messages, 0);
@@ -125,17 +137,23 @@ fn flow(rounds: usize, agents: usize, worlds: usize) {
 
 #[test]
 fn messages_flow_with_two_rounds() {
-    flow(2, 4, 3);
+    flow::<Local>(2, 4, 3, 1.0);
 }
 
 #[test]
 fn messages_flow_with_three_rounds_and_many_agents() {
-    flow(3, 9, 2);
+    flow::<Local>(3, 9, 2, 1.0);
 }
 
 #[test]
-fn acting_on_the_frame_alone_works() {
-    flow(0, 2, 1);
+fn messages_flow_in_a_spread_out_swarm_of_thirty_agents() {
+    // The density of 3 agents in [-1, 1]^2: each agent senses a few others only.
+    flow::<Local>(2, 30, 1, (30.0f32 / 3.0).sqrt());
+}
+
+#[test]
+fn acting_on_the_packet_alone_works() {
+    flow::<Local>(0, 2, 1, 1.0);
 }
 
 /// Agent 2 vanishes mid-episode: the world reports it, fills no-ops, the
@@ -152,7 +170,7 @@ fn vanished_agent_gets_noops_until_it_rejoins() {
         // Generous margins (a shared CI machine): the live agents give up on agent 2's
         // messages after 400 ms and must still act within the world's 1 s.
         cfg.step_deadline = Duration::from_millis(1000);
-        run_world_server::<local::Service, _>(&cfg, &mut sim)
+        run_world_server(&Local::new(), &cfg, &mut sim)
     });
     let spawn_agent = |i: usize, max_steps: Option<u64>| {
         let r = run.clone();
@@ -160,13 +178,13 @@ fn vanished_agent_gets_noops_until_it_rejoins() {
             let mut cfg = AgentConfig::new(&r, i);
             cfg.message_deadline = Duration::from_millis(400);
             cfg.max_steps = max_steps;
-            run_agent::<local::Service, _>(&cfg, &mut ToyBrain::new(2))
+            run_agent(&Local::new(), &cfg, &mut ToyBrain::new(2))
         })
     };
     let a0 = spawn_agent(0, None);
     let a1 = spawn_agent(1, None);
     let a2 = spawn_agent(2, Some(4));
-    let mut col = Collector::<local::Service>::connect(&run, Duration::from_secs(20)).unwrap();
+    let mut col = TrainerLink::connect(&Local::new(), &run, Duration::from_secs(20)).unwrap();
     col.publish_weights(1, &[0.0, 0.0]).unwrap();
     let mut acted: Vec<[u8; 3]> = Vec::new();
     let mut replacement = None;
@@ -201,7 +219,7 @@ fn vanished_agent_gets_noops_until_it_rejoins() {
     }
     let report = world.join().unwrap().unwrap();
     let a2 = a2.join().unwrap().unwrap();
-    assert_eq!(a2.exit, AgentExit::StepLimit);
+    assert_eq!(a2.exit, Some(AgentExit::StepLimit));
     // Steps 0..4 with agent 2, then no-ops, then it is back for the last episode.
     assert_eq!(acted[..4].iter().filter(|a| a[2] == 1).count(), 4);
     assert!(acted[4..len].iter().all(|a| a[2] == 0), "{acted:?}");
@@ -211,6 +229,6 @@ fn vanished_agent_gets_noops_until_it_rejoins() {
     assert!(kinds.contains(&(2, "rejoined")), "{kinds:?}");
     assert!(report.noop_fills >= (len as u64 - 4) * worlds as u64);
     for a in [a0, a1, replacement.unwrap()] {
-        assert_eq!(a.join().unwrap().unwrap().exit, AgentExit::Shutdown);
+        assert_eq!(a.join().unwrap().unwrap().exit, Some(AgentExit::Shutdown));
     }
 }

@@ -1,4 +1,4 @@
-//! The real binaries: `world-server serve` and N `agent-proc` processes over
+//! The real binaries: `swarm serve` and N `agent-proc` processes over
 //! `ipc` services. Same seed and checkpoint: the swarm's actions and rewards
 //! equal the in-process batched reference step for step. kill -9 of an agent
 //! mid-episode: the world notices, acts no-op for it, and a restarted process
@@ -9,10 +9,9 @@ use std::thread::sleep;
 use std::time::{Duration, Instant};
 
 use e2e_tests::{assert_same_rollout, bin, reference_rollout, sharp_params, shm_files, StepRecord};
-use iceoryx2::prelude::ipc;
 use policy::checkpoint::{save, Checkpoint};
 use shm_types::payload::TRANSITION_LAST_STEP;
-use swarm::Collector;
+use swarm::{Ipc, TrainerLink};
 use world_server::{EnvConfig, Task};
 
 fn run_name(tag: &str) -> String {
@@ -20,7 +19,7 @@ fn run_name(tag: &str) -> String {
 }
 
 fn world(run: &str, extra: &[&str]) -> Child {
-    Command::new(bin("world-server"))
+    Command::new(bin("swarm"))
         .args(["serve", "--run", run, "--task", "target", "--json"])
         .args(extra)
         .stdout(Stdio::piped())
@@ -79,7 +78,7 @@ fn processes_with_a_checkpoint_equal_the_batched_reference() {
     let w =
         world(&run, &["--agents", "3", "--worlds", &kk, "--episodes", &e, "--seed", &s, "--step-deadline-ms", "2000"]);
     // Connect before any agent joins: the world cannot step before, so no transition is missed.
-    let mut col = Collector::<ipc::Service>::connect(&run, Duration::from_secs(20)).unwrap();
+    let mut col = TrainerLink::connect(&Ipc::new(), &run, Duration::from_secs(20)).unwrap();
     let dir_s = dir.to_string_lossy().to_string();
     let agents: Vec<Child> = (0..n)
         .map(|i| agent(&run, i, &["--checkpoint", &dir_s, "--seed", &s, "--message-deadline-ms", "2000"]))
@@ -106,7 +105,16 @@ fn processes_with_a_checkpoint_equal_the_batched_reference() {
     assert!(rep["latency_us"]["p50"].as_f64().unwrap() > 0.0);
     for a in agents {
         let o = wait_with_deadline(a, Duration::from_secs(10));
-        assert!(o.status.success(), "agent: {}", String::from_utf8_lossy(&o.stderr));
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(o.status.success(), "agent: {err}");
+        // Each agent process reports the farthest thing its packets held: within rho.
+        let far: f32 = err
+            .split("farthest sensed ")
+            .nth(1)
+            .and_then(|t| t.split_whitespace().next())
+            .and_then(|t| t.parse().ok())
+            .unwrap_or_else(|| panic!("no farthest-sensed figure in {err}"));
+        assert!(far > 0.0 && far < 1.0, "agent process handed something {far} away");
     }
     let env_cfg = EnvConfig::new(Task::Target, n, 3);
     let want = reference_rollout(&env_cfg, seed, k, episodes, &model, &params, false);

@@ -1,17 +1,18 @@
 //! The real world (`VecEnvSim`) and the real brain (`PolicyBrain`) as threads
-//! over `local` services: the swarm's actions and rewards equal the in-process
-//! batched reference step for step, for both round synchronisations, sampled
-//! and greedy, with the weights coming from the trainer's weights service.
+//! over the iceoryx2 transport with `local` services: the swarm's actions and
+//! rewards equal the in-process batched reference (the trainer's collector)
+//! step for step, for every task, sampled and greedy, with the weights coming
+//! from the trainer's weights service; no agent is handed anything beyond its
+//! sensing radius.
 
 use std::thread;
 use std::time::Duration;
 
 use agent_proc::PolicyBrain;
 use e2e_tests::{assert_same_rollout, reference_rollout, sharp_params, StepRecord};
-use iceoryx2::prelude::local;
 use shm_types::payload::TRANSITION_LAST_STEP;
-use swarm::{run_agent, run_world_server, AgentConfig, AgentExit, Collector, RoundSync, WorldConfig};
-use world_server::serve::VecEnvSim;
+use swarm::sim::VecEnvSim;
+use swarm::{run_agent, run_world_server, AgentConfig, AgentExit, Local, TrainerLink, Transport, WorldConfig};
 use world_server::{EnvConfig, Task};
 
 fn unique(tag: &str) -> String {
@@ -20,10 +21,10 @@ fn unique(tag: &str) -> String {
     format!("e2e{}{tag}{}", std::process::id(), N.fetch_add(1, Ordering::Relaxed))
 }
 
-fn swarm_equals_reference(sync: RoundSync, greedy: bool, obstacles: (usize, usize)) {
+/// Generic over the transport: the same test runs over any implementation of the seam.
+fn swarm_equals_reference<T: Transport + Default + 'static>(task: Task, greedy: bool, obstacles: (usize, usize)) {
     let (n, k, episodes, seed) = (3usize, 4usize, 3u64, 11u64);
-    let env_cfg =
-        EnvConfig { obstacles_min: obstacles.0, obstacles_max: obstacles.1, ..EnvConfig::new(Task::Target, n, 3) };
+    let env_cfg = EnvConfig { obstacles_min: obstacles.0, obstacles_max: obstacles.1, ..EnvConfig::new(task, n, 3) };
     // Agents start from a different initialisation: the trainer's weights (sent
     // before every episode) must replace it.
     let (model, params) = sharp_params(seed + 100);
@@ -34,10 +35,9 @@ fn swarm_equals_reference(sync: RoundSync, greedy: bool, obstacles: (usize, usiz
         let mut sim = VecEnvSim::new(&wcfg, seed, k).unwrap();
         let mut cfg = WorldConfig::new(&wrun, episodes);
         cfg.sync_weights = true;
-        cfg.round_sync = sync;
         cfg.step_deadline = Duration::from_secs(10);
         cfg.weights_timeout = Duration::from_secs(30);
-        run_world_server::<local::Service, _>(&cfg, &mut sim)
+        run_world_server(&T::default(), &cfg, &mut sim)
     });
     let agents: Vec<_> = (0..n)
         .map(|i| {
@@ -46,12 +46,12 @@ fn swarm_equals_reference(sync: RoundSync, greedy: bool, obstacles: (usize, usiz
                 let mut cfg = AgentConfig::new(&r, i);
                 cfg.message_deadline = Duration::from_secs(10);
                 let mut brain = PolicyBrain::new(&agent_proc::Weights::Fresh, seed, greedy).unwrap();
-                run_agent::<local::Service, _>(&cfg, &mut brain)
+                run_agent(&T::default(), &cfg, &mut brain)
             })
         })
         .collect();
 
-    let mut col = Collector::<local::Service>::connect(&run, Duration::from_secs(30)).unwrap();
+    let mut col = TrainerLink::connect(&T::default(), &run, Duration::from_secs(30)).unwrap();
     col.publish_weights(1, &params).unwrap();
     let mut got = Vec::new();
     let mut done = 0;
@@ -85,10 +85,13 @@ fn swarm_equals_reference(sync: RoundSync, greedy: bool, obstacles: (usize, usiz
     let mut beacon_rounds = 0;
     for a in agents {
         let r = a.join().unwrap().unwrap();
-        assert_eq!((r.exit, r.missing_messages, r.weights_version), (AgentExit::Shutdown, 0, episodes));
-        // The goal round runs at most on each episode's first step: later steps
-        // take the neighbours' goals from the beacons of their earlier messages.
-        assert!(r.beacon_rounds <= episodes, "goal round on {} of {} steps", r.beacon_rounds, r.steps);
+        assert_eq!((r.exit, r.missing_messages, r.weights_version), (Some(AgentExit::Shutdown), 0, episodes));
+        assert!(r.max_sensed_distance < env_cfg.sensing_radius, "handed something {} away", r.max_sensed_distance);
+        if task == Task::Target {
+            // The goal round runs at most on each episode's first step: later steps
+            // take the neighbours' goals from the beacons of their earlier messages.
+            assert!(r.beacon_rounds <= episodes, "goal round on {} of {} steps", r.beacon_rounds, r.steps);
+        }
         beacon_rounds += r.beacon_rounds;
     }
     assert!(beacon_rounds > 0, "no agent ever ran the goal round");
@@ -104,16 +107,31 @@ fn swarm_equals_reference(sync: RoundSync, greedy: bool, obstacles: (usize, usiz
 }
 
 #[test]
-fn sampled_actions_equal_the_batched_reference_with_the_round_barrier() {
-    swarm_equals_reference(RoundSync::Barrier, false, (3, 3));
+fn target_sampled_actions_equal_the_batched_reference() {
+    swarm_equals_reference::<Local>(Task::Target, false, (3, 3));
 }
 
 #[test]
-fn sampled_actions_equal_the_batched_reference_with_neighbour_wakeups_and_varying_obstacles() {
-    swarm_equals_reference(RoundSync::Neighbours, false, (0, 5));
+fn target_with_varying_obstacles_equals_the_batched_reference() {
+    swarm_equals_reference::<Local>(Task::Target, false, (0, 5));
 }
 
 #[test]
 fn greedy_actions_equal_the_batched_reference() {
-    swarm_equals_reference(RoundSync::Barrier, true, (3, 3));
+    swarm_equals_reference::<Local>(Task::Target, true, (3, 3));
+}
+
+#[test]
+fn coverage_equals_the_batched_reference() {
+    swarm_equals_reference::<Local>(Task::Coverage, false, (3, 3));
+}
+
+#[test]
+fn formation_equals_the_batched_reference() {
+    swarm_equals_reference::<Local>(Task::Formation, false, (3, 3));
+}
+
+#[test]
+fn line_equals_the_batched_reference() {
+    swarm_equals_reference::<Local>(Task::Line, false, (3, 3));
 }

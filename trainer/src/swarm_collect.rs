@@ -1,7 +1,8 @@
 //! `trainer train --collector swarm`: rollouts collected from real processes.
 //!
-//! The trainer starts `world-server serve --sync-weights` and one `agent-proc`
-//! per agent (binaries next to its own), publishes the actor's weights before
+//! The trainer starts `swarm serve --sync-weights` (with the run's environment
+//! config) and one `agent-proc` per agent (binaries next to its own), publishes
+//! the actor's weights before
 //! every rollout, and receives each step's transition (the actions the agent
 //! processes chose, their log-probabilities, the rewards). A mirror of the
 //! same worlds (same seed, same world indices, same episode numbers) steps
@@ -14,7 +15,6 @@
 
 use crate::model::Model;
 use crate::rollout::{ActionSource, Collector, Rollout};
-use iceoryx2::prelude::ipc;
 use shm_types::payload::TransitionRow;
 use shm_types::NUM_ACTIONS;
 use std::path::{Path, PathBuf};
@@ -28,7 +28,7 @@ const STEP_TIMEOUT: Duration = Duration::from_secs(30);
 /// The swarm processes of a training run and the trainer's client.
 pub struct SwarmCollector {
     /// The trainer's client (an Option so that Drop can close it before cleaning the run's shared memory).
-    client: Option<swarm::Collector<ipc::Service>>,
+    client: Option<swarm::TrainerLink<<swarm::Ipc as swarm::Transport>::Trainer>>,
     children: Vec<(String, Child)>,
     run: String,
     bin_dir: PathBuf,
@@ -48,7 +48,7 @@ fn bin_dir() -> Result<PathBuf, String> {
     let dir = exe.parent().ok_or("trainer binary has no folder")?.to_path_buf();
     // Test binaries live one level down, in deps/.
     let dir = if dir.ends_with("deps") { dir.parent().unwrap().to_path_buf() } else { dir };
-    for b in ["world-server", "agent-proc"] {
+    for b in ["swarm", "agent-proc"] {
         if !dir.join(b).exists() {
             return Err(format!(
                 "{} not found next to the trainer; build it with `cargo build --release --workspace`",
@@ -77,19 +77,23 @@ impl SwarmCollector {
             std::fs::File::create(&p).map(Stdio::from).map_err(|e| format!("{}: {e}", p.display()))
         };
         let mut children = Vec::new();
-        let obstacles = format!("{}..{}", env.obstacles_min, env.obstacles_max);
-        let world = Command::new(bin.join("world-server"))
-            .args(["serve", "--run", &run, "--task", env.task.name()])
-            .args(["--agents", &env.agents.to_string(), "--worlds", &worlds.to_string()])
+        // The served worlds are the mirror's: the same environment config, whole.
+        let env_file = logs.join("env.json");
+        let env_json = serde_json::to_string_pretty(env).map_err(|e| format!("env config: {e}"))?;
+        std::fs::write(&env_file, env_json).map_err(|e| format!("{}: {e}", env_file.display()))?;
+        let world = Command::new(bin.join("swarm"))
+            .args(["serve", "--run", &run, "--env-config"])
+            .arg(&env_file)
+            .args(["--worlds", &worlds.to_string()])
             .args(["--episodes", &episodes.to_string(), "--first-episode", &first_episode.to_string()])
-            .args(["--obstacles", &obstacles, "--seed", &seed.to_string(), "--sync-weights"])
+            .args(["--seed", &seed.to_string(), "--sync-weights"])
             .stdout(log("world-server")?)
             .stderr(log("world-server.err")?)
             .spawn()
-            .map_err(|e| format!("cannot start world-server: {e}"))?;
-        children.push(("world-server".to_string(), world));
+            .map_err(|e| format!("cannot start swarm serve: {e}"))?;
+        children.push(("swarm serve".to_string(), world));
         let mut me = SwarmCollector {
-            client: match swarm::Collector::<ipc::Service>::connect(&run, Duration::from_secs(60)) {
+            client: match swarm::TrainerLink::connect(&swarm::Ipc::new(), &run, Duration::from_secs(60)) {
                 Ok(c) => Some(c),
                 Err(e) => {
                     kill_all(&mut children);

@@ -97,10 +97,6 @@ enum Cmd {
         #[arg(long, value_enum, default_value_t = Geometry::Both)]
         geometry: Geometry,
     },
-    /// Serve K worlds to a swarm of agent processes over iceoryx2 shared memory
-    /// (one `agent-proc --run RUN --agent I` per agent index), run E episodes,
-    /// print the task metrics and the decentralisation latency.
-    Serve(ServeArgs),
     /// Check an environment config file and print it normalised.
     CheckConfig {
         /// Config file (JSON).
@@ -108,92 +104,9 @@ enum Cmd {
     },
 }
 
-/// Options of `world-server serve`.
-#[derive(clap::Args, Debug)]
-struct ServeArgs {
-    /// Run name shared with the agent processes ([A-Za-z0-9_-], up to 32).
-    #[arg(long)]
-    run: String,
-    /// Task (only `target` can be served decentralised).
-    #[arg(long, default_value = "target")]
-    task: Task,
-    /// Agents per world N (one agent process each).
-    #[arg(long, default_value_t = 3)]
-    agents: usize,
-    /// Worlds K (every agent process serves its index in all of them).
-    #[arg(long, default_value_t = 1)]
-    worlds: usize,
-    /// Episodes to run.
-    #[arg(long, default_value_t = 10)]
-    episodes: u64,
-    /// Obstacles per world: a count M or a range A..B drawn per episode.
-    #[arg(long, default_value = "3")]
-    obstacles: String,
-    /// Run seed (world episodes are drawn from (seed, world, episode)).
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Number of the first episode (episode e of world w is the same whatever the start).
-    #[arg(long, default_value_t = 1)]
-    first_episode: u64,
-    /// Per step, wait at most this many ms for the live agents' actions.
-    #[arg(long, default_value_t = 250.0)]
-    step_deadline_ms: f64,
-    /// Wait at most this many seconds for all agents to join (default: 30 + N / 2).
-    #[arg(long)]
-    join_timeout_s: Option<f64>,
-    /// Before each episode wait for a newer weights version from the trainer.
-    #[arg(long)]
-    sync_weights: bool,
-    /// How long to wait for such weights (seconds).
-    #[arg(long, default_value_t = 600.0)]
-    weights_timeout_s: f64,
-    /// Round synchronisation: `barrier` (agents tell the world, which wakes
-    /// everyone once per round), `neighbours` (agents wake the agents they sense),
-    /// or `auto` (neighbours below 5 agents, else barrier).
-    #[arg(long, default_value = "auto")]
-    round_sync: swarm::RoundSync,
-    /// Sleep this many ms in every physics step (slows the run down for fault tests).
-    #[arg(long, default_value_t = 0.0, hide = true)]
-    pace_ms: f64,
-    /// Print the report as one JSON object.
-    #[arg(long)]
-    json: bool,
-}
-
-fn serve(a: ServeArgs) -> Result<(), ConfigError> {
-    use iceoryx2::prelude::ipc;
-    use world_server::serve::{parse_obstacles, VecEnvSim};
-    let (lo, hi) = parse_obstacles(&a.obstacles)?;
-    let cfg = EnvConfig { obstacles_min: lo, obstacles_max: hi, ..EnvConfig::new(a.task, a.agents, hi) };
-    if !(a.pace_ms.is_finite() && a.pace_ms >= 0.0) {
-        return Err(ConfigError::new("pace_ms", format!("must be >= 0, got {}", a.pace_ms)));
-    }
-    let mut sim =
-        VecEnvSim::new(&cfg, a.seed, a.worlds)?.with_pace(std::time::Duration::from_secs_f64(a.pace_ms / 1000.0));
-    let mut wc = swarm::WorldConfig::new(&a.run, a.episodes);
-    let ms = |field: &str, v: f64| swarm::runtime::duration_ms(field, v).map_err(|e| ConfigError::new(field, e));
-    wc.first_episode = a.first_episode;
-    wc.sensing_radius = cfg.sensing_radius;
-    wc.step_deadline = ms("step_deadline_ms", a.step_deadline_ms)?;
-    wc.join_timeout = ms("join_timeout_s", a.join_timeout_s.unwrap_or(30.0 + a.agents as f64 / 2.0) * 1000.0)?;
-    wc.weights_timeout = ms("weights_timeout_s", a.weights_timeout_s * 1000.0)?;
-    wc.sync_weights = a.sync_weights;
-    wc.round_sync = a.round_sync;
-    let report = swarm::run_world_server::<ipc::Service, _>(&wc, &mut sim).map_err(|e| match e {
-        swarm::WorldError::Config(m) => ConfigError::new("serve", m),
-        other => ConfigError::new("serve", other.to_string()),
-    })?;
-    if a.json {
-        println!("{}", report.to_json());
-    } else {
-        print!("{}", report.to_text());
-    }
-    Ok(())
-}
-
 fn main() -> ExitCode {
     // Subnormal floats flushed to zero on every thread of the process (policy::fpmode):
-    // the renderer runs the network, and the served worlds step as the trainer's do.
+    // the renderer runs the network.
     policy::fpmode::enable_for_this_thread();
     let cli = Cli::parse();
     match run(cli.cmd) {
@@ -207,7 +120,6 @@ fn main() -> ExitCode {
 
 fn run(cmd: Cmd) -> Result<(), ConfigError> {
     match cmd {
-        Cmd::Serve(a) => serve(a)?,
         Cmd::Replay { file } => {
             let input = ReplayInput::load(&file)?;
             let out = replay::run(&input)?;
