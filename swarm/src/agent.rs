@@ -218,6 +218,9 @@ pub struct AgentConfig {
     pub max_steps: Option<u64>,
     /// Weight version already loaded into the brain (e.g. from a checkpoint).
     pub initial_weights_version: u64,
+    /// Open the way to every other agent at start-up (before joining) instead of
+    /// when first sensing it: start-up grows with N, steps do not pay for it.
+    pub open_peers_at_start: bool,
 }
 
 impl AgentConfig {
@@ -234,6 +237,7 @@ impl AgentConfig {
             weights_timeout: Duration::from_secs(30),
             max_steps: None,
             initial_weights_version: 0,
+            open_peers_at_start: true,
         }
     }
 }
@@ -322,6 +326,13 @@ pub fn run_agent<T: Transport, B: AgentBrain>(
     };
     if trace {
         eprintln!("agent {}: ports open after {:?}", cfg.agent, t_start.elapsed());
+    }
+    let mut port = port;
+    if cfg.open_peers_at_start {
+        port.open_peers();
+        if trace {
+            eprintln!("agent {}: peers open after {:?}", cfg.agent, t_start.elapsed());
+        }
     }
     let mut lp = AgentLoop::new(cfg, port, brain);
     lp.send_join()?;

@@ -286,6 +286,7 @@ pub struct IoxWorld<S: Service> {
     trainer_wake: Notifier<S>,
     worlds: usize,
     // Services kept open (the world owns them for the run's lifetime); dropped after the ports.
+    _boards: Vec<Board<S>>,
     _senses: Vec<RowService<S, SenseItem, SensesHeader>>,
     _wakes: Vec<EventFactory<S>>,
     _common: Common<S>,
@@ -299,11 +300,16 @@ impl<S: Service> IoxWorld<S> {
         let lim = Limits::new(shape.agents)?;
         let (n, k) = (shape.agents, shape.worlds);
         let node = run.node::<S>(&run.names.world_node())?;
-        let common = Common::create(&node, &run, &shape, &lim)?;
         let (ports, nodes) = (lim.per_agent_ports(), lim.nodes());
         let mut senses = Vec::with_capacity(n);
         let mut wakes = Vec::with_capacity(n);
+        let mut boards = Vec::with_capacity(n);
+        // The agents' services first: once `world/actions` (in `Common`) exists,
+        // an agent may open everything.
         for i in 0..n {
+            boards.push(create_board(&node, &run, i, 0, &shape)?.ok_or_else(|| {
+                format!("board {} exists: a process of run {:?} still holds it", run.names.agent_board(i, 0), run.name)
+            })?);
             senses.push(
                 ps!(node, run.names.agent_senses(i), [SenseItem], SensesHeader)
                     .max_publishers(2)
@@ -315,6 +321,7 @@ impl<S: Service> IoxWorld<S> {
             );
             wakes.push(event(&node, &run.names.agent_wake(i), ports + 4, 2 + crate::runtime::SPARE_PORTS, nodes)?);
         }
+        let common = Common::create(&node, &run, &shape, &lim)?;
         let pubs = senses
             .iter()
             .map(|s| {
@@ -348,6 +355,7 @@ impl<S: Service> IoxWorld<S> {
             wake,
             trainer_wake,
             worlds: k,
+            _boards: boards,
             _senses: senses,
             _wakes: wakes,
             _common: common,
@@ -417,29 +425,52 @@ impl<S: Service> WorldPort for IoxWorld<S> {
     }
 }
 
-/// Creates agent `me`'s own board as the lowest generation that does not exist
-/// yet (older ones may still be held open by readers, or by a killed writer).
-fn create_own_board<S: Service>(
+/// Creates generation `gen` of agent `me`'s board; None if it exists already.
+fn create_board<S: Service>(
     node: &Node<S>,
     run: &Run,
     me: usize,
+    gen: u32,
     shape: &RunShape,
-) -> Result<(Board<S>, u32), String> {
-    let (lim, worlds) = (Limits::new(shape.agents)?, shape.worlds);
-    for gen in 0..MAX_BOARD_GENERATIONS {
-        let name = run.names.agent_board(me, gen);
-        let mut creator = node
-            .service_builder(&service_name(&name)?)
-            .blackboard_creator::<u32>()
-            .max_readers(lim.per_agent_ports() + 2)
-            .max_nodes(lim.nodes());
-        for key in 0..2 * worlds as u32 {
-            creator = creator.add::<BoardSlot>(key, BoardSlot::default());
-        }
-        match creator.create() {
-            Ok(b) => return Ok((b, gen)),
-            Err(iceoryx2::service::builder::blackboard::BlackboardCreateError::AlreadyExists) => continue,
-            Err(x) => return Err(format!("creating board {name}: {x:?}")),
+) -> Result<Option<Board<S>>, String> {
+    let lim = Limits::new(shape.agents)?;
+    let name = run.names.agent_board(me, gen);
+    let mut creator = node
+        .service_builder(&service_name(&name)?)
+        .blackboard_creator::<u32>()
+        .max_readers(lim.per_agent_ports() + 2)
+        .max_nodes(lim.nodes());
+    for key in 0..2 * shape.worlds as u32 {
+        creator = creator.add::<BoardSlot>(key, BoardSlot::default());
+    }
+    match creator.create() {
+        Ok(b) => Ok(Some(b)),
+        Err(iceoryx2::service::builder::blackboard::BlackboardCreateError::AlreadyExists) => Ok(None),
+        Err(x) => Err(format!("creating board {name}: {x:?}")),
+    }
+}
+
+/// An agent's own board, its writer and its entries.
+type OwnBoard<S> = (Board<S>, iceoryx2::port::writer::Writer<S, u32>, Vec<EntryHandleMut<S, u32, BoardSlot>>, u32);
+
+fn take_board<S: Service>(board: Board<S>, gen: u32, worlds: usize) -> Result<OwnBoard<S>, String> {
+    let writer = board.writer_builder().create().map_err(|x| format!("creating own board writer: {x:?}"))?;
+    let own = (0..2 * worlds as u32)
+        .map(|k| writer.entry::<BoardSlot>(&k).map_err(|x| format!("board entry {k}: {x:?}")))
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok((board, writer, own, gen))
+}
+
+/// Agent `me`'s own board: generation 0, created by the world, unless a killed
+/// predecessor still holds its entries; then the lowest generation it can create.
+fn own_board<S: Service>(node: &Node<S>, run: &Run, me: usize, shape: &RunShape) -> Result<OwnBoard<S>, String> {
+    let first = open_board(node, &run.names.agent_board(me, 0)).and_then(|b| take_board(b, 0, shape.worlds));
+    if let Ok(b) = first {
+        return Ok(b);
+    }
+    for gen in 1..MAX_BOARD_GENERATIONS {
+        if let Some(b) = create_board(node, run, me, gen, shape)? {
+            return take_board(b, gen, shape.worlds);
         }
     }
     Err(format!("agent {me}: all {MAX_BOARD_GENERATIONS} board generations are taken (clean the run up)"))
@@ -497,12 +528,8 @@ impl<S: Service> IoxAgent<S> {
         let senses = ps!(node, run.names.agent_senses(me), [SenseItem], SensesHeader)
             .open()
             .map_err(|x| f(format!("opening own senses: {x:?}")))?;
-        let (board, gen) = create_own_board(&node, &run, me, &shape).map_err(f)?;
+        let (board, writer, own, gen) = own_board(&node, &run, me, &shape).map_err(f)?;
         let wake_f = open_event(&node, &run.names.agent_wake(me)).map_err(f)?;
-        let writer = board.writer_builder().create().map_err(|x| f(format!("creating own board writer: {x:?}")))?;
-        let own = (0..2 * shape.worlds as u32)
-            .map(|k| writer.entry::<BoardSlot>(&k).map_err(|x| f(format!("board entry {k}: {x:?}"))))
-            .collect::<Result<Vec<_>, _>>()?;
         let senses_sub = senses
             .subscriber_builder()
             .buffer_size(SENSES_BUFFER)
@@ -600,6 +627,17 @@ impl<S: Service> AgentPort for IoxAgent<S> {
 
     fn generation(&self) -> u32 {
         self.gen
+    }
+
+    /// Opens every other agent's board (generation 0, the world's) and wake-up:
+    /// about 1.3 ms per agent on tmpfs, once, instead of in the step that first
+    /// senses it (a restarted peer's new generation still opens in its step).
+    fn open_peers(&mut self) {
+        for j in 0..self.shape.agents {
+            if j != self.me && self.peers[j].is_none() {
+                let _ = self.peer(j, Some(0));
+            }
+        }
     }
 
     fn send_action(&mut self, header: &ActionHeader, rows: &[ActionRow]) -> Result<(), String> {

@@ -20,6 +20,11 @@ pub use crate::transport::Liveness;
 /// registered until its dead node is cleaned up, and a restarted process needs room.
 pub const SPARE_PORTS: usize = 4;
 
+/// iceoryx2's root folder of every run unless `INFORMARL_IOX2_ROOT` says
+/// otherwise (tmpfs; short, since event sockets live there and a socket path
+/// has at most 108 bytes). Removed when the last process of the last run leaves.
+pub const DEFAULT_ROOT: &str = "/dev/shm/informarl";
+
 /// One run's identity: its name and the iceoryx2 configuration that keeps its
 /// shared-memory files apart from every other run's.
 #[derive(Clone, Debug)]
@@ -60,12 +65,21 @@ impl Run {
         Ok(Run { name: name.to_string(), names, config })
     }
 
-    /// iceoryx2's root folder when `INFORMARL_IOX2_ROOT` sets one (else iceoryx2's default).
+    /// iceoryx2's root folder: `INFORMARL_IOX2_ROOT` if set (set and empty:
+    /// iceoryx2's default, /tmp/iceoryx2), else [`DEFAULT_ROOT`] where /dev/shm
+    /// exists. On tmpfs a service opens in about 0.6 ms; on the ext4 /tmp of
+    /// these machines, under load, about 17 ms (measured: 681 and 827 opens of
+    /// a 32-agent run), which made opening a neighbour's board the largest
+    /// cost of a step.
     pub fn root_dir() -> Option<std::path::PathBuf> {
-        std::env::var_os("INFORMARL_IOX2_ROOT").filter(|v| !v.is_empty()).map(Into::into)
+        match std::env::var_os("INFORMARL_IOX2_ROOT") {
+            Some(v) if v.is_empty() => None,
+            Some(v) => Some(v.into()),
+            None => std::path::Path::new("/dev/shm").is_dir().then(|| DEFAULT_ROOT.into()),
+        }
     }
 
-    /// Removes the iceoryx2 root folder set by `INFORMARL_IOX2_ROOT` if nothing
+    /// Removes the iceoryx2 root folder of [`Run::root_dir`] if nothing
     /// is left in it (its sub-folders included); a no-op while any process keeps files there.
     pub fn remove_root_if_empty(&self) {
         let Some(root) = Run::root_dir() else { return };

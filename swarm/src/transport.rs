@@ -125,6 +125,9 @@ pub trait AgentPort {
     fn read_message(&mut self, from: usize, gen: u32, world: usize, round: usize) -> Result<BoardSlot, String>;
     /// The generation of this agent's own board (sent with every action).
     fn generation(&self) -> u32;
+    /// Opens, ahead of need, whatever reaching each other agent takes (so that
+    /// meeting a neighbour for the first time costs a step nothing). Best effort.
+    fn open_peers(&mut self) {}
     /// Sends this agent's actions (or a join) and wakes the world.
     fn send_action(&mut self, header: &ActionHeader, rows: &[ActionRow]) -> Result<(), String>;
     /// The newest weights newer than `have` that arrived, copied into `buf`.
