@@ -55,12 +55,24 @@ pub const SENSES_BUFFER: usize = 2;
 
 /// The iceoryx2 transport over service type `S` (`ipc::Service` between
 /// processes, `local::Service` for roles as threads in tests).
-pub struct Iox2<S: Service>(PhantomData<S>);
+pub struct Iox2<S: Service> {
+    host: Option<String>,
+    _s: PhantomData<S>,
+}
 
 impl<S: Service> Iox2<S> {
-    /// The transport.
+    /// The transport on the host named by `INFORMARL_HOST` (unset: the only host).
     pub fn new() -> Self {
-        Iox2(PhantomData)
+        Iox2 { host: std::env::var("INFORMARL_HOST").ok().filter(|h| !h.is_empty()), _s: PhantomData }
+    }
+
+    /// The transport on simulated host `host` (see [`Run::on_host`]).
+    pub fn on_host(host: &str) -> Self {
+        Iox2 { host: Some(host.to_string()), _s: PhantomData }
+    }
+
+    fn run(&self, name: &str) -> Result<Run, String> {
+        Run::on_host(name, self.host.as_deref())
     }
 }
 
@@ -76,13 +88,15 @@ impl<S: Service> Transport for Iox2<S> {
     type Trainer = IoxTrainer<S>;
 
     fn world(&self, run: &str, shape: RunShape) -> Result<IoxWorld<S>, String> {
-        IoxWorld::create(run, shape)
+        IoxWorld::create_with(self.run(run)?, shape)
     }
     fn agent(&self, run: &str, agent: usize) -> Result<IoxAgent<S>, OpenError> {
-        IoxAgent::open(run, agent)
+        IoxAgent::open_with(self.run(run)?, agent)
     }
     fn trainer(&self, run: &str) -> Result<IoxTrainer<S>, OpenError> {
-        IoxTrainer::open(run)
+        let run = self.run(run)?;
+        let node = run.names.trainer_node();
+        IoxTrainer::open_with(run, &node)
     }
 }
 
@@ -123,7 +137,7 @@ fn verifier(shape: &RunShape) -> Result<AttributeVerifier, String> {
         .map_err(|e| format!("attributes: {e:?}"))
 }
 
-fn read_shape<S: Service>(f: &RowService<S, ActionRow, ActionHeader>) -> Result<RunShape, String> {
+pub(crate) fn read_shape<S: Service>(f: &RowService<S, ActionRow, ActionHeader>) -> Result<RunShape, String> {
     let get = |k: &str| -> Result<usize, String> {
         let v =
             f.attributes().key_value(&key(k), 0).ok_or_else(|| format!("actions service has no attribute {k:?}"))?;
@@ -140,13 +154,15 @@ pub fn board_key(w: usize, round: usize) -> u32 {
     (2 * w + round % 2) as u32
 }
 
+/// A pub/sub service builder of row slices with a user header.
 macro_rules! ps {
     ($node:expr, $name:expr, $t:ty, $h:ty) => {
-        $node.service_builder(&service_name(&$name)?).publish_subscribe::<$t>().user_header::<$h>()
+        $node.service_builder(&$crate::runtime::service_name(&$name)?).publish_subscribe::<$t>().user_header::<$h>()
     };
 }
+pub(crate) use ps;
 
-fn event<S: Service>(
+pub(crate) fn event<S: Service>(
     node: &Node<S>,
     name: &str,
     notifiers: usize,
@@ -162,14 +178,14 @@ fn event<S: Service>(
         .map_err(|x| format!("creating event service {name}: {x:?}"))
 }
 
-fn open_event<S: Service>(node: &Node<S>, name: &str) -> Result<EventFactory<S>, String> {
+pub(crate) fn open_event<S: Service>(node: &Node<S>, name: &str) -> Result<EventFactory<S>, String> {
     node.service_builder(&service_name(name)?)
         .event()
         .open()
         .map_err(|x| format!("opening event service {name}: {x:?}"))
 }
 
-fn open_board<S: Service>(node: &Node<S>, name: &str) -> Result<Board<S>, String> {
+pub(crate) fn open_board<S: Service>(node: &Node<S>, name: &str) -> Result<Board<S>, String> {
     node.service_builder(&service_name(name)?)
         .blackboard_opener::<u32>()
         .open()
@@ -184,15 +200,27 @@ pub fn row_publisher<S: Service, R: core::fmt::Debug + ZeroCopySend, H: core::fm
     f.publisher_builder().initial_max_slice_len(rows).create().map_err(|x| format!("creating publisher: {x:?}"))
 }
 
-fn notifier<S: Service>(f: &EventFactory<S>) -> Result<Notifier<S>, String> {
+pub(crate) fn notifier<S: Service>(f: &EventFactory<S>) -> Result<Notifier<S>, String> {
     f.notifier_builder().create().map_err(|x| format!("creating notifier: {x:?}"))
 }
 
-fn listener<S: Service>(f: &EventFactory<S>) -> Result<Listener<S>, String> {
+pub(crate) fn listener<S: Service>(f: &EventFactory<S>) -> Result<Listener<S>, String> {
     f.listener_builder().create().map_err(|x| format!("creating listener: {x:?}"))
 }
 
-fn e(what: &str) -> impl Fn(&dyn core::fmt::Debug) -> String + '_ {
+/// Waits on `l` for at most `timeout` (a zero timeout only looks); true if
+/// woken. A signal that interrupts the wait is a spurious wake-up (the loops
+/// check `termination_requested` themselves).
+pub(crate) fn timed_wait<S: Service>(l: &Listener<S>, timeout: Duration) -> Result<bool, String> {
+    let r = if timeout.is_zero() { l.try_wait(|_| {}) } else { l.timed_wait(|_| {}, timeout) };
+    match r {
+        Ok(n) => Ok(n > 0),
+        Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(false),
+        Err(x) => Err(format!("waiting: {x:?}")),
+    }
+}
+
+pub(crate) fn e(what: &str) -> impl Fn(&dyn core::fmt::Debug) -> String + '_ {
     move |err| format!("{what}: {err:?}")
 }
 
@@ -295,8 +323,10 @@ pub struct IoxWorld<S: Service> {
 }
 
 impl<S: Service> IoxWorld<S> {
-    fn create(run_name: &str, shape: RunShape) -> Result<Self, String> {
-        let run = Run::new(run_name)?;
+    /// Creates the services of `run` (any host) with this shape.
+    pub(crate) fn create_with(run: Run, shape: RunShape) -> Result<Self, String> {
+        let run_name = run.name.clone();
+        let run_name = run_name.as_str();
         let lim = Limits::new(shape.agents)?;
         let (n, k) = (shape.agents, shape.worlds);
         let node = run.node::<S>(&run.names.world_node())?;
@@ -412,7 +442,7 @@ impl<S: Service> WorldPort for IoxWorld<S> {
     }
 
     fn wait(&mut self, timeout: Duration) -> Result<(), String> {
-        self.wake.timed_wait(|_| {}, timeout).map_err(|x| e("waiting")(&x))?;
+        timed_wait(&self.wake, timeout)?;
         Ok(())
     }
 
@@ -426,7 +456,7 @@ impl<S: Service> WorldPort for IoxWorld<S> {
 }
 
 /// Creates generation `gen` of agent `me`'s board; None if it exists already.
-fn create_board<S: Service>(
+pub(crate) fn create_board<S: Service>(
     node: &Node<S>,
     run: &Run,
     me: usize,
@@ -451,9 +481,10 @@ fn create_board<S: Service>(
 }
 
 /// An agent's own board, its writer and its entries.
-type OwnBoard<S> = (Board<S>, iceoryx2::port::writer::Writer<S, u32>, Vec<EntryHandleMut<S, u32, BoardSlot>>, u32);
+pub(crate) type OwnBoard<S> =
+    (Board<S>, iceoryx2::port::writer::Writer<S, u32>, Vec<EntryHandleMut<S, u32, BoardSlot>>, u32);
 
-fn take_board<S: Service>(board: Board<S>, gen: u32, worlds: usize) -> Result<OwnBoard<S>, String> {
+pub(crate) fn take_board<S: Service>(board: Board<S>, gen: u32, worlds: usize) -> Result<OwnBoard<S>, String> {
     let writer = board.writer_builder().create().map_err(|x| format!("creating own board writer: {x:?}"))?;
     let own = (0..2 * worlds as u32)
         .map(|k| writer.entry::<BoardSlot>(&k).map_err(|x| format!("board entry {k}: {x:?}")))
@@ -512,8 +543,9 @@ pub struct IoxAgent<S: Service> {
 }
 
 impl<S: Service> IoxAgent<S> {
-    fn open(run_name: &str, me: usize) -> Result<Self, OpenError> {
-        let run = Run::new(run_name).map_err(OpenError::Fatal)?;
+    fn open_with(run: Run, me: usize) -> Result<Self, OpenError> {
+        let run_name = run.name.clone();
+        let run_name = run_name.as_str();
         let node = run.node::<S>(&run.names.agent_node(me)).map_err(OpenError::Fatal)?;
         let (common, shape) = Common::open(&node, &run)?;
         if me >= shape.agents {
@@ -663,8 +695,7 @@ impl<S: Service> AgentPort for IoxAgent<S> {
     }
 
     fn wait(&mut self, timeout: Duration) -> Result<bool, String> {
-        let n = self.wake.timed_wait(|_| {}, timeout).map_err(|x| e("waiting")(&x))?;
-        Ok(n > 0)
+        timed_wait(&self.wake, timeout)
     }
 
     fn world_liveness(&mut self) -> Liveness {
@@ -688,9 +719,11 @@ pub struct IoxTrainer<S: Service> {
 }
 
 impl<S: Service> IoxTrainer<S> {
-    fn open(run_name: &str) -> Result<Self, OpenError> {
-        let run = Run::new(run_name).map_err(OpenError::Fatal)?;
-        let node = run.node::<S>(&run.names.trainer_node()).map_err(OpenError::Fatal)?;
+    /// Opens the trainer's port of `run` (any host) under node name `node_name`.
+    pub(crate) fn open_with(run: Run, node_name: &str) -> Result<Self, OpenError> {
+        let run_name = run.name.clone();
+        let run_name = run_name.as_str();
+        let node = run.node::<S>(node_name).map_err(OpenError::Fatal)?;
         let (common, shape) = Common::open(&node, &run)?;
         let f = |x: String| OpenError::Fatal(x);
         let buf = common.transitions.static_config().subscriber_max_buffer_size();
@@ -765,7 +798,7 @@ impl<S: Service> TrainerPort for IoxTrainer<S> {
         if let Some(p) = &self.w_pub {
             let _ = p.update_connections();
         }
-        self.wake.timed_wait(|_| {}, timeout).map_err(|x| e("waiting")(&x))?;
+        timed_wait(&self.wake, timeout)?;
         Ok(())
     }
 }

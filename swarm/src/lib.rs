@@ -8,7 +8,8 @@
 //! - [`agent::run_agent`]: one agent process's decentralised loop over an [`agent::AgentBrain`].
 //! - [`trainer_link::TrainerLink`]: the trainer's client (transitions in, weights out).
 //! - [`transport`]: the seam the loops are written over; [`iox`]: its iceoryx2
-//!   implementation (shared memory on one host).
+//!   implementation (shared memory on one host); [`bridge`]: iceoryx2 swarms
+//!   on several hosts joined over zenoh (only traffic that crosses hosts).
 //! - [`runtime`]: run prefix, node liveness, clock, signals; [`sensing`]: who
 //!   senses whom, the sensor packets.
 //! - [`toy`]: a toy world and brain for tests and benchmarks; [`bench`]: the
@@ -18,6 +19,7 @@
 
 pub mod agent;
 pub mod bench;
+pub mod bridge;
 pub mod iox;
 pub mod runtime;
 pub mod sensing;

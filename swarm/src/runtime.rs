@@ -31,6 +31,8 @@ pub const DEFAULT_ROOT: &str = "/dev/shm/informarl";
 pub struct Run {
     /// The run name (`--run`).
     pub name: String,
+    /// The file-name prefix of its shared memory (run and host).
+    pub prefix: String,
     /// Its service names, `informarl/{run}/...`.
     pub names: ServiceNames,
     /// iceoryx2 configuration whose file prefix carries the run name.
@@ -38,12 +40,29 @@ pub struct Run {
 }
 
 impl Run {
-    /// The run `name` (validated: 1..=32 of `[A-Za-z0-9_-]`).
+    /// The run `name` (validated: 1..=32 of `[A-Za-z0-9_-]`) on the host named
+    /// by `INFORMARL_HOST` (unset: the only host).
     pub fn new(name: &str) -> Result<Self, String> {
+        let host = std::env::var("INFORMARL_HOST").ok().filter(|h| !h.is_empty());
+        Self::on_host(name, host.as_deref())
+    }
+
+    /// The run `name` on simulated host `host` (1..=8 of `[a-z0-9]`): its
+    /// shared memory is apart from every other host's, as on another machine;
+    /// only a bridge (`swarm bridge`) joins them.
+    pub fn on_host(name: &str, host: Option<&str>) -> Result<Self, String> {
         let names = ServiceNames::new(name)?;
         quiet_logs();
         let mut config = Config::global_config().clone();
-        let prefix = format!("iox2_informarl_{name}_");
+        let prefix = match host {
+            None => format!("iox2_informarl_{name}_"),
+            Some(h) => {
+                if h.is_empty() || h.len() > 8 || !h.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit()) {
+                    return Err(format!("host: must be 1 to 8 of [a-z0-9], got {h:?}"));
+                }
+                format!("iox2_informarl_{name}_.{h}_")
+            }
+        };
         config.global.prefix =
             FileName::new(prefix.as_bytes()).map_err(|e| format!("run: not usable in a file name ({e:?})"))?;
         // iceoryx2 keeps a few files per node and per opened service under its
@@ -62,7 +81,7 @@ impl Run {
         // start-up at N = 64). Dead nodes are cleaned when a node is created
         // (`Run::node`) and when the world notices a dead agent instead.
         config.global.service.cleanup_dead_nodes_on_open = false;
-        Ok(Run { name: name.to_string(), names, config })
+        Ok(Run { name: name.to_string(), prefix, names, config })
     }
 
     /// iceoryx2's root folder: `INFORMARL_IOX2_ROOT` if set (set and empty:
@@ -93,7 +112,7 @@ impl Run {
 
     /// The file-name prefix of every shared-memory / temp file of this run.
     pub fn file_prefix(&self) -> String {
-        format!("iox2_informarl_{}_", self.name)
+        self.prefix.clone()
     }
 
     /// Creates this process's (or thread's) node, named `node_name`; cleans

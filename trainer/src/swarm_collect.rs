@@ -12,6 +12,11 @@
 //! collector would have stored for the same actions. The PPO ratio uses the
 //! log-probabilities recomputed by the trainer's batched network (the
 //! agents' own agree to ~1e-6; the largest gap is reported).
+//!
+//! `INFORMARL_SWARM_HOSTS=H` (default 1) spreads the agents over H hosts
+//! simulated on this machine (each its own shared-memory domain), joined by one
+//! `swarm bridge` per host over zenoh on loopback TCP; the world server and
+//! the trainer share the first host.
 
 use crate::model::Model;
 use crate::rollout::{ActionSource, Collector, Rollout};
@@ -41,6 +46,22 @@ pub struct SwarmCollector {
     pub missed_actions: u64,
     /// Agents per world (the rows of a transition).
     n: usize,
+    /// Host tags of the simulated hosts (empty: one host, untagged).
+    hosts: Vec<String>,
+}
+
+/// The simulated hosts of `INFORMARL_SWARM_HOSTS` (1: none).
+fn swarm_hosts(agents: usize) -> Result<Vec<String>, String> {
+    let h = match std::env::var("INFORMARL_SWARM_HOSTS") {
+        Ok(v) if !v.is_empty() => {
+            v.parse::<usize>().map_err(|_| format!("INFORMARL_SWARM_HOSTS: not a count: {v:?}"))?
+        }
+        _ => 1,
+    };
+    if h == 0 || h > agents {
+        return Err(format!("INFORMARL_SWARM_HOSTS: must be 1..={agents}, got {h}"));
+    }
+    Ok(if h == 1 { Vec::new() } else { (0..h).map(|i| format!("h{i}")).collect() })
 }
 
 fn bin_dir() -> Result<PathBuf, String> {
@@ -76,6 +97,10 @@ impl SwarmCollector {
             let p = logs.join(format!("{name}.log"));
             std::fs::File::create(&p).map(Stdio::from).map_err(|e| format!("{}: {e}", p.display()))
         };
+        let hosts = swarm_hosts(env.agents)?;
+        let n = env.agents;
+        let host_of = |i: usize| if hosts.is_empty() { 0 } else { i * hosts.len() / n };
+        let tag = |h: usize| hosts.get(h).cloned().unwrap_or_default();
         let mut children = Vec::new();
         // The served worlds are the mirror's: the same environment config, whole.
         let env_file = logs.join("env.json");
@@ -87,13 +112,36 @@ impl SwarmCollector {
             .args(["--worlds", &worlds.to_string()])
             .args(["--episodes", &episodes.to_string(), "--first-episode", &first_episode.to_string()])
             .args(["--seed", &seed.to_string(), "--sync-weights"])
+            .env("INFORMARL_HOST", tag(0))
             .stdout(log("world-server")?)
             .stderr(log("world-server.err")?)
             .spawn()
             .map_err(|e| format!("cannot start swarm serve: {e}"))?;
         children.push(("swarm serve".to_string(), world));
+        let port = 17000 + (std::process::id() % 20000) as u16;
+        for h in 0..hosts.len() {
+            let local: Vec<usize> = (0..n).filter(|&i| host_of(i) == h).collect();
+            let range = format!("{}-{}", local[0], local[local.len() - 1]);
+            let mut c = Command::new(bin.join("swarm"));
+            c.args(["bridge", "--run", &run, "--local", &range, "--agents", &n.to_string()])
+                .args(["--worlds", &worlds.to_string(), "--episode-len", &env.episode_len.to_string()])
+                .args(["--listen", &format!("tcp/127.0.0.1:{}", port + h as u16)])
+                .env("INFORMARL_HOST", tag(h))
+                .stdout(log(&format!("bridge-{h}"))?)
+                .stderr(log(&format!("bridge-{h}.err"))?);
+            if h == 0 {
+                c.arg("--world-host");
+            } else {
+                let to: Vec<String> = (0..h).map(|g| format!("tcp/127.0.0.1:{}", port + g as u16)).collect();
+                c.args(["--connect", &to.join(",")]);
+            }
+            let b = c.spawn().map_err(|e| format!("cannot start swarm bridge: {e}"))?;
+            children.push((format!("bridge {h}"), b));
+        }
+        let transport = if hosts.is_empty() { swarm::Ipc::new() } else { swarm::Ipc::on_host(&hosts[0]) };
         let mut me = SwarmCollector {
-            client: match swarm::TrainerLink::connect(&swarm::Ipc::new(), &run, Duration::from_secs(60)) {
+            hosts: hosts.clone(),
+            client: match swarm::TrainerLink::connect(&transport, &run, Duration::from_secs(60)) {
                 Ok(c) => Some(c),
                 Err(e) => {
                     kill_all(&mut children);
@@ -113,6 +161,7 @@ impl SwarmCollector {
         for i in 0..env.agents {
             let c = Command::new(bin.join("agent-proc"))
                 .args(["--run", &run, "--agent", &i.to_string(), "--seed", &seed.to_string()])
+                .env("INFORMARL_HOST", tag(host_of(i)))
                 .stdout(log(&format!("agent-{i}"))?)
                 .stderr(log(&format!("agent-{i}.err"))?)
                 .spawn()
@@ -242,7 +291,13 @@ impl Drop for SwarmCollector {
         kill_all(&mut self.children);
         // Close our own node first: cleanup refuses while any node of the run lives.
         self.client = None;
-        let _ = Command::new(self.bin_dir.join("agent-proc")).args(["cleanup", "--run", &self.run]).output();
+        let tags = if self.hosts.is_empty() { vec![String::new()] } else { self.hosts.clone() };
+        for t in tags {
+            let _ = Command::new(self.bin_dir.join("swarm"))
+                .args(["cleanup", "--run", &self.run])
+                .env("INFORMARL_HOST", t)
+                .output();
+        }
     }
 }
 

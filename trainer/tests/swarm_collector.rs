@@ -1,6 +1,6 @@
 //! `--collector swarm` trains exactly as the in-process collector: the same
 //! seed gives the same actions, rewards and so bit-identical weights.
-//! Needs the `world-server` and `agent-proc` binaries next to the test
+//! Needs the `swarm` and `agent-proc` binaries next to the test
 //! binary's folder (`cargo test --workspace --release` builds them).
 
 use trainer::config::TrainConfig;

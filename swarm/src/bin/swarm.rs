@@ -3,8 +3,13 @@
 //! - `swarm serve`: serve K worlds of any task to N agent processes
 //!   (`agent-proc --run RUN --agent I`) over iceoryx2 shared memory, run E
 //!   episodes, print the task metrics and the decentralisation latency.
+//! - `swarm bridge`: join this host's part of a swarm to the other hosts over
+//!   zenoh (one bridge per host; see `swarm::bridge`).
 //! - `swarm cleanup --run RUN`: remove what a finished or crashed run left in
 //!   shared memory (refuses while any of its processes lives).
+//!
+//! `INFORMARL_HOST=TAG` makes a process one of a simulated host's: its shared
+//! memory is apart from the other hosts', as on another machine.
 
 use std::process::ExitCode;
 
@@ -25,6 +30,8 @@ enum Cmd {
     /// --agent I` per agent index), run E episodes, print the task metrics and
     /// the decentralisation latency.
     Serve(ServeArgs),
+    /// Join this host's agents (or its world server) to the other hosts over zenoh.
+    Bridge(BridgeArgs),
     /// Remove what a finished or crashed run left in shared memory.
     Cleanup {
         /// Run name.
@@ -87,6 +94,90 @@ struct ServeArgs {
     json: bool,
 }
 
+/// Options of `swarm bridge`.
+#[derive(clap::Args, Debug)]
+struct BridgeArgs {
+    /// Run name.
+    #[arg(long)]
+    run: String,
+    /// The world server runs on this host (else this host's bridge creates the
+    /// run's services for its agents).
+    #[arg(long)]
+    world_host: bool,
+    /// The agents that run on this host: indices and ranges, e.g. `0-3,7`.
+    #[arg(long)]
+    local: String,
+    /// Agents per world N.
+    #[arg(long)]
+    agents: usize,
+    /// Worlds K.
+    #[arg(long, default_value_t = 1)]
+    worlds: usize,
+    /// Steps per episode T.
+    #[arg(long, default_value_t = 25)]
+    episode_len: usize,
+    /// Zenoh endpoints to listen on (e.g. tcp/127.0.0.1:7447).
+    #[arg(long, value_delimiter = ',')]
+    listen: Vec<String>,
+    /// Zenoh endpoints to connect to.
+    #[arg(long, value_delimiter = ',')]
+    connect: Vec<String>,
+    /// Give up when the other side is silent (or the world absent) this many seconds.
+    #[arg(long, default_value_t = 60.0)]
+    peer_timeout_s: f64,
+    /// Print the report (bridge round trip p50 in `rtt_us`) as one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Parses `0-3,7` into `[0, 1, 2, 3, 7]`.
+fn parse_agents(s: &str) -> Result<Vec<usize>, String> {
+    let mut v = Vec::new();
+    for part in s.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+        let bad = || format!("--local: expected indices and ranges like 0-3,7, got {part:?}");
+        match part.split_once('-') {
+            Some((a, b)) => {
+                let (a, b): (usize, usize) = (a.parse().map_err(|_| bad())?, b.parse().map_err(|_| bad())?);
+                if a > b {
+                    return Err(bad());
+                }
+                v.extend(a..=b);
+            }
+            None => v.push(part.parse().map_err(|_| bad())?),
+        }
+    }
+    v.sort_unstable();
+    v.dedup();
+    Ok(v)
+}
+
+fn bridge(a: BridgeArgs) -> Result<(), String> {
+    let host = std::env::var("INFORMARL_HOST").ok().filter(|h| !h.is_empty());
+    if a.listen.is_empty() && a.connect.is_empty() {
+        return Err("bridge: give --listen or --connect (zenoh endpoints such as tcp/127.0.0.1:7447)".into());
+    }
+    let cfg = swarm::bridge::BridgeConfig {
+        run: a.run,
+        host,
+        world_host: a.world_host,
+        local: parse_agents(&a.local)?,
+        shape: swarm::RunShape { agents: a.agents, worlds: a.worlds, episode_len: a.episode_len },
+        listen: a.listen,
+        connect: a.connect,
+        peer_timeout: swarm::runtime::duration_ms("--peer-timeout-s", a.peer_timeout_s * 1000.0)?,
+    };
+    let rep = swarm::bridge::run_bridge(&cfg)?;
+    if a.json {
+        println!("{}", serde_json::to_string(&rep).expect("plain data"));
+    } else {
+        eprintln!(
+            "swarm bridge: {} (sent {}, received {}; round trip p50 {:.1} us over {})",
+            rep.exit, rep.sent, rep.received, rep.rtt_us.p50, rep.rtt_us.n
+        );
+    }
+    Ok(())
+}
+
 fn serve(a: ServeArgs) -> Result<(), ConfigError> {
     let cfg = match &a.env_config {
         Some(p) => EnvConfig::load(p)?,
@@ -142,6 +233,7 @@ fn main() -> ExitCode {
     };
     let res = match cli.cmd {
         Cmd::Serve(a) => serve(a).map_err(|e| e.to_string()),
+        Cmd::Bridge(a) => bridge(a),
         Cmd::Cleanup { run } => swarm::Run::new(&run)
             .and_then(|r| r.cleanup::<iceoryx2::prelude::ipc::Service>())
             .map(|n| eprintln!("swarm: run {run:?} cleaned ({n} dead nodes)")),
