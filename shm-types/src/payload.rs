@@ -161,6 +161,25 @@ pod! {
 }
 
 pod! {
+    /// What an agent is waiting for, on its message board: written just before it
+    /// sleeps, so that of the agents it waits for only the last to write wakes it.
+    pub struct WaitSlot {
+        /// Episode of the step it waits in (0: not waiting yet).
+        pub episode: u64,
+        /// Step.
+        pub step: u32,
+        /// Round it waits for.
+        pub round: u32,
+        /// Nonzero: it waits for beacons (any message of the senders): wake it on every write.
+        pub beacons: u32,
+        /// Padding, zero.
+        pub _pad: u32,
+        /// The agents whose message it still misses, one bit per agent index.
+        pub missing: [u64; MAX_SWARM_AGENTS / 64],
+    }
+}
+
+pod! {
     /// Header of one agent's actions for one step (agent -> world), or of a join.
     pub struct ActionHeader {
         /// Episode of the step answered.

@@ -219,8 +219,12 @@ pub struct AgentConfig {
     /// Weight version already loaded into the brain (e.g. from a checkpoint).
     pub initial_weights_version: u64,
     /// Open the way to every other agent at start-up (before joining) instead of
-    /// when first sensing it: start-up grows with N, steps do not pay for it.
-    pub open_peers_at_start: bool,
+    /// when first sensing it, in runs of at most this many agents: start-up grows
+    /// with N (N - 1 boards and wake-ups per agent, N^2 in all), steps do not pay
+    /// for meeting a neighbour. Above it (measured: 256 agents opening 255 peers
+    /// each at once kept 2 cores busy for minutes) each agent opens a peer the
+    /// first time it senses it.
+    pub open_peers_up_to: usize,
 }
 
 impl AgentConfig {
@@ -237,7 +241,7 @@ impl AgentConfig {
             weights_timeout: Duration::from_secs(30),
             max_steps: None,
             initial_weights_version: 0,
-            open_peers_at_start: true,
+            open_peers_up_to: 128,
         }
     }
 }
@@ -328,7 +332,7 @@ pub fn run_agent<T: Transport, B: AgentBrain>(
         eprintln!("agent {}: ports open after {:?}", cfg.agent, t_start.elapsed());
     }
     let mut port = port;
-    if cfg.open_peers_at_start {
+    if port.shape().agents <= cfg.open_peers_up_to {
         port.open_peers();
         if trace {
             eprintln!("agent {}: peers open after {:?}", cfg.agent, t_start.elapsed());
@@ -585,11 +589,12 @@ impl<'a, P: AgentPort, B: AgentBrain> AgentLoop<'a, P, B> {
                 }
             }
             self.port.write_messages(&self.slots).map_err(AgentError::Ipc)?;
-            self.port.notify(&union).map_err(AgentError::Ipc)?;
+            self.port.notify(&union, now.0, now.1, r).map_err(AgentError::Ipc)?;
             // Wait for round r from every sensed agent (until the step's deadline).
             // A beacons-only round 0 accepts the beacon from any message of the
             // sender that is still valid (a neighbour that skipped the round sends
             // it with its round-1 message).
+            let mut announced = false;
             loop {
                 let pending: Vec<u16> = union
                     .iter()
@@ -609,19 +614,29 @@ impl<'a, P: AgentPort, B: AgentBrain> AgentLoop<'a, P, B> {
                         self.read_boards(&pending, r + 1)?;
                     }
                 }
-                let left = pending
+                let still: Vec<u16> = pending
                     .iter()
-                    .filter(|&&j| {
+                    .copied()
+                    .filter(|&j| {
                         if beacons_only {
                             !self.store.has_beacon(j as usize)
                         } else {
                             !self.store.has(j as usize, r)
                         }
                     })
-                    .count();
+                    .collect();
+                let left = still.len();
                 if left == 0 {
                     break;
                 }
+                if !announced && !gave_up {
+                    // Say what is missing, then look once more: a sender that wrote
+                    // before seeing the announcement is seen here.
+                    self.port.announce_wait(now.0, now.1, r, beacons_only, &still);
+                    announced = true;
+                    continue;
+                }
+                announced = false;
                 if gave_up {
                     self.missing += left as u32;
                     break;

@@ -527,7 +527,7 @@ fn in_thread(
             if j >= n || is_local[j] || wire.world as usize >= kw {
                 continue;
             }
-            let Some((_, _, own, _)) = &boards[j] else { continue };
+            let Some((_, _, own, _, _)) = &boards[j] else { continue };
             let handle: &EntryHandleMut<S, u32, BoardSlot> =
                 &own[board_key(wire.world as usize, wire.slot.round as usize) as usize];
             handle.update_with_copy(wire.slot);

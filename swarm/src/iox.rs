@@ -146,6 +146,11 @@ pub(crate) fn read_shape<S: Service>(f: &RowService<S, ActionRow, ActionHeader>)
     Ok(RunShape { agents: get("agents")?, worlds: get("worlds")?, episode_len: get("episode_len")? })
 }
 
+/// Board key of an agent's [`WaitSlot`] in a run of `worlds` worlds.
+pub fn wait_key(worlds: usize) -> u32 {
+    2 * worlds as u32
+}
+
 /// Board key of world `w`'s message of a round with parity `round % 2`.
 /// Two slots per world suffice: an agent is never more than one round ahead
 /// of a neighbour that still needs its message (it needs that neighbour's
@@ -473,6 +478,7 @@ pub(crate) fn create_board<S: Service>(
     for key in 0..2 * shape.worlds as u32 {
         creator = creator.add::<BoardSlot>(key, BoardSlot::default());
     }
+    creator = creator.add::<WaitSlot>(wait_key(shape.worlds), WaitSlot::default());
     match creator.create() {
         Ok(b) => Ok(Some(b)),
         Err(iceoryx2::service::builder::blackboard::BlackboardCreateError::AlreadyExists) => Ok(None),
@@ -481,15 +487,21 @@ pub(crate) fn create_board<S: Service>(
 }
 
 /// An agent's own board, its writer and its entries.
-pub(crate) type OwnBoard<S> =
-    (Board<S>, iceoryx2::port::writer::Writer<S, u32>, Vec<EntryHandleMut<S, u32, BoardSlot>>, u32);
+pub(crate) type OwnBoard<S> = (
+    Board<S>,
+    iceoryx2::port::writer::Writer<S, u32>,
+    Vec<EntryHandleMut<S, u32, BoardSlot>>,
+    u32,
+    EntryHandleMut<S, u32, WaitSlot>,
+);
 
 pub(crate) fn take_board<S: Service>(board: Board<S>, gen: u32, worlds: usize) -> Result<OwnBoard<S>, String> {
     let writer = board.writer_builder().create().map_err(|x| format!("creating own board writer: {x:?}"))?;
     let own = (0..2 * worlds as u32)
         .map(|k| writer.entry::<BoardSlot>(&k).map_err(|x| format!("board entry {k}: {x:?}")))
         .collect::<Result<Vec<_>, _>>()?;
-    Ok((board, writer, own, gen))
+    let wait = writer.entry::<WaitSlot>(&wait_key(worlds)).map_err(|x| format!("board wait entry: {x:?}"))?;
+    Ok((board, writer, own, gen, wait))
 }
 
 /// Agent `me`'s own board: generation 0, created by the world, unless a killed
@@ -513,6 +525,7 @@ pub const MAX_BOARD_GENERATIONS: u32 = 64;
 /// A neighbour's board and wake-up, opened the first time it is sensed.
 struct Peer<S: Service> {
     gen: u32,
+    wait: EntryHandle<S, u32, WaitSlot>,
     entries: Vec<EntryHandle<S, u32, BoardSlot>>,
     wake: Notifier<S>,
     _reader: iceoryx2::port::reader::Reader<S, u32>,
@@ -522,6 +535,7 @@ struct Peer<S: Service> {
 
 /// One agent's iceoryx2 port.
 pub struct IoxAgent<S: Service> {
+    own_wait: EntryHandleMut<S, u32, WaitSlot>,
     run: Run,
     me: usize,
     gen: u32,
@@ -560,7 +574,7 @@ impl<S: Service> IoxAgent<S> {
         let senses = ps!(node, run.names.agent_senses(me), [SenseItem], SensesHeader)
             .open()
             .map_err(|x| f(format!("opening own senses: {x:?}")))?;
-        let (board, writer, own, gen) = own_board(&node, &run, me, &shape).map_err(f)?;
+        let (board, writer, own, gen, own_wait) = own_board(&node, &run, me, &shape).map_err(f)?;
         let wake_f = open_event(&node, &run.names.agent_wake(me)).map_err(f)?;
         let senses_sub = senses
             .subscriber_builder()
@@ -574,6 +588,7 @@ impl<S: Service> IoxAgent<S> {
         let world_wake = notifier(&common.world_wake).map_err(f)?;
         let peers = (0..shape.agents).map(|_| None).collect();
         Ok(IoxAgent {
+            own_wait,
             run,
             me,
             gen,
@@ -612,9 +627,12 @@ impl<S: Service> IoxAgent<S> {
             let entries = (0..2 * self.shape.worlds as u32)
                 .map(|k| reader.entry::<BoardSlot>(&k).map_err(|x| format!("board {j} entry {k}: {x:?}")))
                 .collect::<Result<Vec<_>, _>>()?;
+            let wait = reader
+                .entry::<WaitSlot>(&wait_key(self.shape.worlds))
+                .map_err(|x| format!("board {j} wait entry: {x:?}"))?;
             let wake_f = open_event(&self.node, &self.run.names.agent_wake(j))?;
             let wake = notifier(&wake_f)?;
-            self.peers[j] = Some(Peer { gen, entries, wake, _reader: reader, _board: board, _wake: wake_f });
+            self.peers[j] = Some(Peer { gen, wait, entries, wake, _reader: reader, _board: board, _wake: wake_f });
         }
         Ok(self.peers[j].as_ref().expect("opened above"))
     }
@@ -646,11 +664,56 @@ impl<S: Service> AgentPort for IoxAgent<S> {
         Ok(())
     }
 
-    fn notify(&mut self, to: &[u16]) -> Result<(), String> {
+    /// Wakes agent j only if it announced that it waits for this round and
+    /// every other agent it misses has written it too (Dekker-style: each side
+    /// writes, fences, then reads the other's, so the last writer always sees
+    /// the announcement and wakes it; two may both wake it, none can miss it).
+    fn notify(&mut self, to: &[u16], episode: u64, step: u32, round: usize) -> Result<(), String> {
+        std::sync::atomic::fence(std::sync::atomic::Ordering::SeqCst);
         for &j in to {
-            let _ = self.peer(j as usize, None)?.wake.notify();
+            let w = *self.peer(j as usize, None)?.wait.get();
+            let agents = self.shape.agents;
+            if (w.episode, w.step) != (episode, step) || (w.beacons == 0 && w.round as usize != round) {
+                continue; // not waiting for this: it will look before it sleeps
+            }
+            let mut last = true;
+            if w.beacons == 0 {
+                'others: for k in 0..agents {
+                    if k == self.me || w.missing[k / 64] & (1 << (k % 64)) == 0 {
+                        continue;
+                    }
+                    let worlds = self.shape.worlds;
+                    let p = self.peer(k, None)?;
+                    for world in 0..worlds {
+                        let s = *p.entries[board_key(world, round) as usize].get();
+                        if (s.episode, s.step, s.round as usize) != (episode, step, round) {
+                            last = false;
+                            break 'others;
+                        }
+                    }
+                }
+            }
+            if last {
+                let _ = self.peer(j as usize, None)?.wake.notify();
+            }
         }
         Ok(())
+    }
+
+    fn announce_wait(&mut self, episode: u64, step: u32, round: usize, beacons: bool, missing: &[u16]) {
+        let mut m = [0u64; MAX_SWARM_AGENTS / 64];
+        for &k in missing {
+            m[k as usize / 64] |= 1 << (k % 64);
+        }
+        self.own_wait.update_with_copy(WaitSlot {
+            episode,
+            step,
+            round: round as u32,
+            beacons: beacons as u32,
+            _pad: 0,
+            missing: m,
+        });
+        std::sync::atomic::fence(std::sync::atomic::Ordering::SeqCst);
     }
 
     fn read_message(&mut self, from: usize, gen: u32, world: usize, round: usize) -> Result<BoardSlot, String> {

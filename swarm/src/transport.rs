@@ -117,8 +117,14 @@ pub trait AgentPort {
     fn take_senses(&mut self, f: &mut dyn FnMut(&SensesHeader, &[SenseItem])) -> Result<bool, String>;
     /// Writes this agent's message of a round for every world (`slots[w]`, stamped).
     fn write_messages(&mut self, slots: &[BoardSlot]) -> Result<(), String>;
-    /// Wakes the agents `to` (they sense this agent and wait for its message).
-    fn notify(&mut self, to: &[u16]) -> Result<(), String>;
+    /// Wakes those of the agents `to` (they sense this agent) that wait for this
+    /// agent's message of `round` of step `(episode, step)` and have nothing
+    /// else to wait for (a transport may wake more, never fewer).
+    fn notify(&mut self, to: &[u16], episode: u64, step: u32, round: usize) -> Result<(), String>;
+    /// Says, just before waiting, what this agent still misses of `round` of
+    /// step `(episode, step)` (`beacons`: any message of theirs will do).
+    /// Afterwards the caller checks its inputs once more before it sleeps.
+    fn announce_wait(&mut self, _episode: u64, _step: u32, _round: usize, _beacons: bool, _missing: &[u16]) {}
     /// The latest message of agent `from` (board generation `gen`, as the world
     /// says) for world `world` in the board slot of rounds with parity
     /// `round % 2` (stamped: the caller checks step and round).
