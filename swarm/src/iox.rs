@@ -535,6 +535,13 @@ struct Peer<S: Service> {
 
 /// One agent's iceoryx2 port.
 pub struct IoxAgent<S: Service> {
+    /// Wake every sensed agent after each write (the default), unless
+    /// `INFORMARL_WAKE_LAST=1`: then only the last of the agents a waiter
+    /// misses wakes it (its wait slot). Measured side by side on 2 loaded cores
+    /// (3 alternating runs each, step p50 medians): 486 vs 672 us at N = 10,
+    /// 2316 vs 3087 us at N = 32 for waking every agent: the announcement and the
+    /// look before sleeping cost more than the wake-ups they save.
+    wake_all: bool,
     own_wait: EntryHandleMut<S, u32, WaitSlot>,
     run: Run,
     me: usize,
@@ -588,6 +595,7 @@ impl<S: Service> IoxAgent<S> {
         let world_wake = notifier(&common.world_wake).map_err(f)?;
         let peers = (0..shape.agents).map(|_| None).collect();
         Ok(IoxAgent {
+            wake_all: std::env::var_os("INFORMARL_WAKE_LAST").is_none_or(|v| v != "1"),
             own_wait,
             run,
             me,
@@ -671,6 +679,10 @@ impl<S: Service> AgentPort for IoxAgent<S> {
     fn notify(&mut self, to: &[u16], episode: u64, step: u32, round: usize) -> Result<(), String> {
         std::sync::atomic::fence(std::sync::atomic::Ordering::SeqCst);
         for &j in to {
+            if self.wake_all {
+                let _ = self.peer(j as usize, None)?.wake.notify();
+                continue;
+            }
             let w = *self.peer(j as usize, None)?.wait.get();
             let agents = self.shape.agents;
             if (w.episode, w.step) != (episode, step) || (w.beacons == 0 && w.round as usize != round) {
@@ -701,6 +713,9 @@ impl<S: Service> AgentPort for IoxAgent<S> {
     }
 
     fn announce_wait(&mut self, episode: u64, step: u32, round: usize, beacons: bool, missing: &[u16]) {
+        if self.wake_all {
+            return;
+        }
         let mut m = [0u64; MAX_SWARM_AGENTS / 64];
         for &k in missing {
             m[k as usize / 64] |= 1 << (k % 64);
