@@ -28,7 +28,7 @@ use policy::checkpoint::{load, resolve};
 use policy::decentral::{act, embed, message, AgentScratch, Sensed};
 use policy::{init_params, Actor, ModelConfig, ModelKind};
 use shm_types::payload::{ActionRow, MessageRow, MSG_WIDTH};
-use shm_types::{EDGE_FEAT_DIM, LOCAL_OBS_DIM, NUM_ACTIONS, TYPE_AGENT, TYPE_GOAL, TYPE_OBSTACLE};
+use shm_types::{edge, LOCAL_OBS_DIM, NUM_ACTIONS, TYPE_AGENT, TYPE_GOAL, TYPE_OBSTACLE};
 use swarm::agent::{AgentBrain, Inbox, StepCtx};
 
 /// Where a brain's weights come from.
@@ -138,11 +138,11 @@ impl PolicyBrain {
         let nbr = &mut self.nbr[w];
         sensed.clear();
         nbr.clear();
-        // The graph builder's order and arithmetic: f - mine per component, g_j - p_i.
+        // The graph's one edge rule (shm_types::edge), as the world's graph builder applies it:
+        // the world already chose who is sensed; the features and distance are the edge's.
         let mut push = |t: u8, f: [f32; 6]| {
-            let feat: [f32; EDGE_FEAT_DIM] =
-                [f[0] - mine[0], f[1] - mine[1], f[2] - mine[2], f[3] - mine[3], f[4] - mine[2], f[5] - mine[3]];
-            let d = (feat[2] * feat[2] + feat[3] * feat[3]).sqrt();
+            let feat = edge::edge_features(&mine, &f);
+            let d = edge::squared_distance([mine[2], mine[3]], [f[2], f[3]]).sqrt();
             sensed.push(Sensed { src_type: t, feat, dist: d });
         };
         for a in s.agents(w) {
@@ -154,11 +154,11 @@ impl PolicyBrain {
         }
         for g in s.goals(w) {
             let p = g.pos;
-            push(TYPE_GOAL, [0.0, 0.0, p[0], p[1], p[0], p[1]]);
+            push(TYPE_GOAL, edge::static_entity(p));
         }
         for o in s.obstacles(w) {
             let p = o.pos;
-            push(TYPE_OBSTACLE, [0.0, 0.0, p[0], p[1], p[0], p[1]]);
+            push(TYPE_OBSTACLE, edge::static_entity(p));
         }
         let present = &mut self.present[w];
         present.clear();

@@ -62,14 +62,19 @@ pub enum Layer0Agg {
     Mean,
     /// The sum divided by the square root of the count.
     SqrtScaled,
+    /// Attention pooling: weights `softmax_j(w . m_ij)` with a learned vector `w`
+    /// (`gnn.embed.attn.weight`, zero at init: the mean), so an agent can weigh its
+    /// nearest entities above the rest whatever their number.
+    Attention,
 }
 
 impl Layer0Agg {
     /// The factor applied to the sum of `deg` messages.
     #[inline]
+    /// (Attention: not a fixed factor; 1.)
     pub fn scale(self, deg: usize) -> f32 {
         match (self, deg) {
-            (_, 0) | (Layer0Agg::Sum, _) => 1.0,
+            (_, 0) | (Layer0Agg::Sum, _) | (Layer0Agg::Attention, _) => 1.0,
             (Layer0Agg::Mean, d) => 1.0 / d as f32,
             (Layer0Agg::SqrtScaled, d) => 1.0 / (d as f32).sqrt(),
         }
@@ -111,6 +116,11 @@ pub struct ModelConfig {
     /// Layer-0 aggregation over the sensed entities (checkpoints from before this
     /// option read as the paper's sum).
     pub layer0_agg: Layer0Agg,
+    /// InforMARL only: `Some(n)` gives the critic the concatenation of the `n`
+    /// agents' local observations instead of its own GNN's aggregation (the paper's
+    /// critic ablation; fixes N for the critic, the actor still runs with any N).
+    /// `None` (default): the graph critic.
+    pub critic_concat_agents: Option<usize>,
 }
 
 impl Default for ModelConfig {
@@ -126,6 +136,7 @@ impl Default for ModelConfig {
             edge_features: EdgeFeatures::Distance,
             entity_state0: EntityState0::Zero,
             layer0_agg: Layer0Agg::Sum,
+            critic_concat_agents: None,
         }
     }
 }
@@ -169,6 +180,12 @@ impl ModelConfig {
                     return Err("kind.Mlp.agents must be > 0".into());
                 }
             }
+        }
+        if self.critic_concat_agents == Some(0) {
+            return Err("critic_concat_agents must be at least 1".into());
+        }
+        if self.critic_concat_agents.is_some() && !matches!(self.kind, ModelKind::InforMarl) {
+            return Err("critic_concat_agents is an InforMARL option (the MLP critic always concatenates)".into());
         }
         if self.gnn_hidden > 4096 || self.hidden > 4096 || self.heads > 64 || self.gnn_layers > 64 {
             return Err("gnn_hidden / hidden / heads / gnn_layers implausibly large".into());

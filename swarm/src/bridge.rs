@@ -111,6 +111,9 @@ fn keys(run: &str) -> impl Fn(&str) -> String + '_ {
     move |k| format!("informarl/{run}/{k}")
 }
 
+/// How often the world host's bridge sends the latest weights again (see the out loop).
+const WEIGHTS_RESEND: Duration = Duration::from_millis(500);
+
 fn ser<H: Pod, R: Pod>(h: &H, rows: &[R]) -> Vec<u8> {
     let mut v = Vec::with_capacity(core::mem::size_of::<H>() + core::mem::size_of_val(rows));
     v.extend_from_slice(bytemuck::bytes_of(h));
@@ -286,6 +289,7 @@ fn out_thread(
     let mut wanted = vec![!cfg.world_host; n];
     let mut ping_seq = 0u64;
     let mut weights_version = 0u64;
+    let mut last_weights: Option<(Vec<u8>, Instant)> = None;
     let tick = Duration::from_millis(50);
     while !stop.load(Ordering::Relaxed) && !termination_requested() {
         let _ = waitset.wait_and_process_once_with_timeout(|_| iceoryx2::prelude::CallbackProgression::Stop, tick);
@@ -328,13 +332,25 @@ fn out_thread(
                 }
             }
         }
-        // Weights (world host): forward each new version.
+        // Weights (world host): forward each new version, and the latest again every
+        // WEIGHTS_RESEND: a zenoh put reaches only the subscribers of that moment, and a host
+        // whose bridge subscribed a moment late would otherwise never see the version its
+        // agents need before they can act (the receiving bridge passes on newer versions only).
         if let Some(sub) = &w_sub {
             while let Some(s) = sub.receive().map_err(|x| e("weights")(&x))? {
                 let h = *s.user_header();
                 if h.version > weights_version {
                     weights_version = h.version;
-                    put(k("weights"), ser(&h, s.payload()))?;
+                    let bytes = ser(&h, s.payload());
+                    put(k("weights"), bytes.clone())?;
+                    last_weights = Some((bytes, Instant::now()));
+                    sent += 1;
+                }
+            }
+            if let Some((bytes, at)) = &mut last_weights {
+                if at.elapsed() >= WEIGHTS_RESEND {
+                    put(k("weights"), bytes.clone())?;
+                    *at = Instant::now();
                     sent += 1;
                 }
             }
@@ -446,6 +462,7 @@ fn in_thread(
         )
     };
     let mut received = 0u64;
+    let mut weights_passed = 0u64;
     let mut items: Vec<SenseItem> = Vec::new();
     let exit;
     loop {
@@ -495,7 +512,11 @@ fn in_thread(
             }
         } else if key == "weights" {
             if let (Some(t), Some((h, params))) = (&mut trainer, de::<WeightsHeader, f32>(&bytes)) {
-                t.send_weights(&h, &params)?;
+                // The world host sends the latest version again now and then: pass on newer ones only.
+                if h.version > weights_passed {
+                    weights_passed = h.version;
+                    t.send_weights(&h, &params)?;
+                }
             }
         } else if let Some(j) = key.strip_prefix("senses/").and_then(|j| j.parse::<usize>().ok()) {
             let (Some(w), Some((h, rows))) = (&mut proxy, de::<SensesHeader, SenseItem>(&bytes)) else { continue };

@@ -1,10 +1,10 @@
 //! Who senses whom, and the sensor packets: the world plays the sensors.
 //!
-//! Agent i senses entity j when `|p_j - p_i| < rho` (docs/DESIGN.md section 1).
-//! The test is written so that it is exactly symmetric between two agents
-//! (both ends of an agent-agent edge agree on whom to wait for) and with the
-//! same arithmetic as the in-process graph builder (so both select the same
-//! edges, bit for bit).
+//! Agent i senses entity j when `|p_j - p_i|^2 < rho^2` (docs/DESIGN.md
+//! section 1), the rule of [`shm_types::edge`] that the in-process graph
+//! builder applies too (both select the same edges, bit for bit); it is
+//! exactly symmetric between two agents (both ends of an agent-agent edge
+//! agree on whom to wait for).
 //!
 //! The world computes, for each agent, the list of what it senses
 //! ([`WorldSensors::packet`]) and hands that agent nothing else; the agent
@@ -12,13 +12,11 @@
 
 use shm_types::payload::*;
 
-/// True when a point at `pj` is sensed from `pi`: `|pj - pi|^2 < rho^2`.
-/// Bitwise symmetric in `pi`, `pj` (the squared differences do not depend on the sign).
+/// True when a point at `pj` is sensed from `pi`: `|pj - pi|^2 < rho^2`, the
+/// graph's one rule ([`shm_types::edge`]). Bitwise symmetric in `pi`, `pj`.
 #[inline]
 pub fn senses(pi: [f32; 2], pj: [f32; 2], rho: f32) -> bool {
-    let dx = pj[0] - pi[0];
-    let dy = pj[1] - pi[1];
-    dx * dx + dy * dy < rho * rho
+    shm_types::edge::senses(shm_types::edge::squared_distance(pi, pj), rho)
 }
 
 /// One world's state as the world server sees it (the simulator fills it).

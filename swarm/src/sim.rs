@@ -78,7 +78,7 @@ impl WorldSim for VecEnvSim {
     }
 
     fn goals_per_step(&self) -> bool {
-        self.env.config().task.uses_assignment()
+        self.env.config().task.scenario().assignment() == world_server::scenarios::Assignment::EveryStep
     }
 
     /// Moves every world to `VecEnv` episode `episode` (resetting all worlds

@@ -59,7 +59,7 @@ pub struct TrainConfig {
     /// Stop early once a periodic greedy evaluation reaches this success rate in percent (None: run the whole budget).
     #[serde(default)]
     pub stop_at_success: Option<f32>,
-    /// Agent counts to train with, one drawn per iteration (all worlds of an
+    /// Agent counts to train with, one per iteration in turn (all worlds of an
     /// iteration share it); empty: the environment's agent count only (authors).
     /// InforMARL's network does not depend on N, so one policy learns from all.
     #[serde(default)]
@@ -113,40 +113,64 @@ pub enum Preset {
     /// (the whole rollout), which learns Target several times faster per
     /// env-step and per second here (see trainer/README.md for the runs).
     Fast,
+    /// Trained once, run with any number of agents: the fast setting with agent
+    /// counts mixed per iteration, rewards per agent, obstacles 0..10, a raised
+    /// collision penalty and the mean in layer 0 (trainer/docs/SCALING.md).
+    Transfer,
 }
 
 impl Preset {
-    /// The training config of this preset.
+    /// The training config of this preset (its world and network choices: [`Preset::shape`]).
     pub fn config(self) -> TrainConfig {
         match self {
             Preset::Paper => TrainConfig::default(),
             Preset::Fast => TrainConfig { num_mini_batch: 1, ..TrainConfig::default() },
+            Preset::Transfer => TrainConfig {
+                num_mini_batch: 1,
+                agent_mix: TRANSFER_AGENT_MIX.to_vec(),
+                reward_per_agent: true,
+                env_steps: TRANSFER_ENV_STEPS,
+                ..TrainConfig::default()
+            },
+        }
+    }
+
+    /// The default env-step budget of a run with `agents` agents (the authors':
+    /// 2M for N <= 3, 5M above; the transfer preset's own budget for any N).
+    pub fn env_steps(self, agents: usize) -> u64 {
+        match self {
+            Preset::Transfer => TRANSFER_ENV_STEPS,
+            _ if agents <= 3 => 2_000_000,
+            _ => 5_000_000,
         }
     }
 }
 
+/// Agent counts the transfer preset trains with (one per iteration in turn).
+pub const TRANSFER_AGENT_MIX: [usize; 5] = [3, 5, 7, 10, 15];
+/// The transfer preset's env-step budget.
+pub const TRANSFER_ENV_STEPS: u64 = 960_000;
+
 /// A config that cannot run, naming the field and what to do.
 #[derive(Debug, Clone, PartialEq)]
-pub struct ConfigError(pub String);
+pub struct InvalidTrainConfig(pub String);
 
-impl std::fmt::Display for ConfigError {
+impl std::fmt::Display for InvalidTrainConfig {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(&self.0)
     }
 }
-impl std::error::Error for ConfigError {}
+impl std::error::Error for InvalidTrainConfig {}
 
 impl TrainConfig {
-    /// The agent count of iteration `iteration` (0-based): a draw from `agent_mix`
-    /// (from the seed and the iteration only), or `default` when the mix is empty.
+    /// The agent count of iteration `iteration` (0-based): `agent_mix` in turn
+    /// (round robin, so that every stretch of iterations sees each count equally
+    /// often), or `default` when the mix is empty.
     pub fn agents_at(&self, iteration: u64, default: usize) -> usize {
-        use rand::{Rng, SeedableRng};
         if self.agent_mix.is_empty() {
             return default;
         }
-        let mut rng =
-            rand_pcg::Pcg64Mcg::seed_from_u64(self.seed ^ iteration.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0xA6E7);
-        self.agent_mix[rng.random_range(0..self.agent_mix.len())]
+        self.agent_mix[(iteration % self.agent_mix.len() as u64) as usize]
     }
 
     /// World-steps in one rollout (`worlds * rollout_len`).
@@ -160,8 +184,8 @@ impl TrainConfig {
     }
 
     /// Checks that the run is possible; the error names the field.
-    pub fn validate(&self) -> Result<(), ConfigError> {
-        let e = |m: String| Err(ConfigError(m));
+    pub fn validate(&self) -> Result<(), InvalidTrainConfig> {
+        let e = |m: String| Err(InvalidTrainConfig(m));
         let pos = [
             ("worlds", self.worlds),
             ("rollout_len", self.rollout_len),

@@ -7,7 +7,8 @@ use trainer::config::{Preset, TrainConfig};
 use trainer::eval::evaluate;
 use trainer::gae::TimeLimit;
 use trainer::model::ObsSource;
-use trainer::run::{train, CollectorKind, RunOptions, RunSpec, TrainError};
+use trainer::recipe::{self, Method};
+use trainer::run::{train, CollectorKind, RunOptions, TrainError};
 use world_server::MetricsSummary;
 use world_server::{EnvConfig, ObsMode, Task};
 
@@ -28,8 +29,13 @@ enum Cmd {
     Train(TrainArgs),
     /// Evaluate a checkpoint with greedy actions: reward, T, #col, S% (the paper's table).
     Eval(EvalArgs),
+    /// Render one greedy episode of a checkpoint as an animated GIF (circles: sensing
+    /// radius, lines: graph edges); `world-server render` draws random actions.
+    Render(RenderArgs),
     /// Plot learning curves (reward and success vs env-steps) of one or more runs as a PNG.
     Plot(PlotArgs),
+    /// Run one of the paper's experiments (trains its jobs, evaluates, writes RESULTS.md and plots; resumable).
+    Experiment(ExperimentArgs),
     /// What changes inside a policy and in its episodes as the agent count grows:
     /// degrees, GNN activations, where failures and collisions happen, greedy vs sampled.
     Diagnose(DiagnoseArgs),
@@ -90,6 +96,7 @@ enum Layer0Arg {
     Sum,
     Mean,
     Sqrt,
+    Attention,
 }
 
 /// Flat observation mode of the RMAPPO baseline.
@@ -108,7 +115,8 @@ struct WorldArgs {
     /// Agents per world.
     #[arg(long, default_value_t = 3)]
     agents: usize,
-    /// Obstacles per world: a count `M`, or an inclusive range `A..B` drawn per episode (default 3, as the authors).
+    /// Obstacles per world: a count `M`, or an inclusive range `A..B` drawn per episode
+    /// (default: the preset's; paper and fast: 3, as the authors).
     #[arg(long)]
     obstacles: Option<String>,
     /// Sensing radius rho.
@@ -121,6 +129,10 @@ struct WorldArgs {
     /// evaluations always report the paper's reward.
     #[arg(long)]
     collision_penalty: Option<f32>,
+    /// Training shaping: the collision penalty also applies within this distance beyond
+    /// contact (near misses; 0..0.04, default 0); #col and evaluations count contacts only.
+    #[arg(long)]
+    collision_margin: Option<f32>,
 }
 
 #[derive(Args)]
@@ -179,15 +191,17 @@ struct TrainArgs {
     /// Give goals and obstacles a learned per-type layer-0 state.
     #[arg(long)]
     per_type_state: bool,
-    /// Agent counts to train with, one drawn per iteration, e.g. `3,5,7,10,15` (default: --agents only).
+    /// Agent counts to train with, one per iteration in turn, e.g. `3,5,7,10,15` (default: --agents only).
     #[arg(long, value_delimiter = ',')]
     agent_mix: Option<Vec<usize>>,
     /// Train on the team reward divided by the agent count (one return scale across agent counts).
     #[arg(long)]
     reward_per_agent: bool,
-    /// Layer-0 aggregation over the sensed entities: the paper's sum, the mean, or sum / sqrt(count).
-    #[arg(long, value_enum, default_value_t = Layer0Arg::Sum)]
-    layer0: Layer0Arg,
+    /// Layer-0 aggregation over the sensed entities: the paper's sum, the mean, sum / sqrt(count),
+    /// or attention pooling
+    /// (default: the preset's; paper and fast: sum).
+    #[arg(long, value_enum)]
+    layer0: Option<Layer0Arg>,
     /// Worker threads.
     #[arg(long, default_value_t = 2)]
     threads: usize,
@@ -240,6 +254,65 @@ struct EvalArgs {
 }
 
 #[derive(Args)]
+struct ExperimentArgs {
+    /// compare (Table 1), transfer (Table 2), tasks (Table 3), radius or critic (the appendix's ablations).
+    #[arg(value_enum)]
+    name: trainer::experiment::Name,
+    /// Seeds per job (the paper used 5).
+    #[arg(long, default_value_t = 3)]
+    seeds: u64,
+    /// Output folder (default: experiments/NAME).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Settings of every job (transfer: its fixed-n columns drop the preset's agent mix).
+    #[arg(long, value_enum, default_value_t = Preset::Fast)]
+    preset: Preset,
+    /// Env-step budget of every job (default: the preset's for the job's agent count).
+    #[arg(long)]
+    env_steps: Option<u64>,
+    /// Greedy evaluation episodes per cell and seed.
+    #[arg(long, default_value_t = 100)]
+    episodes: usize,
+    /// Worker threads.
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    /// Print the jobs and the time estimate only.
+    #[arg(long)]
+    dry_run: bool,
+}
+
+#[derive(Args)]
+struct RenderArgs {
+    /// A checkpoint file, or a run folder (its latest checkpoint).
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// Output GIF.
+    #[arg(long, default_value = "episode.gif")]
+    out: PathBuf,
+    /// Agents per world (default: as trained).
+    #[arg(long)]
+    agents: Option<usize>,
+    /// Obstacles: a count `M` or an inclusive range `A..B` drawn per episode (default: as trained).
+    #[arg(long)]
+    obstacles: Option<String>,
+    /// Scale of the spawn boxes (default: as trained).
+    #[arg(long)]
+    spawn_scale: Option<f32>,
+    /// Run seed of the world (world 0, its first episode).
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Image size in pixels.
+    #[arg(long, default_value_t = 480)]
+    size: u16,
+    /// Do not draw graph edges.
+    #[arg(long)]
+    no_edges: bool,
+    /// Do not draw sensing circles.
+    #[arg(long)]
+    no_sensing: bool,
+}
+
+#[derive(Args)]
 struct DiagnoseArgs {
     /// A checkpoint file, or a run folder (its latest checkpoint).
     #[arg(long)]
@@ -281,18 +354,16 @@ struct PlotArgs {
 struct Usage(String);
 
 fn parse_obstacles(s: &str) -> Result<(usize, usize), Usage> {
-    world_server::serve::parse_obstacles(s).map_err(|e| Usage(format!("--obstacles {s:?}: {e}")))
+    world_server::parse_obstacles(s).map_err(|e| Usage(format!("--obstacles {s:?}: {e}")))
 }
 
-fn env_config(w: &WorldArgs) -> Result<EnvConfig, Usage> {
-    let task: Task = w.task.parse().map_err(|e| Usage(format!("--task {:?}: {e}", w.task)))?;
-    let mut env = EnvConfig { task, agents: w.agents, ..EnvConfig::default() };
-    let (a, b) = match &w.obstacles {
-        Some(s) => parse_obstacles(s)?,
-        None => (env.obstacles_min, env.obstacles_max),
-    };
-    env.obstacles_min = a;
-    env.obstacles_max = b;
+/// Applies the world options of the command line over `env`.
+fn apply_world_args(w: &WorldArgs, env: &mut EnvConfig) -> Result<(), Usage> {
+    if let Some(s) = &w.obstacles {
+        let (a, b) = parse_obstacles(s)?;
+        env.obstacles_min = a;
+        env.obstacles_max = b;
+    }
     if let Some(r) = w.sensing_radius {
         env.sensing_radius = r;
     }
@@ -300,10 +371,16 @@ fn env_config(w: &WorldArgs) -> Result<EnvConfig, Usage> {
         env.spawn_scale = v;
     }
     if let Some(v) = w.collision_penalty {
-        env.collision_penalty = v;
+        env.collision_penalty = Some(v);
     }
-    env.validate().map_err(|e| Usage(e.to_string()))?;
-    Ok(env)
+    if let Some(v) = w.collision_margin {
+        env.collision_margin = v;
+    }
+    env.validate().map_err(|e| Usage(e.to_string()))
+}
+
+fn parse_task(s: &str) -> Result<Task, Usage> {
+    s.parse().map_err(|e| Usage(format!("--task {s:?}: {e}")))
 }
 
 fn default_out(task: &str, agents: usize, seed: u64) -> PathBuf {
@@ -315,16 +392,29 @@ fn default_out(task: &str, agents: usize, seed: u64) -> PathBuf {
 }
 
 fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
-    let env = env_config(&a.world)?;
-    let mut tc = TrainConfig {
-        seed: a.seed,
-        worlds: a.worlds,
-        threads: a.threads,
-        eval_episodes: a.eval_episodes,
-        stop_at_success: a.stop_at_success,
-        ..a.preset.config()
+    let task = parse_task(&a.world.task)?;
+    if a.world.agents == 0 {
+        return Err(Usage("--agents must be at least 1".into()));
+    }
+    let method = match a.model {
+        ModelArg::Informarl => Method::Informarl,
+        ModelArg::Rmappo => Method::Rmappo(match a.obs_mode {
+            ObsModeArg::Local => ObsMode::Local,
+            ObsModeArg::Global => ObsMode::Global,
+            ObsModeArg::Nbd => ObsMode::Neighbourhood,
+        }),
     };
-    tc.env_steps = a.env_steps.unwrap_or(if env.agents <= 3 { 2_000_000 } else { 5_000_000 });
+    // The preset's run, then the command line's overrides.
+    let mut spec = recipe::spec(task, a.world.agents, method, a.preset, a.seed).map_err(Usage)?;
+    apply_world_args(&a.world, &mut spec.env)?;
+    let tc = &mut spec.train;
+    tc.worlds = a.worlds;
+    tc.threads = a.threads;
+    tc.eval_episodes = a.eval_episodes;
+    tc.stop_at_success = a.stop_at_success;
+    if let Some(v) = a.env_steps {
+        tc.env_steps = v;
+    }
     if let Some(v) = a.lr {
         tc.lr_actor = v;
     }
@@ -353,33 +443,32 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
         tc.reward_per_agent = true;
     }
     tc.validate().map_err(|e| Usage(e.to_string()))?;
-    let (model, source) = match a.model {
-        ModelArg::Informarl => {
-            let mut m = policy::ModelConfig::default();
-            if a.rel_pos_edges {
-                m.edge_features = policy::EdgeFeatures::RelPosDistance;
-            }
-            if a.per_type_state {
-                m.entity_state0 = policy::EntityState0::PerType;
-            }
-            m.layer0_agg = match a.layer0 {
+    if spec.source == ObsSource::Graph {
+        let m = &mut spec.model;
+        if a.rel_pos_edges {
+            m.edge_features = policy::EdgeFeatures::RelPosDistance;
+        }
+        if a.per_type_state {
+            m.entity_state0 = policy::EntityState0::PerType;
+        }
+        if let Some(l) = a.layer0 {
+            m.layer0_agg = match l {
                 Layer0Arg::Sum => policy::Layer0Agg::Sum,
                 Layer0Arg::Mean => policy::Layer0Agg::Mean,
                 Layer0Arg::Sqrt => policy::Layer0Agg::SqrtScaled,
+                Layer0Arg::Attention => policy::Layer0Agg::Attention,
             };
-            (m, ObsSource::Graph)
         }
-        ModelArg::Rmappo => {
-            let mode = match a.obs_mode {
-                ObsModeArg::Local => ObsMode::Local,
-                ObsModeArg::Global => ObsMode::Global,
-                ObsModeArg::Nbd => ObsMode::Neighbourhood,
-            };
-            let probe = world_server::VecEnv::new(&env, 0, 0, 1).map_err(|e| Usage(e.to_string()))?;
-            (policy::ModelConfig::mlp(probe.obs_dim(mode), env.agents), ObsSource::Flat(mode))
+    } else if let ObsSource::Flat(mode) = spec.source {
+        if !spec.train.agent_mix.is_empty() {
+            return Err(Usage("--agent-mix trains InforMARL only (an RMAPPO network's input fixes N)".into()));
         }
-    };
-    let spec = RunSpec { env: env.clone(), model, source, train: tc.clone() };
+        // The flat observation's width depends on the world options (obstacle slots).
+        let probe = world_server::VecEnv::new(&spec.env, 0, 0, 1).map_err(|e| Usage(e.to_string()))?;
+        spec.model = policy::ModelConfig::mlp(probe.obs_dim(mode), spec.env.agents);
+    }
+    let (env, tc, source) = (spec.env.clone(), spec.train.clone(), spec.source);
+
     let out = match (&a.out, a.resume) {
         (Some(o), _) => o.clone(),
         (None, true) => return Err(Usage("--resume needs --out RUN_FOLDER".into())),
@@ -426,7 +515,7 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
         done.env_steps as f64 / done.seconds.max(1e-9),
         a.eval_episodes
     );
-    let rep = evaluate(&done.model, &env.with_paper_reward(), a.eval_episodes, a.seed, a.threads).map_err(Usage)?;
+    let rep = done.algorithm.evaluate(&env.with_paper_reward(), a.eval_episodes, a.seed, a.threads).map_err(Usage)?;
     let _ = trainer::run::write_atomic(&out.join("eval.json"), serde_json::to_string_pretty(&rep).unwrap().as_bytes());
     println!("{}", MetricsSummary::header());
     println!(
@@ -436,30 +525,42 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
     Ok(())
 }
 
-fn cmd_eval(a: EvalArgs) -> Result<(), Usage> {
-    let path = trainer::ckpt::resolve(&a.checkpoint).map_err(Usage)?;
-    let (spec, model) = trainer::ckpt::load_model(&path).map_err(Usage)?;
+/// A checkpoint's model and the worlds to run it in: its training worlds with
+/// the paper's reward, with the agent count, obstacles and spawn scale overridden.
+fn load_for_eval(
+    checkpoint: &std::path::Path,
+    agents: Option<usize>,
+    obstacles: Option<&str>,
+    spawn_scale: Option<f32>,
+) -> Result<(trainer::model::Model, EnvConfig), Usage> {
+    let path = trainer::ckpt::resolve(checkpoint).map_err(|e| Usage(format!("--checkpoint: {e}")))?;
+    let (spec, model) = trainer::ckpt::load_model(&path).map_err(|e| Usage(format!("--checkpoint: {e}")))?;
     let mut env = spec.env.with_paper_reward();
-    if let Some(n) = a.agents {
+    if let Some(n) = agents {
         env.agents = n;
     }
-    if let Some(v) = a.spawn_scale {
+    if let Some(v) = spawn_scale {
         env.spawn_scale = v;
     }
-    if let Some(s) = &a.obstacles {
+    if let Some(s) = obstacles {
         let (lo, hi) = parse_obstacles(s)?;
         env.obstacles_min = lo;
         env.obstacles_max = hi;
     }
     env.validate().map_err(|e| Usage(e.to_string()))?;
-    if a.episodes == 0 {
-        return Err(Usage("--episodes must be at least 1".into()));
-    }
     if !model.uses_graph() && env.agents != spec.env.agents {
         return Err(Usage(format!(
             "this RMAPPO checkpoint was trained with {} agents and its critic and global observation fix that number; only InforMARL transfers to other N",
             spec.env.agents
         )));
+    }
+    Ok((model, env))
+}
+
+fn cmd_eval(a: EvalArgs) -> Result<(), Usage> {
+    let (model, env) = load_for_eval(&a.checkpoint, a.agents, a.obstacles.as_deref(), a.spawn_scale)?;
+    if a.episodes == 0 {
+        return Err(Usage("--episodes must be at least 1".into()));
     }
     let rep = evaluate(&model, &env, a.episodes, a.seed, a.threads).map_err(Usage)?;
     if a.json {
@@ -471,6 +572,26 @@ fn cmd_eval(a: EvalArgs) -> Result<(), Usage> {
             rep.row(&format!("{} N={} M={}..{}", env.task.name(), env.agents, env.obstacles_min, env.obstacles_max))
         );
     }
+    Ok(())
+}
+
+fn cmd_render(a: RenderArgs) -> Result<(), Usage> {
+    use world_server::render::{write_gif, RenderOptions};
+    let (model, env) = load_for_eval(&a.checkpoint, a.agents, a.obstacles.as_deref(), a.spawn_scale)?;
+    let ep = trainer::render::greedy_episode(&model, &env, a.seed).map_err(Usage)?;
+    let opts =
+        RenderOptions { size: a.size, show_edges: !a.no_edges, show_sensing: !a.no_sensing, ..Default::default() };
+    write_gif(&a.out, &ep.frames, &opts).map_err(|e| Usage(format!("--out: cannot write {}: {e}", a.out.display())))?;
+    let m = ep.metrics;
+    eprintln!(
+        "wrote {} ({} frames); reward {:.2}, T {:.2}, #col {}, success {}",
+        a.out.display(),
+        ep.frames.len(),
+        m.reward,
+        m.t,
+        m.col,
+        m.success
+    );
     Ok(())
 }
 
@@ -580,11 +701,33 @@ fn main() -> ExitCode {
     let res = match cli.cmd {
         Cmd::Train(a) => cmd_train(a),
         Cmd::Eval(a) => cmd_eval(a),
+        Cmd::Render(a) => cmd_render(a),
         Cmd::Plot(a) => {
             trainer::plot::plot(&a.runs, &a.out).map(|_| println!("wrote {}", a.out.display())).map_err(Usage)
         }
         Cmd::Bench { what } => cmd_bench(what),
         Cmd::Diagnose(a) => cmd_diagnose(a),
+        Cmd::Experiment(a) => {
+            if a.seeds == 0 || a.episodes == 0 {
+                Err(Usage("--seeds and --episodes must be at least 1".into()))
+            } else {
+                let o = trainer::experiment::Options {
+                    name: a.name,
+                    seeds: a.seeds,
+                    out: a.out.clone().unwrap_or_else(|| PathBuf::from("experiments").join(a.name.as_str())),
+                    preset: a.preset,
+                    env_steps: a.env_steps,
+                    episodes: a.episodes,
+                    threads: a.threads,
+                    dry_run: a.dry_run,
+                    command: std::iter::once("trainer".to_string())
+                        .chain(std::env::args().skip(1))
+                        .collect::<Vec<_>>()
+                        .join(" "),
+                };
+                trainer::experiment::run(&o).map_err(Usage)
+            }
+        }
     };
     match res {
         Ok(()) => ExitCode::SUCCESS,

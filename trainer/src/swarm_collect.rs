@@ -11,7 +11,7 @@
 //! reward against the swarm's, so a rollout is exactly what the in-process
 //! collector would have stored for the same actions. The PPO ratio uses the
 //! log-probabilities recomputed by the trainer's batched network (the
-//! agents' own agree to ~1e-6; the largest gap is reported).
+//! agents' own differ by float rounding; the largest gap is reported).
 //!
 //! `INFORMARL_SWARM_HOSTS=H` (default 1) spreads the agents over H hosts
 //! simulated on this machine (each its own shared-memory domain), joined by one
@@ -49,6 +49,11 @@ pub struct SwarmCollector {
     /// Host tags of the simulated hosts (empty: one host, untagged).
     hosts: Vec<String>,
 }
+
+/// Per-step deadline of the served world when it collects for training (ms): long
+/// enough that agents on a loaded machine still act themselves; a dead agent is
+/// still noticed (its process exit, then this deadline).
+pub const TRAINING_STEP_DEADLINE_MS: u64 = 10_000;
 
 /// The simulated hosts of `INFORMARL_SWARM_HOSTS` (1: none).
 fn swarm_hosts(agents: usize) -> Result<Vec<String>, String> {
@@ -112,6 +117,9 @@ impl SwarmCollector {
             .args(["--worlds", &worlds.to_string()])
             .args(["--episodes", &episodes.to_string(), "--first-episode", &first_episode.to_string()])
             .args(["--seed", &seed.to_string(), "--sync-weights"])
+            // Training wants every agent's own action, not a no-op filled in because a loaded
+            // machine (or a bridge between hosts) was slow: a generous deadline, still a deadline.
+            .args(["--step-deadline-ms", &TRAINING_STEP_DEADLINE_MS.to_string()])
             .env("INFORMARL_HOST", tag(0))
             .stdout(log("world-server")?)
             .stderr(log("world-server.err")?)

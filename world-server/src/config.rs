@@ -6,10 +6,12 @@ use std::fmt;
 use std::path::Path;
 use std::str::FromStr;
 
-/// Largest agent count a config may ask for (keeps graph indices in `u32`).
-pub const MAX_AGENTS: usize = 100_000;
-/// Largest obstacle count a config may ask for.
-pub const MAX_OBSTACLES: usize = 100_000;
+/// Most agents per world an [`EnvConfig`] may ask for (keeps graph indices in
+/// `u32`). Not the swarm's limit: `shm_types::payload` bounds the agents one
+/// shared-memory payload carries.
+pub const MAX_WORLD_AGENTS: usize = 100_000;
+/// Most obstacles per world an [`EnvConfig`] may ask for.
+pub const MAX_WORLD_OBSTACLES: usize = 100_000;
 
 /// Which scenario the worlds run (docs/REFERENCE.md, paper section 4).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -38,11 +40,6 @@ impl Task {
             Task::Formation => "formation",
             Task::Line => "line",
         }
-    }
-
-    /// Whether the agent-to-goal assignment is re-solved every step (all but Target).
-    pub fn uses_assignment(self) -> bool {
-        !matches!(self, Task::Target)
     }
 }
 
@@ -149,16 +146,23 @@ pub struct EnvConfig {
     /// Scale of every spawn box (1.0 = the authors' environment). Larger values
     /// spread entities out, e.g. `sqrt(N / 3)` keeps the paper's N = 3 density.
     pub spawn_scale: f32,
-    /// Reward per agent-agent overlap and for overlapping an obstacle, Target and
-    /// Coverage (paper 5). A training run may raise it; evaluations report the
-    /// paper's reward ([`EnvConfig::with_paper_reward`]).
-    #[serde(default = "paper_collision_penalty")]
-    pub collision_penalty: f32,
+    /// Penalty per collision event (each agent-agent overlap, and an agent on an
+    /// obstacle) in the tasks whose reward has one; `None`: the task's own (Target 5,
+    /// the authors'; Coverage 1). A training run may raise it; evaluations report the
+    /// task's reward ([`EnvConfig::with_paper_reward`]).
+    #[serde(default)]
+    pub collision_penalty: Option<f32>,
+    /// Training shaping: the collision penalty also applies to near misses, pairs
+    /// closer than the contact distance plus this margin (0 = contact only, the
+    /// paper; at most [`MAX_COLLISION_MARGIN`]). #col always counts contacts only;
+    /// evaluations use 0 ([`EnvConfig::with_paper_reward`]).
+    #[serde(default)]
+    pub collision_margin: f32,
 }
 
-fn paper_collision_penalty() -> f32 {
-    crate::physics::COLLISION_PENALTY
-}
+/// Largest [`EnvConfig::collision_margin`]: the contact pass visits pairs up to
+/// the contact distance plus this (where the soft contact force vanishes).
+pub const MAX_COLLISION_MARGIN: f32 = 0.04;
 
 impl Default for EnvConfig {
     fn default() -> Self {
@@ -172,7 +176,8 @@ impl Default for EnvConfig {
             nbd_dist: 1.0,
             max_nbd_entities: 3,
             spawn_scale: 1.0,
-            collision_penalty: paper_collision_penalty(),
+            collision_penalty: None,
+            collision_margin: 0.0,
         }
     }
 }
@@ -193,29 +198,34 @@ impl EnvConfig {
         EnvConfig { task, agents, obstacles_min: obstacles, obstacles_max: obstacles, ..Default::default() }
     }
 
-    /// The same worlds with the paper's reward function (collision penalty 5).
+    /// The same worlds with the task's own reward (its collision penalty, no margin).
     pub fn with_paper_reward(&self) -> EnvConfig {
-        EnvConfig { collision_penalty: paper_collision_penalty(), ..self.clone() }
+        EnvConfig { collision_penalty: None, collision_margin: 0.0, ..self.clone() }
     }
 
     /// Checks every field; the error names the first bad one.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        if !self.collision_penalty.is_finite() || self.collision_penalty < 0.0 {
+        if !(0.0..=MAX_COLLISION_MARGIN).contains(&self.collision_margin) {
             return Err(ConfigError::new(
-                "collision_penalty",
-                format!("must be a finite number >= 0, got {}", self.collision_penalty),
+                "collision_margin",
+                format!("must lie in [0, {MAX_COLLISION_MARGIN}], got {}", self.collision_margin),
             ));
+        }
+        if let Some(p) = self.collision_penalty {
+            if !p.is_finite() || p < 0.0 {
+                return Err(ConfigError::new("collision_penalty", format!("must be a finite number >= 0, got {p}")));
+            }
         }
         if self.agents == 0 {
             return Err(ConfigError::new("agents", "must be at least 1, got 0"));
         }
-        if self.agents > MAX_AGENTS {
-            return Err(ConfigError::new("agents", format!("at most {MAX_AGENTS}, got {}", self.agents)));
+        if self.agents > MAX_WORLD_AGENTS {
+            return Err(ConfigError::new("agents", format!("at most {MAX_WORLD_AGENTS}, got {}", self.agents)));
         }
-        if self.obstacles_max > MAX_OBSTACLES {
+        if self.obstacles_max > MAX_WORLD_OBSTACLES {
             return Err(ConfigError::new(
                 "obstacles_max",
-                format!("at most {MAX_OBSTACLES}, got {}", self.obstacles_max),
+                format!("at most {MAX_WORLD_OBSTACLES}, got {}", self.obstacles_max),
             ));
         }
         if self.obstacles_min > self.obstacles_max {
@@ -250,6 +260,25 @@ impl EnvConfig {
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         Self::from_json_str(&read_text(path)?)
     }
+}
+
+/// Parses `--obstacles`: `M` or an inclusive range `A..B` (also written `A..=B`; the count is drawn
+/// per episode and world). Returns `(min, max)`.
+pub fn parse_obstacles(s: &str) -> Result<(usize, usize), ConfigError> {
+    let bad = || ConfigError::new("obstacles", format!("expected a count M or a range A..B, got {s:?}"));
+    let (a, b) = match s.split_once("..") {
+        Some((a, b)) => {
+            (a.trim().parse().map_err(|_| bad())?, b.trim_start_matches('=').trim().parse().map_err(|_| bad())?)
+        }
+        None => {
+            let m = s.trim().parse().map_err(|_| bad())?;
+            (m, m)
+        }
+    };
+    if a > b {
+        return Err(ConfigError::new("obstacles", format!("range {a}..{b} is empty")));
+    }
+    Ok((a, b))
 }
 
 #[cfg(test)]
@@ -298,6 +327,8 @@ mod tests {
     fn bad_values_are_named() {
         for (field, value) in [
             ("agents", "0"),
+            ("agents", "100001"), // MAX_WORLD_AGENTS + 1
+            ("obstacles_max", "100001"),
             ("sensing_radius", "-1.0"),
             ("sensing_radius", "1e39"), // overflows f32 to infinity
             ("nbd_dist", "0"),
@@ -316,5 +347,14 @@ mod tests {
         let e = EnvConfig::from_json_str(&json_with("agnets", "3")).unwrap_err();
         assert!(e.message.contains("agnets"), "{e}");
         assert!(EnvConfig::from_json_str("{\"task\": ").is_err());
+    }
+
+    #[test]
+    fn obstacle_counts_and_ranges_parse() {
+        assert_eq!(parse_obstacles("3").unwrap(), (3, 3));
+        assert_eq!(parse_obstacles("0..10").unwrap(), (0, 10));
+        for bad in ["", "x", "3..", "5..2", "-1"] {
+            assert_eq!(parse_obstacles(bad).unwrap_err().field, "obstacles", "{bad}");
+        }
     }
 }

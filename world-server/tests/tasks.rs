@@ -67,7 +67,8 @@ fn expected_reward(env: &VecEnv, task: Task) -> f32 {
             assert!((got - best).abs() < 1e-4, "{task}: assignment cost {got} vs optimum {best}");
             let d: Vec<f32> = (0..n).map(|i| dist(agents[i], goals[v.assignment[i] as usize])).collect();
             match task {
-                Task::Coverage => -d.iter().sum::<f32>() / n as f32 - 5.0 * collisions,
+                // Coverage penalises each collision event by 1 (the particle environment's spread task).
+                Task::Coverage => -d.iter().sum::<f32>() / n as f32 - collisions,
                 _ => -d.iter().map(|x| x.clamp(0.0, 2.0)).sum::<f32>() / n as f32,
             }
         }
@@ -195,8 +196,9 @@ fn the_collision_penalty_is_the_configured_one() {
         goals: vec![[-1.0, 0.0], [1.0, 0.0]],
         obstacles: vec![[0.15, -0.06]],
     };
-    let run_with = |p: f32| {
+    let run_with = |p: Option<f32>| {
         let cfg = EnvConfig { collision_penalty: p, ..EnvConfig::new(Task::Target, 2, 1) };
+        assert!(cfg.validate().is_ok());
         let mut env = VecEnv::new(&cfg, 0, 0, 1).unwrap();
         env.set_world(0, &init).unwrap();
         let mut r = vec![0.0; 2];
@@ -207,16 +209,48 @@ fn the_collision_penalty_is_the_configured_one() {
         }
         (ret, env.episode_metrics(0).col)
     };
-    let (r5, c5) = run_with(5.0);
-    let (r20, c20) = run_with(20.0);
+    let (r5, c5) = run_with(Some(5.0));
+    let (r20, c20) = run_with(Some(20.0));
     assert_eq!(c5, c20);
     assert!(c5 >= 2.0, "the agents touch: #col {c5}");
     assert!((r5 - r20 - 15.0 * c5).abs() < 1e-3, "{r5} vs {r20} with #col {c5}");
-    assert_eq!(EnvConfig::default().collision_penalty, 5.0);
-    let bad = EnvConfig { collision_penalty: -1.0, ..EnvConfig::default() };
+    // No penalty set: the task's own, Target's 5.
+    assert_eq!(EnvConfig::default().collision_penalty, None);
+    assert_eq!(run_with(None), (r5, c5));
+    let bad = EnvConfig { collision_penalty: Some(-1.0), ..EnvConfig::default() };
     assert!(bad.validate().unwrap_err().to_string().contains("collision_penalty"));
-    let raised = EnvConfig { collision_penalty: 20.0, ..EnvConfig::default() };
+    let raised = EnvConfig { collision_penalty: Some(20.0), ..EnvConfig::default() };
     assert_eq!(raised.with_paper_reward(), EnvConfig::default());
+}
+
+#[test]
+fn the_collision_margin_penalises_near_misses_without_counting_them_as_collisions() {
+    // Two agents 0.12 apart (no contact: 0.1), at rest, far from their goals.
+    let init = WorldInit {
+        pos: vec![[0.0, 0.0], [0.12, 0.0]],
+        vel: vec![[0.0; 2]; 2],
+        goals: vec![[-1.0, 0.0], [1.0, 0.0]],
+        obstacles: vec![[0.5, 0.5]],
+    };
+    let step_with = |margin: f32| {
+        let cfg = EnvConfig { collision_margin: margin, ..EnvConfig::new(Task::Target, 2, 1) };
+        cfg.validate().unwrap();
+        let mut env = VecEnv::new(&cfg, 0, 0, 1).unwrap();
+        env.set_world(0, &init).unwrap();
+        let mut r = vec![0.0; 2];
+        env.step(&[0, 0], &mut r);
+        (r[0], env.episode_metrics(0).col)
+    };
+    let (r0, c0) = step_with(0.0);
+    let (r4, c4) = step_with(0.04);
+    assert_eq!((c0, c4), (0.0, 0.0), "a near miss is not a collision");
+    // Both agents are within 0.1 + 0.04 of each other: two penalised events of 5.
+    assert!((r0 - r4 - 10.0).abs() < 1e-4, "{r0} vs {r4}");
+    assert_eq!(step_with(0.01).0, r0, "0.12 apart is beyond 0.1 + 0.01");
+    let bad = EnvConfig { collision_margin: 0.05, ..EnvConfig::default() };
+    assert!(bad.validate().unwrap_err().to_string().contains("collision_margin"));
+    let shaped = EnvConfig { collision_margin: 0.03, ..EnvConfig::default() };
+    assert_eq!(shaped.with_paper_reward(), EnvConfig::default());
 }
 
 #[test]
@@ -244,6 +278,39 @@ fn formation_and_line_slots_have_the_published_geometry() {
         }
         assert!((v.agent_radius - 0.03).abs() < 1e-9);
     }
+}
+
+#[test]
+fn every_world_keeps_its_own_landmarks() {
+    // Landmarks are stored K * L; each world's slots derive from its own landmarks.
+    for (task, want) in [(Task::Target, 0), (Task::Coverage, 0), (Task::Formation, 1), (Task::Line, 2)] {
+        assert_eq!(task.scenario().landmarks(), want, "{task}");
+        let mut env = VecEnv::new(&EnvConfig::new(task, 4, 2), 3, 0, 5).unwrap();
+        for _ in 0..2 {
+            let mut seen = Vec::new();
+            for w in 0..5 {
+                let v = env.world(w);
+                assert_eq!(v.landmarks.len(), want, "{task}");
+                let slots = pts(v.target_x, v.target_y);
+                match task {
+                    Task::Formation => {
+                        let centre = slots.iter().fold([0.0f32; 2], |c, s| [c[0] + s[0] / 4.0, c[1] + s[1] / 4.0]);
+                        assert!(dist(centre, v.landmarks[0]) < 1e-5, "world {w}: {centre:?} vs {:?}", v.landmarks);
+                    }
+                    Task::Line => {
+                        assert!(dist(slots[0], v.landmarks[0]) < 1e-6 && dist(slots[3], v.landmarks[1]) < 1e-5);
+                    }
+                    _ => {}
+                }
+                seen.extend_from_slice(v.landmarks);
+            }
+            seen.dedup();
+            assert_eq!(seen.len(), 5 * want, "{task}: the worlds' landmarks differ");
+            env.reset_all();
+        }
+    }
+    assert_eq!(Task::Line.scenario().agent_radius(), 0.03);
+    assert_eq!(Task::Formation.scenario().agent_radius(), 0.05);
 }
 
 #[test]

@@ -182,7 +182,7 @@ fn serve(a: ServeArgs) -> Result<(), ConfigError> {
     let cfg = match &a.env_config {
         Some(p) => EnvConfig::load(p)?,
         None => {
-            let (lo, hi) = world_server::serve::parse_obstacles(&a.obstacles)?;
+            let (lo, hi) = world_server::parse_obstacles(&a.obstacles)?;
             let mut cfg = EnvConfig { obstacles_min: lo, obstacles_max: hi, ..EnvConfig::new(a.task, a.agents, hi) };
             if let Some(s) = a.spawn_scale {
                 cfg.spawn_scale = s;
