@@ -11,12 +11,19 @@ use iceoryx2::prelude::{CallbackProgression, FileName, LogLevel, NodeName, Path,
 use iceoryx2::service::Service;
 use iceoryx2_bb_posix::clock::{ClockType, Time};
 use iceoryx2_bb_posix::signal::SignalHandler;
-use shm_types::payload::MAX_AGENTS;
+use shm_types::payload::MAX_SWARM_AGENTS;
 use shm_types::payload_names::ServiceNames;
+
+pub use crate::transport::Liveness;
 
 /// Extra publisher/subscriber/node slots beyond N: ports of a killed process stay
 /// registered until its dead node is cleaned up, and a restarted process needs room.
 pub const SPARE_PORTS: usize = 4;
+
+/// iceoryx2's root folder of every run unless `INFORMARL_IOX2_ROOT` says
+/// otherwise (tmpfs; short, since event sockets live there and a socket path
+/// has at most 108 bytes). Removed when the last process of the last run leaves.
+pub const DEFAULT_ROOT: &str = "/dev/shm/informarl";
 
 /// One run's identity: its name and the iceoryx2 configuration that keeps its
 /// shared-memory files apart from every other run's.
@@ -24,6 +31,8 @@ pub const SPARE_PORTS: usize = 4;
 pub struct Run {
     /// The run name (`--run`).
     pub name: String,
+    /// The file-name prefix of its shared memory (run and host).
+    pub prefix: String,
     /// Its service names, `informarl/{run}/...`.
     pub names: ServiceNames,
     /// iceoryx2 configuration whose file prefix carries the run name.
@@ -31,12 +40,29 @@ pub struct Run {
 }
 
 impl Run {
-    /// The run `name` (validated: 1..=32 of `[A-Za-z0-9_-]`).
+    /// The run `name` (validated: 1..=32 of `[A-Za-z0-9_-]`) on the host named
+    /// by `INFORMARL_HOST` (unset: the only host).
     pub fn new(name: &str) -> Result<Self, String> {
+        let host = std::env::var("INFORMARL_HOST").ok().filter(|h| !h.is_empty());
+        Self::on_host(name, host.as_deref())
+    }
+
+    /// The run `name` on simulated host `host` (1..=8 of `[a-z0-9]`): its
+    /// shared memory is apart from every other host's, as on another machine;
+    /// only a bridge (`swarm bridge`) joins them.
+    pub fn on_host(name: &str, host: Option<&str>) -> Result<Self, String> {
         let names = ServiceNames::new(name)?;
         quiet_logs();
         let mut config = Config::global_config().clone();
-        let prefix = format!("iox2_informarl_{name}_");
+        let prefix = match host {
+            None => format!("iox2_informarl_{name}_"),
+            Some(h) => {
+                if h.is_empty() || h.len() > 8 || !h.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit()) {
+                    return Err(format!("host: must be 1 to 8 of [a-z0-9], got {h:?}"));
+                }
+                format!("iox2_informarl_{name}_.{h}_")
+            }
+        };
         config.global.prefix =
             FileName::new(prefix.as_bytes()).map_err(|e| format!("run: not usable in a file name ({e:?})"))?;
         // iceoryx2 keeps a few files per node and per opened service under its
@@ -55,15 +81,24 @@ impl Run {
         // start-up at N = 64). Dead nodes are cleaned when a node is created
         // (`Run::node`) and when the world notices a dead agent instead.
         config.global.service.cleanup_dead_nodes_on_open = false;
-        Ok(Run { name: name.to_string(), names, config })
+        Ok(Run { name: name.to_string(), prefix, names, config })
     }
 
-    /// iceoryx2's root folder when `INFORMARL_IOX2_ROOT` sets one (else iceoryx2's default).
+    /// iceoryx2's root folder: `INFORMARL_IOX2_ROOT` if set (set and empty:
+    /// iceoryx2's default, /tmp/iceoryx2), else [`DEFAULT_ROOT`] where /dev/shm
+    /// exists. On tmpfs a service opens in about 0.6 ms; on the ext4 /tmp of
+    /// these machines, under load, about 17 ms (measured: 681 and 827 opens of
+    /// a 32-agent run), which made opening a neighbour's board the largest
+    /// cost of a step.
     pub fn root_dir() -> Option<std::path::PathBuf> {
-        std::env::var_os("INFORMARL_IOX2_ROOT").filter(|v| !v.is_empty()).map(Into::into)
+        match std::env::var_os("INFORMARL_IOX2_ROOT") {
+            Some(v) if v.is_empty() => None,
+            Some(v) => Some(v.into()),
+            None => std::path::Path::new("/dev/shm").is_dir().then(|| DEFAULT_ROOT.into()),
+        }
     }
 
-    /// Removes the iceoryx2 root folder set by `INFORMARL_IOX2_ROOT` if nothing
+    /// Removes the iceoryx2 root folder of [`Run::root_dir`] if nothing
     /// is left in it (its sub-folders included); a no-op while any process keeps files there.
     pub fn remove_root_if_empty(&self) {
         let Some(root) = Run::root_dir() else { return };
@@ -77,7 +112,7 @@ impl Run {
 
     /// The file-name prefix of every shared-memory / temp file of this run.
     pub fn file_prefix(&self) -> String {
-        format!("iox2_informarl_{}_", self.name)
+        self.prefix.clone()
     }
 
     /// Creates this process's (or thread's) node, named `node_name`; cleans
@@ -146,17 +181,6 @@ impl Run {
     }
 }
 
-/// What the node list says about a process's node.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Liveness {
-    /// Its process is running.
-    Alive,
-    /// Its process died without cleaning up (e.g. SIGKILL).
-    Dead,
-    /// No such node (never started, or exited cleanly).
-    Absent,
-}
-
 /// Parses a service name (all of ours are valid; the error names the service).
 pub(crate) fn service_name(name: &str) -> Result<ServiceName, String> {
     ServiceName::new(name).map_err(|e| format!("service name {name:?}: {e:?}"))
@@ -176,10 +200,10 @@ pub struct Limits {
 }
 
 impl Limits {
-    /// Limits for N agents; N must be in `1..=MAX_AGENTS`.
+    /// Limits for N agents; N must be in `1..=MAX_SWARM_AGENTS`.
     pub fn new(agents: usize) -> Result<Self, String> {
-        if agents == 0 || agents > MAX_AGENTS {
-            return Err(format!("agents: must be 1..={MAX_AGENTS}, got {agents}"));
+        if agents == 0 || agents > MAX_SWARM_AGENTS {
+            return Err(format!("agents: must be 1..={MAX_SWARM_AGENTS}, got {agents}"));
         }
         Ok(Limits { agents })
     }
@@ -189,9 +213,9 @@ impl Limits {
         self.agents + SPARE_PORTS
     }
 
-    /// Nodes that may open one service: world, trainer, N agents, spares.
+    /// Nodes that may open one service: world, trainer, bridge, N agents, spares.
     pub fn nodes(&self) -> usize {
-        self.agents + 2 + 2 * SPARE_PORTS
+        self.agents + 3 + 2 * SPARE_PORTS
     }
 }
 
@@ -221,14 +245,15 @@ pub fn termination_requested() -> bool {
 
 /// A point in time a wait must not pass.
 #[derive(Clone, Copy, Debug)]
-pub(crate) struct Deadline(std::time::Instant);
+pub struct Deadline(std::time::Instant);
 
 impl Deadline {
-    pub(crate) fn after(d: Duration) -> Self {
+    /// `d` from now.
+    pub fn after(d: Duration) -> Self {
         Deadline(std::time::Instant::now() + d)
     }
     /// Time left, `None` once passed.
-    pub(crate) fn remaining(&self) -> Option<Duration> {
+    pub fn remaining(&self) -> Option<Duration> {
         let now = std::time::Instant::now();
         if now >= self.0 {
             None

@@ -354,7 +354,7 @@ struct PlotArgs {
 struct Usage(String);
 
 fn parse_obstacles(s: &str) -> Result<(usize, usize), Usage> {
-    world_server::serve::parse_obstacles(s).map_err(|e| Usage(format!("--obstacles {s:?}: {e}")))
+    world_server::parse_obstacles(s).map_err(|e| Usage(format!("--obstacles {s:?}: {e}")))
 }
 
 /// Applies the world options of the command line over `env`.

@@ -1,7 +1,8 @@
 //! `trainer train --collector swarm`: rollouts collected from real processes.
 //!
-//! The trainer starts `world-server serve --sync-weights` and one `agent-proc`
-//! per agent (binaries next to its own), publishes the actor's weights before
+//! The trainer starts `swarm serve --sync-weights` (with the run's environment
+//! config) and one `agent-proc` per agent (binaries next to its own), publishes
+//! the actor's weights before
 //! every rollout, and receives each step's transition (the actions the agent
 //! processes chose, their log-probabilities, the rewards). A mirror of the
 //! same worlds (same seed, same world indices, same episode numbers) steps
@@ -11,10 +12,14 @@
 //! collector would have stored for the same actions. The PPO ratio uses the
 //! log-probabilities recomputed by the trainer's batched network (the
 //! agents' own differ by float rounding; the largest gap is reported).
+//!
+//! `INFORMARL_SWARM_HOSTS=H` (default 1) spreads the agents over H hosts
+//! simulated on this machine (each its own shared-memory domain), joined by one
+//! `swarm bridge` per host over zenoh on loopback TCP; the world server and
+//! the trainer share the first host.
 
 use crate::model::Model;
 use crate::rollout::{ActionSource, Collector, Rollout};
-use iceoryx2::prelude::ipc;
 use shm_types::payload::TransitionRow;
 use shm_types::NUM_ACTIONS;
 use std::path::{Path, PathBuf};
@@ -28,7 +33,7 @@ const STEP_TIMEOUT: Duration = Duration::from_secs(30);
 /// The swarm processes of a training run and the trainer's client.
 pub struct SwarmCollector {
     /// The trainer's client (an Option so that Drop can close it before cleaning the run's shared memory).
-    client: Option<swarm::Collector<ipc::Service>>,
+    client: Option<swarm::TrainerLink<<swarm::Ipc as swarm::Transport>::Trainer>>,
     children: Vec<(String, Child)>,
     run: String,
     bin_dir: PathBuf,
@@ -41,6 +46,27 @@ pub struct SwarmCollector {
     pub missed_actions: u64,
     /// Agents per world (the rows of a transition).
     n: usize,
+    /// Host tags of the simulated hosts (empty: one host, untagged).
+    hosts: Vec<String>,
+}
+
+/// Per-step deadline of the served world when it collects for training (ms): long
+/// enough that agents on a loaded machine still act themselves; a dead agent is
+/// still noticed (its process exit, then this deadline).
+pub const TRAINING_STEP_DEADLINE_MS: u64 = 10_000;
+
+/// The simulated hosts of `INFORMARL_SWARM_HOSTS` (1: none).
+fn swarm_hosts(agents: usize) -> Result<Vec<String>, String> {
+    let h = match std::env::var("INFORMARL_SWARM_HOSTS") {
+        Ok(v) if !v.is_empty() => {
+            v.parse::<usize>().map_err(|_| format!("INFORMARL_SWARM_HOSTS: not a count: {v:?}"))?
+        }
+        _ => 1,
+    };
+    if h == 0 || h > agents {
+        return Err(format!("INFORMARL_SWARM_HOSTS: must be 1..={agents}, got {h}"));
+    }
+    Ok(if h == 1 { Vec::new() } else { (0..h).map(|i| format!("h{i}")).collect() })
 }
 
 fn bin_dir() -> Result<PathBuf, String> {
@@ -48,7 +74,7 @@ fn bin_dir() -> Result<PathBuf, String> {
     let dir = exe.parent().ok_or("trainer binary has no folder")?.to_path_buf();
     // Test binaries live one level down, in deps/.
     let dir = if dir.ends_with("deps") { dir.parent().unwrap().to_path_buf() } else { dir };
-    for b in ["world-server", "agent-proc"] {
+    for b in ["swarm", "agent-proc"] {
         if !dir.join(b).exists() {
             return Err(format!(
                 "{} not found next to the trainer; build it with `cargo build --release --workspace`",
@@ -76,20 +102,54 @@ impl SwarmCollector {
             let p = logs.join(format!("{name}.log"));
             std::fs::File::create(&p).map(Stdio::from).map_err(|e| format!("{}: {e}", p.display()))
         };
+        let hosts = swarm_hosts(env.agents)?;
+        let n = env.agents;
+        let host_of = |i: usize| if hosts.is_empty() { 0 } else { i * hosts.len() / n };
+        let tag = |h: usize| hosts.get(h).cloned().unwrap_or_default();
         let mut children = Vec::new();
-        let obstacles = format!("{}..{}", env.obstacles_min, env.obstacles_max);
-        let world = Command::new(bin.join("world-server"))
-            .args(["serve", "--run", &run, "--task", env.task.name()])
-            .args(["--agents", &env.agents.to_string(), "--worlds", &worlds.to_string()])
+        // The served worlds are the mirror's: the same environment config, whole.
+        let env_file = logs.join("env.json");
+        let env_json = serde_json::to_string_pretty(env).map_err(|e| format!("env config: {e}"))?;
+        std::fs::write(&env_file, env_json).map_err(|e| format!("{}: {e}", env_file.display()))?;
+        let world = Command::new(bin.join("swarm"))
+            .args(["serve", "--run", &run, "--env-config"])
+            .arg(&env_file)
+            .args(["--worlds", &worlds.to_string()])
             .args(["--episodes", &episodes.to_string(), "--first-episode", &first_episode.to_string()])
-            .args(["--obstacles", &obstacles, "--seed", &seed.to_string(), "--sync-weights"])
+            .args(["--seed", &seed.to_string(), "--sync-weights"])
+            // Training wants every agent's own action, not a no-op filled in because a loaded
+            // machine (or a bridge between hosts) was slow: a generous deadline, still a deadline.
+            .args(["--step-deadline-ms", &TRAINING_STEP_DEADLINE_MS.to_string()])
+            .env("INFORMARL_HOST", tag(0))
             .stdout(log("world-server")?)
             .stderr(log("world-server.err")?)
             .spawn()
-            .map_err(|e| format!("cannot start world-server: {e}"))?;
-        children.push(("world-server".to_string(), world));
+            .map_err(|e| format!("cannot start swarm serve: {e}"))?;
+        children.push(("swarm serve".to_string(), world));
+        let port = 17000 + (std::process::id() % 20000) as u16;
+        for h in 0..hosts.len() {
+            let local: Vec<usize> = (0..n).filter(|&i| host_of(i) == h).collect();
+            let range = format!("{}-{}", local[0], local[local.len() - 1]);
+            let mut c = Command::new(bin.join("swarm"));
+            c.args(["bridge", "--run", &run, "--local", &range, "--agents", &n.to_string()])
+                .args(["--worlds", &worlds.to_string(), "--episode-len", &env.episode_len.to_string()])
+                .args(["--listen", &format!("tcp/127.0.0.1:{}", port + h as u16)])
+                .env("INFORMARL_HOST", tag(h))
+                .stdout(log(&format!("bridge-{h}"))?)
+                .stderr(log(&format!("bridge-{h}.err"))?);
+            if h == 0 {
+                c.arg("--world-host");
+            } else {
+                let to: Vec<String> = (0..h).map(|g| format!("tcp/127.0.0.1:{}", port + g as u16)).collect();
+                c.args(["--connect", &to.join(",")]);
+            }
+            let b = c.spawn().map_err(|e| format!("cannot start swarm bridge: {e}"))?;
+            children.push((format!("bridge {h}"), b));
+        }
+        let transport = if hosts.is_empty() { swarm::Ipc::new() } else { swarm::Ipc::on_host(&hosts[0]) };
         let mut me = SwarmCollector {
-            client: match swarm::Collector::<ipc::Service>::connect(&run, Duration::from_secs(60)) {
+            hosts: hosts.clone(),
+            client: match swarm::TrainerLink::connect(&transport, &run, Duration::from_secs(60)) {
                 Ok(c) => Some(c),
                 Err(e) => {
                     kill_all(&mut children);
@@ -109,6 +169,7 @@ impl SwarmCollector {
         for i in 0..env.agents {
             let c = Command::new(bin.join("agent-proc"))
                 .args(["--run", &run, "--agent", &i.to_string(), "--seed", &seed.to_string()])
+                .env("INFORMARL_HOST", tag(host_of(i)))
                 .stdout(log(&format!("agent-{i}"))?)
                 .stderr(log(&format!("agent-{i}.err"))?)
                 .spawn()
@@ -238,7 +299,13 @@ impl Drop for SwarmCollector {
         kill_all(&mut self.children);
         // Close our own node first: cleanup refuses while any node of the run lives.
         self.client = None;
-        let _ = Command::new(self.bin_dir.join("agent-proc")).args(["cleanup", "--run", &self.run]).output();
+        let tags = if self.hosts.is_empty() { vec![String::new()] } else { self.hosts.clone() };
+        for t in tags {
+            let _ = Command::new(self.bin_dir.join("swarm"))
+                .args(["cleanup", "--run", &self.run])
+                .env("INFORMARL_HOST", t)
+                .output();
+        }
     }
 }
 
