@@ -311,7 +311,7 @@ struct ExperimentArgs {
     /// Output folder (default: experiments/NAME).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Settings of every job (transfer: its fixed-n columns drop the preset's agent mix).
+    /// Settings of every job (paper, fast, or transfer: the transfer recipe for every n).
     #[arg(long, value_enum, default_value_t = Preset::Fast)]
     preset: Preset,
     /// Env-step budget of every job (default: the preset's for the job's agent count).
@@ -401,7 +401,7 @@ struct PlotArgs {
 struct Usage(String);
 
 fn parse_obstacles(s: &str) -> Result<(usize, usize), Usage> {
-    world_server::serve::parse_obstacles(s).map_err(|e| Usage(format!("--obstacles {s:?}: {e}")))
+    world_server::parse_obstacles(s).map_err(|e| Usage(format!("--obstacles {s:?}: {e}")))
 }
 
 /// Applies the world options of the command line over `env`.

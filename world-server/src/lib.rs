@@ -15,7 +15,6 @@
 //! - [`metrics`]: [`EpisodeMetrics`], [`MetricsSummary`]. [`seeding`]: per-(seed, world, episode) streams.
 //! - [`grid`]: the spatial grid. [`replay`]: replaying recorded episodes.
 //! - [`render`]: GIF rendering of frames. [`bench`](mod@bench): throughput measurement.
-//! - [`serve`]: the world server of the swarm runtime (`swarm::WorldSim` over a `VecEnv`).
 
 #![warn(missing_docs)]
 
@@ -31,11 +30,10 @@ pub mod render;
 pub mod replay;
 pub mod scenarios;
 pub mod seeding;
-pub mod serve;
 pub mod spawn;
 pub mod vec_env;
 
-pub use config::{ConfigError, EnvConfig, Task};
+pub use config::{parse_obstacles, ConfigError, EnvConfig, Task};
 pub use metrics::{EpisodeMetrics, MetricsSummary};
 pub use vec_env::{ObsMode, VecEnv, WorldInit, WorldView};
 
