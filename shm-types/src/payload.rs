@@ -270,8 +270,9 @@ pod! {
         pub time_fraction: f32,
         /// Collisions per episode (#col).
         pub collisions: f32,
-        /// Fraction of episodes in which every agent reached its goal (S, 0..1).
-        pub success: f32,
+        /// Percent of the K worlds' episodes in which every agent reached its goal
+        /// (S, 0..100: the unit of `world_server::MetricsSummary::s`).
+        pub success_percent: f32,
         /// Agents per world.
         pub agents: u32,
         /// Worlds.

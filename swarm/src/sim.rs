@@ -130,7 +130,7 @@ impl WorldSim for VecEnvSim {
             reward: (r / kf) as f32,
             time_fraction: (t / kf) as f32,
             collisions: (c / kf) as f32,
-            success: (s / kf) as f32,
+            success_percent: (100.0 * s / kf) as f32,
             ..Default::default()
         }
     }

@@ -165,7 +165,7 @@ impl WorldSim for ToyWorld {
             reward: (self.team_return / k) as f32,
             time_fraction: t as f32,
             collisions: (self.collisions / k) as f32,
-            success: s as f32 / k as f32,
+            success_percent: 100.0 * s as f32 / k as f32,
             ..Default::default()
         }
     }

@@ -149,7 +149,7 @@ pub fn summary_of(episodes: &[EpisodeMetrics]) -> MetricsSummary {
         reward: m(|e| e.reward),
         t: m(|e| e.time_fraction),
         col: m(|e| e.collisions),
-        s: 100.0 * m(|e| e.success),
+        s: m(|e| e.success_percent),
         episodes: episodes.iter().map(|e| e.worlds.max(1) as usize).sum(),
     }
 }
