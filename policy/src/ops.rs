@@ -168,11 +168,12 @@ pub fn linear_fwd(x: MatRef<'_, f32>, w: &[f32], b: Option<&[f32]>, y: &mut [f32
     flops_add(2 * rows * din * dout);
     note(dout, din, rows);
     if let Some(b) = b {
-        for row in y[..rows * dout].chunks_exact_mut(dout) {
+        let b = &b[..dout];
+        crate::with_avx2!(for row in y[..rows * dout].chunks_exact_mut(dout) {
             for (v, bb) in row.iter_mut().zip(b) {
                 *v += bb;
             }
-        }
+        });
         flops_add(rows * dout);
     }
 }
@@ -197,10 +198,22 @@ pub fn linear_bwd(
     flops_add(2 * rows * din * dout);
     note(din, rows, dout);
     if let Some(db) = db {
-        for r in 0..rows {
-            let col = dy.col(r);
-            for o in 0..dout {
-                db[o] += col[o];
+        // Row by row, in row order (the same sums as an indexed loop), over contiguous
+        // columns so that the adds vectorise.
+        let db = &mut db[..dout];
+        match dy.try_as_col_major() {
+            Some(dyc) => crate::with_avx2!(for r in 0..rows {
+                for (d, &v) in db.iter_mut().zip(dyc.col(r).as_slice()) {
+                    *d += v;
+                }
+            }),
+            None => {
+                for r in 0..rows {
+                    let col = dy.col(r);
+                    for o in 0..dout {
+                        db[o] += col[o];
+                    }
+                }
             }
         }
         flops_add(rows * dout);
@@ -314,9 +327,9 @@ fn layernorm_bwd_impl(
 
 /// In-place ReLU.
 pub fn relu_fwd(x: &mut [f32]) {
-    for v in x.iter_mut() {
+    crate::with_avx2!(for v in x.iter_mut() {
         *v = v.max(0.0);
-    }
+    });
     flops_add(x.len());
 }
 
@@ -338,9 +351,9 @@ pub fn tanh_fwd(x: &mut [f32]) {
 
 /// tanh backward in place: `dy *= 1 - y^2` where `y` is the tanh output.
 pub fn tanh_bwd(dy: &mut [f32], y: &[f32]) {
-    for (d, &v) in dy.iter_mut().zip(y) {
+    crate::with_avx2!(for (d, &v) in dy.iter_mut().zip(y) {
         *d *= 1.0 - v * v;
-    }
+    });
     flops_add(dy.len() * 3);
 }
 
