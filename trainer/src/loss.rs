@@ -1,7 +1,6 @@
 //! The PPO losses and their gradients with respect to the network outputs
 //! (logits, values). The network's own backward takes it from there.
 
-use policy::categorical::log_softmax;
 use shm_types::NUM_ACTIONS;
 
 /// Statistics of one minibatch's actor loss.
@@ -34,12 +33,26 @@ pub fn policy_loss(
     let m = actions.len();
     let inv_m = 1.0 / m as f32;
     let mut st = PolicyStats::default();
-    let mut lp = [0.0f32; A];
+    // One exponential per logit and one for the ratio (the crate's branch-free `exp`, which
+    // inlines and vectorises, instead of libm's `expf` called 16 times per sample):
+    // p_k = e_k / sum e, log p_k = z_k - (max + ln sum e).
     for s in 0..m {
-        let z = &logits[s * A..(s + 1) * A];
-        log_softmax(z, &mut lp);
+        let z: &[f32; A] = logits[s * A..(s + 1) * A].try_into().expect("logits [M, 5]");
+        let mx = z.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        let mut e = [0.0f32; A];
+        for k in 0..A {
+            e[k] = policy::ops::exp(z[k] - mx);
+        }
+        let sum = e.iter().sum::<f32>();
+        let lse = mx + sum.ln();
+        let inv_sum = 1.0 / sum;
+        let (mut lp, mut p) = ([0.0f32; A], [0.0f32; A]);
+        for k in 0..A {
+            lp[k] = z[k] - lse;
+            p[k] = e[k] * inv_sum;
+        }
         let a = actions[s] as usize;
-        let ratio = (lp[a] - old_logp[s]).exp();
+        let ratio = policy::ops::exp(lp[a] - old_logp[s]);
         let surr1 = ratio * adv[s];
         let clipped = ratio.clamp(1.0 - clip, 1.0 + clip);
         let surr2 = clipped * adv[s];
@@ -53,16 +66,15 @@ pub fn policy_loss(
         }
         let mut h = 0.0;
         for k in 0..A {
-            h -= lp[k].exp() * lp[k];
+            h -= p[k] * lp[k];
         }
         st.entropy += h;
         let d = &mut dlogits[s * A..(s + 1) * A];
         for k in 0..A {
-            let p = lp[k].exp();
             let onehot = if k == a { 1.0 } else { 0.0 };
             // dlogp_a/dz_k = 1[k=a] - p_k;  dH/dz_k = -p_k (log p_k + H)
-            let dh = -p * (lp[k] + h);
-            d[k] = (dlogp * (onehot - p) - ent_coef * dh) * inv_m;
+            let dh = -p[k] * (lp[k] + h);
+            d[k] = (dlogp * (onehot - p[k]) - ent_coef * dh) * inv_m;
         }
     }
     st.policy_loss *= inv_m;
@@ -114,6 +126,7 @@ pub fn value_loss(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use policy::categorical::log_softmax;
     use rand::{Rng, SeedableRng};
 
     fn total_policy(logits: &[f32], actions: &[u8], old: &[f32], adv: &[f32]) -> f64 {
