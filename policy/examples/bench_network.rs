@@ -1,9 +1,16 @@
-//! Prints `policy::bench::network` with default options (the trainer's minibatch):
-//! `cargo run -p policy --release --example bench_network [-- --json]`.
+//! Prints `policy::bench::network` with default options (the trainer's whole rollout as one
+//! batch): `cargo run -p policy --release --example bench_network [-- --json] [-- --minibatch]`.
+//! `--minibatch` times one paper minibatch instead (4 chunks of 10 steps, 120 agent-steps,
+//! 301 repetitions), where per-call overheads rather than arithmetic dominate.
 
 fn main() {
-    let json = std::env::args().any(|a| a == "--json");
-    let r = policy::bench::network(&policy::bench::NetworkBenchOpts::default());
+    let args: Vec<String> = std::env::args().collect();
+    let json = args.iter().any(|a| a == "--json");
+    let mut opts = policy::bench::NetworkBenchOpts::default();
+    if args.iter().any(|a| a == "--minibatch") {
+        opts = policy::bench::NetworkBenchOpts { worlds: 4, steps: 10, chunk: 10, reps: 301, ..opts };
+    }
+    let r = policy::bench::network(&opts);
     if json {
         println!("{}", serde_json::to_string_pretty(&r).expect("report serialises"));
     } else {
