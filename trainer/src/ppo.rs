@@ -4,9 +4,14 @@
 //! A minibatch is a set of data chunks: `chunk_len` consecutive world-steps of
 //! the world-major rollout (a chunk may run from the end of one world's
 //! episode into the next world's start, as the authors' recurrent generator
-//! does; the recurrent state is reset there). Each minibatch is split into
-//! [`GRAD_SHARDS`] halves whose gradients are computed on separate threads
-//! and summed in a fixed order, so results do not depend on the thread count.
+//! does; the recurrent state is reset there). Minibatches of at
+//! least [`HALVE_AT_CHUNKS`] chunks are split into [`GRAD_SHARDS`] halves
+//! whose gradients are computed on separate threads and summed in a fixed
+//! order. Smaller ones (the authors' 4 chunks) run whole, and then the actor
+//! and the critic are two independent pipelines over the whole update (they
+//! share no parameters, optimiser state or loss term), one per thread, which
+//! do not meet per minibatch. Either way results do not depend on the thread
+//! count.
 
 use crate::config::TrainConfig;
 use crate::gae::gae;
@@ -14,7 +19,7 @@ use crate::loss::{policy_loss, value_loss, PolicyStats};
 use crate::model::Model;
 use crate::rollout::Rollout;
 use crate::valuenorm::ValueNorm;
-use policy::{clip_grad_norm, ActorCache, Adam, CriticCache, SeqInput};
+use policy::{clip_grad_norm, Actor, ActorCache, Adam, Critic, CriticCache, SeqInput};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
@@ -24,7 +29,7 @@ use shm_types::{GraphBatch, NUM_ACTIONS};
 pub const GRAD_SHARDS: usize = 2;
 
 /// Minibatches of at least this many chunks are split into [`GRAD_SHARDS`]
-/// halves; smaller ones run whole, the actor and the critic on two threads.
+/// halves; smaller ones run whole, the actor's and the critic's updates on two threads.
 pub const HALVE_AT_CHUNKS: usize = 16;
 
 /// Averages of one update's minibatch statistics (fixed metric names).
@@ -80,8 +85,27 @@ struct GradShard {
     vloss: f32,
 }
 
+/// Which network's inputs a shard gathers.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Nets {
+    Both,
+    Actor,
+    Critic,
+}
+
+impl Nets {
+    fn actor(self) -> bool {
+        self != Nets::Critic
+    }
+    fn critic(self) -> bool {
+        self != Nets::Actor
+    }
+}
+
 impl GradShard {
-    /// Gathers chunks `ids` of the rollout into time-major sequence inputs (instance `s = t * C + c`).
+    /// Gathers chunks `ids` of the rollout into time-major sequence inputs (instance `s = t * C + c`):
+    /// the observations and the graph, and what `nets` need besides.
+    #[allow(clippy::too_many_arguments)]
     fn gather(
         &mut self,
         ro: &Rollout,
@@ -90,6 +114,7 @@ impl GradShard {
         adv_norm: &[f32],
         vn: Option<&ValueNorm>,
         uses_graph: bool,
+        nets: Nets,
     ) {
         let (n, od, h, t_ro) = (ro.n, ro.obs_dim, ro.hidden, ro.t);
         let c_n = ids.len();
@@ -106,8 +131,12 @@ impl GradShard {
         self.graph.clear(0, n);
         for (c, &id) in ids.iter().enumerate() {
             let e0 = id * chunk_len;
-            self.h_actor[c * n * h..(c + 1) * n * h].copy_from_slice(&ro.h_actor[e0 * n * h..(e0 + 1) * n * h]);
-            self.h_critic[c * h..(c + 1) * h].copy_from_slice(&ro.h_critic[e0 * h..(e0 + 1) * h]);
+            if nets.actor() {
+                self.h_actor[c * n * h..(c + 1) * n * h].copy_from_slice(&ro.h_actor[e0 * n * h..(e0 + 1) * n * h]);
+            }
+            if nets.critic() {
+                self.h_critic[c * h..(c + 1) * h].copy_from_slice(&ro.h_critic[e0 * h..(e0 + 1) * h]);
+            }
         }
         for tt in 0..chunk_len {
             for (c, &id) in ids.iter().enumerate() {
@@ -115,14 +144,18 @@ impl GradShard {
                 let s = tt * c_n + c;
                 self.obs[s * n * od..(s + 1) * n * od].copy_from_slice(&ro.obs[e * n * od..(e + 1) * n * od]);
                 self.reset[s] = ro.starts[e];
-                self.actions[s * n..(s + 1) * n].copy_from_slice(&ro.actions[e * n..(e + 1) * n]);
-                self.old_logp[s * n..(s + 1) * n].copy_from_slice(&ro.logp[e * n..(e + 1) * n]);
-                self.adv[s * n..(s + 1) * n].fill(adv_norm[e]);
-                self.old_values[s] = ro.values[e];
-                self.returns[s] = match vn {
-                    Some(v) => v.normalize(ro.ret[e]),
-                    None => ro.ret[e],
-                };
+                if nets.actor() {
+                    self.actions[s * n..(s + 1) * n].copy_from_slice(&ro.actions[e * n..(e + 1) * n]);
+                    self.old_logp[s * n..(s + 1) * n].copy_from_slice(&ro.logp[e * n..(e + 1) * n]);
+                    self.adv[s * n..(s + 1) * n].fill(adv_norm[e]);
+                }
+                if nets.critic() {
+                    self.old_values[s] = ro.values[e];
+                    self.returns[s] = match vn {
+                        Some(v) => v.normalize(ro.ret[e]),
+                        None => ro.ret[e],
+                    };
+                }
                 if uses_graph {
                     let (w, t) = (e / t_ro, e % t_ro);
                     let (g, lw) = ro.graph_of(w, t);
@@ -132,72 +165,94 @@ impl GradShard {
         }
     }
 
-    /// Forward and backward of both networks on the gathered chunks; `scale`
-    /// is this shard's share of the minibatch (its losses are means over the shard).
-    /// `parallel_nets` runs the critic on a second thread beside the actor (same
-    /// arithmetic as running them one after the other).
-    fn grads(&mut self, model: &Model, cfg: &TrainConfig, c_n: usize, n: usize, scale: f32, parallel_nets: bool) {
+    /// Forward and backward of the actor on the gathered chunks (zeroes, then fills
+    /// `actor_grads`); `scale` is this shard's share of the minibatch (its losses are
+    /// means over the shard).
+    #[allow(clippy::too_many_arguments)]
+    fn actor_pass(
+        &mut self,
+        actor: &Actor,
+        params: &[f32],
+        uses_graph: bool,
+        cfg: &TrainConfig,
+        c_n: usize,
+        n: usize,
+        scale: f32,
+    ) {
         let t = cfg.chunk_len;
-        let GradShard {
-            obs,
-            graph,
-            reset,
-            h_actor,
-            h_critic,
-            actions,
-            old_logp,
-            adv,
-            old_values,
-            returns,
-            dlogits,
-            dvalues,
-            actor_cache,
-            critic_cache,
-            actor_grads,
-            critic_grads,
-            pstats,
-            vloss,
-        } = self;
-        actor_grads.resize(model.actor_params.len(), 0.0);
-        actor_grads.fill(0.0);
-        critic_grads.resize(model.critic_params.len(), 0.0);
-        critic_grads.fill(0.0);
-        let graph = model.uses_graph().then_some(&*graph);
-        let (obs, reset) = (&*obs, &*reset);
-        let mut actor_job = || {
-            let xa = SeqInput { t, c: c_n, n, obs, graph, reset, h0: h_actor };
-            model.actor.forward(&model.actor_params, actor_cache, &xa);
-            dlogits.resize(t * c_n * n * NUM_ACTIONS, 0.0);
-            *pstats = policy_loss(actor_cache.logits(), actions, old_logp, adv, cfg.clip, cfg.entropy_coef, dlogits);
-            dlogits.iter_mut().for_each(|d| *d *= scale);
-            model.actor.backward(&model.actor_params, actor_cache, dlogits, actor_grads);
-        };
-        let mut critic_job = || {
-            let xc = SeqInput { t, c: c_n, n, obs, graph, reset, h0: h_critic };
-            model.critic.forward(&model.critic_params, critic_cache, &xc);
-            dvalues.resize(t * c_n, 0.0);
-            *vloss = value_loss(
-                critic_cache.values(),
-                old_values,
-                returns,
-                cfg.clip,
-                cfg.huber_delta,
-                cfg.value_loss_coef,
-                dvalues,
-            );
-            dvalues.iter_mut().for_each(|d| *d *= scale);
-            model.critic.backward(&model.critic_params, critic_cache, dvalues, critic_grads);
-        };
-        if parallel_nets {
-            std::thread::scope(|sc| {
-                let h = sc.spawn(|| policy::fpmode::flushed(critic_job));
-                actor_job();
-                h.join().expect("critic thread panicked");
-            });
-        } else {
-            actor_job();
-            critic_job();
-        }
+        self.actor_grads.resize(params.len(), 0.0);
+        self.actor_grads.fill(0.0);
+        let graph = uses_graph.then_some(&self.graph);
+        let xa = SeqInput { t, c: c_n, n, obs: &self.obs, graph, reset: &self.reset, h0: &self.h_actor };
+        actor.forward(params, &mut self.actor_cache, &xa);
+        self.dlogits.resize(t * c_n * n * NUM_ACTIONS, 0.0);
+        self.pstats = policy_loss(
+            self.actor_cache.logits(),
+            &self.actions,
+            &self.old_logp,
+            &self.adv,
+            cfg.clip,
+            cfg.entropy_coef,
+            &mut self.dlogits,
+        );
+        self.dlogits.iter_mut().for_each(|d| *d *= scale);
+        actor.backward(params, &mut self.actor_cache, &self.dlogits, &mut self.actor_grads);
+    }
+
+    /// The critic's counterpart of [`Self::actor_pass`] (`critic_grads`, `vloss`).
+    #[allow(clippy::too_many_arguments)]
+    fn critic_pass(
+        &mut self,
+        critic: &Critic,
+        params: &[f32],
+        uses_graph: bool,
+        cfg: &TrainConfig,
+        c_n: usize,
+        n: usize,
+        scale: f32,
+    ) {
+        let t = cfg.chunk_len;
+        self.critic_grads.resize(params.len(), 0.0);
+        self.critic_grads.fill(0.0);
+        let graph = uses_graph.then_some(&self.graph);
+        let xc = SeqInput { t, c: c_n, n, obs: &self.obs, graph, reset: &self.reset, h0: &self.h_critic };
+        critic.forward(params, &mut self.critic_cache, &xc);
+        self.dvalues.resize(t * c_n, 0.0);
+        self.vloss = value_loss(
+            self.critic_cache.values(),
+            &self.old_values,
+            &self.returns,
+            cfg.clip,
+            cfg.huber_delta,
+            cfg.value_loss_coef,
+            &mut self.dvalues,
+        );
+        self.dvalues.iter_mut().for_each(|d| *d *= scale);
+        critic.backward(params, &mut self.critic_cache, &self.dvalues, &mut self.critic_grads);
+    }
+
+    /// Both networks, one after the other.
+    fn grads(&mut self, model: &Model, cfg: &TrainConfig, c_n: usize, n: usize, scale: f32) {
+        let g = model.uses_graph();
+        self.actor_pass(&model.actor, &model.actor_params, g, cfg, c_n, n, scale);
+        self.critic_pass(&model.critic, &model.critic_params, g, cfg, c_n, n, scale);
+    }
+}
+
+/// The first non-finite value a pipelined update met: minibatch number, rank of the check
+/// within a minibatch (the order the minibatch loop checks in), message.
+type NanAt = (usize, u8, String);
+
+/// The minibatch number at which either pipeline met a non-finite value (`usize::MAX`: none);
+/// both stop there.
+struct StopAt(std::sync::atomic::AtomicUsize);
+
+impl StopAt {
+    fn reached(&self, j: usize) -> bool {
+        j >= self.0.load(std::sync::atomic::Ordering::Relaxed)
+    }
+    fn set(&self, j: usize) {
+        self.0.fetch_min(j, std::sync::atomic::Ordering::Relaxed);
     }
 }
 
@@ -281,14 +336,24 @@ impl Learner {
 
         let chunks = cfg.chunks();
         let per_mb = chunks / cfg.num_mini_batch;
+        // The minibatch schedule: per epoch, the chunk ids in shuffled order (each epoch
+        // shuffles the previous epoch's order).
         let mut ids: Vec<usize> = (0..chunks).collect();
+        let orders: Vec<Vec<usize>> = (0..cfg.ppo_epochs)
+            .map(|epoch| {
+                let mut rng =
+                    rand_pcg::Pcg64Mcg::seed_from_u64(cfg.seed ^ (iteration << 20) ^ (epoch as u64) ^ 0x5EED_0F_E90C);
+                ids.shuffle(&mut rng);
+                ids.clone()
+            })
+            .collect();
+        if cfg.threads > 1 && per_mb < HALVE_AT_CHUNKS {
+            return self.update_pipelined(model, ro, cfg, iteration, &orders, per_mb);
+        }
         let mut tot = UpdateStats::default();
         let mut count = 0.0f32;
         let uses_graph = model.uses_graph();
-        for epoch in 0..cfg.ppo_epochs {
-            let mut rng =
-                rand_pcg::Pcg64Mcg::seed_from_u64(cfg.seed ^ (iteration << 20) ^ (epoch as u64) ^ 0x5EED_0F_E90C);
-            ids.shuffle(&mut rng);
+        for (epoch, ids) in orders.iter().enumerate() {
             for mb in ids.chunks(per_mb) {
                 // 2. Value normaliser sees this minibatch's returns before its loss (as MAPPO).
                 if cfg.value_norm {
@@ -302,7 +367,7 @@ impl Learner {
                 let vn = cfg.value_norm.then_some(&self.value_norm);
                 // 3. Gradients of the shards, in parallel.
                 // Large minibatches are halved across the two gradient shards; small ones
-                // (the authors' 4 chunks) stay whole, with actor and critic on two threads.
+                // (the authors' 4 chunks) stay whole (and come here only with one thread).
                 let halve = mb.len() >= HALVE_AT_CHUNKS;
                 let split = if halve { mb.len().div_ceil(GRAD_SHARDS) } else { mb.len() };
                 let parts: Vec<&[usize]> = mb.chunks(split).collect();
@@ -310,15 +375,8 @@ impl Learner {
                 let adv_norm = &self.adv_norm;
                 let ro_ref: &Rollout = ro;
                 let run = |sh: &mut GradShard, part: &[usize]| {
-                    sh.gather(ro_ref, part, cfg.chunk_len, adv_norm, vn, uses_graph);
-                    sh.grads(
-                        model_ref,
-                        cfg,
-                        part.len(),
-                        ro_ref.n,
-                        part.len() as f32 / mb.len() as f32,
-                        !halve && cfg.threads > 1,
-                    );
+                    sh.gather(ro_ref, part, cfg.chunk_len, adv_norm, vn, uses_graph, Nets::Both);
+                    sh.grads(model_ref, cfg, part.len(), ro_ref.n, part.len() as f32 / mb.len() as f32);
                 };
                 let (first, rest) = self.shards.split_at_mut(1);
                 if parts.len() > 1 && cfg.threads > 1 {
@@ -382,17 +440,135 @@ impl Learner {
                 count += 1.0;
             }
         }
-        for v in [
-            &mut tot.policy_loss,
-            &mut tot.value_loss,
-            &mut tot.entropy,
-            &mut tot.approx_kl,
-            &mut tot.clip_frac,
-            &mut tot.actor_grad_norm,
-            &mut tot.critic_grad_norm,
-        ] {
-            *v /= count.max(1.0);
-        }
-        Ok(tot)
+        Ok(mean_stats(tot, count))
     }
+
+    /// [`Self::update`] with whole minibatches on two threads: the actor's update (gather,
+    /// forward, loss, backward, clip, Adam step, minibatch after minibatch) on this thread,
+    /// the critic's (value normaliser, gather, ..., Adam step) on another. The two share
+    /// no state, so each performs exactly the arithmetic of the one-thread loop; they meet
+    /// once per update instead of once per minibatch. On a non-finite value both stop at
+    /// that minibatch and the error is the one the one-thread loop reports.
+    fn update_pipelined(
+        &mut self,
+        model: &mut Model,
+        ro: &Rollout,
+        cfg: &TrainConfig,
+        iteration: u64,
+        orders: &[Vec<usize>],
+        per_mb: usize,
+    ) -> Result<UpdateStats, NanError> {
+        let uses_graph = model.uses_graph();
+        let Model { actor, critic, actor_params, critic_params, .. } = model;
+        let Learner { actor_adam, critic_adam, value_norm, shards, adv_norm } = self;
+        let (sa, sc) = shards.split_at_mut(1);
+        let (sa, sc) = (&mut sa[0], &mut sc[0]);
+        let adv_norm: &[f32] = adv_norm;
+        let stop = StopAt(std::sync::atomic::AtomicUsize::new(usize::MAX));
+        // (minibatch number, (epoch, chunk ids)), the same sequence for both pipelines.
+        let minibatches = || {
+            orders.iter().enumerate().flat_map(|(epoch, ids)| ids.chunks(per_mb).map(move |mb| (epoch, mb))).enumerate()
+        };
+        let fail = |j: usize, rank: u8, msg: String| -> Option<NanAt> {
+            stop.set(j);
+            Some((j, rank, msg))
+        };
+        let mut actor_run = || -> (UpdateStats, f32, Option<NanAt>) {
+            let (mut tot, mut count) = (UpdateStats::default(), 0.0f32);
+            for (j, (epoch, mb)) in minibatches() {
+                if stop.reached(j) {
+                    break;
+                }
+                sa.gather(ro, mb, cfg.chunk_len, adv_norm, None, uses_graph, Nets::Actor);
+                sa.actor_pass(actor, actor_params, uses_graph, cfg, mb.len(), ro.n, 1.0);
+                let ps = sa.pstats;
+                let at = |what: &str| format!("the {what} (iteration {iteration}, epoch {epoch})");
+                if !ps.policy_loss.is_finite() {
+                    return (tot, count, fail(j, 0, at("policy loss")));
+                }
+                if !ps.entropy.is_finite() {
+                    return (tot, count, fail(j, 2, at("entropy")));
+                }
+                let norm = clip_grad_norm(&mut sa.actor_grads, cfg.max_grad_norm);
+                if !norm.is_finite() {
+                    return (tot, count, fail(j, 3, at("actor's gradient")));
+                }
+                actor_adam.step(actor_params, &sa.actor_grads);
+                tot.policy_loss += ps.policy_loss;
+                tot.entropy += ps.entropy;
+                tot.approx_kl += ps.approx_kl;
+                tot.clip_frac += ps.clip_frac;
+                tot.actor_grad_norm += norm;
+                count += 1.0;
+            }
+            (tot, count, None)
+        };
+        let critic_run = || -> (UpdateStats, f32, Option<NanAt>) {
+            let (mut tot, mut count) = (UpdateStats::default(), 0.0f32);
+            for (j, (epoch, mb)) in minibatches() {
+                if stop.reached(j) {
+                    break;
+                }
+                // The value normaliser sees this minibatch's returns before its loss (as MAPPO).
+                if cfg.value_norm {
+                    let rets: Vec<f32> = mb
+                        .iter()
+                        .flat_map(|&id| (0..cfg.chunk_len).map(move |k| id * cfg.chunk_len + k))
+                        .map(|e| ro.ret[e])
+                        .collect();
+                    value_norm.update(&rets);
+                }
+                let vn = cfg.value_norm.then_some(&*value_norm);
+                sc.gather(ro, mb, cfg.chunk_len, adv_norm, vn, uses_graph, Nets::Critic);
+                sc.critic_pass(critic, critic_params, uses_graph, cfg, mb.len(), ro.n, 1.0);
+                let at = |what: &str| format!("the {what} (iteration {iteration}, epoch {epoch})");
+                if !sc.vloss.is_finite() {
+                    return (tot, count, fail(j, 1, at("value loss")));
+                }
+                let norm = clip_grad_norm(&mut sc.critic_grads, cfg.max_grad_norm);
+                if !norm.is_finite() {
+                    return (tot, count, fail(j, 4, at("critic's gradient")));
+                }
+                critic_adam.step(critic_params, &sc.critic_grads);
+                tot.value_loss += sc.vloss;
+                tot.critic_grad_norm += norm;
+                count += 1.0;
+            }
+            (tot, count, None)
+        };
+        let ((ta, count, ea), (tc, _, ec)) = std::thread::scope(|s| {
+            let h = s.spawn(|| policy::fpmode::flushed(critic_run));
+            let a = actor_run();
+            (a, h.join().expect("critic update thread panicked"))
+        });
+        if let Some((_, _, msg)) = [ea, ec].into_iter().flatten().min_by_key(|(j, rank, _)| (*j, *rank)) {
+            return Err(NanError(msg));
+        }
+        let tot = UpdateStats {
+            policy_loss: ta.policy_loss,
+            entropy: ta.entropy,
+            approx_kl: ta.approx_kl,
+            clip_frac: ta.clip_frac,
+            actor_grad_norm: ta.actor_grad_norm,
+            value_loss: tc.value_loss,
+            critic_grad_norm: tc.critic_grad_norm,
+        };
+        Ok(mean_stats(tot, count))
+    }
+}
+
+/// Minibatch means of summed statistics.
+fn mean_stats(mut tot: UpdateStats, count: f32) -> UpdateStats {
+    for v in [
+        &mut tot.policy_loss,
+        &mut tot.value_loss,
+        &mut tot.entropy,
+        &mut tot.approx_kl,
+        &mut tot.clip_frac,
+        &mut tot.actor_grad_norm,
+        &mut tot.critic_grad_norm,
+    ] {
+        *v /= count.max(1.0);
+    }
+    tot
 }

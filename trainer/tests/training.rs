@@ -118,7 +118,8 @@ fn check_resume(spec: RunSpec, name: &str) {
 #[test]
 fn thread_count_does_not_change_the_result() {
     // 20-chunk minibatches are halved across the two gradient shards; 10-chunk ones stay
-    // whole with actor and critic on two threads: both paths must not depend on threads.
+    // whole, the actor's and the critic's updates pipelined on two threads: both paths
+    // must not depend on threads.
     for (mb, name) in [(4usize, "halved"), (8, "whole")] {
         let mut s1 = easy_spec(2);
         s1.train.threads = 1;
@@ -191,6 +192,45 @@ fn a_nan_stops_the_update_naming_the_term() {
     model.actor_params[k] = f32::NAN;
     let err = learner.update(&mut model, &mut ro, cfg, 0).err().expect("NaN must stop the update").to_string();
     assert!(err.contains("policy loss"), "{err}");
+}
+
+#[test]
+fn the_pipelined_update_names_the_same_nan_as_the_one_thread_loop() {
+    // 10-chunk minibatches with two threads: actor and critic run as separate pipelines;
+    // the error must be the one the one-thread loop reports (policy loss before value loss).
+    use trainer::ppo::Learner;
+    use trainer::rollout::Collector;
+    let mut spec = easy_spec(1);
+    spec.train.num_mini_batch = 8;
+    let cfg = spec.train.clone();
+    let fresh = || Model::new(spec.model.clone(), spec.source, 1).unwrap();
+    let mut col = Collector::new(&spec.env, cfg.seed, cfg.worlds, &fresh()).unwrap();
+    let ro = col.collect(&fresh(), cfg.seed, cfg.rollout_len, false, false, 1);
+    for (poison_actor, poison_critic, expect) in
+        [(true, false, "policy loss"), (false, true, "value loss"), (true, true, "policy loss")]
+    {
+        let mut errs = vec![];
+        for threads in [1, 2] {
+            let mut cfg = cfg.clone();
+            cfg.threads = threads;
+            let mut model = fresh();
+            if poison_actor {
+                let k = model.actor_params.len() - 1;
+                model.actor_params[k] = f32::NAN;
+            }
+            if poison_critic {
+                let k = model.critic_params.len() - 1;
+                model.critic_params[k] = f32::NAN;
+            }
+            let mut learner = Learner::new(&model, &cfg);
+            let mut ro = ro.clone();
+            errs.push(
+                learner.update(&mut model, &mut ro, &cfg, 0).err().expect("NaN must stop the update").to_string(),
+            );
+        }
+        assert!(errs[0].contains(expect), "{}", errs[0]);
+        assert_eq!(errs[0], errs[1], "threads 1 and 2 name different terms");
+    }
 }
 
 #[test]
