@@ -16,11 +16,14 @@ use std::cell::Cell;
 thread_local! {
     static FLOPS: Cell<u64> = const { Cell::new(0) };
     static SHAPES: std::cell::RefCell<Option<Vec<[usize; 3]>>> = const { std::cell::RefCell::new(None) };
+    /// Whether `SHAPES` records (a plain flag, so that `note` costs one load when off).
+    static RECORDING: Cell<bool> = const { Cell::new(false) };
 }
 
 /// Starts (or with `false` stops) recording this thread's matmul shapes `[m, k, n]`.
 pub fn record_shapes(on: bool) {
     SHAPES.with(|s| *s.borrow_mut() = if on { Some(Vec::new()) } else { None });
+    RECORDING.with(|r| r.set(on));
 }
 
 /// The matmul shapes `[m, k, n]` recorded since [`record_shapes`]`(true)`; keeps recording.
@@ -30,6 +33,9 @@ pub fn take_shapes() -> Vec<[usize; 3]> {
 
 #[inline]
 fn note(m: usize, k: usize, n: usize) {
+    if !RECORDING.with(|r| r.get()) {
+        return;
+    }
     SHAPES.with(|s| {
         if let Some(v) = s.borrow_mut().as_mut() {
             v.push([m, k, n]);
@@ -64,7 +70,15 @@ macro_rules! with_avx2 {
             }
             if $crate::ops::has_avx2() {
                 // SAFETY: the CPU supports the features `run` was compiled for.
-                unsafe { run(|| $body) }
+                // The closure must be inlined into `run` to be compiled for AVX2: without the
+                // attribute LLVM kept large bodies (the attention layers) as a separate
+                // baseline (SSE2) function.
+                unsafe {
+                    run(
+                        #[inline(always)]
+                        || $body,
+                    )
+                }
             } else {
                 $body
             }
