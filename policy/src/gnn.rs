@@ -347,18 +347,8 @@ impl Gnn {
                 Some(p) => (&p.out[..r * hid], &p.out_t[..ENTITY_ROWS * hid]),
             };
             let cc = &mut rest[0];
-            crate::with_avx2!(self.conv_fwd(
-                l,
-                params,
-                x,
-                xt,
-                &c.ef[..e * de],
-                &c.offsets[..r + 1],
-                &c.src[..e],
-                &c.ty[..e],
-                e,
-                cc
-            ));
+            let (ef, offsets, src, ty) = (&c.ef[..e * de], &c.offsets[..r + 1], &c.src[..e], &c.ty[..e]);
+            crate::with_avx2!(self.conv_fwd(l, params, x, xt, ef, offsets, src, ty, e, cc));
         }
     }
 
@@ -406,33 +396,46 @@ impl Gnn {
                 &pt[t * pw + hc..t * pw + 3 * hc]
             }
         };
+        // Pass 1: scores q_i . k_ij / sqrt(C), k_ij = W_k h_j + b_k + W_e e_ij, less their
+        // maximum over the receiver's incoming edges (per head).
+        for i in 0..r {
+            let (a, bnd) = (offsets[i] as usize, offsets[i + 1] as usize);
+            let q = &p[i * pw..i * pw + hc];
+            for k in a..bnd {
+                let kv = kv_of(k);
+                let ewk = &ew[k * hc..(k + 1) * hc];
+                for hh in 0..h {
+                    let hs = hh * hid..(hh + 1) * hid;
+                    att[k * h + hh] = ops::dot_sum(&q[hs.clone()], &kv[hs.clone()], &ewk[hs]) * scale;
+                }
+            }
+            for hh in 0..h {
+                let mut mx = f32::NEG_INFINITY;
+                for k in a..bnd {
+                    mx = mx.max(att[k * h + hh]);
+                }
+                for k in a..bnd {
+                    att[k * h + hh] -= mx;
+                }
+            }
+        }
+        // Pass 2: the exponentials of all edges in one contiguous sweep (vectorises; per
+        // receiver and head they were strided scalar calls).
+        for v in att.iter_mut() {
+            *v = ops::exp(*v);
+        }
+        // Pass 3: softmax normalisation, weighted values, skip, ReLU.
         for i in 0..r {
             let (a, bnd) = (offsets[i] as usize, offsets[i + 1] as usize);
             let prow = &p[i * pw..(i + 1) * pw];
-            let q = &prow[..hc];
             let outr = &mut out[i * hid..(i + 1) * hid];
             outr.copy_from_slice(&prow[3 * hc..]);
             if a < bnd {
-                // scores q_i . k_ij / sqrt(C), k_ij = W_k h_j + b_k + W_e e_ij
-                for k in a..bnd {
-                    let kv = kv_of(k);
-                    let ewk = &ew[k * hc..(k + 1) * hc];
-                    for hh in 0..h {
-                        let hs = hh * hid..(hh + 1) * hid;
-                        att[k * h + hh] = ops::dot_sum(&q[hs.clone()], &kv[hs.clone()], &ewk[hs]) * scale;
-                    }
-                }
                 // softmax over the receiver's incoming edges, per head
                 for hh in 0..h {
-                    let mut mx = f32::NEG_INFINITY;
-                    for k in a..bnd {
-                        mx = mx.max(att[k * h + hh]);
-                    }
                     let mut sum = 0.0f32;
                     for k in a..bnd {
-                        let v = crate::ops::exp(att[k * h + hh] - mx);
-                        att[k * h + hh] = v;
-                        sum += v;
+                        sum += att[k * h + hh];
                     }
                     let inv = 1.0 / sum;
                     for k in a..bnd {
