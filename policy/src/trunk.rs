@@ -227,13 +227,20 @@ impl Trunk {
                 let gates = &mut c.gates[row * g..(row + 1) * g];
                 let hp = &c.hp[row * hid..(row + 1) * hid];
                 let hs = &mut c.hs[row * hid..(row + 1) * hid];
+                // Per-gate slices of exactly `hid` elements: no bounds checks, so the loop
+                // vectorises whole (indexing `gir[hid + j]` kept part of it scalar).
+                let (gr, gz, gn) = (&gir[..hid], &gir[hid..2 * hid], &gir[2 * hid..3 * hid]);
+                let (hr, hz, hn) = (&ghr[..hid], &ghr[hid..2 * hid], &ghr[2 * hid..3 * hid]);
+                let (ra, rest) = gates.split_at_mut(hid);
+                let (za, na) = rest.split_at_mut(hid);
+                let na = &mut na[..hid];
                 for j in 0..hid {
-                    let r = sigmoid(gir[j] + ghr[j]);
-                    let z = sigmoid(gir[hid + j] + ghr[hid + j]);
-                    let n = crate::ops::tanh(gir[2 * hid + j] + r * ghr[2 * hid + j]);
-                    gates[j] = r;
-                    gates[hid + j] = z;
-                    gates[2 * hid + j] = n;
+                    let r = sigmoid(gr[j] + hr[j]);
+                    let z = sigmoid(gz[j] + hz[j]);
+                    let n = crate::ops::tanh(gn[j] + r * hn[j]);
+                    ra[j] = r;
+                    za[j] = z;
+                    na[j] = n;
                     hs[j] = (1.0 - z) * n + z * hp[j];
                 }
             }
@@ -334,22 +341,31 @@ impl Trunk {
                 let dhs = &c.d2[row * hid..(row + 1) * hid];
                 let cr = &mut carry[bb * hid..(bb + 1) * hid];
                 let (dgir, dghr) = (&mut dgi[row * g..(row + 1) * g], &mut dgh[row * g..(row + 1) * g]);
+                // (exact-length slices as in the forward pass)
+                let (ga, gb, gc) = (&gates[..hid], &gates[hid..2 * hid], &gates[2 * hid..3 * hid]);
+                let hn = &ghr[2 * hid..3 * hid];
+                let (dir, rest) = dgir.split_at_mut(hid);
+                let (diz, din_) = rest.split_at_mut(hid);
+                let din_ = &mut din_[..hid];
+                let (dhr, rest) = dghr.split_at_mut(hid);
+                let (dhz, dhn) = rest.split_at_mut(hid);
+                let dhn = &mut dhn[..hid];
                 for j in 0..hid {
-                    let (r, z, n) = (gates[j], gates[hid + j], gates[2 * hid + j]);
+                    let (r, z, n) = (ga[j], gb[j], gc[j]);
                     let dh = dhs[j] + cr[j];
                     let dn = dh * (1.0 - z);
                     let dzv = dh * (hp[j] - n);
                     cr[j] = dh * z; // direct path to h_{t-1}
                     let dan = dn * (1.0 - n * n);
-                    let dr = dan * ghr[2 * hid + j];
+                    let dr = dan * hn[j];
                     let dar = dr * r * (1.0 - r);
                     let daz = dzv * z * (1.0 - z);
-                    dgir[j] = dar;
-                    dgir[hid + j] = daz;
-                    dgir[2 * hid + j] = dan;
-                    dghr[j] = dar;
-                    dghr[hid + j] = daz;
-                    dghr[2 * hid + j] = dan * r;
+                    dir[j] = dar;
+                    diz[j] = daz;
+                    din_[j] = dan;
+                    dhr[j] = dar;
+                    dhz[j] = daz;
+                    dhn[j] = dan * r;
                 }
             }
             // carry += dgh_t W_hh; rows whose state was reset do not reach h_{t-1}.
