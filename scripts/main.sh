@@ -3,9 +3,9 @@
 # Target task with 3 agents and the transfer recipe (`--preset transfer`: the mean
 # in layer 0, obstacles drawn from 0..10 per episode; trainer/SCALING.md), prints
 # its evaluation table, then evaluates the same policy with 3, 7, 10 and 15 agents
-# (obstacles 0..10, 100 greedy episodes each), and finally runs it with 15 agents
-# as a swarm (one agent process each over iceoryx2 shared memory, 20 greedy
-# episodes) and prints the swarm's metrics and decentralisation latency.
+# (obstacles 0..10, 100 greedy episodes each), and finally plays 20 episodes with
+# 15 agents both in process and as a swarm (one agent process each over iceoryx2
+# shared memory) and prints both results and the swarm's decentralisation latency.
 #
 #   scripts/main.sh [TRAINER_TRAIN_ARGS...]    e.g. --preset paper (the authors' settings, 2M env-steps)
 #
@@ -30,5 +30,10 @@ for m in 3 7 10 15; do
 done
 SWARM_AGENTS="${SWARM_AGENTS:-15}"
 echo
-echo "running the trained policy as a swarm: a world server + $SWARM_AGENTS agent processes, obstacles 0..10, 20 greedy episodes"
-scripts/launch-swarm.sh --agents "$SWARM_AGENTS" --obstacles 0..10 --episodes 20 --greedy --checkpoint "$OUT" --bin-dir "$BIN"
+echo "the same 20 episodes with $SWARM_AGENTS agents, in process and as a swarm (a world server + $SWARM_AGENTS agent processes):"
+printf '%-12s %s\n' "in-process" "$("$BIN/trainer" eval --checkpoint "$OUT" --agents "$SWARM_AGENTS" --obstacles 0..10 --episodes 20 --seed 1 --json)"
+# `trainer eval --seed S` plays episode 1 of worlds 0..E-1 of the run seeded S + 0xE7A1000000
+# (trainer::eval::EVAL_SEED_OFFSET);
+# the swarm with 20 worlds, one episode each, and that seed plays the same episodes.
+scripts/launch-swarm.sh --agents "$SWARM_AGENTS" --obstacles 0..10 --worlds 20 --episodes 1 --greedy \
+    --seed $((0xE7A1000000 + 1)) --checkpoint "$OUT" --bin-dir "$BIN"
