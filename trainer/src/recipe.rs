@@ -57,6 +57,11 @@ impl Preset {
 /// The transfer preset's training collision penalty (the paper's is 5).
 pub const TRANSFER_COLLISION_PENALTY: f32 = 10.0;
 
+/// Coverage trains without a collision penalty (evaluations keep the task's 1):
+/// with 3 agents, the fast preset and 480k env-steps, greedy S was 100% trained
+/// with 0, 70% with the task's 1 and 0% with Target's 5 (trainer/README.md).
+pub const COVERAGE_TRAINING_COLLISION_PENALTY: f32 = 0.0;
+
 /// The spec of `method` on `task` with `agents` agents (and the task's default
 /// obstacles) under `preset`, seed `seed`; the budget is the preset's for that N.
 pub fn spec(task: Task, agents: usize, method: Method, preset: Preset, seed: u64) -> Result<RunSpec, String> {
@@ -66,6 +71,9 @@ pub fn spec(task: Task, agents: usize, method: Method, preset: Preset, seed: u64
     train.seed = seed;
     train.env_steps = preset.env_steps(agents);
     preset.shape(&mut env, &mut model);
+    if task == Task::Coverage && env.collision_penalty.is_none() {
+        env.collision_penalty = Some(COVERAGE_TRAINING_COLLISION_PENALTY);
+    }
     let source = match method {
         Method::Informarl => ObsSource::Graph,
         Method::InformarlConcatCritic => {
@@ -83,4 +91,21 @@ pub fn spec(task: Task, agents: usize, method: Method, preset: Preset, seed: u64
         }
     };
     Ok(RunSpec { env, algorithm: AlgorithmKind::Mappo, model, source, train, offpolicy: None })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn coverage_trains_without_the_collision_penalty_and_target_with_its_own() {
+        let cov = spec(Task::Coverage, 3, Method::Informarl, Preset::Fast, 1).unwrap();
+        assert_eq!(cov.env.collision_penalty, Some(COVERAGE_TRAINING_COLLISION_PENALTY));
+        // Evaluations report the task's own reward (penalty 1).
+        assert_eq!(cov.env.with_paper_reward().collision_penalty, None);
+        let tgt = spec(Task::Target, 3, Method::Informarl, Preset::Fast, 1).unwrap();
+        assert_eq!(tgt.env.collision_penalty, None);
+        let tr = spec(Task::Target, 3, Method::Informarl, Preset::Transfer, 1).unwrap();
+        assert_eq!(tr.env.collision_penalty, Some(TRANSFER_COLLISION_PENALTY));
+    }
 }

@@ -7,9 +7,10 @@
 //!   re-solved after every step.
 //! - Team reward: minus the mean assigned distance, minus the collision
 //!   penalty per collision event of the step (the events Target penalises),
-//!   1 per event as in the multi-agent particle environment's spread task.
-//!   (With Target's 5, collisions outweighed progress about tenfold and
-//!   greedy S stayed at 0%: trainer/SCALING.md.)
+//!   1 per event as in the multi-agent particle environment's spread task
+//!   (Target's 5 outweighs the mean assigned distance, about 0.5, tenfold).
+//!   The trainer trains Coverage without the penalty by default and reports
+//!   this reward (trainer/README.md, "Coverage").
 //! - T: first step at which every assigned distance is below 0.05, / episode
 //!   length (1 if never); success: that happened.
 
