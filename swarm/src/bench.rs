@@ -83,8 +83,23 @@ fn one(exe: &Path, n: usize, brain: BenchBrain, episodes: u64, dense: bool) -> R
     let mut cfg = WorldConfig::new(&run, episodes).scaled_for(n);
     cfg.step_deadline = core::time::Duration::from_millis(2000 + 20 * n as u64);
     let res = run_world_server(&crate::Ipc::new(), &cfg, &mut sim);
+    // The agents end with the world's shutdown; a wait with a deadline, then a kill (also at once
+    // when this process was asked to stop), so a bench that was interrupted or went wrong never
+    // hangs on its children.
+    let stop_by = std::time::Instant::now() + core::time::Duration::from_secs(10 + n as u64 / 8);
     for c in children.iter_mut() {
-        let _ = c.wait();
+        loop {
+            match c.try_wait() {
+                Ok(None) => {}
+                Ok(Some(_)) | Err(_) => break,
+            }
+            if crate::runtime::termination_requested() || std::time::Instant::now() >= stop_by {
+                let _ = c.kill();
+                let _ = c.wait();
+                break;
+            }
+            std::thread::sleep(core::time::Duration::from_millis(20));
+        }
     }
     if let Ok(r) = crate::runtime::Run::new(&run) {
         let _ = r.cleanup::<iceoryx2::prelude::ipc::Service>();
@@ -115,7 +130,13 @@ pub fn run_bench(
     let mut rows = Vec::new();
     for &n in agents {
         let bare = one(agent_exe, n, BenchBrain::Toy(0), episodes, dense)?;
+        if crate::runtime::termination_requested() {
+            return Err(format!("interrupted while measuring N = {n}"));
+        }
         let step = one(agent_exe, n, brain, episodes, dense)?;
+        if crate::runtime::termination_requested() {
+            return Err(format!("interrupted while measuring N = {n}"));
+        }
         let row = BenchRow { agents: n, rounds, bare, step };
         each(&row);
         rows.push(row);
