@@ -611,15 +611,15 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
 
 /// A checkpoint's model and the worlds to run it in: its training worlds with
 /// the paper's reward, with the agent count, obstacles and spawn scale overridden.
-fn load_for_eval(
-    checkpoint: &std::path::Path,
+/// The world an evaluation runs in: the training world with the paper's reward and
+/// the agent count, obstacles and spawn scale overridden where given.
+fn eval_env(
+    trained: &EnvConfig,
     agents: Option<usize>,
     obstacles: Option<&str>,
     spawn_scale: Option<f32>,
-) -> Result<(trainer::model::Model, EnvConfig), Usage> {
-    let path = trainer::ckpt::resolve(checkpoint).map_err(|e| Usage(format!("--checkpoint: {e}")))?;
-    let (spec, model) = trainer::ckpt::load_model(&path).map_err(|e| Usage(format!("--checkpoint: {e}")))?;
-    let mut env = spec.env.with_paper_reward();
+) -> Result<EnvConfig, Usage> {
+    let mut env = trained.with_paper_reward();
     if let Some(n) = agents {
         env.agents = n;
     }
@@ -632,6 +632,31 @@ fn load_for_eval(
         env.obstacles_max = hi;
     }
     env.validate().map_err(|e| Usage(e.to_string()))?;
+    Ok(env)
+}
+
+/// Prints an evaluation: one JSON object, or the summary table's header and row.
+fn print_eval(rep: &MetricsSummary, env: &EnvConfig, json: bool) {
+    if json {
+        println!("{}", serde_json::json!({"reward": rep.reward, "T": rep.t, "col": rep.col, "S": rep.s}));
+    } else {
+        println!("{}", MetricsSummary::header());
+        println!(
+            "{}",
+            rep.row(&format!("{} N={} M={}..{}", env.task.name(), env.agents, env.obstacles_min, env.obstacles_max))
+        );
+    }
+}
+
+fn load_for_eval(
+    checkpoint: &std::path::Path,
+    agents: Option<usize>,
+    obstacles: Option<&str>,
+    spawn_scale: Option<f32>,
+) -> Result<(trainer::model::Model, EnvConfig), Usage> {
+    let path = trainer::ckpt::resolve(checkpoint).map_err(|e| Usage(format!("--checkpoint: {e}")))?;
+    let (spec, model) = trainer::ckpt::load_model(&path).map_err(|e| Usage(format!("--checkpoint: {e}")))?;
+    let env = eval_env(&spec.env, agents, obstacles, spawn_scale)?;
     if !model.uses_graph() && env.agents != spec.env.agents {
         return Err(Usage(format!(
             "this RMAPPO checkpoint was trained with {} agents and its critic and global observation fix that number; only InforMARL transfers to other N",
@@ -650,15 +675,7 @@ fn cmd_eval(a: EvalArgs) -> Result<(), Usage> {
         return Err(Usage("--episodes must be at least 1".into()));
     }
     let rep = evaluate(&model, &env, a.episodes, a.seed, a.threads).map_err(Usage)?;
-    if a.json {
-        println!("{}", serde_json::json!({"reward": rep.reward, "T": rep.t, "col": rep.col, "S": rep.s}));
-    } else {
-        println!("{}", MetricsSummary::header());
-        println!(
-            "{}",
-            rep.row(&format!("{} N={} M={}..{}", env.task.name(), env.agents, env.obstacles_min, env.obstacles_max))
-        );
-    }
+    print_eval(&rep, &env, a.json);
     Ok(())
 }
 
@@ -670,7 +687,6 @@ fn eval_offpolicy(a: EvalArgs) -> Result<(), Usage> {
     if a.episodes == 0 {
         return Err(Usage("--episodes must be at least 1".into()));
     }
-    let mut env = spec.env.with_paper_reward();
     if let Some(n) = a.agents {
         if n != spec.env.agents {
             return Err(Usage(format!(
@@ -680,25 +696,9 @@ fn eval_offpolicy(a: EvalArgs) -> Result<(), Usage> {
             )));
         }
     }
-    if let Some(v) = a.spawn_scale {
-        env.spawn_scale = v;
-    }
-    if let Some(s) = a.obstacles.as_deref() {
-        let (lo, hi) = parse_obstacles(s)?;
-        env.obstacles_min = lo;
-        env.obstacles_max = hi;
-    }
-    env.validate().map_err(|e| Usage(e.to_string()))?;
+    let env = eval_env(&spec.env, None, a.obstacles.as_deref(), a.spawn_scale)?;
     let rep = algo.evaluate_greedy(&env, a.episodes, a.seed).map_err(Usage)?;
-    if a.json {
-        println!("{}", serde_json::json!({"reward": rep.reward, "T": rep.t, "col": rep.col, "S": rep.s}));
-    } else {
-        println!("{}", MetricsSummary::header());
-        println!(
-            "{}",
-            rep.row(&format!("{} N={} M={}..{}", env.task.name(), env.agents, env.obstacles_min, env.obstacles_max))
-        );
-    }
+    print_eval(&rep, &env, a.json);
     Ok(())
 }
 
