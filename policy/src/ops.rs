@@ -445,26 +445,9 @@ pub(crate) mod testutil {
         eps: f32,
         tol: f64,
         floor: f64,
-        mut f: impl FnMut(&[f32]) -> f64,
+        f: impl FnMut(&[f32]) -> f64,
     ) {
-        let mut worst = 0.0f64;
-        let mut n = 0;
-        for k in idx {
-            let x0 = x[k];
-            x[k] = x0 + eps;
-            let fp = f(x);
-            x[k] = x0 - eps;
-            let fm = f(x);
-            x[k] = x0;
-            let fd = (fp - fm) / (2.0 * eps as f64);
-            let an = analytic[k] as f64;
-            let err = (fd - an).abs() / floor.max(fd.abs().max(an.abs()));
-            worst = worst.max(err);
-            assert!(err < tol, "{name}[{k}]: finite difference {fd:.6} vs analytic {an:.6} (rel err {err:.2e})");
-            n += 1;
-        }
-        assert!(n > 0, "{name}: nothing checked");
-        eprintln!("{name}: {n} entries, worst rel err {worst:.2e}");
+        fd_check_steps(name, x, analytic, idx, &[eps], tol, floor, f);
     }
 
     /// [`fd_check`] for functions with kinks (ReLU, `|.|`): each entry's error is the
@@ -477,6 +460,22 @@ pub(crate) mod testutil {
         idx: impl IntoIterator<Item = usize>,
         eps: f32,
         tol: f64,
+        f: impl FnMut(&[f32]) -> f64,
+    ) {
+        fd_check_steps(name, x, analytic, idx, &[eps, eps / 3.0, eps / 10.0], tol, 1.0, f);
+    }
+
+    /// Central differences at each step size in `steps`; an entry passes when its
+    /// smallest error `|fd - an| / max(|fd|, |an|, floor)` is below `tol`.
+    #[allow(clippy::too_many_arguments)]
+    fn fd_check_steps(
+        name: &str,
+        x: &mut [f32],
+        analytic: &[f32],
+        idx: impl IntoIterator<Item = usize>,
+        steps: &[f32],
+        tol: f64,
+        floor: f64,
         mut f: impl FnMut(&[f32]) -> f64,
     ) {
         let mut worst = 0.0f64;
@@ -485,14 +484,14 @@ pub(crate) mod testutil {
             let x0 = x[k];
             let an = analytic[k] as f64;
             let mut best = (f64::INFINITY, 0.0);
-            for step in [eps, eps / 3.0, eps / 10.0] {
+            for &step in steps {
                 x[k] = x0 + step;
                 let fp = f(x);
                 x[k] = x0 - step;
                 let fm = f(x);
                 x[k] = x0;
                 let fd = (fp - fm) / (2.0 * step as f64);
-                let err = (fd - an).abs() / 1f64.max(fd.abs().max(an.abs()));
+                let err = (fd - an).abs() / floor.max(fd.abs().max(an.abs()));
                 if err < best.0 {
                     best = (err, fd);
                 }
