@@ -1,0 +1,59 @@
+//! Shared by the swarm-collector tests: train the same seeded run in process and
+//! through the swarm and check that both reach exactly the same result.
+
+use std::path::PathBuf;
+use trainer::config::TrainConfig;
+use trainer::model::ObsSource;
+use trainer::run::{train, CollectorKind, RunOptions, RunSpec};
+use world_server::EnvConfig;
+
+/// Trains 3 agents (0..3 obstacles) for `iterations` iterations of `worlds` worlds in
+/// process and through the swarm, in a fresh folder under the temp dir named by `tag`;
+/// asserts `iterations` metrics lines with equal team rewards and policy losses and
+/// equal final weights. Returns the folder (the swarm run is `swarm/`); the caller
+/// removes it.
+pub fn swarm_trains_as_in_process(tag: &str, worlds: usize, iterations: u64, num_mini_batch: usize) -> PathBuf {
+    let env = EnvConfig { agents: 3, obstacles_min: 0, obstacles_max: 3, ..EnvConfig::default() };
+    let tc = TrainConfig {
+        worlds,
+        env_steps: iterations * worlds as u64 * 25,
+        ppo_epochs: 2,
+        num_mini_batch,
+        checkpoint_every: iterations as _,
+        eval_every: 0,
+        ..TrainConfig::default()
+    };
+    let spec = RunSpec {
+        env,
+        algorithm: Default::default(),
+        model: policy::ModelConfig::default(),
+        source: ObsSource::Graph,
+        train: tc,
+        offpolicy: None,
+    };
+    let base = std::env::temp_dir().join(format!("informarl-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&base);
+    let run = |kind: CollectorKind, name: &str| {
+        let opts = RunOptions { out: base.join(name), collector: kind, ..Default::default() };
+        train(&spec, &opts).unwrap_or_else(|e| panic!("{name}: {e}"))
+    };
+    let a = run(CollectorKind::InProcess, "in-process");
+    let b = run(CollectorKind::Swarm, "swarm");
+    let la = trainer::plot::read_metrics(&base.join("in-process")).unwrap();
+    let lb = trainer::plot::read_metrics(&base.join("swarm")).unwrap();
+    assert_eq!(la.len() as u64, iterations);
+    assert_eq!(lb.len() as u64, iterations);
+    for (x, y) in la.iter().zip(&lb) {
+        assert_eq!(x.train_reward, y.train_reward, "iteration {}: team rewards differ", x.iteration);
+        assert_eq!(
+            x.stats.mappo().unwrap().policy_loss,
+            y.stats.mappo().unwrap().policy_loss,
+            "iteration {}: losses differ",
+            x.iteration
+        );
+    }
+    let (ma, mb) = (a.algorithm.model().unwrap(), b.algorithm.model().unwrap());
+    assert!(ma.actor_params == mb.actor_params, "actor weights differ");
+    assert!(ma.critic_params == mb.critic_params, "critic weights differ");
+    base
+}
