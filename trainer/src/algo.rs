@@ -35,13 +35,13 @@ pub enum AlgorithmKind {
     Qmix,
     /// VDN (MLP; the authors' `mvdn`).
     Vdn,
-    /// Recurrent MADDPG (not implemented yet).
+    /// Recurrent MADDPG (GRU actors and critics over whole episodes).
     Rmaddpg,
-    /// Recurrent MATD3 (not implemented yet).
+    /// Recurrent MATD3.
     Rmatd3,
-    /// Recurrent QMIX (the authors' `qmix`; not implemented yet).
+    /// Recurrent QMIX (the authors' `qmix`).
     Rqmix,
-    /// Recurrent VDN (the authors' `vdn`; not implemented yet).
+    /// Recurrent VDN (the authors' `vdn`).
     Rvdn,
 }
 

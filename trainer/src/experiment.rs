@@ -29,7 +29,7 @@ use world_server::{EnvConfig, MetricsSummary, ObsMode, Task};
 /// The experiments.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Name {
-    /// Table 1: InforMARL and RMAPPO (global, local, neighbourhood observations) on Target, N = 3, 7, 10.
+    /// Table 1: InforMARL, RMAPPO (global, local, neighbourhood observations) and the off-policy baselines (global) on Target, N = 3, 7, 10.
     Compare,
     /// Table 2: trained with n = 3, 7, 10 agents (and the transfer preset's mix), tested with m = 3, 7, 10, 15, obstacles 0..10.
     Transfer,
@@ -71,6 +71,10 @@ pub struct Options {
     pub episodes: usize,
     /// Worker threads.
     pub threads: usize,
+    /// `compare` only: the methods to run (empty: all of its rows).
+    pub methods: Vec<Method>,
+    /// `compare` and `transfer` only: the training agent counts to run (empty: 3, 7 and 10).
+    pub agents: Vec<usize>,
     /// Only print the plan and the estimate.
     pub dry_run: bool,
     /// The command line, for RESULTS.md.
@@ -155,32 +159,44 @@ pub fn plan(o: &Options) -> Result<Plan, String> {
         ..EnvConfig::new(Task::Target, n, 3)
     };
     let note;
+    if !o.methods.is_empty() && o.name != Name::Compare {
+        return Err("--methods applies to `compare` only".into());
+    }
+    if !o.agents.is_empty() && !matches!(o.name, Name::Compare | Name::Transfer) {
+        return Err("--agents applies to `compare` and `transfer` only".into());
+    }
+    let train_ns: Vec<usize> = if o.agents.is_empty() { vec![3, 7, 10] } else { o.agents.clone() };
+    if let Some(&n) = train_ns.iter().find(|&&n| n == 0) {
+        return Err(format!("--agents {n}: an agent count must be at least 1"));
+    }
     match o.name {
         Name::Compare => {
-            let methods = [
-                (Method::Informarl, "InforMARL (local)"),
-                (Method::Rmappo(ObsMode::Global), "RMAPPO global"),
-                (Method::Rmappo(ObsMode::Local), "RMAPPO local"),
-                (Method::Rmappo(ObsMode::Neighbourhood), "RMAPPO neighbourhood"),
+            let mut methods = vec![
+                Method::Informarl,
+                Method::Rmappo(ObsMode::Global),
+                Method::Rmappo(ObsMode::Local),
+                Method::Rmappo(ObsMode::Neighbourhood),
             ];
-            for n in [3usize, 7, 10] {
-                for (m, name) in methods {
+            methods.extend(recipe::OFF_POLICY_KINDS.iter().map(|&k| Method::OffPolicy(k, ObsMode::Global)));
+            if !o.methods.is_empty() {
+                methods = o.methods.clone();
+            }
+            for &n in &train_ns {
+                for &m in &methods {
                     let group = format!("{}-target-n{n}", m.label());
                     add_group(group.clone(), &|s| job_spec(Task::Target, n, m, o, s))?;
-                    let p = match (m, n) {
-                        (Method::Informarl, 3) => paper(205.24, 0.17, 1.45, 100.0),
-                        (Method::Informarl, 7) => paper(399.01, 0.37, 3.72, 100.0),
-                        (Method::Informarl, 10) => paper(429.14, 0.39, 4.73, 100.0),
-                        (Method::Rmappo(ObsMode::Global), 3) => paper(173.13, 0.41, 0.67, 96.0),
-                        (Method::Rmappo(ObsMode::Global), 7) => paper(327.39, 0.44, 4.29, 88.0),
-                        (Method::Rmappo(ObsMode::Global), 10) => paper(366.81, 0.44, 6.93, 79.0),
-                        _ => Paper::default(),
-                    };
                     let test = job_spec(Task::Target, n, m, o, 1)?.env.with_paper_reward();
-                    cells.push(Cell { group, label: format!("{name}, N={n}"), test, per_agent: false, paper: p });
+                    cells.push(Cell {
+                        group,
+                        label: format!("{}, N={n}", compare_row_name(m)),
+                        test,
+                        per_agent: false,
+                        paper: table1(m, n),
+                    });
                 }
             }
-            note = "The paper reports RMAPPO's local and neighbourhood modes as learning curves only (its Figure 2). \
+            note = "The paper reports RMAPPO's local and neighbourhood modes as learning curves only (its Figure 2); \
+                    the off-policy rows' numbers are its appendix table's (global observations). \
                     Its T of 0.17 at N = 3 is below the physical bound of 0.30 (docs/REFERENCE.md).";
         }
         Name::Transfer => {
@@ -202,7 +218,7 @@ pub fn plan(o: &Options) -> Result<Plan, String> {
                 };
                 paper(v.0, v.1, v.2, v.3)
             };
-            for n in [3usize, 7, 10] {
+            for &n in &train_ns {
                 let group = format!("informarl-target-n{n}");
                 add_group(group.clone(), &|s| job_spec(Task::Target, n, Method::Informarl, o, s))?;
                 for m in [3usize, 7, 10, 15] {
@@ -301,6 +317,62 @@ pub fn plan(o: &Options) -> Result<Plan, String> {
         }
     }
     Ok(Plan { jobs, cells, note })
+}
+
+/// The row name of a method in the `compare` table.
+fn compare_row_name(m: Method) -> String {
+    match m {
+        Method::Informarl => "InforMARL (local)".into(),
+        Method::InformarlConcatCritic => "InforMARL, concatenated-observation critic".into(),
+        Method::Rmappo(ObsMode::Global) => "RMAPPO global".into(),
+        Method::Rmappo(ObsMode::Local) => "RMAPPO local".into(),
+        Method::Rmappo(ObsMode::Neighbourhood) => "RMAPPO neighbourhood".into(),
+        Method::OffPolicy(k, mode) => {
+            let mode = match mode {
+                ObsMode::Global => "global",
+                ObsMode::Local => "local",
+                ObsMode::Neighbourhood => "neighbourhood",
+            };
+            format!("{} {mode}", k.name().to_uppercase())
+        }
+    }
+}
+
+/// The paper's Table 1 (and, for the MLP off-policy variants, its appendix
+/// table) on Target with `n` agents: reward, T, #col, S%.
+fn table1(m: Method, n: usize) -> Paper {
+    use crate::algo::AlgorithmKind as K;
+    let rows: [(f32, f32, f32, f32); 3] = match m {
+        Method::Informarl => [(205.24, 0.17, 1.45, 100.0), (399.01, 0.37, 3.72, 100.0), (429.14, 0.39, 4.73, 100.0)],
+        Method::Rmappo(ObsMode::Global) => {
+            [(173.13, 0.41, 0.67, 96.0), (327.39, 0.44, 4.29, 88.0), (366.81, 0.44, 6.93, 79.0)]
+        }
+        Method::OffPolicy(k, ObsMode::Global) => match k {
+            K::Maddpg => [(-100.73, 0.97, 1.60, 5.0), (-206.07, 0.98, 6.01, 0.0), (-210.43, 1.00, 9.26, 0.0)],
+            K::Rmaddpg => [(10.73, 0.75, 1.72, 23.0), (-122.07, 0.95, 4.61, 3.0), (-127.98, 1.00, 7.39, 0.0)],
+            K::Matd3 => [(-90.31, 0.98, 1.11, 5.0), (-169.08, 0.99, 1.98, 1.0), (-173.20, 1.00, 3.50, 0.0)],
+            K::Rmatd3 => [(105.49, 0.51, 1.62, 67.0), (-128.93, 0.96, 3.67, 6.0), (-131.72, 0.99, 5.94, 1.0)],
+            K::Qmix => [(-54.24, 0.84, 0.71, 7.0), (-288.81, 0.97, 3.92, 0.0), (-273.46, 1.00, 5.98, 0.0)],
+            K::Rqmix => [(19.21, 0.77, 0.83, 28.0), (-83.41, 0.85, 5.83, 12.0), (-76.98, 0.96, 8.65, 2.0)],
+            K::Vdn => [(18.86, 0.67, 1.56, 27.0), (39.87, 0.64, 4.62, 23.0), (43.23, 0.73, 5.79, 19.0)],
+            K::Rvdn => [(64.04, 0.62, 0.57, 45.0), (140.94, 0.62, 3.42, 47.0), (157.63, 0.64, 4.93, 43.0)],
+            K::Mappo => return Paper::default(),
+        },
+        _ => return Paper::default(),
+    };
+    match n {
+        3 => rows[0],
+        7 => rows[1],
+        10 => rows[2],
+        _ => return Paper::default(),
+    }
+    .into()
+}
+
+impl From<(f32, f32, f32, f32)> for Paper {
+    fn from(v: (f32, f32, f32, f32)) -> Self {
+        paper(v.0, v.1, v.2, v.3)
+    }
 }
 
 /// What a finished job left in its folder (`done.json`).
@@ -452,9 +524,8 @@ pub fn run(o: &Options) -> Result<(), String> {
             let m: MetricsSummary = match read_json(&file) {
                 Some(m) => m,
                 None => {
-                    let ck = crate::ckpt::resolve(&runs.join(&key)).map_err(|e| format!("{key}: {e}"))?;
-                    let (_, model) = crate::ckpt::load_model(&ck)?;
-                    let m = crate::eval::evaluate(&model, &c.test, o.episodes, seed, o.threads)?;
+                    let m = evaluate_run(&runs.join(&key), &c.test, o.episodes, seed, o.threads)
+                        .map_err(|e| format!("{key}: {e}"))?;
                     write_json(&file, &m)?;
                     m
                 }
@@ -478,6 +549,25 @@ pub fn run(o: &Options) -> Result<(), String> {
     print!("{md}");
     eprintln!("wrote {} and {} plots in {}", path.display(), groups.len(), plots.display());
     Ok(())
+}
+
+/// Greedy evaluation of the latest checkpoint of the run in `dir` (MAPPO or
+/// off-policy) over `episodes` episodes of `test`.
+fn evaluate_run(
+    dir: &Path,
+    test: &EnvConfig,
+    episodes: usize,
+    seed: u64,
+    threads: usize,
+) -> Result<MetricsSummary, String> {
+    if crate::offpolicy::ckpt::is_offpolicy(dir) {
+        let path = crate::offpolicy::ckpt::resolve(dir)?;
+        let (_, algo, _) = crate::offpolicy::ckpt::load(&path)?;
+        return algo.evaluate_greedy(test, episodes, seed);
+    }
+    let ck = crate::ckpt::resolve(dir)?;
+    let (_, model) = crate::ckpt::load_model(&ck)?;
+    crate::eval::evaluate(&model, test, episodes, seed, threads)
 }
 
 fn slug(s: &str) -> String {
@@ -558,6 +648,8 @@ mod tests {
             env_steps: None,
             episodes: 100,
             threads: 2,
+            methods: vec![],
+            agents: vec![],
             dry_run: true,
             command: String::new(),
         }
@@ -581,8 +673,12 @@ mod tests {
             }
         }
         let t = plan(&opts(Name::Compare)).unwrap();
-        assert_eq!(t.cells.len(), 12);
+        assert_eq!(t.cells.len(), 36, "12 methods x N = 3, 7, 10");
         assert_eq!(t.cells[0].paper.s, Some(100.0));
+        assert!(t
+            .jobs
+            .iter()
+            .any(|j| j.spec.algorithm == crate::algo::AlgorithmKind::Rvdn && j.spec.train.worlds == 1));
         let tr = plan(&opts(Name::Transfer)).unwrap();
         assert!(tr.cells.iter().all(|c| c.test.obstacles_max == 10 && c.per_agent));
         let tasks = plan(&opts(Name::Tasks)).unwrap();
@@ -606,5 +702,31 @@ mod tests {
         assert!(tr.jobs.iter().all(|j| j.spec.model.layer0_agg == policy::Layer0Agg::Mean
             && j.spec.env.obstacles_max == 10
             && j.spec.train.env_steps == crate::config::TRANSFER_ENV_STEPS));
+    }
+
+    #[test]
+    fn compare_takes_a_subset_of_methods_and_agent_counts_with_the_papers_numbers() {
+        let o = Options {
+            methods: vec![Method::parse("qmix-global").unwrap(), Method::parse("informarl").unwrap()],
+            agents: vec![3, 7],
+            ..opts(Name::Compare)
+        };
+        let p = plan(&o).unwrap();
+        let labels: Vec<&str> = p.cells.iter().map(|c| c.label.as_str()).collect();
+        assert_eq!(
+            labels,
+            ["QMIX global, N=3", "InforMARL (local), N=3", "QMIX global, N=7", "InforMARL (local), N=7"]
+        );
+        assert_eq!(p.cells[0].paper.reward, Some(-54.24));
+        assert_eq!(p.cells[2].paper.s, Some(0.0));
+        let q = p.jobs.iter().find(|j| j.group == "qmix-global-target-n3").unwrap();
+        assert_eq!(q.spec.algorithm, crate::algo::AlgorithmKind::Qmix);
+        assert!(q.spec.offpolicy.is_some() && q.spec.train.worlds == 128);
+        assert!(plan(&Options { methods: o.methods.clone(), ..opts(Name::Tasks) }).is_err());
+        assert!(plan(&Options { agents: vec![0], ..opts(Name::Transfer) }).is_err());
+        assert!(Method::parse("qmix-sideways").unwrap_err().contains("rvdn-nbd"));
+        let tr = plan(&Options { agents: vec![7], ..opts(Name::Transfer) }).unwrap();
+        assert_eq!(tr.cells.len(), 4);
+        assert_eq!(tr.cells[1].paper.col, Some(0.66));
     }
 }

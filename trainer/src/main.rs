@@ -323,6 +323,14 @@ struct ExperimentArgs {
     /// Worker threads.
     #[arg(long, default_value_t = 2)]
     threads: usize,
+    /// compare only: the methods to run, comma-separated (default: all of its rows):
+    /// informarl, rmappo-global|local|nbd, and maddpg, rmaddpg, matd3, rmatd3, qmix,
+    /// rqmix, vdn, rvdn, each with -global, -local or -nbd.
+    #[arg(long, value_delimiter = ',')]
+    methods: Vec<String>,
+    /// compare and transfer only: the training agent counts, comma-separated (default: 3,7,10).
+    #[arg(long, value_delimiter = ',')]
+    agents: Vec<usize>,
     /// Print the jobs and the time estimate only.
     #[arg(long)]
     dry_run: bool,
@@ -448,21 +456,18 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
         ObsModeArg::Global => ObsMode::Global,
         ObsModeArg::Nbd => ObsMode::Neighbourhood,
     };
-    let method = match a.model {
-        ModelArg::Informarl => Method::Informarl,
+    let method = match (a.model, a.model.off_policy()) {
+        (ModelArg::Informarl, _) => Method::Informarl,
+        (_, Some(kind)) => Method::OffPolicy(kind, mode),
         _ => Method::Rmappo(mode),
     };
     // The preset's run, then the command line's overrides.
     let mut spec = recipe::spec(task, a.world.agents, method, a.preset, a.seed).map_err(Usage)?;
     apply_world_args(&a.world, &mut spec.env)?;
     let tc = &mut spec.train;
-    let recurrent_op = a.model.off_policy().is_some_and(|k| k.is_recurrent());
-    tc.worlds = a.worlds.unwrap_or(if recurrent_op { 1 } else { 128 });
-    if recurrent_op {
-        // One episode per iteration: checkpoints and evaluations as often in env-steps
-        // as with 128 worlds (unless set below).
-        tc.checkpoint_every *= 128;
-        tc.eval_every *= 128;
+    // (The recipe's default: 128 worlds; one for the recurrent off-policy models.)
+    if let Some(w) = a.worlds {
+        tc.worlds = w;
     }
     tc.threads = a.threads;
     tc.eval_episodes = a.eval_episodes;
@@ -504,8 +509,10 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
     }
     tc.validate().map_err(|e| Usage(e.to_string()))?;
     if let Some(kind) = a.model.off_policy() {
-        let mut oc = trainer::offpolicy::OffPolicyConfig::authors(kind);
-        oc.share_policy = a.share_policy.unwrap_or(kind != AlgorithmKind::Rmaddpg);
+        let mut oc = spec.offpolicy.clone().unwrap_or_else(|| trainer::offpolicy::OffPolicyConfig::authors(kind));
+        if let Some(v) = a.share_policy {
+            oc.share_policy = v;
+        }
         if let Some(v) = a.buffer_size {
             oc.buffer_size = v;
         }
@@ -702,6 +709,32 @@ fn eval_offpolicy(a: EvalArgs) -> Result<(), Usage> {
     Ok(())
 }
 
+fn cmd_experiment(a: ExperimentArgs) -> Result<(), Usage> {
+    if a.seeds == 0 || a.episodes == 0 {
+        return Err(Usage("--seeds and --episodes must be at least 1".into()));
+    }
+    let methods = a
+        .methods
+        .iter()
+        .map(|m| trainer::recipe::Method::parse(m.trim()))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| Usage(format!("--methods: {e}")))?;
+    let o = trainer::experiment::Options {
+        name: a.name,
+        seeds: a.seeds,
+        out: a.out.clone().unwrap_or_else(|| PathBuf::from("experiments").join(a.name.as_str())),
+        preset: a.preset,
+        env_steps: a.env_steps,
+        episodes: a.episodes,
+        threads: a.threads,
+        methods,
+        agents: a.agents,
+        dry_run: a.dry_run,
+        command: std::iter::once("trainer".to_string()).chain(std::env::args().skip(1)).collect::<Vec<_>>().join(" "),
+    };
+    trainer::experiment::run(&o).map_err(Usage)
+}
+
 fn cmd_render(a: RenderArgs) -> Result<(), Usage> {
     use world_server::render::{write_gif, RenderOptions};
     let (model, env) = load_for_eval(&a.checkpoint, a.agents, a.obstacles.as_deref(), a.spawn_scale)?;
@@ -834,27 +867,7 @@ fn main() -> ExitCode {
         }
         Cmd::Bench { what } => cmd_bench(what),
         Cmd::Diagnose(a) => cmd_diagnose(a),
-        Cmd::Experiment(a) => {
-            if a.seeds == 0 || a.episodes == 0 {
-                Err(Usage("--seeds and --episodes must be at least 1".into()))
-            } else {
-                let o = trainer::experiment::Options {
-                    name: a.name,
-                    seeds: a.seeds,
-                    out: a.out.clone().unwrap_or_else(|| PathBuf::from("experiments").join(a.name.as_str())),
-                    preset: a.preset,
-                    env_steps: a.env_steps,
-                    episodes: a.episodes,
-                    threads: a.threads,
-                    dry_run: a.dry_run,
-                    command: std::iter::once("trainer".to_string())
-                        .chain(std::env::args().skip(1))
-                        .collect::<Vec<_>>()
-                        .join(" "),
-                };
-                trainer::experiment::run(&o).map_err(Usage)
-            }
-        }
+        Cmd::Experiment(a) => cmd_experiment(a),
     };
     match res {
         Ok(()) => ExitCode::SUCCESS,

@@ -18,6 +18,9 @@ pub enum Method {
     InformarlConcatCritic,
     /// RMAPPO with the given observation mode.
     Rmappo(ObsMode),
+    /// An off-policy baseline (MADDPG, MATD3, QMIX, VDN or a recurrent variant;
+    /// trainer/BASELINES.md) with the given observation mode and the authors' settings.
+    OffPolicy(AlgorithmKind, ObsMode),
 }
 
 impl Method {
@@ -26,15 +29,57 @@ impl Method {
         match self {
             Method::Informarl => "informarl".into(),
             Method::InformarlConcatCritic => "informarl-concat-critic".into(),
-            Method::Rmappo(m) => format!(
-                "rmappo-{}",
-                match m {
-                    ObsMode::Local => "local",
-                    ObsMode::Global => "global",
-                    ObsMode::Neighbourhood => "nbd",
-                }
-            ),
+            Method::Rmappo(m) => format!("rmappo-{}", mode_label(m)),
+            Method::OffPolicy(k, m) => format!("{}-{}", k.name(), mode_label(m)),
         }
+    }
+
+    /// The method of a [`Method::label`] (`informarl`, `rmappo-global`, `qmix-global`, ...).
+    pub fn parse(label: &str) -> Result<Method, String> {
+        let known = || {
+            let mut v = vec!["informarl".to_string(), "informarl-concat-critic".into()];
+            for k in std::iter::once("rmappo").chain(OFF_POLICY_KINDS.iter().map(|k| k.name())) {
+                v.extend(["global", "local", "nbd"].map(|m| format!("{k}-{m}")));
+            }
+            v.join(", ")
+        };
+        match label {
+            "informarl" => return Ok(Method::Informarl),
+            "informarl-concat-critic" => return Ok(Method::InformarlConcatCritic),
+            _ => {}
+        }
+        let err = || format!("unknown method {label:?}; known: {}", known());
+        let (algo, mode) = label.rsplit_once('-').ok_or_else(err)?;
+        let mode = match mode {
+            "global" => ObsMode::Global,
+            "local" => ObsMode::Local,
+            "nbd" => ObsMode::Neighbourhood,
+            _ => return Err(err()),
+        };
+        if algo == "rmappo" {
+            return Ok(Method::Rmappo(mode));
+        }
+        OFF_POLICY_KINDS.iter().find(|k| k.name() == algo).map(|&k| Method::OffPolicy(k, mode)).ok_or_else(err)
+    }
+}
+
+/// The off-policy baselines, in the paper's table order.
+pub const OFF_POLICY_KINDS: [AlgorithmKind; 8] = [
+    AlgorithmKind::Maddpg,
+    AlgorithmKind::Rmaddpg,
+    AlgorithmKind::Matd3,
+    AlgorithmKind::Rmatd3,
+    AlgorithmKind::Qmix,
+    AlgorithmKind::Rqmix,
+    AlgorithmKind::Vdn,
+    AlgorithmKind::Rvdn,
+];
+
+fn mode_label(m: ObsMode) -> &'static str {
+    match m {
+        ObsMode::Local => "local",
+        ObsMode::Global => "global",
+        ObsMode::Neighbourhood => "nbd",
     }
 }
 
@@ -82,15 +127,47 @@ pub fn spec(task: Task, agents: usize, method: Method, preset: Preset, seed: u64
             ObsSource::Graph
         }
         Method::Rmappo(mode) => {
-            let probe = world_server::VecEnv::new(&env, 0, 0, 1).map_err(|e| e.to_string())?;
-            model = ModelConfig::mlp(probe.obs_dim(mode), agents);
+            model = flat_model(&env, mode)?;
             // An MLP's input width fixes N: no agent mix.
             train.agent_mix.clear();
             train.reward_per_agent = false;
             ObsSource::Flat(mode)
         }
+        Method::OffPolicy(kind, mode) => {
+            model = flat_model(&env, mode)?;
+            train.agent_mix.clear();
+            train.reward_per_agent = false;
+            // An iteration is one episode of every world: 128 worlds for the MLP
+            // variants, one for the recurrent ones (whose buffers hold episodes), with
+            // checkpoints and evaluations as often in env-steps as with 128 worlds.
+            if kind.is_recurrent() {
+                train.worlds = 1;
+                train.checkpoint_every *= 128;
+                train.eval_every *= 128;
+            } else {
+                train.worlds = 128;
+            }
+            // MAPPO's minibatch split does not apply.
+            train.num_mini_batch = 1;
+            train.chunk_len = train.rollout_len;
+            let oc = crate::offpolicy::OffPolicyConfig::authors(kind);
+            return Ok(RunSpec {
+                env,
+                algorithm: kind,
+                model,
+                source: ObsSource::Flat(mode),
+                train,
+                offpolicy: Some(oc),
+            });
+        }
     };
     Ok(RunSpec { env, algorithm: AlgorithmKind::Mappo, model, source, train, offpolicy: None })
+}
+
+/// The MLP/GRU network over flat observations of `mode` in the worlds of `env`.
+fn flat_model(env: &EnvConfig, mode: ObsMode) -> Result<ModelConfig, String> {
+    let probe = world_server::VecEnv::new(env, 0, 0, 1).map_err(|e| e.to_string())?;
+    Ok(ModelConfig::mlp(probe.obs_dim(mode), env.agents))
 }
 
 #[cfg(test)]

@@ -135,3 +135,45 @@ fn an_experiment_trains_evaluates_tabulates_and_resumes_without_retraining() {
     assert!(String::from_utf8_lossy(&third.stderr).contains("4 done, 0 to train"));
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn compare_runs_chosen_off_policy_rows_and_names_an_unknown_method() {
+    let out = tmp("compare-offpolicy");
+    let o = out.to_str().unwrap();
+    let (c, e) = run_err(&["experiment", "compare", "--methods", "qmix-global,dqn-global", "--out", o]);
+    assert_eq!(c, 2, "{e}");
+    assert!(e.contains("dqn-global") && e.contains("vdn-global") && !e.contains("panicked"), "{e}");
+    let (c, e) = run_err(&["experiment", "tasks", "--methods", "qmix-global", "--out", o]);
+    assert_eq!(c, 2, "{e}");
+    assert!(e.contains("compare"), "{e}");
+    let args = [
+        "experiment",
+        "compare",
+        "--methods",
+        "vdn-global,rvdn-global",
+        "--agents",
+        "2",
+        "--seeds",
+        "1",
+        "--env-steps",
+        "3200",
+        "--episodes",
+        "3",
+        "--out",
+        o,
+    ];
+    let r = trainer().args(args).output().unwrap();
+    let err = String::from_utf8_lossy(&r.stderr);
+    assert!(r.status.success(), "{err}");
+    let md = std::fs::read_to_string(out.join("RESULTS.md")).unwrap();
+    assert!(md.contains("| VDN global, N=2 |") && md.contains("| RVDN global, N=2 |"), "{md}");
+    // Each row was evaluated from its own off-policy checkpoint.
+    for g in ["vdn-global-target-n2-s1", "rvdn-global-target-n2-s1"] {
+        let ck = out.join("runs").join(g).join("checkpoints");
+        let n =
+            std::fs::read_dir(&ck).unwrap().filter(|e| e.as_ref().unwrap().path().extension().unwrap() == "offpolicy");
+        assert!(n.count() > 0, "{g}: no .offpolicy checkpoint");
+    }
+    assert_eq!(std::fs::read_dir(out.join("cells")).unwrap().count(), 2);
+    let _ = std::fs::remove_dir_all(&out);
+}
