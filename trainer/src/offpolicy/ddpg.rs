@@ -506,6 +506,30 @@ mod tests {
         }
     }
 
+    /// Every third actor parameter's gradient against central differences of `loss`
+    /// (the smallest relative error over three step sizes: the straight-through
+    /// function has kinks where the hard sample flips).
+    fn check_actor_grad(kind: AlgorithmKind, theta0: &[f32], grads: &[f32], loss: impl Fn(&[f32]) -> f64) {
+        let mut worst = 0.0f64;
+        for k in (0..theta0.len()).step_by(3) {
+            let mut best = f64::INFINITY;
+            for eps in [1e-3f32, 3e-4, 1e-4] {
+                let mut t = theta0.to_vec();
+                t[k] += eps;
+                let fp = loss(&t);
+                t[k] -= 2.0 * eps;
+                let fm = loss(&t);
+                let fd = (fp - fm) / (2.0 * eps as f64);
+                let g = grads[k] as f64;
+                best = best.min((fd - g).abs() / 1f64.max(fd.abs().max(g.abs())));
+            }
+            assert!(best < 5e-3, "{kind:?} actor param {k}: rel err {best:.2e}");
+            worst = worst.max(best);
+        }
+        assert!(grads.iter().any(|g| g.abs() > 1e-4), "{kind:?}: a vanishing gradient checks nothing");
+        eprintln!("{kind:?}: worst rel err {worst:.2e}");
+    }
+
     #[test]
     fn the_actor_gradient_through_critic_and_gumbel_matches_finite_differences() {
         // Shared and per-agent actors, one and two Q heads: the composed backward (critic
@@ -527,24 +551,7 @@ mod tests {
             let grads = d.scratch.grads.clone();
             let (soft0, hard0) = (d.scratch.soft.clone(), d.scratch.hard.clone());
             let theta0 = d.actor.params.clone();
-            let mut worst = 0.0f64;
-            for k in (0..theta0.len()).step_by(3) {
-                let mut best = f64::INFINITY;
-                for eps in [1e-3f32, 3e-4, 1e-4] {
-                    let mut t = theta0.clone();
-                    t[k] += eps;
-                    let fp = st_loss(&d, &t, &bt, 11, 4, &soft0, &hard0);
-                    t[k] -= 2.0 * eps;
-                    let fm = st_loss(&d, &t, &bt, 11, 4, &soft0, &hard0);
-                    let fd = (fp - fm) / (2.0 * eps as f64);
-                    let g = grads[k] as f64;
-                    best = best.min((fd - g).abs() / 1f64.max(fd.abs().max(g.abs())));
-                }
-                assert!(best < 5e-3, "{kind:?} actor param {k}: rel err {best:.2e}");
-                worst = worst.max(best);
-            }
-            assert!(grads.iter().any(|g| g.abs() > 1e-4), "{kind:?}: a vanishing gradient checks nothing");
-            eprintln!("{kind:?}: worst rel err {worst:.2e}");
+            check_actor_grad(kind, &theta0, &grads, |t| st_loss(&d, t, &bt, 11, 4, &soft0, &hard0));
         }
     }
 
@@ -645,24 +652,7 @@ mod tests {
             let grads = d.scratch.grads.clone();
             let (soft0, hard0) = (d.scratch.soft.clone(), d.scratch.hard.clone());
             let theta0 = d.actor.params.clone();
-            let mut worst = 0.0f64;
-            for k in (0..theta0.len()).step_by(3) {
-                let mut best = f64::INFINITY;
-                for eps in [1e-3f32, 3e-4, 1e-4] {
-                    let mut th = theta0.clone();
-                    th[k] += eps;
-                    let fp = st_loss_seq(&d, &th, &sb, 12, 5, &soft0, &hard0);
-                    th[k] -= 2.0 * eps;
-                    let fm = st_loss_seq(&d, &th, &sb, 12, 5, &soft0, &hard0);
-                    let fd = (fp - fm) / (2.0 * eps as f64);
-                    let g = grads[k] as f64;
-                    best = best.min((fd - g).abs() / 1f64.max(fd.abs().max(g.abs())));
-                }
-                assert!(best < 5e-3, "{kind:?} actor param {k}: rel err {best:.2e}");
-                worst = worst.max(best);
-            }
-            assert!(grads.iter().any(|g| g.abs() > 1e-4), "{kind:?}: a vanishing gradient checks nothing");
-            eprintln!("{kind:?}: worst rel err {worst:.2e}");
+            check_actor_grad(kind, &theta0, &grads, |th| st_loss_seq(&d, th, &sb, 12, 5, &soft0, &hard0));
         }
     }
 }
