@@ -113,14 +113,42 @@ impl Qmix {
                 s.qn[r * n + i] = zt[r * A + argmax(&zo[r * A..(r + 1) * A])];
             }
         }
-        // Team values.
-        s.tot.resize(b, 0.0);
-        let mut y = vec![0.0f32; b];
+        // Team values, the TD error and its gradient to the chosen-action Qs.
+        let mut st = self.mix_td(cfg, (&batch.obs, &batch.next_obs), &batch.rewards, &batch.dones, b, n);
+        let s = &mut self.s;
+        s.dl.clear();
+        s.dl.resize(n * b * A, 0.0);
+        for i in 0..n {
+            for r in 0..b {
+                s.dl[(i * b + r) * A + batch.actions[r * n + i] as usize] = s.dq[r * n + i];
+            }
+        }
+        self.q.backward(&mut s.c_obs, &s.dl, Some(&mut s.gq));
+        st.grad_norm = self.clip_and_step(cfg);
+        st
+    }
+
+    /// Team values of the chosen (`s.q`) and the target's next (`s.qn`) actions over
+    /// `rows` rows (the mixer over `states` = (now, next), or VDN's sum), the squared TD
+    /// error against `rewards + gamma (1 - done) * next`, and its gradient to the
+    /// chosen-action values in `s.dq [rows, N]` (the mixer's to `s.gm`).
+    fn mix_td(
+        &mut self,
+        cfg: &OffPolicyConfig,
+        states: (&[f32], &[f32]),
+        rewards: &[f32],
+        dones: &[bool],
+        rows: usize,
+        n: usize,
+    ) -> QmixStats {
+        let s = &mut self.s;
+        s.tot.resize(rows, 0.0);
+        let mut y = vec![0.0f32; rows];
         match &self.mixer {
             Some(m) => {
-                m.mixer.forward(&m.target, &mut s.m_tgt, &s.qn, &batch.next_obs, b);
+                m.mixer.forward(&m.target, &mut s.m_tgt, &s.qn, states.1, rows);
                 y.copy_from_slice(s.m_tgt.out());
-                m.mixer.forward(&m.params, &mut s.m_on, &s.q, &batch.obs, b);
+                m.mixer.forward(&m.params, &mut s.m_on, &s.q, states.0, rows);
                 s.tot.copy_from_slice(s.m_on.out());
             }
             None => {
@@ -128,20 +156,20 @@ impl Qmix {
                 vdn_fwd(&s.q, n, &mut s.tot);
             }
         }
-        for r in 0..b {
-            y[r] = batch.rewards[r] + if batch.dones[r] { 0.0 } else { cfg.gamma * y[r] };
+        for k in 0..rows {
+            y[k] = rewards[k] + if dones[k] { 0.0 } else { cfg.gamma * y[k] };
         }
         let mut st = QmixStats::default();
-        s.dtot.resize(b, 0.0);
-        s.dq.resize(b * n, 0.0);
+        s.dtot.resize(rows, 0.0);
+        s.dq.resize(rows * n, 0.0);
         let mut loss = 0.0f64;
-        for r in 0..b {
-            let e = s.tot[r] - y[r];
+        for k in 0..rows {
+            let e = s.tot[k] - y[k];
             loss += (e as f64).powi(2);
-            s.dtot[r] = 2.0 * e / b as f32;
-            st.q_mean += s.tot[r] / b as f32;
+            s.dtot[k] = 2.0 * e / rows as f32;
+            st.q_mean += s.tot[k] / rows as f32;
         }
-        st.loss = (loss / b as f64) as f32;
+        st.loss = (loss / rows as f64) as f32;
         s.gq.clear();
         s.gq.resize(self.q.params.len(), 0.0);
         match &self.mixer {
@@ -152,15 +180,6 @@ impl Qmix {
             }
             None => vdn_bwd(&s.dtot, n, &mut s.dq),
         }
-        s.dl.clear();
-        s.dl.resize(n * b * A, 0.0);
-        for i in 0..n {
-            for r in 0..b {
-                s.dl[(i * b + r) * A + batch.actions[r * n + i] as usize] = s.dq[r * n + i];
-            }
-        }
-        self.q.backward(&mut s.c_obs, &s.dl, Some(&mut s.gq));
-        st.grad_norm = self.clip_and_step(cfg);
         st
     }
 
@@ -209,44 +228,8 @@ impl Qmix {
         }
         let sw = n * od;
         let (st_now, st_next) = (&sb.state[..rows * sw], &sb.state[b * sw..(t + 1) * b * sw]);
-        s.tot.resize(rows, 0.0);
-        let mut y = vec![0.0f32; rows];
-        match &self.mixer {
-            Some(m) => {
-                m.mixer.forward(&m.target, &mut s.m_tgt, &s.qn, st_next, rows);
-                y.copy_from_slice(s.m_tgt.out());
-                m.mixer.forward(&m.params, &mut s.m_on, &s.q, st_now, rows);
-                s.tot.copy_from_slice(s.m_on.out());
-            }
-            None => {
-                vdn_fwd(&s.qn, n, &mut y);
-                vdn_fwd(&s.q, n, &mut s.tot);
-            }
-        }
-        for k in 0..rows {
-            y[k] = sb.rewards[k] + if sb.dones[k] { 0.0 } else { cfg.gamma * y[k] };
-        }
-        let mut st = QmixStats::default();
-        s.dtot.resize(rows, 0.0);
-        s.dq.resize(rows * n, 0.0);
-        let mut loss = 0.0f64;
-        for k in 0..rows {
-            let e = s.tot[k] - y[k];
-            loss += (e as f64).powi(2);
-            s.dtot[k] = 2.0 * e / rows as f32;
-            st.q_mean += s.tot[k] / rows as f32;
-        }
-        st.loss = (loss / rows as f64) as f32;
-        s.gq.clear();
-        s.gq.resize(self.q.params.len(), 0.0);
-        match &self.mixer {
-            Some(m) => {
-                s.gm.clear();
-                s.gm.resize(m.params.len(), 0.0);
-                m.mixer.backward(&m.params, &mut s.m_on, &s.dtot, &mut s.gm, &mut s.dq);
-            }
-            None => vdn_bwd(&s.dtot, n, &mut s.dq),
-        }
+        let mut st = self.mix_td(cfg, (st_now, st_next), &sb.rewards, &sb.dones, rows, n);
+        let s = &mut self.s;
         s.dl.clear();
         s.dl.resize((t + 1) * n * b * A, 0.0);
         for tt in 0..t {
