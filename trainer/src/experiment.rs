@@ -75,6 +75,8 @@ pub struct Options {
     pub methods: Vec<Method>,
     /// `compare` and `transfer` only: the training agent counts to run (empty: 3, 7 and 10).
     pub agents: Vec<usize>,
+    /// Layer-0 aggregation of every graph (InforMARL) job (None: the preset's).
+    pub layer0: Option<policy::Layer0Agg>,
     /// Only print the plan and the estimate.
     pub dry_run: bool,
     /// The command line, for RESULTS.md.
@@ -140,6 +142,9 @@ fn job_spec(task: Task, n: usize, method: Method, o: &Options, seed: u64) -> Res
         spec.train.env_steps = s;
     }
     spec.train.threads = o.threads;
+    if let (Some(agg), crate::model::ObsSource::Graph) = (o.layer0, spec.source) {
+        spec.model.layer0_agg = agg;
+    }
     Ok(spec)
 }
 
@@ -650,6 +655,7 @@ mod tests {
             threads: 2,
             methods: vec![],
             agents: vec![],
+            layer0: None,
             dry_run: true,
             command: String::new(),
         }
@@ -725,6 +731,11 @@ mod tests {
         assert!(plan(&Options { methods: o.methods.clone(), ..opts(Name::Tasks) }).is_err());
         assert!(plan(&Options { agents: vec![0], ..opts(Name::Transfer) }).is_err());
         assert!(Method::parse("qmix-sideways").unwrap_err().contains("rvdn-nbd"));
+        let mean = plan(&Options { layer0: Some(policy::Layer0Agg::Mean), ..opts(Name::Tasks) }).unwrap();
+        for j in &mean.jobs {
+            let graph = j.spec.source == crate::model::ObsSource::Graph;
+            assert_eq!(j.spec.model.layer0_agg == policy::Layer0Agg::Mean, graph, "{}", j.key);
+        }
         let tr = plan(&Options { agents: vec![7], ..opts(Name::Transfer) }).unwrap();
         assert_eq!(tr.cells.len(), 4);
         assert_eq!(tr.cells[1].paper.col, Some(0.66));

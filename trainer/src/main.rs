@@ -133,6 +133,17 @@ enum Layer0Arg {
     Attention,
 }
 
+impl Layer0Arg {
+    fn agg(self) -> policy::Layer0Agg {
+        match self {
+            Layer0Arg::Sum => policy::Layer0Agg::Sum,
+            Layer0Arg::Mean => policy::Layer0Agg::Mean,
+            Layer0Arg::Sqrt => policy::Layer0Agg::SqrtScaled,
+            Layer0Arg::Attention => policy::Layer0Agg::Attention,
+        }
+    }
+}
+
 /// Flat observation mode of the RMAPPO baseline.
 #[derive(Clone, Copy, ValueEnum)]
 enum ObsModeArg {
@@ -331,6 +342,10 @@ struct ExperimentArgs {
     /// compare and transfer only: the training agent counts, comma-separated (default: 3,7,10).
     #[arg(long, value_delimiter = ',')]
     agents: Vec<usize>,
+    /// Layer-0 aggregation of every InforMARL job (default: the preset's; `mean` is the
+    /// transfer preset's, which keeps a 3-agent policy working with more agents).
+    #[arg(long, value_enum)]
+    layer0: Option<Layer0Arg>,
     /// Print the jobs and the time estimate only.
     #[arg(long)]
     dry_run: bool,
@@ -537,12 +552,7 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
             m.entity_state0 = policy::EntityState0::PerType;
         }
         if let Some(l) = a.layer0 {
-            m.layer0_agg = match l {
-                Layer0Arg::Sum => policy::Layer0Agg::Sum,
-                Layer0Arg::Mean => policy::Layer0Agg::Mean,
-                Layer0Arg::Sqrt => policy::Layer0Agg::SqrtScaled,
-                Layer0Arg::Attention => policy::Layer0Agg::Attention,
-            };
+            m.layer0_agg = l.agg();
         }
     } else if let ObsSource::Flat(mode) = spec.source {
         if !spec.train.agent_mix.is_empty() {
@@ -729,6 +739,7 @@ fn cmd_experiment(a: ExperimentArgs) -> Result<(), Usage> {
         threads: a.threads,
         methods,
         agents: a.agents,
+        layer0: a.layer0.map(Layer0Arg::agg),
         dry_run: a.dry_run,
         command: std::iter::once("trainer".to_string()).chain(std::env::args().skip(1)).collect::<Vec<_>>().join(" "),
     };
