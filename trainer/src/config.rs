@@ -115,7 +115,8 @@ pub enum Preset {
     Fast,
     /// Trained once, run with any number of agents: the fast setting with the
     /// mean in layer 0, obstacles drawn from 0..10 per episode and a training
-    /// collision penalty of 10, 640k env-steps (trainer/SCALING.md).
+    /// collision penalty of 10, 640k env-steps with up to 3 agents (the authors'
+    /// 5M with more; trainer/SCALING.md).
     Transfer,
 }
 
@@ -132,17 +133,19 @@ impl Preset {
     }
 
     /// The default env-step budget of a run with `agents` agents (the authors':
-    /// 2M for N <= 3, 5M above; the transfer preset's own budget for any N).
+    /// 2M for N <= 3, 5M above). The transfer preset's own budget is measured for
+    /// N <= 3 only: with 7 agents, 640k env-steps left S at 0% (the return had only
+    /// begun to rise), so above 3 agents it keeps the authors' 5M.
     pub fn env_steps(self, agents: usize) -> u64 {
         match self {
-            Preset::Transfer => TRANSFER_ENV_STEPS,
+            Preset::Transfer if agents <= 3 => TRANSFER_ENV_STEPS,
             _ if agents <= 3 => 2_000_000,
             _ => 5_000_000,
         }
     }
 }
 
-/// The transfer preset's env-step budget.
+/// The transfer preset's env-step budget (N <= 3).
 pub const TRANSFER_ENV_STEPS: u64 = 640_000;
 
 /// A config that cannot run, naming the field and what to do.

@@ -707,7 +707,9 @@ mod tests {
         assert_eq!(tr.cells.len(), 12);
         assert!(tr.jobs.iter().all(|j| j.spec.model.layer0_agg == policy::Layer0Agg::Mean
             && j.spec.env.obstacles_max == 10
-            && j.spec.train.env_steps == crate::config::TRANSFER_ENV_STEPS));
+            && j.spec.train.env_steps == Preset::Transfer.env_steps(j.spec.env.agents)));
+        assert!(tr.jobs.iter().any(|j| j.spec.env.agents == 3 && j.spec.train.env_steps == crate::config::TRANSFER_ENV_STEPS));
+        assert!(tr.jobs.iter().any(|j| j.spec.env.agents == 7 && j.spec.train.env_steps == 5_000_000));
     }
 
     #[test]

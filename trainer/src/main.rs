@@ -184,7 +184,7 @@ struct WorldArgs {
 struct TrainArgs {
     #[command(flatten)]
     world: WorldArgs,
-    /// Settings preset: the authors' (paper) or our faster one (fast).
+    /// Settings preset: the authors' (paper), our faster one (fast), or the transfer recipe (transfer).
     #[arg(long, value_enum, default_value_t = Preset::Paper)]
     preset: Preset,
     /// Stop once a periodic greedy evaluation (see --eval-every) reaches this success rate (%).
