@@ -601,10 +601,11 @@ fn results_markdown(
         secs += d.seconds;
     }
     md += &format!(
-        "`{}`: {} jobs ({} seeds each), {:.2}M env-steps of training in {} (rollouts and updates) on {}; greedy evaluation over {} episodes per cell and seed. Mean ± standard deviation over seeds; the paper's number in brackets.\n\n",
+        "`{}`: {} jobs ({} seed{} each), {:.2}M env-steps of training in {} (rollouts and updates) on {}; greedy evaluation over {} episodes per cell and seed. Mean ± standard deviation over seeds; the paper's number in brackets.\n\n",
         o.command,
         plan.jobs.len(),
         o.seeds,
+        if o.seeds == 1 { "" } else { "s" },
         steps as f64 / 1e6,
         hms(secs),
         machine(),
