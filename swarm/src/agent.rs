@@ -194,6 +194,9 @@ pub trait AgentBrain {
     fn load_weights(&mut self, version: u64, params: &[f32]) -> Result<(), String>;
 }
 
+/// The longest nap between an agent's attempts to open the world's services at start-up.
+pub const STARTUP_NAP_MAX: Duration = Duration::from_millis(500);
+
 /// Settings of one agent process.
 #[derive(Clone, Debug)]
 pub struct AgentConfig {
@@ -221,9 +224,11 @@ pub struct AgentConfig {
     /// Open the way to every other agent at start-up (before joining) instead of
     /// when first sensing it, in runs of at most this many agents: start-up grows
     /// with N (N - 1 boards and wake-ups per agent, N^2 in all), steps do not pay
-    /// for meeting a neighbour. Above it (measured: 256 agents opening 255 peers
-    /// each at once kept 2 cores busy for minutes) each agent opens a peer the
-    /// first time it senses it.
+    /// for meeting a neighbour. Above it each agent opens a peer the first time
+    /// it senses it. (256 agents opening 255 peers each start in about 30 s on 2
+    /// cores; what once kept the cores busy for minutes was every waiting agent
+    /// listing all nodes once a second, see `runtime::LivenessWatch`. Measured
+    /// with 256 agents: step p50 28 ms opening at start-up, 34 ms opening when first sensed.)
     pub open_peers_up_to: usize,
 }
 
@@ -241,7 +246,7 @@ impl AgentConfig {
             weights_timeout: Duration::from_secs(30),
             max_steps: None,
             initial_weights_version: 0,
-            open_peers_up_to: 128,
+            open_peers_up_to: 256,
         }
     }
 }
@@ -308,8 +313,12 @@ pub fn run_agent<T: Transport, B: AgentBrain>(
     }
     let trace = std::env::var_os("INFORMARL_TRACE_STARTUP").is_some();
     let t_start = Instant::now();
-    // The world server creates the services; wait for them (not spinning: 20 ms naps).
+    // The world server creates the services; wait for them, not spinning: naps that
+    // double from 20 ms to STARTUP_NAP_MAX. (Fixed 20 ms naps had 256 agents fail
+    // about 12,800 opens a second, each listing and formatting iceoryx2's config,
+    // which kept both cores busy while the world was still creating its services.)
     let startup = Deadline::after(cfg.startup_timeout);
+    let mut nap = Duration::from_millis(20);
     let port = loop {
         match transport.agent(&cfg.run, cfg.agent) {
             Ok(p) => break p,
@@ -321,10 +330,11 @@ pub fn run_agent<T: Transport, B: AgentBrain>(
                 if termination_requested() {
                     return Ok(AgentReport { exit: Some(AgentExit::Terminated), ..Default::default() });
                 }
-                if startup.remaining().is_none() {
+                let Some(left) = startup.remaining() else {
                     return Err(AgentError::Startup(format!("world server of run {:?} not found: {e}", cfg.run)));
-                }
-                std::thread::sleep(Duration::from_millis(20));
+                };
+                std::thread::sleep(nap.min(left));
+                nap = (nap * 2).min(STARTUP_NAP_MAX);
             }
         }
     };

@@ -560,6 +560,7 @@ pub struct IoxAgent<S: Service> {
     _wake: EventFactory<S>,
     _common: Common<S>,
     node: Node<S>,
+    world_watch: crate::runtime::LivenessWatch,
     _root: RootGuard,
 }
 
@@ -614,6 +615,7 @@ impl<S: Service> IoxAgent<S> {
             _wake: wake_f,
             _common: common,
             node,
+            world_watch: Default::default(),
             _root: RootGuard(run_name.to_string()),
         })
     }
@@ -777,7 +779,7 @@ impl<S: Service> AgentPort for IoxAgent<S> {
     }
 
     fn world_liveness(&mut self) -> Liveness {
-        self.run.node_liveness::<S>(&self.run.names.world_node())
+        self.world_watch.check::<S>(&self.run, &self.run.names.world_node())
     }
 }
 

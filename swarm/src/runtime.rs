@@ -161,25 +161,73 @@ impl Run {
 
     /// Liveness of the node called `node_name` in this run.
     pub fn node_liveness<S: Service>(&self, node_name: &str) -> Liveness {
-        let mut found = Liveness::Absent;
+        self.node_liveness_pid::<S>(node_name).0
+    }
+
+    /// [`Self::node_liveness`], and the process id of the node when it is alive.
+    ///
+    /// This lists every node of the run and reads each one's details: about a
+    /// node's worth of file reads and parsing per node, so with 256 agents
+    /// polling it once a second it kept both cores busy. Pollers that ask again
+    /// and again use a [`LivenessWatch`].
+    pub fn node_liveness_pid<S: Service>(&self, node_name: &str) -> (Liveness, Option<i32>) {
+        let mut found = (Liveness::Absent, None);
         let _ = Node::<S>::list(&self.config, |state| {
-            let (name, alive) = match &state {
-                NodeState::Alive(v) => (v.details().as_ref().map(|d| d.name().to_string()), true),
-                NodeState::Dead(v) => (v.details().as_ref().map(|d| d.name().to_string()), false),
+            let (details, alive) = match &state {
+                NodeState::Alive(v) => (v.details().as_ref(), true),
+                NodeState::Dead(v) => (v.details().as_ref(), false),
                 _ => (None, false),
             };
-            if name.as_deref() == Some(node_name) {
+            if details.is_some_and(|d| d.name().to_string() == node_name) {
                 if alive {
-                    found = Liveness::Alive;
+                    found = (Liveness::Alive, details.map(|d| d.process_id().value()));
                     return CallbackProgression::Stop;
                 }
-                found = Liveness::Dead;
+                found = (Liveness::Dead, None);
             }
             CallbackProgression::Continue
         });
         found
     }
 }
+
+/// A cheap repeated liveness check of one node: the run's node list is read
+/// once to find the node's process; after that, as long as that process lives
+/// (`/proc/PID` exists and is not a zombie), the node counts as alive without
+/// listing. When the process is gone the node list is read again, which tells
+/// a dead node from an absent one. A node of this very process (roles run as
+/// threads) is listed every time, since its process outlives it. (Outside
+/// Linux every check lists.)
+#[derive(Debug, Default)]
+pub struct LivenessWatch {
+    pid: Option<i32>,
+}
+
+impl LivenessWatch {
+    /// Liveness of the node called `node_name` in `run`.
+    pub fn check<S: Service>(&mut self, run: &Run, node_name: &str) -> Liveness {
+        if let Some(pid) = self.pid {
+            if process_lives(pid) {
+                return Liveness::Alive;
+            }
+            self.pid = None;
+        }
+        let (l, pid) = run.node_liveness_pid::<S>(node_name);
+        self.pid = pid.filter(|&p| cfg!(target_os = "linux") && p != std::process::id() as i32);
+        l
+    }
+}
+
+/// Whether process `pid` exists and is not a zombie (Linux: `/proc/PID/stat`).
+fn process_lives(pid: i32) -> bool {
+    let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else { return false };
+    // "pid (comm) S ...": the state follows the last ')'.
+    match stat.rfind(')').and_then(|i| stat[i + 1..].trim_start().chars().next()) {
+        Some(state) => state != 'Z' && state != 'X',
+        None => false,
+    }
+}
+
 
 /// Parses a service name (all of ours are valid; the error names the service).
 pub(crate) fn service_name(name: &str) -> Result<ServiceName, String> {
@@ -269,4 +317,27 @@ pub fn duration_ms(field: &str, ms: f64) -> Result<Duration, String> {
         return Err(format!("{field}: must be a positive number of milliseconds, got {ms}"));
     }
     Ok(Duration::from_secs_f64(ms / 1000.0))
+}
+
+#[cfg(test)]
+mod liveness_tests {
+    use super::*;
+
+    #[test]
+    #[cfg(target_os = "linux")]
+    fn a_process_lives_until_it_exits_and_a_zombie_does_not_count() {
+        assert!(process_lives(std::process::id() as i32));
+        let mut child = std::process::Command::new("sleep").arg("30").spawn().expect("spawning sleep");
+        let pid = child.id() as i32;
+        assert!(process_lives(pid));
+        child.kill().unwrap();
+        // Killed but not yet reaped: a zombie, which must not count as alive.
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(5);
+        while process_lives(pid) && std::time::Instant::now() < deadline {
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+        assert!(!process_lives(pid), "a killed, unreaped child counted as alive");
+        child.wait().unwrap();
+        assert!(!process_lives(pid));
+    }
 }
