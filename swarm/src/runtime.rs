@@ -228,7 +228,6 @@ fn process_lives(pid: i32) -> bool {
     }
 }
 
-
 /// Parses a service name (all of ours are valid; the error names the service).
 pub(crate) fn service_name(name: &str) -> Result<ServiceName, String> {
     ServiceName::new(name).map_err(|e| format!("service name {name:?}: {e:?}"))

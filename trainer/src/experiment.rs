@@ -709,7 +709,10 @@ mod tests {
         assert!(tr.jobs.iter().all(|j| j.spec.model.layer0_agg == policy::Layer0Agg::Mean
             && j.spec.env.obstacles_max == 10
             && j.spec.train.env_steps == Preset::Transfer.env_steps(j.spec.env.agents)));
-        assert!(tr.jobs.iter().any(|j| j.spec.env.agents == 3 && j.spec.train.env_steps == crate::config::TRANSFER_ENV_STEPS));
+        assert!(tr
+            .jobs
+            .iter()
+            .any(|j| j.spec.env.agents == 3 && j.spec.train.env_steps == crate::config::TRANSFER_ENV_STEPS));
         assert!(tr.jobs.iter().any(|j| j.spec.env.agents == 7 && j.spec.train.env_steps == 5_000_000));
     }
 

@@ -91,7 +91,7 @@ fn a_resumed_run_ends_bit_for_bit_where_an_uninterrupted_one_does() {
     ] {
         let rec = kind.is_recurrent();
         let mut sp = spec(kind, 2, if rec { 2 } else { 4 }, 4 * if rec { 2 } else { 4 } * 25);
-        sp.train.checkpoint_every = 2;
+        sp.train.checkpoint_every = 1;
         let oc = sp.offpolicy.as_mut().unwrap();
         // Transitions, or episodes for the recurrent variants.
         oc.buffer_size = if rec { 5 } else { 250 };
@@ -103,6 +103,13 @@ fn a_resumed_run_ends_bit_for_bit_where_an_uninterrupted_one_does() {
         train(&sp, &RunOptions { out: b.clone(), resume: true, ..Default::default() }).unwrap();
         let f = |d: &std::path::Path| std::fs::read(trainer::offpolicy::ckpt::path_for(d, 4)).unwrap();
         assert!(f(&a) == f(&b), "{}: the final checkpoints differ", kind.name());
+        // Each checkpoint holds the replay buffer: only the newest two are kept.
+        let mut kept: Vec<String> = std::fs::read_dir(a.join("checkpoints"))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        kept.sort();
+        assert_eq!(kept, ["iter-000003.offpolicy", "iter-000004.offpolicy"], "{}", kind.name());
         let strip = |d: &std::path::Path| -> Vec<String> {
             trainer::plot::read_metrics(d)
                 .unwrap()

@@ -113,7 +113,28 @@ pub fn save(out: &Path, me: &OffPolicy, iteration: u64) -> Result<(), TrainError
     bytes.extend_from_slice(&(hj.len() as u64).to_le_bytes());
     bytes.extend_from_slice(&hj);
     bytes.extend_from_slice(&data);
-    crate::run::write_atomic(&path_for(out, iteration), &bytes)
+    crate::run::write_atomic(&path_for(out, iteration), &bytes)?;
+    prune(out, KEEP_CHECKPOINTS);
+    Ok(())
+}
+
+/// Off-policy checkpoints kept in a run folder: each holds the whole replay buffer
+/// (about 250 MB for MADDPG's 500k transitions with 3 agents), so a 2M-step run that
+/// kept all 63 filled 13 GB. The newest two stay (the older one in case the newest
+/// does not load).
+pub const KEEP_CHECKPOINTS: usize = 2;
+
+/// Removes all but the newest `keep` off-policy checkpoints of run folder `out`
+/// (best effort: a file that cannot be removed stays).
+fn prune(out: &Path, keep: usize) {
+    let Ok(rd) = std::fs::read_dir(out.join("checkpoints")) else { return };
+    let mut files: Vec<PathBuf> =
+        rd.filter_map(|e| e.ok()).map(|e| e.path()).filter(|p| p.extension().is_some_and(|x| x == EXT)).collect();
+    files.sort();
+    let n = files.len();
+    for f in files.into_iter().take(n.saturating_sub(keep)) {
+        let _ = std::fs::remove_file(f);
+    }
 }
 
 /// Loads a checkpoint: its spec, the run state, and the iteration it was written at.
