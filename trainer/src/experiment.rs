@@ -258,9 +258,12 @@ pub fn plan(o: &Options) -> Result<Plan, String> {
                 };
                 Paper { t: Some(t), s: Some(s), ..Default::default() }
             };
+            // InforMARL's jobs first (the table's subject; an interrupted run has them).
+            for task in [Task::Coverage, Task::Formation, Task::Line] {
+                add_group(format!("informarl-{}-n3", task.name()), &|s| job_spec(task, 3, Method::Informarl, o, s))?;
+            }
             for task in [Task::Coverage, Task::Formation, Task::Line] {
                 let g = format!("informarl-{}-n3", task.name());
-                add_group(g.clone(), &|s| job_spec(task, 3, Method::Informarl, o, s))?;
                 let base = job_spec(task, 3, Method::Informarl, o, 1)?.env.with_paper_reward();
                 for m in [3usize, 7] {
                     cells.push(Cell {
@@ -689,6 +692,7 @@ mod tests {
         let tr = plan(&opts(Name::Transfer)).unwrap();
         assert!(tr.cells.iter().all(|c| c.test.obstacles_max == 10 && c.per_agent));
         let tasks = plan(&opts(Name::Tasks)).unwrap();
+        assert!(tasks.jobs[..6].iter().all(|j| j.group.starts_with("informarl-")), "InforMARL's jobs run first");
         assert!(tasks.cells.iter().any(|c| c.test.task == Task::Coverage && c.test.agents == 7));
         let rad = plan(&opts(Name::Radius)).unwrap();
         assert_eq!(
