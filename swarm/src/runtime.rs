@@ -178,7 +178,7 @@ impl Run {
                 NodeState::Dead(v) => (v.details().as_ref(), false),
                 _ => (None, false),
             };
-            if details.is_some_and(|d| d.name().to_string() == node_name) {
+            if details.is_some_and(|d| d.name().as_str() == node_name) {
                 if alive {
                     found = (Liveness::Alive, details.map(|d| d.process_id().value()));
                     return CallbackProgression::Stop;
