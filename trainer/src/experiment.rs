@@ -452,7 +452,21 @@ pub fn run(o: &Options) -> Result<(), String> {
     let plan = plan(o)?;
     let runs = o.out.join("runs");
     std::fs::create_dir_all(&runs).map_err(|e| format!("{}: {e}", runs.display()))?;
-    let done = |j: &Job| read_json::<JobDone>(&runs.join(&j.key).join("done.json"));
+    // A job is done when it trained this plan's budget; one trained for less (an
+    // earlier run with a smaller --env-steps) resumes from its checkpoint to it.
+    let done = |j: &Job| {
+        read_json::<JobDone>(&runs.join(&j.key).join("done.json")).filter(|d| d.env_steps >= j.spec.train.env_steps)
+    };
+    for j in &plan.jobs {
+        if let Some(d) = read_json::<JobDone>(&runs.join(&j.key).join("done.json")) {
+            if d.env_steps > j.spec.train.env_steps {
+                return Err(format!(
+                    "{}: trained for {} env-steps, more than this experiment's {}; pass the same --env-steps or another --out",
+                    j.key, d.env_steps, j.spec.train.env_steps
+                ));
+            }
+        }
+    }
     let todo: Vec<&Job> = plan.jobs.iter().filter(|j| done(j).is_none()).collect();
     let left_steps: u64 = todo.iter().map(|j| j.spec.train.env_steps).sum();
     eprintln!(
@@ -528,7 +542,9 @@ pub fn run(o: &Options) -> Result<(), String> {
         let mut per_seed = vec![];
         for seed in 1..=o.seeds {
             let key = format!("{}-s{seed}", c.group);
-            let file = cells_dir.join(format!("{}--{}.json", key, slug(&c.label)));
+            // The budget is in the name: a job trained further gets evaluated again.
+            let steps = plan.jobs.iter().find(|j| j.key == key).map_or(0, |j| j.spec.train.env_steps);
+            let file = cells_dir.join(format!("{}--{}--{steps}.json", key, slug(&c.label)));
             let m: MetricsSummary = match read_json(&file) {
                 Some(m) => m,
                 None => {

@@ -133,6 +133,21 @@ fn an_experiment_trains_evaluates_tabulates_and_resumes_without_retraining() {
     assert_eq!(std::fs::read_to_string(out.join("RESULTS.md")).unwrap(), md);
     let third = trainer().args(args).output().unwrap();
     assert!(String::from_utf8_lossy(&third.stderr).contains("4 done, 0 to train"));
+    // A bigger budget trains the same jobs further; a smaller one is refused.
+    let mut more = args;
+    more[5] = "6400";
+    let fourth = trainer().args(more).output().unwrap();
+    let err = String::from_utf8_lossy(&fourth.stderr);
+    assert!(fourth.status.success(), "{err}");
+    assert!(err.contains("0 done, 4 to train") && err.contains("resuming informarl-target-n3-s1"), "{err}");
+    let done: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(job.join("done.json")).unwrap()).unwrap();
+    assert_eq!(done["env_steps"], 6400);
+    let mut less = args;
+    less[5] = "1600";
+    let (c, e) = run_err(&less);
+    assert_eq!(c, 2, "{e}");
+    assert!(e.contains("more than this experiment's 1600"), "{e}");
     let _ = std::fs::remove_dir_all(&out);
 }
 
