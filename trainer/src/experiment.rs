@@ -31,7 +31,7 @@ use world_server::{EnvConfig, MetricsSummary, ObsMode, Task};
 pub enum Name {
     /// Table 1: InforMARL, RMAPPO (global, local, neighbourhood observations) and the off-policy baselines (global) on Target, N = 3, 7, 10.
     Compare,
-    /// Table 2: trained with n = 3, 7, 10 agents (and the transfer preset's mix), tested with m = 3, 7, 10, 15, obstacles 0..10.
+    /// Table 2: trained with n = 3, 7, 10 agents, tested with m = 3, 7, 10, 15, obstacles 0..10.
     Transfer,
     /// Table 3: Coverage, Formation, Line; InforMARL trained with 3, tested with 3 and 7; RMAPPO trained and tested at 3 and 7.
     Tasks,
