@@ -288,6 +288,8 @@ fn out_thread(
     // agent host: every local agent, since the packets of remote agents are not seen here).
     let mut wanted = vec![!cfg.world_host; n];
     let mut ping_seq = 0u64;
+    // Asked every pass of the loop: by process, not by listing every node (runtime::LivenessWatch).
+    let mut world_watch = crate::runtime::LivenessWatch::default();
     let mut weights_version = 0u64;
     let mut last_weights: Option<(Vec<u8>, Instant)> = None;
     let tick = Duration::from_millis(50);
@@ -384,7 +386,7 @@ fn out_thread(
             }
         }
         // The world host's bridge ends when the world server has gone.
-        if cfg.world_host && run.node_liveness::<S>(&run.names.world_node()) != Liveness::Alive && ping_seq > 0 {
+        if cfg.world_host && ping_seq > 0 && world_watch.check::<S>(run, &run.names.world_node()) != Liveness::Alive {
             put(k("bye"), Vec::new())?;
             break;
         }
