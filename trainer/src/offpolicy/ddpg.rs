@@ -102,6 +102,70 @@ impl Ddpg {
         }
     }
 
+    /// Critic inputs `[steps, blocks, B, w]` of an episode batch: at step `tt`, sample
+    /// `r`, the state of `sb` and the one-hot actions `onehot [steps, B, N, A]`, the
+    /// same rows for each of `blocks` blocks.
+    #[allow(clippy::too_many_arguments)]
+    fn seq_critic_input(
+        sb: &SeqBatch,
+        onehot: &[f32],
+        n: usize,
+        od: usize,
+        steps: usize,
+        blocks: usize,
+        x: &mut Vec<f32>,
+    ) {
+        let (b, w) = (sb.b, n * (od + A));
+        x.resize(steps * blocks * b * w, 0.0);
+        for tt in 0..steps {
+            for j in 0..blocks {
+                for r in 0..b {
+                    let row = &mut x[((tt * blocks + j) * b + r) * w..((tt * blocks + j) * b + r + 1) * w];
+                    row[..n * od].copy_from_slice(&sb.state[(tt * b + r) * n * od..(tt * b + r + 1) * n * od]);
+                    row[n * od..].copy_from_slice(&onehot[(tt * b + r) * n * A..(tt * b + r + 1) * n * A]);
+                }
+            }
+        }
+    }
+
+    /// The buffer's actions as one-hot rows: `out [len, A]`, zeroed first.
+    fn onehot_actions(actions: &[u8], out: &mut Vec<f32>) {
+        out.clear();
+        out.resize(actions.len() * A, 0.0);
+        for (k, &a) in actions.iter().enumerate() {
+            out[k * A + a as usize] = 1.0;
+        }
+    }
+
+    /// The end of an update, MLP or recurrent: the critic's backward from `dq` (in the
+    /// scratch) and its step; then, every `policy_delay` updates, the actor's loss and
+    /// gradient (`actor_grad`), its step and the soft target updates.
+    fn finish_update(
+        &mut self,
+        cfg: &OffPolicyConfig,
+        update: u64,
+        mut st: DdpgStats,
+        actor_grad: impl FnOnce(&mut Self) -> f32,
+    ) -> DdpgStats {
+        let s = &mut self.scratch;
+        s.grads.clear();
+        s.grads.resize(self.critic.params.len(), 0.0);
+        self.critic.backward(&mut s.cc, &s.dq, Some(&mut s.grads));
+        st.critic_grad_norm = self.critic.step(&mut s.grads, cfg.max_grad_norm);
+        if (update + 1) % cfg.policy_delay as u64 != 0 {
+            return st;
+        }
+        st.actor_loss = Some(actor_grad(self));
+        let mut grads = std::mem::take(&mut self.scratch.grads);
+        st.actor_grad_norm = Some(self.actor.step(&mut grads, cfg.max_grad_norm));
+        self.scratch.grads = grads;
+        if let TargetUpdate::Soft { tau } = cfg.target_update {
+            self.actor.soft_update(tau);
+            self.critic.soft_update(tau);
+        }
+        st
+    }
+
     /// One critic update (and, every `policy_delay` updates, one actor update and the
     /// soft target update); `update` counts the critic updates so far (from 0).
     pub fn update(&mut self, cfg: &OffPolicyConfig, batch: &Batch, seed: u64, update: u64) -> DdpgStats {
@@ -137,10 +201,7 @@ impl Ddpg {
             td_targets(&batch.rewards, &batch.dones, self.critic.out(&s.ct, j), heads, cfg.gamma, &mut s.y[j]);
         }
         // Critic regression on the buffer's actions.
-        s.onehot.fill(0.0);
-        for (k, &a) in batch.actions.iter().enumerate() {
-            s.onehot[k * A + a as usize] = 1.0;
-        }
+        Self::onehot_actions(&batch.actions, &mut s.onehot);
         Self::critic_input(&batch.obs, &s.onehot, n, od, cblocks, &mut s.x);
         self.critic.forward(false, &mut s.cc, &s.x, 1, cblocks, b);
         s.dq.resize(cblocks * b * heads, 0.0);
@@ -151,23 +212,7 @@ impl Ddpg {
             loss += mse_heads(q, &s.y[j], heads, b, &mut s.dq[j * b * heads..(j + 1) * b * heads]);
         }
         st.critic_loss = (loss / cblocks as f64) as f32;
-        s.grads.clear();
-        s.grads.resize(self.critic.params.len(), 0.0);
-        self.critic.backward(&mut s.cc, &s.dq, Some(&mut s.grads));
-        st.critic_grad_norm = self.critic.step(&mut s.grads, cfg.max_grad_norm);
-
-        if (update + 1) % cfg.policy_delay as u64 != 0 {
-            return st;
-        }
-        st.actor_loss = Some(self.actor_grad(batch, seed, update, cfg.actor_logit_reg));
-        let mut grads = std::mem::take(&mut self.scratch.grads);
-        st.actor_grad_norm = Some(self.actor.step(&mut grads, cfg.max_grad_norm));
-        self.scratch.grads = grads;
-        if let TargetUpdate::Soft { tau } = cfg.target_update {
-            self.actor.soft_update(tau);
-            self.critic.soft_update(tau);
-        }
-        st
+        self.finish_update(cfg, update, st, |d| d.actor_grad(batch, seed, update, cfg.actor_logit_reg))
     }
 
     /// One update on whole episodes (RMADDPG, RMATD3): actors and critics are GRU
@@ -179,22 +224,8 @@ impl Ddpg {
         let (n, od, b, t) = (self.n, self.od, sb.b, sb.t);
         let heads = self.critic.dout();
         let cblocks = self.critic.trunks.len();
-        let w = n * (od + A);
         let mut st = DdpgStats::default();
         let s = &mut self.scratch;
-        // Critic inputs `[steps, blocks, B, w]` from per-step one-hot actions `[steps, B, N, A]`.
-        let fill = |x: &mut Vec<f32>, onehot: &[f32], steps: usize, blocks: usize| {
-            x.resize(steps * blocks * b * w, 0.0);
-            for tt in 0..steps {
-                for j in 0..blocks {
-                    for r in 0..b {
-                        let row = &mut x[((tt * blocks + j) * b + r) * w..((tt * blocks + j) * b + r + 1) * w];
-                        row[..n * od].copy_from_slice(&sb.state[(tt * b + r) * n * od..(tt * b + r + 1) * n * od]);
-                        row[n * od..].copy_from_slice(&onehot[(tt * b + r) * n * A..(tt * b + r + 1) * n * A]);
-                    }
-                }
-            }
-        };
         // Target actions at every step.
         self.actor.forward(true, &mut s.ct, &sb.obs, t + 1, n, b);
         let mut oh_t = vec![0.0f32; (t + 1) * b * n * A];
@@ -216,7 +247,7 @@ impl Ddpg {
                 }
             }
         }
-        fill(&mut s.x, &oh_t, t + 1, cblocks);
+        Self::seq_critic_input(sb, &oh_t, n, od, t + 1, cblocks, &mut s.x);
         self.critic.forward(true, &mut s.ct, &s.x, t + 1, cblocks, b);
         s.y.resize(cblocks, Vec::new());
         for j in 0..cblocks {
@@ -228,11 +259,9 @@ impl Ddpg {
             }
         }
         // Online critic on the buffer's actions.
-        let mut oh_b = vec![0.0f32; t * b * n * A];
-        for (k, &a) in sb.actions.iter().enumerate() {
-            oh_b[k * A + a as usize] = 1.0;
-        }
-        fill(&mut s.x, &oh_b, t, cblocks);
+        let mut oh_b = Vec::new();
+        Self::onehot_actions(&sb.actions, &mut oh_b);
+        Self::seq_critic_input(sb, &oh_b, n, od, t, cblocks, &mut s.x);
         self.critic.forward(false, &mut s.cc, &s.x, t, cblocks, b);
         s.dq.clear();
         s.dq.resize(t * cblocks * b * heads, 0.0);
@@ -246,23 +275,7 @@ impl Ddpg {
             }
         }
         st.critic_loss = (loss / cblocks as f64) as f32;
-        s.grads.clear();
-        s.grads.resize(self.critic.params.len(), 0.0);
-        self.critic.backward(&mut s.cc, &s.dq, Some(&mut s.grads));
-        st.critic_grad_norm = self.critic.step(&mut s.grads, cfg.max_grad_norm);
-        if (update + 1) % cfg.policy_delay as u64 != 0 {
-            return st;
-        }
-        st.actor_loss = Some(self.actor_grad_seq(sb, seed, update, cfg.actor_logit_reg));
-        let s = &mut self.scratch;
-        let mut grads = std::mem::take(&mut s.grads);
-        st.actor_grad_norm = Some(self.actor.step(&mut grads, cfg.max_grad_norm));
-        self.scratch.grads = grads;
-        if let TargetUpdate::Soft { tau } = cfg.target_update {
-            self.actor.soft_update(tau);
-            self.critic.soft_update(tau);
-        }
-        st
+        self.finish_update(cfg, update, st, |d| d.actor_grad_seq(sb, seed, update, cfg.actor_logit_reg))
     }
 
     /// RMADDPG's actor loss over whole episodes (agent i's action at every step its
@@ -273,23 +286,8 @@ impl Ddpg {
         let heads = self.critic.dout();
         let w = n * (od + A);
         let s = &mut self.scratch;
-        // Critic inputs `[steps, blocks, B, w]` from per-step one-hot actions `[steps, B, N, A]`.
-        let fill = |x: &mut Vec<f32>, onehot: &[f32], steps: usize, blocks: usize| {
-            x.resize(steps * blocks * b * w, 0.0);
-            for tt in 0..steps {
-                for j in 0..blocks {
-                    for r in 0..b {
-                        let row = &mut x[((tt * blocks + j) * b + r) * w..((tt * blocks + j) * b + r + 1) * w];
-                        row[..n * od].copy_from_slice(&sb.state[(tt * b + r) * n * od..(tt * b + r + 1) * n * od]);
-                        row[n * od..].copy_from_slice(&onehot[(tt * b + r) * n * A..(tt * b + r + 1) * n * A]);
-                    }
-                }
-            }
-        };
-        let mut oh_b = vec![0.0f32; t * b * n * A];
-        for (k, &a) in sb.actions.iter().enumerate() {
-            oh_b[k * A + a as usize] = 1.0;
-        }
+        let mut oh_b = Vec::new();
+        Self::onehot_actions(&sb.actions, &mut oh_b);
         // Actor: at every step, agent i's action its straight-through Gumbel sample.
         self.actor.forward(false, &mut s.ca, &sb.obs[..t * n * b * od], t, n, b);
         s.soft.resize(t * n * b * A, 0.0);
@@ -308,7 +306,7 @@ impl Ddpg {
                 st_fwd(z, &s.u, A, 1.0, &mut s.soft[o..o + b * A], &mut s.hard[o..o + b * A]);
             }
         }
-        fill(&mut s.x, &oh_b, t, n);
+        Self::seq_critic_input(sb, &oh_b, n, od, t, n, &mut s.x);
         for tt in 0..t {
             for i in 0..n {
                 for r in 0..b {
@@ -366,11 +364,7 @@ impl Ddpg {
         let (n, od, b) = (self.n, self.od, batch.b);
         let heads = self.critic.dout();
         let s = &mut self.scratch;
-        s.onehot.clear();
-        s.onehot.resize(b * n * A, 0.0);
-        for (k, &a) in batch.actions.iter().enumerate() {
-            s.onehot[k * A + a as usize] = 1.0;
-        }
+        Self::onehot_actions(&batch.actions, &mut s.onehot);
         // Actor: agent i's action replaced by its straight-through Gumbel sample, the
         // others' from the buffer; loss -Q (head 0), mean over the samples (and the
         // agents, when one actor is shared).
@@ -391,12 +385,10 @@ impl Ddpg {
         // Critic inputs: block i = the batch with agent i's action replaced.
         let w = n * (od + A);
         let ablocks = n;
-        s.x.resize(ablocks * b * w, 0.0);
+        Self::critic_input(&batch.obs, &s.onehot, n, od, ablocks, &mut s.x);
         for i in 0..n {
             for r in 0..b {
                 let row = &mut s.x[(i * b + r) * w..(i * b + r + 1) * w];
-                row[..n * od].copy_from_slice(&batch.obs[r * n * od..(r + 1) * n * od]);
-                row[n * od..].copy_from_slice(&s.onehot[r * n * A..(r + 1) * n * A]);
                 row[n * od + i * A..n * od + (i + 1) * A]
                     .copy_from_slice(&s.hard[(i * b + r) * A..(i * b + r + 1) * A]);
             }
