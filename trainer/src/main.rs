@@ -97,13 +97,13 @@ enum ModelArg {
     Qmix,
     /// VDN baseline (MLP agent Q networks, summed).
     Vdn,
-    /// Recurrent MADDPG (not implemented yet).
+    /// Recurrent MADDPG baseline (GRU actors and critics over whole episodes; one network per agent by default).
     Rmaddpg,
-    /// Recurrent MATD3 (not implemented yet).
+    /// Recurrent MATD3 baseline (GRU actors and critics over whole episodes).
     Rmatd3,
-    /// Recurrent QMIX (not implemented yet).
+    /// Recurrent QMIX baseline (GRU agent Q networks over whole episodes, hypernetwork mixer).
     Rqmix,
-    /// Recurrent VDN (not implemented yet).
+    /// Recurrent VDN baseline (GRU agent Q networks over whole episodes, summed).
     Rvdn,
 }
 
