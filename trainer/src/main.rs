@@ -523,8 +523,8 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
         tc.chunk_len = tc.rollout_len;
     }
     tc.validate().map_err(|e| Usage(e.to_string()))?;
-    if let Some(kind) = a.model.off_policy() {
-        let mut oc = spec.offpolicy.clone().unwrap_or_else(|| trainer::offpolicy::OffPolicyConfig::authors(kind));
+    // The recipe gave the off-policy models their authors' config; the flags edit it.
+    if let Some(oc) = spec.offpolicy.as_mut() {
         if let Some(v) = a.share_policy {
             oc.share_policy = v;
         }
@@ -538,8 +538,6 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
             oc.lr = v;
         }
         oc.validate().map_err(Usage)?;
-        spec.algorithm = kind;
-        spec.offpolicy = Some(oc);
     } else if a.share_policy.is_some() || a.buffer_size.is_some() || a.batch_size.is_some() {
         return Err(Usage("--share-policy, --buffer-size and --batch-size set the off-policy baselines only".into()));
     }
