@@ -454,11 +454,10 @@ pub fn run(o: &Options) -> Result<(), String> {
     std::fs::create_dir_all(&runs).map_err(|e| format!("{}: {e}", runs.display()))?;
     // A job is done when it trained this plan's budget; one trained for less (an
     // earlier run with a smaller --env-steps) resumes from its checkpoint to it.
-    let done = |j: &Job| {
-        read_json::<JobDone>(&runs.join(&j.key).join("done.json")).filter(|d| d.env_steps >= j.spec.train.env_steps)
-    };
+    let mut is_done = Vec::with_capacity(plan.jobs.len());
     for j in &plan.jobs {
-        if let Some(d) = read_json::<JobDone>(&runs.join(&j.key).join("done.json")) {
+        let d = read_json::<JobDone>(&runs.join(&j.key).join("done.json"));
+        if let Some(d) = &d {
             if d.env_steps > j.spec.train.env_steps {
                 return Err(format!(
                     "{}: trained for {} env-steps, more than this experiment's {}; pass the same --env-steps or another --out",
@@ -466,8 +465,9 @@ pub fn run(o: &Options) -> Result<(), String> {
                 ));
             }
         }
+        is_done.push(d.is_some_and(|d| d.env_steps == j.spec.train.env_steps));
     }
-    let todo: Vec<&Job> = plan.jobs.iter().filter(|j| done(j).is_none()).collect();
+    let todo: Vec<&Job> = plan.jobs.iter().zip(&is_done).filter(|(_, &d)| !d).map(|(j, _)| j).collect();
     let left_steps: u64 = todo.iter().map(|j| j.spec.train.env_steps).sum();
     eprintln!(
         "experiment {}: {} jobs ({} seeds), {} done, {} to train ({:.1}M env-steps); {} table cells; output {}",
@@ -491,13 +491,8 @@ pub fn run(o: &Options) -> Result<(), String> {
         }
     }
     if o.dry_run {
-        for j in &plan.jobs {
-            eprintln!(
-                "  {} {} ({} env-steps)",
-                if done(j).is_some() { "done" } else { "todo" },
-                j.key,
-                j.spec.train.env_steps
-            );
+        for (j, &d) in plan.jobs.iter().zip(&is_done) {
+            eprintln!("  {} {} ({} env-steps)", if d { "done" } else { "todo" }, j.key, j.spec.train.env_steps);
         }
         return Ok(());
     }
