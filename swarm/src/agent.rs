@@ -314,9 +314,9 @@ pub fn run_agent<T: Transport, B: AgentBrain>(
     let trace = std::env::var_os("INFORMARL_TRACE_STARTUP").is_some();
     let t_start = Instant::now();
     // The world server creates the services; wait for them, not spinning: naps that
-    // double from 20 ms to STARTUP_NAP_MAX. (Fixed 20 ms naps had 256 agents fail
-    // about 12,800 opens a second, each listing and formatting iceoryx2's config,
-    // which kept both cores busy while the world was still creating its services.)
+    // double from 20 ms to STARTUP_NAP_MAX. (Fixed 20 ms naps let 256 agents try
+    // about 12,800 failing opens a second while the world was still creating its
+    // services; their cost alone was not measured apart from the liveness fix.)
     let startup = Deadline::after(cfg.startup_timeout);
     let mut nap = Duration::from_millis(20);
     let port = loop {

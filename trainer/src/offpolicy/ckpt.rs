@@ -127,10 +127,7 @@ pub const KEEP_CHECKPOINTS: usize = 2;
 /// Removes all but the newest `keep` off-policy checkpoints of run folder `out`
 /// (best effort: a file that cannot be removed stays).
 fn prune(out: &Path, keep: usize) {
-    let Ok(rd) = std::fs::read_dir(out.join("checkpoints")) else { return };
-    let mut files: Vec<PathBuf> =
-        rd.filter_map(|e| e.ok()).map(|e| e.path()).filter(|p| p.extension().is_some_and(|x| x == EXT)).collect();
-    files.sort();
+    let files = checkpoint_files(out);
     let n = files.len();
     for f in files.into_iter().take(n.saturating_sub(keep)) {
         let _ = std::fs::remove_file(f);
@@ -233,10 +230,7 @@ pub fn load(path: &Path) -> Result<(RunSpec, OffPolicy, u64), String> {
 /// The newest checkpoint of run folder `out` that loads (broken ones are named and skipped).
 pub fn latest(out: &Path) -> Result<Option<PathBuf>, String> {
     let dir = out.join("checkpoints");
-    let Ok(rd) = std::fs::read_dir(&dir) else { return Ok(None) };
-    let mut files: Vec<PathBuf> =
-        rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x == EXT)).collect();
-    files.sort();
+    let files = checkpoint_files(out);
     let count = files.len();
     for p in files.into_iter().rev() {
         match load(&p) {
@@ -250,12 +244,20 @@ pub fn latest(out: &Path) -> Result<Option<PathBuf>, String> {
     Ok(None)
 }
 
+/// The off-policy checkpoint files of run folder `out`, oldest first (none when it
+/// has no `checkpoints/` folder).
+fn checkpoint_files(out: &Path) -> Vec<PathBuf> {
+    let Ok(rd) = std::fs::read_dir(out.join("checkpoints")) else { return Vec::new() };
+    let mut files: Vec<PathBuf> =
+        rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x == EXT)).collect();
+    files.sort();
+    files
+}
+
 /// Whether `p` is an off-policy checkpoint file or a run folder holding them.
 pub fn is_offpolicy(p: &Path) -> bool {
     if p.is_dir() {
-        std::fs::read_dir(p.join("checkpoints"))
-            .map(|rd| rd.filter_map(|e| e.ok()).any(|e| e.path().extension().is_some_and(|x| x == EXT)))
-            .unwrap_or(false)
+        !checkpoint_files(p).is_empty()
     } else {
         p.extension().is_some_and(|x| x == EXT)
     }
