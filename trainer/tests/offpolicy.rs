@@ -1,4 +1,4 @@
-//! The off-policy baselines end to end: each (but RMADDPG, RMATD3) learns Target with one
+//! The off-policy baselines end to end: each learns Target with one
 //! agent and no obstacles (its greedy return rises well above the fresh
 //! network's), its checkpoint is read by `trainer eval`, and a run stopped and
 //! resumed from a checkpoint ends bit-for-bit where an uninterrupted one does.
@@ -37,6 +37,35 @@ fn spec(kind: AlgorithmKind, agents: usize, worlds: usize, env_steps: u64) -> Ru
     s
 }
 
+/// Trains `kind` on one-agent Target for `steps` env-steps and asserts that its greedy
+/// return (100 episodes) rises by more than `gain` over the fresh network's; then
+/// `trainer eval` must read the run folder's checkpoint and report the same table.
+fn learns_and_eval_reads_the_checkpoint(kind: AlgorithmKind, steps: u64, gain: f32) {
+    let sp = spec(kind, 1, if kind.is_recurrent() { 1 } else { 8 }, steps);
+    let env = sp.env.with_paper_reward();
+    let before = OffPolicy::new(&sp).unwrap().evaluate_greedy(&env, 100, 1).unwrap();
+    let out = tmp(kind.name());
+    let done = train(&sp, &RunOptions { out: out.clone(), ..Default::default() }).unwrap();
+    let after = done.algorithm.evaluate(&env, 100, 1, 1).unwrap();
+    eprintln!(
+        "{}: greedy reward {:.1} -> {:.1}, S {} -> {}",
+        kind.name(),
+        before.reward,
+        after.reward,
+        before.s,
+        after.s
+    );
+    assert!(after.reward > before.reward + gain, "{}: {:.1} -> {:.1}", kind.name(), before.reward, after.reward);
+    let o = Command::new(env!("CARGO_BIN_EXE_trainer"))
+        .args(["eval", "--checkpoint", out.to_str().unwrap(), "--episodes", "100", "--seed", "1", "--json"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!((v["reward"].as_f64().unwrap() - after.reward as f64).abs() < 1e-3, "{v} vs {after:?}");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
 #[test]
 fn maddpg_matd3_qmix_vdn_rqmix_rvdn_learn_one_agent_target_and_eval_reads_their_checkpoints() {
     // The value-based pair gains some 35 (-39 -> -1 / -4); the Gumbel actor-critics,
@@ -50,30 +79,17 @@ fn maddpg_matd3_qmix_vdn_rqmix_rvdn_learn_one_agent_target_and_eval_reads_their_
         (AlgorithmKind::Rqmix, 20_000, 15.0),
         (AlgorithmKind::Rvdn, 20_000, 15.0),
     ] {
-        let sp = spec(kind, 1, if kind.is_recurrent() { 1 } else { 8 }, steps);
-        let env = sp.env.with_paper_reward();
-        let before = OffPolicy::new(&sp).unwrap().evaluate_greedy(&env, 100, 1).unwrap();
-        let out = tmp(kind.name());
-        let done = train(&sp, &RunOptions { out: out.clone(), ..Default::default() }).unwrap();
-        let after = done.algorithm.evaluate(&env, 100, 1, 1).unwrap();
-        eprintln!(
-            "{}: greedy reward {:.1} -> {:.1}, S {} -> {}",
-            kind.name(),
-            before.reward,
-            after.reward,
-            before.s,
-            after.s
-        );
-        assert!(after.reward > before.reward + gain, "{}: {:.1} -> {:.1}", kind.name(), before.reward, after.reward);
-        // `trainer eval` reads the run folder's checkpoint and reports the same greedy table.
-        let o = Command::new(env!("CARGO_BIN_EXE_trainer"))
-            .args(["eval", "--checkpoint", out.to_str().unwrap(), "--episodes", "100", "--seed", "1", "--json"])
-            .output()
-            .unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-        assert!((v["reward"].as_f64().unwrap() - after.reward as f64).abs() < 1e-3, "{v} vs {after:?}");
-        let _ = std::fs::remove_dir_all(&out);
+        learns_and_eval_reads_the_checkpoint(kind, steps, gain);
+    }
+}
+
+#[test]
+fn rmaddpg_and_rmatd3_learn_one_agent_target_and_eval_reads_their_checkpoints() {
+    // GRU actor and critic over whole episodes, one world, slower learners than the
+    // MLP pair: measured greedy -48.3 -> -19.7 (RMADDPG) and -20.4 (RMATD3) at 60k
+    // env-steps, where 20k left them near -26 and -29.
+    for kind in [AlgorithmKind::Rmaddpg, AlgorithmKind::Rmatd3] {
+        learns_and_eval_reads_the_checkpoint(kind, 60_000, 20.0);
     }
 }
 
@@ -134,7 +150,7 @@ fn a_resumed_run_ends_bit_for_bit_where_an_uninterrupted_one_does() {
 #[test]
 fn the_recurrent_actor_critics_train_and_eval_reads_their_checkpoints() {
     // RMADDPG (one network per agent, as the authors' script) and RMATD3 on two agents:
-    // GRU actors and critics over whole episodes; no learning claim at this budget.
+    // GRU actors and critics over whole episodes, from the CLI (their learning: the test above).
     for model in ["rmaddpg", "rmatd3"] {
         let out = tmp(model);
         let o = out.to_str().unwrap();
