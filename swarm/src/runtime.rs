@@ -39,6 +39,9 @@ pub struct Run {
     pub config: Config,
 }
 
+/// How long [`Run::node`] waits for another process's cleanup of one dead node.
+pub const DEAD_NODE_CLEANUP_WAIT: Duration = Duration::from_secs(2);
+
 impl Run {
     /// The run `name` (validated: 1..=32 of `[A-Za-z0-9_-]`) on the host named
     /// by `INFORMARL_HOST` (unset: the only host).
@@ -116,7 +119,14 @@ impl Run {
     }
 
     /// Creates this process's (or thread's) node, named `node_name`; cleans
-    /// dead nodes of earlier crashed processes of the same run on creation.
+    /// dead nodes of earlier crashed processes of the same run on creation,
+    /// waiting (up to [`DEAD_NODE_CLEANUP_WAIT`] per node) for a dead node that
+    /// another process of the run is cleaning at the same moment. Without that
+    /// wait, a world restarted after a crash together with its agents sometimes
+    /// found an agent's stale board still there (the agent's process was
+    /// cleaning it) and refused to start: 1 run in 12 of
+    /// `killed_world_lets_agents_exit_and_stale_memory_is_cleaned_next_start`
+    /// on 2 loaded cores.
     pub fn node<S: Service>(&self, node_name: &str) -> Result<Node<S>, String> {
         quiet_logs();
         let name = NodeName::new(node_name).map_err(|e| format!("node name {node_name:?}: {e:?}"))?;
@@ -125,7 +135,7 @@ impl Run {
             .config(&self.config)
             .create::<S>()
             .map_err(|e| format!("creating node {node_name:?}: {e:?}"))?;
-        node.try_cleanup_dead_nodes();
+        node.blocking_cleanup_dead_nodes(DEAD_NODE_CLEANUP_WAIT);
         Ok(node)
     }
 
