@@ -7,7 +7,9 @@
 //! does; the recurrent state is reset there). Minibatches of at
 //! least [`HALVE_AT_CHUNKS`] chunks are split into [`GRAD_SHARDS`] halves
 //! whose gradients are computed on separate threads and summed in a fixed
-//! order. Smaller ones (the authors' 4 chunks) run whole, and then the actor
+//! order; each shard adds up its gradient over pieces of [`PIECE_CHUNKS`] chunks
+//! (one pass over a whole shard ran 30-50% slower: its activations left the
+//! cache). Smaller ones (the authors' 4 chunks) run whole, and then the actor
 //! and the critic are two independent pipelines over the whole update (they
 //! share no parameters, optimiser state or loss term), one per thread, which
 //! do not meet per minibatch. Either way results do not depend on the thread
@@ -27,6 +29,13 @@ use shm_types::{GraphBatch, NUM_ACTIONS};
 
 /// Gradient shards per minibatch.
 pub const GRAD_SHARDS: usize = 2;
+
+/// A shard's gradient is computed over pieces of at most this many chunks, which add
+/// up: the same sum as one pass over the shard, but activations that stay in cache.
+/// Measured with the fast preset (one 320-chunk minibatch per epoch, N = 3), one
+/// thread, median update seconds of 7 iterations, two runs each: whole shards 1.57 /
+/// 1.39, pieces of 32 1.25 / 1.30, 16 1.11 / 1.08, 8 1.17 / 1.03, 4 1.06 / 1.04.
+pub const PIECE_CHUNKS: usize = 8;
 
 /// Minibatches of at least this many chunks are split into [`GRAD_SHARDS`]
 /// halves; smaller ones run whole, the actor's and the critic's updates on two threads.
@@ -165,9 +174,9 @@ impl GradShard {
         }
     }
 
-    /// Forward and backward of the actor on the gathered chunks (zeroes, then fills
-    /// `actor_grads`); `scale` is this shard's share of the minibatch (its losses are
-    /// means over the shard).
+    /// Forward and backward of the actor on the gathered chunks: fills `actor_grads`
+    /// (adds to them if `accumulate`, else zeroes them first); `scale` is the gathered
+    /// chunks' share of the minibatch (their losses are means over the gathered chunks).
     #[allow(clippy::too_many_arguments)]
     fn actor_pass(
         &mut self,
@@ -178,10 +187,13 @@ impl GradShard {
         c_n: usize,
         n: usize,
         scale: f32,
+        accumulate: bool,
     ) {
         let t = cfg.chunk_len;
         self.actor_grads.resize(params.len(), 0.0);
-        self.actor_grads.fill(0.0);
+        if !accumulate {
+            self.actor_grads.fill(0.0);
+        }
         let graph = uses_graph.then_some(&self.graph);
         let xa = SeqInput { t, c: c_n, n, obs: &self.obs, graph, reset: &self.reset, h0: &self.h_actor };
         actor.forward(params, &mut self.actor_cache, &xa);
@@ -210,10 +222,13 @@ impl GradShard {
         c_n: usize,
         n: usize,
         scale: f32,
+        accumulate: bool,
     ) {
         let t = cfg.chunk_len;
         self.critic_grads.resize(params.len(), 0.0);
-        self.critic_grads.fill(0.0);
+        if !accumulate {
+            self.critic_grads.fill(0.0);
+        }
         let graph = uses_graph.then_some(&self.graph);
         let xc = SeqInput { t, c: c_n, n, obs: &self.obs, graph, reset: &self.reset, h0: &self.h_critic };
         critic.forward(params, &mut self.critic_cache, &xc);
@@ -231,11 +246,36 @@ impl GradShard {
         critic.backward(params, &mut self.critic_cache, &self.dvalues, &mut self.critic_grads);
     }
 
-    /// Both networks, one after the other.
-    fn grads(&mut self, model: &Model, cfg: &TrainConfig, c_n: usize, n: usize, scale: f32) {
+    /// Both networks' gradients over chunks `ids` (a part of a minibatch of `mb_len`
+    /// chunks), in pieces of at most `piece_chunks` chunks whose gradients add up
+    /// (each piece's losses are means over the piece, scaled by its share of the
+    /// minibatch); `pstats` and `vloss` are then the means over `ids`.
+    #[allow(clippy::too_many_arguments)]
+    fn grads_in_pieces(
+        &mut self,
+        model: &Model,
+        ro: &Rollout,
+        ids: &[usize],
+        mb_len: usize,
+        piece_chunks: usize,
+        cfg: &TrainConfig,
+        adv_norm: &[f32],
+        vn: Option<&ValueNorm>,
+    ) {
         let g = model.uses_graph();
-        self.actor_pass(&model.actor, &model.actor_params, g, cfg, c_n, n, scale);
-        self.critic_pass(&model.critic, &model.critic_params, g, cfg, c_n, n, scale);
+        let (mut ps, mut vl) = (PolicyStats::default(), 0.0f32);
+        for (k, piece) in ids.chunks(piece_chunks.max(1)).enumerate() {
+            let (scale, w) = (piece.len() as f32 / mb_len as f32, piece.len() as f32 / ids.len() as f32);
+            self.gather(ro, piece, cfg.chunk_len, adv_norm, vn, g, Nets::Both);
+            self.actor_pass(&model.actor, &model.actor_params, g, cfg, piece.len(), ro.n, scale, k > 0);
+            self.critic_pass(&model.critic, &model.critic_params, g, cfg, piece.len(), ro.n, scale, k > 0);
+            ps.policy_loss += w * self.pstats.policy_loss;
+            ps.entropy += w * self.pstats.entropy;
+            ps.approx_kl += w * self.pstats.approx_kl;
+            ps.clip_frac += w * self.pstats.clip_frac;
+            vl += w * self.vloss;
+        }
+        (self.pstats, self.vloss) = (ps, vl);
     }
 }
 
@@ -264,6 +304,9 @@ pub struct Learner {
     pub critic_adam: Adam,
     /// Running normaliser of the value targets.
     pub value_norm: ValueNorm,
+    /// Chunks per gradient piece of a shard ([`PIECE_CHUNKS`]; the sum is the same at
+    /// any size up to rounding, which the tests check).
+    pub piece_chunks: usize,
     shards: Vec<GradShard>,
     adv_norm: Vec<f32>,
 }
@@ -275,6 +318,7 @@ impl Learner {
             actor_adam: Adam::new(model.actor_params.len(), cfg.lr_actor, cfg.adam_eps),
             critic_adam: Adam::new(model.critic_params.len(), cfg.lr_critic, cfg.adam_eps),
             value_norm: ValueNorm::default(),
+            piece_chunks: PIECE_CHUNKS,
             shards: (0..GRAD_SHARDS).map(|_| GradShard::default()).collect(),
             adv_norm: Vec::new(),
         }
@@ -352,7 +396,6 @@ impl Learner {
         }
         let mut tot = UpdateStats::default();
         let mut count = 0.0f32;
-        let uses_graph = model.uses_graph();
         for (epoch, ids) in orders.iter().enumerate() {
             for mb in ids.chunks(per_mb) {
                 // 2. Value normaliser sees this minibatch's returns before its loss (as MAPPO).
@@ -373,10 +416,11 @@ impl Learner {
                 let parts: Vec<&[usize]> = mb.chunks(split).collect();
                 let model_ref: &Model = model;
                 let adv_norm = &self.adv_norm;
+                // Whole minibatches stay one pass, as in the pipelined update (same rounding).
+                let piece_chunks = if halve { self.piece_chunks } else { usize::MAX };
                 let ro_ref: &Rollout = ro;
                 let run = |sh: &mut GradShard, part: &[usize]| {
-                    sh.gather(ro_ref, part, cfg.chunk_len, adv_norm, vn, uses_graph, Nets::Both);
-                    sh.grads(model_ref, cfg, part.len(), ro_ref.n, part.len() as f32 / mb.len() as f32);
+                    sh.grads_in_pieces(model_ref, ro_ref, part, mb.len(), piece_chunks, cfg, adv_norm, vn);
                 };
                 let (first, rest) = self.shards.split_at_mut(1);
                 if parts.len() > 1 && cfg.threads > 1 {
@@ -460,7 +504,7 @@ impl Learner {
     ) -> Result<UpdateStats, NanError> {
         let uses_graph = model.uses_graph();
         let Model { actor, critic, actor_params, critic_params, .. } = model;
-        let Learner { actor_adam, critic_adam, value_norm, shards, adv_norm } = self;
+        let Learner { actor_adam, critic_adam, value_norm, shards, adv_norm, .. } = self;
         let (sa, sc) = shards.split_at_mut(1);
         let (sa, sc) = (&mut sa[0], &mut sc[0]);
         let adv_norm: &[f32] = adv_norm;
@@ -480,7 +524,7 @@ impl Learner {
                     break;
                 }
                 sa.gather(ro, mb, cfg.chunk_len, adv_norm, None, uses_graph, Nets::Actor);
-                sa.actor_pass(actor, actor_params, uses_graph, cfg, mb.len(), ro.n, 1.0);
+                sa.actor_pass(actor, actor_params, uses_graph, cfg, mb.len(), ro.n, 1.0, false);
                 let ps = sa.pstats;
                 let at = |what: &str| format!("the {what} (iteration {iteration}, epoch {epoch})");
                 if !ps.policy_loss.is_finite() {
@@ -520,7 +564,7 @@ impl Learner {
                 }
                 let vn = cfg.value_norm.then_some(&*value_norm);
                 sc.gather(ro, mb, cfg.chunk_len, adv_norm, vn, uses_graph, Nets::Critic);
-                sc.critic_pass(critic, critic_params, uses_graph, cfg, mb.len(), ro.n, 1.0);
+                sc.critic_pass(critic, critic_params, uses_graph, cfg, mb.len(), ro.n, 1.0, false);
                 let at = |what: &str| format!("the {what} (iteration {iteration}, epoch {epoch})");
                 if !sc.vloss.is_finite() {
                     return (tot, count, fail(j, 1, at("value loss")));

@@ -196,6 +196,55 @@ fn a_nan_stops_the_update_naming_the_term() {
 }
 
 #[test]
+fn a_shards_gradient_in_pieces_is_the_one_pass_gradient() {
+    // The whole rollout as one minibatch (80 chunks, halved into two 40-chunk shards),
+    // with the graph: pieces of 16 (the default), 5 (uneven) and 1 chunk must give the
+    // same update as one pass per shard, up to rounding.
+    use trainer::ppo::Learner;
+    use trainer::rollout::Collector;
+    let mut spec = easy_spec(1);
+    spec.env.agents = 2;
+    spec.env.obstacles_max = 2;
+    spec.train.num_mini_batch = 1;
+    spec.train.ppo_epochs = 2;
+    let cfg = spec.train.clone();
+    let fresh = || Model::new(spec.model.clone(), spec.source, 2).unwrap();
+    let mut col = Collector::new(&spec.env, cfg.seed, cfg.worlds, &fresh()).unwrap();
+    let ro = col.collect(&fresh(), cfg.seed, cfg.rollout_len, false, false, 1);
+    assert_eq!(cfg.chunks(), 80, "the test needs a minibatch that is halved");
+    let run = |piece: usize| {
+        let mut model = fresh();
+        let mut learner = Learner::new(&model, &cfg);
+        learner.piece_chunks = piece;
+        let st = learner.update(&mut model, &mut ro.clone(), &cfg, 0).unwrap();
+        (model, st)
+    };
+    let (whole, sw) = run(usize::MAX);
+    for piece in [16, 5, 1] {
+        let (m, st) = run(piece);
+        let close = |a: &[f32], b: &[f32]| {
+            a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max)
+                / a.iter().map(|x| x.abs()).fold(1e-3f32, f32::max)
+        };
+        let (da, dc) = (close(&whole.actor_params, &m.actor_params), close(&whole.critic_params, &m.critic_params));
+        assert!(da < 1e-4 && dc < 1e-4, "pieces of {piece}: parameters differ by {da:.2e} (actor), {dc:.2e} (critic)");
+        for (name, a, b) in [
+            ("policy loss", sw.policy_loss, st.policy_loss),
+            ("value loss", sw.value_loss, st.value_loss),
+            ("entropy", sw.entropy, st.entropy),
+            ("actor grad norm", sw.actor_grad_norm, st.actor_grad_norm),
+            ("critic grad norm", sw.critic_grad_norm, st.critic_grad_norm),
+        ] {
+            assert!((a - b).abs() <= 1e-4 * a.abs().max(1e-2), "pieces of {piece}: {name} {a} vs {b}");
+        }
+        // Different pieces are not the same code path by accident: 1-chunk pieces change the rounding.
+        if piece == 1 {
+            assert!(whole.actor_params != m.actor_params || whole.critic_params != m.critic_params);
+        }
+    }
+}
+
+#[test]
 fn the_pipelined_update_names_the_same_nan_as_the_one_thread_loop() {
     // 10-chunk minibatches with two threads: actor and critic run as separate pipelines;
     // the error must be the one the one-thread loop reports (policy loss before value loss).
