@@ -284,12 +284,14 @@ impl GradShard {
 type NanAt = (usize, u8, String);
 
 /// The minibatch number at which either pipeline met a non-finite value (`usize::MAX`: none);
-/// both stop there.
+/// both stop after it. The other pipeline still runs that minibatch: it may fail there
+/// with a term the one-thread loop checks first (the policy loss before the value loss).
+/// Stopping at it instead let the critic's error win a race now and then.
 struct StopAt(std::sync::atomic::AtomicUsize);
 
 impl StopAt {
     fn reached(&self, j: usize) -> bool {
-        j >= self.0.load(std::sync::atomic::Ordering::Relaxed)
+        j > self.0.load(std::sync::atomic::Ordering::Relaxed)
     }
     fn set(&self, j: usize) {
         self.0.fetch_min(j, std::sync::atomic::Ordering::Relaxed);

@@ -260,7 +260,8 @@ fn the_pipelined_update_names_the_same_nan_as_the_one_thread_loop() {
         [(true, false, "policy loss"), (false, true, "value loss"), (true, true, "policy loss")]
     {
         let mut errs = vec![];
-        for threads in [1, 2] {
+        // Two threads many times: which pipeline meets its NaN first is up to the scheduler.
+        for threads in std::iter::once(1).chain(std::iter::repeat_n(2, 20)) {
             let mut cfg = cfg.clone();
             cfg.threads = threads;
             let mut model = fresh();
@@ -279,7 +280,9 @@ fn the_pipelined_update_names_the_same_nan_as_the_one_thread_loop() {
             );
         }
         assert!(errs[0].contains(expect), "{}", errs[0]);
-        assert_eq!(errs[0], errs[1], "threads 1 and 2 name different terms");
+        for e in &errs[1..] {
+            assert_eq!(&errs[0], e, "threads 1 and 2 name different terms");
+        }
     }
 }
 
