@@ -2,7 +2,8 @@
 //! batch): `cargo run -p policy --release --example bench_network [-- --json] [-- --minibatch]`.
 //! `--minibatch` times one paper minibatch instead (4 chunks of 10 steps, 120 agent-steps,
 //! 301 repetitions), where per-call overheads rather than arithmetic dominate.
-//! `--reps N` sets the timed repetitions (more make the network dominate a profile).
+//! `--reps N` sets the timed repetitions (more make the network dominate a profile);
+//! `--piece-chunks K` runs the minibatch in passes of K sequences (the trainer's update uses 8).
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
@@ -11,12 +12,14 @@ fn main() {
     if args.iter().any(|a| a == "--minibatch") {
         opts = policy::bench::NetworkBenchOpts { worlds: 4, steps: 10, chunk: 10, reps: 301, ..opts };
     }
-    if let Some(n) = args.iter().position(|a| a == "--reps").and_then(|i| args.get(i + 1)) {
-        match n.parse() {
-            Ok(n) => opts.reps = n,
-            Err(_) => {
-                eprintln!("error: --reps {n:?}: expected a whole number");
-                std::process::exit(2);
+    for (flag, field) in [("--reps", &mut opts.reps), ("--piece-chunks", &mut opts.piece_chunks)] {
+        if let Some(n) = args.iter().position(|a| a == flag).and_then(|i| args.get(i + 1)) {
+            match n.parse() {
+                Ok(n) => *field = n,
+                Err(_) => {
+                    eprintln!("error: {flag} {n:?}: expected a whole number");
+                    std::process::exit(2);
+                }
             }
         }
     }

@@ -3,7 +3,9 @@
 //!
 //! Minibatch: `worlds` x `steps` world-steps of random Target graphs cut into chunks of
 //! `chunk` steps (default 128 x 25 in chunks of 10: C = 320 sequences, T = 10, N = 3,
-//! 9600 agent-steps), actor and critic forward + backward, one thread.
+//! 9600 agent-steps), actor and critic forward + backward, one thread, in passes of
+//! `piece_chunks` sequences each as the trainer's update runs a large minibatch
+//! (0: the whole minibatch in one pass).
 
 use crate::config::ModelConfig;
 use crate::model::{Actor, ActorCache, Critic, CriticCache, SeqInput};
@@ -29,6 +31,8 @@ pub struct NetworkBenchOpts {
     pub steps: usize,
     /// Recurrent chunk length T (the minibatch has worlds * steps / chunk sequences).
     pub chunk: usize,
+    /// Sequences per forward+backward pass (the trainer's gradient pieces; 0: all C at once).
+    pub piece_chunks: usize,
     /// Timed repetitions (the median is reported).
     pub reps: usize,
     /// Seed of the random graphs and weights.
@@ -45,6 +49,7 @@ impl Default for NetworkBenchOpts {
             worlds: 128,
             steps: 25,
             chunk: 10,
+            piece_chunks: 0,
             reps: 7,
             seed: 1,
             model: ModelConfig::default(),
@@ -85,6 +90,8 @@ pub struct NetworkBenchReport {
     pub t: usize,
     /// Sequences C.
     pub c: usize,
+    /// Sequences per pass (C when the minibatch runs in one pass).
+    pub piece_chunks: usize,
     /// Agents N.
     pub n: usize,
     /// Edges of the minibatch graph.
@@ -116,51 +123,77 @@ fn median(mut v: Vec<f64>) -> f64 {
 pub fn network(opts: &NetworkBenchOpts) -> NetworkBenchReport {
     let (n, t) = (opts.agents.max(1), opts.chunk.max(1));
     let c = (opts.worlds * opts.steps / t).max(1);
+    let pc = if opts.piece_chunks == 0 { c } else { opts.piece_chunks.min(c) };
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(opts.seed);
-    let (obs, graph) = random_batch(&mut rng, t * c, n, opts.obstacles, shm_types::DEFAULT_SENSING_RADIUS);
     let cfg = &opts.model;
     let (actor, critic) = (Actor::new(cfg), Critic::new(cfg));
-    let (mut pa, mut pc) = (vec![0.0; actor.num_params()], vec![0.0; critic.num_params()]);
+    let (mut pa, mut pc_params) = (vec![0.0; actor.num_params()], vec![0.0; critic.num_params()]);
     actor.init(&mut pa, &mut rng);
-    critic.init(&mut pc, &mut rng);
+    critic.init(&mut pc_params, &mut rng);
     let (mut ga, mut gc) = (vec![0.0; actor.num_params()], vec![0.0; critic.num_params()]);
-    let reset: Vec<bool> = (0..t * c).map(|s| s < c).collect();
     let h = actor.state_dim();
-    let (h0a, h0c) = (vec![0.0; c * n * h], vec![0.0; c * h]);
-    let xa = SeqInput { t, c, n, obs: &obs, graph: Some(&graph), reset: &reset, h0: &h0a };
-    let xc = SeqInput { h0: &h0c, ..xa };
+    // The minibatch as passes of `pc` sequences each (the last may be shorter); each its own graphs.
+    let pieces: Vec<(usize, Vec<f32>, shm_types::GraphBatch)> = (0..c)
+        .step_by(pc)
+        .map(|c0| {
+            let cp = pc.min(c - c0);
+            let (obs, graph) = random_batch(&mut rng, t * cp, n, opts.obstacles, shm_types::DEFAULT_SENSING_RADIUS);
+            (cp, obs, graph)
+        })
+        .collect();
     let rows = t * c * n;
-    let dlogits = vec![0.01f32; rows * shm_types::NUM_ACTIONS];
-    let dvalues = vec![0.01f32; t * c];
+    let edges: usize = pieces.iter().map(|p| p.2.edges()).sum();
     let (mut ca, mut cc) = (ActorCache::default(), CriticCache::default());
+    // One forward + backward of actor and critic over every piece; adds each stage's
+    // seconds to `times` and the counted forward / backward FLOPs to `flops`.
+    let mut pass = |times: &mut [f64; 4], flops: &mut [u64; 2]| {
+        for (cp, obs, graph) in &pieces {
+            let cp = *cp;
+            let reset: Vec<bool> = (0..t * cp).map(|s| s < cp).collect();
+            let (h0a, h0c) = (vec![0.0; cp * n * h], vec![0.0; cp * h]);
+            let xa = SeqInput { t, c: cp, n, obs, graph: Some(graph), reset: &reset, h0: &h0a };
+            let xc = SeqInput { h0: &h0c, ..xa };
+            let dlogits = vec![0.01f32; t * cp * n * shm_types::NUM_ACTIONS];
+            let dvalues = vec![0.01f32; t * cp];
+            let t0 = Instant::now();
+            actor.forward(&pa, &mut ca, &xa);
+            let t1 = Instant::now();
+            flops[0] += ops::flops_take();
+            let t1b = Instant::now();
+            actor.backward(&pa, &mut ca, &dlogits, &mut ga);
+            let t2 = Instant::now();
+            flops[1] += ops::flops_take();
+            let t2b = Instant::now();
+            critic.forward(&pc_params, &mut cc, &xc);
+            let t3 = Instant::now();
+            flops[0] += ops::flops_take();
+            let t3b = Instant::now();
+            critic.backward(&pc_params, &mut cc, &dvalues, &mut gc);
+            let t4 = Instant::now();
+            flops[1] += ops::flops_take();
+            for (acc, d) in times.iter_mut().zip([t1 - t0, t2 - t1b, t3 - t2b, t4 - t3b]) {
+                *acc += d.as_secs_f64();
+            }
+        }
+    };
 
     // Warm-up pass: grows the caches, counts FLOPs, records the matmul shapes.
     ops::flops_take();
     ops::record_shapes(true);
-    actor.forward(&pa, &mut ca, &xa);
-    critic.forward(&pc, &mut cc, &xc);
-    let fwd_flops = ops::flops_take();
-    actor.backward(&pa, &mut ca, &dlogits, &mut ga);
-    critic.backward(&pc, &mut cc, &dvalues, &mut gc);
-    let bwd_flops = ops::flops_take();
+    let mut flops = [0u64; 2];
+    pass(&mut [0.0; 4], &mut flops);
+    let [fwd_flops, bwd_flops] = flops;
     let shapes = ops::take_shapes();
     ops::record_shapes(false);
 
     let (mut af, mut ab, mut cf, mut cb) = (vec![], vec![], vec![], vec![]);
     for _ in 0..opts.reps.max(1) {
-        let t0 = Instant::now();
-        actor.forward(&pa, &mut ca, &xa);
-        let t1 = Instant::now();
-        actor.backward(&pa, &mut ca, &dlogits, &mut ga);
-        let t2 = Instant::now();
-        critic.forward(&pc, &mut cc, &xc);
-        let t3 = Instant::now();
-        critic.backward(&pc, &mut cc, &dvalues, &mut gc);
-        let t4 = Instant::now();
-        af.push((t1 - t0).as_secs_f64());
-        ab.push((t2 - t1).as_secs_f64());
-        cf.push((t3 - t2).as_secs_f64());
-        cb.push((t4 - t3).as_secs_f64());
+        let mut times = [0.0f64; 4];
+        pass(&mut times, &mut [0; 2]);
+        af.push(times[0]);
+        ab.push(times[1]);
+        cf.push(times[2]);
+        cb.push(times[3]);
     }
     ops::flops_take();
     let (af, ab, cf, cb) = (median(af), median(ab), median(cf), median(cb));
@@ -205,8 +238,9 @@ pub fn network(opts: &NetworkBenchOpts) -> NetworkBenchReport {
         samples: rows,
         t,
         c,
+        piece_chunks: pc,
         n,
-        edges: graph.edges(),
+        edges,
         actor_forward_ms: af * 1e3,
         actor_backward_ms: ab * 1e3,
         critic_forward_ms: cf * 1e3,
@@ -222,7 +256,7 @@ impl NetworkBenchReport {
     /// A few human-readable lines.
     pub fn summary(&self) -> String {
         format!(
-            "network bench: T={} x C={} x N={} = {} agent-steps, {} edges\n\
+            "network bench: T={} x C={} x N={} = {} agent-steps, {} edges, in passes of {} sequences\n\
              actor fwd {:.1} ms, bwd {:.1} ms; critic fwd {:.1} ms, bwd {:.1} ms (medians)\n\
              {:.0} samples/s (actor+critic fwd+bwd), {:.2} GFLOP/s overall, backward {:.2} GFLOP/s\n\
              faer matmul on the same products: {:.2} GFLOP/s; matmul share of FLOPs {:.0}%",
@@ -231,6 +265,7 @@ impl NetworkBenchReport {
             self.n,
             self.samples,
             self.edges,
+            self.piece_chunks,
             self.actor_forward_ms,
             self.actor_backward_ms,
             self.critic_forward_ms,
@@ -255,5 +290,11 @@ mod tests {
         assert!(r.samples_per_s > 0.0 && r.gflops > 0.0 && r.matmul_gflops > 0.0);
         assert!(r.matmul_share > 0.0 && r.matmul_share < 1.0);
         assert!(!r.shapes.is_empty());
+        assert_eq!(r.piece_chunks, 4);
+        // In passes of 3 sequences (3 + 1): the same minibatch size, two passes' products.
+        let p = network(&NetworkBenchOpts { worlds: 4, steps: 10, reps: 1, piece_chunks: 3, ..Default::default() });
+        assert_eq!((p.t, p.c, p.n, p.samples, p.piece_chunks), (10, 4, 3, 120, 3));
+        assert!(p.gflops > 0.0 && p.matmul_gflops > 0.0 && p.edges > 0);
+        assert!(p.shapes.iter().map(|s| s.count).sum::<usize>() > r.shapes.iter().map(|s| s.count).sum::<usize>());
     }
 }

@@ -54,6 +54,10 @@ enum BenchCmd {
         /// Print one JSON object instead of a table.
         #[arg(long)]
         json: bool,
+        /// Sequences per forward+backward pass (default: the update's gradient pieces,
+        /// `ppo::PIECE_CHUNKS`; 0: the whole 320-sequence minibatch in one pass)
+        #[arg(long, default_value_t = trainer::ppo::PIECE_CHUNKS)]
+        piece_chunks: usize,
     },
     /// Training env-steps/s at the authors' settings, split into rollout and update time.
     Train {
@@ -795,8 +799,8 @@ fn cmd_diagnose(a: DiagnoseArgs) -> Result<(), Usage> {
 
 fn cmd_bench(b: BenchCmd) -> Result<(), Usage> {
     match b {
-        BenchCmd::Network { json } => {
-            let r = policy::bench::network(&policy::bench::NetworkBenchOpts::default());
+        BenchCmd::Network { json, piece_chunks } => {
+            let r = policy::bench::network(&policy::bench::NetworkBenchOpts { piece_chunks, ..Default::default() });
             if json {
                 println!("{}", serde_json::to_string(&r).unwrap());
             } else {
