@@ -44,7 +44,7 @@ fn learns_and_eval_reads_the_checkpoint(kind: AlgorithmKind, steps: u64, gain: f
     let sp = spec(kind, 1, if kind.is_recurrent() { 1 } else { 8 }, steps);
     let env = sp.env.with_paper_reward();
     let before = OffPolicy::new(&sp).unwrap().evaluate_greedy(&env, 100, 1).unwrap();
-    let out = tmp(kind.name());
+    let out = tmp(&format!("learn-{}", kind.name()));
     let done = train(&sp, &RunOptions { out: out.clone(), ..Default::default() }).unwrap();
     let after = done.algorithm.evaluate(&env, 100, 1, 1).unwrap();
     eprintln!(
