@@ -16,6 +16,16 @@ pub struct PolicyStats {
     pub clip_frac: f32,
 }
 
+impl PolicyStats {
+    /// Adds `w` times `o`, field by field (weighted means over parts of a minibatch).
+    pub fn add_scaled(&mut self, o: &PolicyStats, w: f32) {
+        self.policy_loss += w * o.policy_loss;
+        self.entropy += w * o.entropy;
+        self.approx_kl += w * o.approx_kl;
+        self.clip_frac += w * o.clip_frac;
+    }
+}
+
 /// Actor loss `L = -mean(min(r A, clip(r, 1-eps, 1+eps) A)) - ent_coef * mean(H)`
 /// over `M` samples, and `dL/dlogits` into `dlogits` `[M, 5]`.
 ///

@@ -269,10 +269,7 @@ impl GradShard {
             self.gather(ro, piece, cfg.chunk_len, adv_norm, vn, g, Nets::Both);
             self.actor_pass(&model.actor, &model.actor_params, g, cfg, piece.len(), ro.n, scale, k > 0);
             self.critic_pass(&model.critic, &model.critic_params, g, cfg, piece.len(), ro.n, scale, k > 0);
-            ps.policy_loss += w * self.pstats.policy_loss;
-            ps.entropy += w * self.pstats.entropy;
-            ps.approx_kl += w * self.pstats.approx_kl;
-            ps.clip_frac += w * self.pstats.clip_frac;
+            ps.add_scaled(&self.pstats, w);
             vl += w * self.vloss;
         }
         (self.pstats, self.vloss) = (ps, vl);
@@ -439,16 +436,20 @@ impl Learner {
                 }
                 // 4. Sum the shards in a fixed order; statistics weighted by shard size.
                 let used = parts.len();
-                let mut st = UpdateStats::default();
+                let (mut ps, mut value_loss) = (PolicyStats::default(), 0.0f32);
                 for (k, part) in parts.iter().enumerate() {
                     let wgt = part.len() as f32 / mb.len() as f32;
-                    let s = &self.shards[k];
-                    st.policy_loss += wgt * s.pstats.policy_loss;
-                    st.entropy += wgt * s.pstats.entropy;
-                    st.approx_kl += wgt * s.pstats.approx_kl;
-                    st.clip_frac += wgt * s.pstats.clip_frac;
-                    st.value_loss += wgt * s.vloss;
+                    ps.add_scaled(&self.shards[k].pstats, wgt);
+                    value_loss += wgt * self.shards[k].vloss;
                 }
+                let mut st = UpdateStats {
+                    policy_loss: ps.policy_loss,
+                    entropy: ps.entropy,
+                    approx_kl: ps.approx_kl,
+                    clip_frac: ps.clip_frac,
+                    value_loss,
+                    ..Default::default()
+                };
                 for name_val in
                     [("policy loss", st.policy_loss), ("value loss", st.value_loss), ("entropy", st.entropy)]
                 {
