@@ -132,48 +132,43 @@ pub fn network(opts: &NetworkBenchOpts) -> NetworkBenchReport {
     critic.init(&mut pc_params, &mut rng);
     let (mut ga, mut gc) = (vec![0.0; actor.num_params()], vec![0.0; critic.num_params()]);
     let h = actor.state_dim();
-    // The minibatch as passes of `pc` sequences each (the last may be shorter); each its own graphs.
-    let pieces: Vec<(usize, Vec<f32>, shm_types::GraphBatch)> = (0..c)
+    // The minibatch as passes of `pc` sequences each (the last may be shorter); each its
+    // own graphs and reset flags, and output gradients sliced from one buffer per kind.
+    let pieces: Vec<(usize, Vec<f32>, shm_types::GraphBatch, Vec<bool>)> = (0..c)
         .step_by(pc)
         .map(|c0| {
             let cp = pc.min(c - c0);
             let (obs, graph) = random_batch(&mut rng, t * cp, n, opts.obstacles, shm_types::DEFAULT_SENSING_RADIUS);
-            (cp, obs, graph)
+            (cp, obs, graph, (0..t * cp).map(|s| s < cp).collect())
         })
         .collect();
     let rows = t * c * n;
     let edges: usize = pieces.iter().map(|p| p.2.edges()).sum();
+    let (h0a, h0c) = (vec![0.0; pc * n * h], vec![0.0; pc * h]);
+    let dlogits = vec![0.01f32; t * pc * n * shm_types::NUM_ACTIONS];
+    let dvalues = vec![0.01f32; t * pc];
     let (mut ca, mut cc) = (ActorCache::default(), CriticCache::default());
+    let timed = |f: &mut dyn FnMut()| {
+        let t0 = Instant::now();
+        f();
+        t0.elapsed().as_secs_f64()
+    };
     // One forward + backward of actor and critic over every piece; adds each stage's
     // seconds to `times` and the counted forward / backward FLOPs to `flops`.
     let mut pass = |times: &mut [f64; 4], flops: &mut [u64; 2]| {
-        for (cp, obs, graph) in &pieces {
+        for (cp, obs, graph, reset) in &pieces {
             let cp = *cp;
-            let reset: Vec<bool> = (0..t * cp).map(|s| s < cp).collect();
-            let (h0a, h0c) = (vec![0.0; cp * n * h], vec![0.0; cp * h]);
-            let xa = SeqInput { t, c: cp, n, obs, graph: Some(graph), reset: &reset, h0: &h0a };
-            let xc = SeqInput { h0: &h0c, ..xa };
-            let dlogits = vec![0.01f32; t * cp * n * shm_types::NUM_ACTIONS];
-            let dvalues = vec![0.01f32; t * cp];
-            let t0 = Instant::now();
-            actor.forward(&pa, &mut ca, &xa);
-            let t1 = Instant::now();
+            let xa = SeqInput { t, c: cp, n, obs, graph: Some(graph), reset, h0: &h0a[..cp * n * h] };
+            let xc = SeqInput { h0: &h0c[..cp * h], ..xa };
+            let (dl, dv) = (&dlogits[..t * cp * n * shm_types::NUM_ACTIONS], &dvalues[..t * cp]);
+            times[0] += timed(&mut || actor.forward(&pa, &mut ca, &xa));
             flops[0] += ops::flops_take();
-            let t1b = Instant::now();
-            actor.backward(&pa, &mut ca, &dlogits, &mut ga);
-            let t2 = Instant::now();
+            times[1] += timed(&mut || actor.backward(&pa, &mut ca, dl, &mut ga));
             flops[1] += ops::flops_take();
-            let t2b = Instant::now();
-            critic.forward(&pc_params, &mut cc, &xc);
-            let t3 = Instant::now();
+            times[2] += timed(&mut || critic.forward(&pc_params, &mut cc, &xc));
             flops[0] += ops::flops_take();
-            let t3b = Instant::now();
-            critic.backward(&pc_params, &mut cc, &dvalues, &mut gc);
-            let t4 = Instant::now();
+            times[3] += timed(&mut || critic.backward(&pc_params, &mut cc, dv, &mut gc));
             flops[1] += ops::flops_take();
-            for (acc, d) in times.iter_mut().zip([t1 - t0, t2 - t1b, t3 - t2b, t4 - t3b]) {
-                *acc += d.as_secs_f64();
-            }
         }
     };
 
