@@ -218,8 +218,11 @@ impl Ddpg {
     /// One update on whole episodes (RMADDPG, RMATD3): actors and critics are GRU
     /// networks run over each episode from a zero state. The critic reads, at step
     /// `tt`, all observations and all one-hot actions of that step; the target of step
-    /// `tt < t` is `r + gamma (1 - done) min_h Q'_h` at step `tt + 1` of the target
-    /// critic run over the whole episode with the target actors' actions.
+    /// `tt < t` is `r + gamma (1 - done) min_h Q'_h(h'_tt; s_tt+1, a'_tt+1)`: the
+    /// target critic's state `h'_tt` after the episode's own observations and the
+    /// buffer's actions up to step `tt`, then one step with the target actors' actions
+    /// at `tt + 1` (as the authors' R-MADDPG; the history holds the actions taken, not
+    /// ones the target actors would have taken).
     pub fn update_seq(&mut self, cfg: &OffPolicyConfig, sb: &SeqBatch, seed: u64, update: u64) -> DdpgStats {
         let (n, od, b, t) = (self.n, self.od, sb.b, sb.t);
         let heads = self.critic.dout();
@@ -247,20 +250,28 @@ impl Ddpg {
                 }
             }
         }
+        // The target critic's history: the buffer's actions at steps 0..t-1.
+        let mut oh_b = Vec::new();
+        Self::onehot_actions(&sb.actions, &mut oh_b);
+        Self::seq_critic_input(sb, &oh_b, n, od, t, cblocks, &mut s.x);
+        self.critic.forward(true, &mut s.ct, &s.x, t, cblocks, b);
+        let passes = if self.critic.shared() { 1 } else { cblocks };
+        let h_after: Vec<Vec<f32>> = (0..passes).map(|j| self.critic.states_after(&s.ct, j).to_vec()).collect();
+        // Then one step from each state with step tt+1's state and target actions.
         Self::seq_critic_input(sb, &oh_t, n, od, t + 1, cblocks, &mut s.x);
-        self.critic.forward(true, &mut s.ct, &s.x, t + 1, cblocks, b);
+        let w = n * (od + A);
+        let next = s.x[cblocks * b * w..].to_vec();
+        self.critic.forward_from(true, &mut s.ct, &next, t, cblocks, b, &h_after);
         s.y.resize(cblocks, Vec::new());
         for j in 0..cblocks {
             s.y[j].resize(t * b, 0.0);
             for tt in 0..t {
-                let q1 = self.critic.out_at(&s.ct, tt + 1, j);
+                let q1 = self.critic.out_at(&s.ct, tt, j);
                 let (r0, r1) = (tt * b, (tt + 1) * b);
                 td_targets(&sb.rewards[r0..r1], &sb.dones[r0..r1], q1, heads, cfg.gamma, &mut s.y[j][r0..r1]);
             }
         }
         // Online critic on the buffer's actions.
-        let mut oh_b = Vec::new();
-        Self::onehot_actions(&sb.actions, &mut oh_b);
         Self::seq_critic_input(sb, &oh_b, n, od, t, cblocks, &mut s.x);
         self.critic.forward(false, &mut s.cc, &s.x, t, cblocks, b);
         s.dq.clear();
@@ -278,9 +289,12 @@ impl Ddpg {
         self.finish_update(cfg, update, st, |d| d.actor_grad_seq(sb, seed, update, cfg.actor_logit_reg))
     }
 
-    /// RMADDPG's actor loss over whole episodes (agent i's action at every step its
-    /// straight-through Gumbel sample, the others' the buffer's), its gradient left in
-    /// the scratch gradient.
+    /// RMADDPG's actor loss over whole episodes, its gradient left in the scratch
+    /// gradient: at every step `tt`, `-Q(h_tt; s_tt, a)` with agent i's action its
+    /// straight-through Gumbel sample and the others' the buffer's, where the critic's
+    /// state `h_tt` comes from the buffer's observations and actions before `tt` (as
+    /// the authors': only step `tt`'s action is the actor's, and no gradient runs
+    /// through the critic's history).
     pub fn actor_grad_seq(&mut self, sb: &SeqBatch, seed: u64, update: u64, logit_reg: f32) -> f32 {
         let (n, od, b, t) = (self.n, self.od, sb.b, sb.t);
         let heads = self.critic.dout();
@@ -306,7 +320,12 @@ impl Ddpg {
                 st_fwd(z, &s.u, A, 1.0, &mut s.soft[o..o + b * A], &mut s.hard[o..o + b * A]);
             }
         }
+        // The critic's states before each step, over the buffer's actions (block i for
+        // agent i's loss: critic i when there is one per agent).
         Self::seq_critic_input(sb, &oh_b, n, od, t, n, &mut s.x);
+        self.critic.forward(false, &mut s.cc, &s.x, t, n, b);
+        let passes = if self.critic.shared() { 1 } else { n };
+        let h_before: Vec<Vec<f32>> = (0..passes).map(|j| self.critic.states_before(&s.cc, j)).collect();
         for tt in 0..t {
             for i in 0..n {
                 for r in 0..b {
@@ -316,7 +335,7 @@ impl Ddpg {
                 }
             }
         }
-        self.critic.forward(false, &mut s.cc, &s.x, t, n, b);
+        self.critic.forward_from(false, &mut s.cc, &s.x, t, n, b, &h_before);
         let scale = if self.actor.shared() { (t * n * b) as f32 } else { (t * b) as f32 };
         s.dq.clear();
         s.dq.resize(t * n * b * heads, 0.0);
@@ -587,9 +606,26 @@ mod tests {
         let mut ca = StackCache::default();
         actor.forward(false, &mut ca, &sb.obs[..t * n * b * od], t, n, b);
         let w = n * (od + A);
-        let mut cx = vec![0.0f32; t * n * b * w];
-        let (mut y, mut h) = (vec![0.0f32; b * A], vec![0.0f32; b * A]);
+        // The critic's inputs over the buffer's actions, `[t, n blocks, b, w]`.
+        let mut buf = vec![0.0f32; t * n * b * w];
         for tt in 0..t {
+            for i in 0..n {
+                for r in 0..b {
+                    let row = &mut buf[((tt * n + i) * b + r) * w..((tt * n + i) * b + r + 1) * w];
+                    row[..n * od].copy_from_slice(&sb.state[(tt * b + r) * n * od..(tt * b + r + 1) * n * od]);
+                    for j in 0..n {
+                        row[n * od + j * A + sb.actions[(tt * b + r) * n + j] as usize] = 1.0;
+                    }
+                }
+            }
+        }
+        let heads = d.critic.dout();
+        let (mut y, mut h) = (vec![0.0f32; b * A], vec![0.0f32; b * A]);
+        let mut l = 0.0;
+        for tt in 0..t {
+            // Step tt's loss: the critic run from step 0 over the buffer's actions, with
+            // agent i's action at step tt (only) the actor's; its output at step tt.
+            let mut cx = buf[..(tt + 1) * n * b * w].to_vec();
             for i in 0..n {
                 let mut u = vec![0.0f32; b * A];
                 for r in 0..b {
@@ -601,27 +637,19 @@ mod tests {
                 st_fwd(actor.out_at(&ca, tt, i), &u, A, 1.0, &mut y, &mut h);
                 for r in 0..b {
                     let row = &mut cx[((tt * n + i) * b + r) * w..((tt * n + i) * b + r + 1) * w];
-                    row[..n * od].copy_from_slice(&sb.state[(tt * b + r) * n * od..(tt * b + r + 1) * n * od]);
-                    for j in 0..n {
-                        row[n * od + j * A + sb.actions[(tt * b + r) * n + j] as usize] = 1.0;
-                    }
                     for k in 0..A {
                         let e = ((tt * n + i) * b + r) * A + k;
                         row[n * od + i * A + k] = hard0[e] + y[r * A + k] - soft0[e];
                     }
                 }
             }
-        }
-        let mut cc = StackCache::default();
-        d.critic.forward(false, &mut cc, &cx, t, n, b);
-        let heads = d.critic.dout();
-        let scale = if d.actor.shared() { (t * n * b) as f64 } else { (t * b) as f64 };
-        let mut l = 0.0;
-        for tt in 0..t {
+            let mut cc = StackCache::default();
+            d.critic.forward(false, &mut cc, &cx, tt + 1, n, b);
             for i in 0..n {
                 l -= d.critic.out_at(&cc, tt, i).chunks_exact(heads).map(|q| q[0] as f64).sum::<f64>();
             }
         }
+        let scale = if d.actor.shared() { (t * n * b) as f64 } else { (t * b) as f64 };
         l / scale
     }
 
@@ -645,6 +673,75 @@ mod tests {
             let (soft0, hard0) = (d.scratch.soft.clone(), d.scratch.hard.clone());
             let theta0 = d.actor.params.clone();
             check_actor_grad(kind, &theta0, &grads, |th| st_loss_seq(&d, th, &sb, 12, 5, &soft0, &hard0));
+        }
+    }
+    #[test]
+    fn the_recurrent_td_target_steps_the_target_critic_from_the_buffers_history() {
+        // RMADDPG (greedy target actions) with one critic per agent and RMATD3-style
+        // shared twin heads without target noise: the target of step tt is the target
+        // critic run from step 0 over the buffer's actions up to tt, then at tt + 1 the
+        // target actors' greedy actions; computed here with whole passes of `forward`.
+        for (kind, share) in [(AlgorithmKind::Rmaddpg, false), (AlgorithmKind::Rmatd3, true)] {
+            let mut cfg = OffPolicyConfig::authors(kind);
+            cfg.hidden = 6;
+            cfg.share_policy = share;
+            cfg.target_gumbel = false;
+            let (n, od, b, t) = (2, 3, 4, 3);
+            let mut d = Ddpg::new(&cfg, n, od, true, 8);
+            let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(10);
+            for p in d.actor.target.iter_mut().chain(d.critic.target.iter_mut()) {
+                *p += rng.random_range(-0.3f32..0.3);
+            }
+            let sb = seq_batch(n, od, b, t, 4);
+            let (actor_t, critic_t) = (d.actor.target.clone(), d.critic.target.clone());
+            d.update_seq(&cfg, &sb, 12, 0);
+            let ys = d.scratch.y.clone();
+            // The reference, from the target networks as they were before the update.
+            let mut actor = clone_stack(&d.actor);
+            actor.target = actor_t;
+            let mut critic = clone_stack(&d.critic);
+            critic.target = critic_t;
+            let mut ca = StackCache::default();
+            actor.forward(true, &mut ca, &sb.obs, t + 1, n, b);
+            let w = n * (od + A);
+            let blocks = critic.trunks.len();
+            let heads = critic.dout();
+            let mut worst = 0.0f32;
+            for tt in 0..t {
+                let mut cx = vec![0.0f32; (tt + 2) * blocks * b * w];
+                for st in 0..tt + 2 {
+                    for j in 0..blocks {
+                        for r in 0..b {
+                            let row = &mut cx[((st * blocks + j) * b + r) * w..((st * blocks + j) * b + r + 1) * w];
+                            row[..n * od].copy_from_slice(&sb.state[(st * b + r) * n * od..(st * b + r + 1) * n * od]);
+                            for i in 0..n {
+                                let a = if st <= tt {
+                                    sb.actions[(st * b + r) * n + i] as usize
+                                } else {
+                                    policy::gumbel::argmax(&actor.out_at(&ca, st, i)[r * A..(r + 1) * A])
+                                };
+                                row[n * od + i * A + a] = 1.0;
+                            }
+                        }
+                    }
+                }
+                let mut cc = StackCache::default();
+                critic.forward(true, &mut cc, &cx, tt + 2, blocks, b);
+                for j in 0..blocks {
+                    let q = critic.out_at(&cc, tt + 1, j);
+                    let mut y = vec![0.0f32; b];
+                    let (r0, r1) = (tt * b, (tt + 1) * b);
+                    td_targets(&sb.rewards[r0..r1], &sb.dones[r0..r1], q, heads, cfg.gamma, &mut y);
+                    for r in 0..b {
+                        let e = (ys[j][tt * b + r] - y[r]).abs();
+                        assert!(e < 1e-5, "{kind:?} step {tt} block {j} row {r}: {} vs {}", ys[j][tt * b + r], y[r]);
+                        worst = worst.max(e);
+                    }
+                }
+            }
+            // A target that does not depend on the history would not pass for every step.
+            assert!(ys.iter().flatten().any(|y| y.abs() > 1e-3), "{kind:?}: targets all zero check nothing");
+            eprintln!("{kind:?}: worst |y - y_ref| {worst:.2e}");
         }
     }
 }

@@ -159,6 +159,71 @@ impl Stack {
         }
     }
 
+    /// GRU states of network pass `j` (0 when shared) of the last recurrent
+    /// [`Stack::forward`] of `t` steps, shifted one step: `[t, seqs, hidden]` (`seqs` =
+    /// `blocks * b` rows when shared, `b` per network), row `tt` the state *before* step
+    /// `tt` (zero at step 0). The `h0` of [`Stack::forward_from`] that continues every
+    /// sequence of that pass at every step.
+    pub fn states_before(&self, c: &StackCache, j: usize) -> Vec<f32> {
+        let after = c.caches[j].states();
+        let step = after.len() / c.t.max(1);
+        let mut h = vec![0.0f32; after.len()];
+        h[step..].copy_from_slice(&after[..after.len() - step]);
+        h
+    }
+
+    /// GRU states of pass `j` of the last recurrent [`Stack::forward`], `[t, seqs,
+    /// hidden]`, row `tt` the state *after* step `tt` (as [`Stack::states_before`]).
+    pub fn states_after<'a>(&self, c: &'a StackCache, j: usize) -> &'a [f32] {
+        c.caches[j].states()
+    }
+
+    /// One GRU step of every row of `x [t, blocks, b, din]` from its own state: row
+    /// `(tt, j, r)` starts from row `(tt, r)` (per network) or `(tt, j, r)` (shared) of
+    /// `h0[pass]`, laid out as [`Stack::states_before`]. Each row is its own one-step
+    /// sequence, so the output at `tt` depends on step `tt`'s input and the given state
+    /// only; outputs, [`Stack::backward`] and input gradients read as after a `t`-step
+    /// [`Stack::forward`] (`out_at`, `dx_at`); no gradient flows into the states.
+    #[allow(clippy::too_many_arguments)]
+    pub fn forward_from(
+        &self,
+        target: bool,
+        c: &mut StackCache,
+        x: &[f32],
+        t: usize,
+        blocks: usize,
+        b: usize,
+        h0: &[Vec<f32>],
+    ) {
+        let p = if target { &self.target } else { &self.params };
+        let (din, hid) = (self.din(), self.trunks[0].hidden());
+        assert!(self.recurrent(), "Stack::forward_from: recurrent trunks only");
+        assert_eq!(x.len(), t * blocks * b * din, "Stack::forward_from: input length");
+        assert!(self.shared() || blocks == self.trunks.len(), "Stack::forward_from: one block per network");
+        c.b = b;
+        c.blocks = blocks;
+        c.t = t;
+        let passes = if self.shared() { 1 } else { blocks };
+        assert_eq!(h0.len(), passes, "Stack::forward_from: one state buffer per network pass");
+        c.caches.resize_with(passes.max(c.caches.len()), TrunkCache::default);
+        let rows = t * if self.shared() { blocks * b } else { b };
+        let reset = vec![false; rows];
+        for j in 0..passes {
+            assert_eq!(h0[j].len(), rows * hid, "Stack::forward_from: state length");
+            let cache = &mut c.caches[j];
+            let z = cache.input(rows, din);
+            if self.shared() {
+                z.copy_from_slice(x);
+            } else {
+                for tt in 0..t {
+                    let src = ((tt * blocks + j) * b) * din;
+                    z[tt * b * din..(tt + 1) * b * din].copy_from_slice(&x[src..src + b * din]);
+                }
+            }
+            self.trunks[j].forward(p, cache, 1, rows, &reset, 1, &h0[j]);
+        }
+    }
+
     /// `[b, dout]` output of block `j` of the last (one-step) pass.
     pub fn out<'a>(&self, c: &'a StackCache, j: usize) -> &'a [f32] {
         self.out_at(c, 0, j)
