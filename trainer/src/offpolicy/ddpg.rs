@@ -255,13 +255,13 @@ impl Ddpg {
         Self::onehot_actions(&sb.actions, &mut oh_b);
         Self::seq_critic_input(sb, &oh_b, n, od, t, cblocks, &mut s.x);
         self.critic.forward(true, &mut s.ct, &s.x, t, cblocks, b);
-        let passes = if self.critic.shared() { 1 } else { cblocks };
-        let h_after: Vec<Vec<f32>> = (0..passes).map(|j| self.critic.states_after(&s.ct, j).to_vec()).collect();
-        // Then one step from each state with step tt+1's state and target actions.
+        let h_after: Vec<Vec<f32>> =
+            (0..self.critic.passes(cblocks)).map(|j| self.critic.states_after(&s.ct, j).to_vec()).collect();
+        // Then one step from each state with step tt+1's state and target actions (the
+        // inputs of steps 1..=t).
         Self::seq_critic_input(sb, &oh_t, n, od, t + 1, cblocks, &mut s.x);
         let w = n * (od + A);
-        let next = s.x[cblocks * b * w..].to_vec();
-        self.critic.forward_from(true, &mut s.ct, &next, t, cblocks, b, &h_after);
+        self.critic.forward_from(true, &mut s.ct, &s.x[cblocks * b * w..], t, cblocks, b, &h_after);
         s.y.resize(cblocks, Vec::new());
         for j in 0..cblocks {
             s.y[j].resize(t * b, 0.0);
@@ -324,8 +324,7 @@ impl Ddpg {
         // agent i's loss: critic i when there is one per agent).
         Self::seq_critic_input(sb, &oh_b, n, od, t, n, &mut s.x);
         self.critic.forward(false, &mut s.cc, &s.x, t, n, b);
-        let passes = if self.critic.shared() { 1 } else { n };
-        let h_before: Vec<Vec<f32>> = (0..passes).map(|j| self.critic.states_before(&s.cc, j)).collect();
+        let h_before: Vec<Vec<f32>> = (0..self.critic.passes(n)).map(|j| self.critic.states_before(&s.cc, j)).collect();
         for tt in 0..t {
             for i in 0..n {
                 for r in 0..b {
@@ -591,6 +590,33 @@ mod tests {
         sb
     }
 
+    /// Critic inputs `[steps, blocks, b, w]` built directly (not by the code under
+    /// test): step `st`'s state of `sb`, agent `i`'s one-hot action `action(st, r, i)`,
+    /// the same rows in every block.
+    fn critic_rows(
+        sb: &SeqBatch,
+        n: usize,
+        od: usize,
+        steps: usize,
+        blocks: usize,
+        action: impl Fn(usize, usize, usize) -> usize,
+    ) -> Vec<f32> {
+        let (b, w) = (sb.b, n * (od + A));
+        let mut x = vec![0.0f32; steps * blocks * b * w];
+        for st in 0..steps {
+            for j in 0..blocks {
+                for r in 0..b {
+                    let row = &mut x[((st * blocks + j) * b + r) * w..((st * blocks + j) * b + r + 1) * w];
+                    row[..n * od].copy_from_slice(&sb.state[(st * b + r) * n * od..(st * b + r + 1) * n * od]);
+                    for i in 0..n {
+                        row[n * od + i * A + action(st, r, i)] = 1.0;
+                    }
+                }
+            }
+        }
+        x
+    }
+
     fn st_loss_seq(
         d: &Ddpg,
         theta: &[f32],
@@ -607,18 +633,7 @@ mod tests {
         actor.forward(false, &mut ca, &sb.obs[..t * n * b * od], t, n, b);
         let w = n * (od + A);
         // The critic's inputs over the buffer's actions, `[t, n blocks, b, w]`.
-        let mut buf = vec![0.0f32; t * n * b * w];
-        for tt in 0..t {
-            for i in 0..n {
-                for r in 0..b {
-                    let row = &mut buf[((tt * n + i) * b + r) * w..((tt * n + i) * b + r + 1) * w];
-                    row[..n * od].copy_from_slice(&sb.state[(tt * b + r) * n * od..(tt * b + r + 1) * n * od]);
-                    for j in 0..n {
-                        row[n * od + j * A + sb.actions[(tt * b + r) * n + j] as usize] = 1.0;
-                    }
-                }
-            }
-        }
+        let buf = critic_rows(sb, n, od, t, n, |st, r, j| sb.actions[(st * b + r) * n + j] as usize);
         let heads = d.critic.dout();
         let (mut y, mut h) = (vec![0.0f32; b * A], vec![0.0f32; b * A]);
         let mut l = 0.0;
@@ -703,28 +718,17 @@ mod tests {
             critic.target = critic_t;
             let mut ca = StackCache::default();
             actor.forward(true, &mut ca, &sb.obs, t + 1, n, b);
-            let w = n * (od + A);
             let blocks = critic.trunks.len();
             let heads = critic.dout();
             let mut worst = 0.0f32;
             for tt in 0..t {
-                let mut cx = vec![0.0f32; (tt + 2) * blocks * b * w];
-                for st in 0..tt + 2 {
-                    for j in 0..blocks {
-                        for r in 0..b {
-                            let row = &mut cx[((st * blocks + j) * b + r) * w..((st * blocks + j) * b + r + 1) * w];
-                            row[..n * od].copy_from_slice(&sb.state[(st * b + r) * n * od..(st * b + r + 1) * n * od]);
-                            for i in 0..n {
-                                let a = if st <= tt {
-                                    sb.actions[(st * b + r) * n + i] as usize
-                                } else {
-                                    policy::gumbel::argmax(&actor.out_at(&ca, st, i)[r * A..(r + 1) * A])
-                                };
-                                row[n * od + i * A + a] = 1.0;
-                            }
-                        }
+                let cx = critic_rows(&sb, n, od, tt + 2, blocks, |st, r, i| {
+                    if st <= tt {
+                        sb.actions[(st * b + r) * n + i] as usize
+                    } else {
+                        policy::gumbel::argmax(&actor.out_at(&ca, st, i)[r * A..(r + 1) * A])
                     }
-                }
+                });
                 let mut cc = StackCache::default();
                 critic.forward(true, &mut cc, &cx, tt + 2, blocks, b);
                 for j in 0..blocks {

@@ -106,9 +106,34 @@ impl Stack {
         self.trunks.len() == 1
     }
 
+    /// Network passes of an input of `blocks` blocks: 1 when shared, else one per block.
+    pub fn passes(&self, blocks: usize) -> usize {
+        if self.shared() {
+            1
+        } else {
+            blocks
+        }
+    }
+
     /// Forward of `t` steps of `blocks` blocks of `b` rows, `x [t, blocks, b, din]`, with
     /// the online (`target` false) or target parameters.
     pub fn forward(&self, target: bool, c: &mut StackCache, x: &[f32], t: usize, blocks: usize, b: usize) {
+        self.pass(target, c, x, t, blocks, b, None);
+    }
+
+    /// [`Stack::forward`] (`h0` None: `t` steps of every sequence from a zero state), or
+    /// (`h0` Some) each of the `t * seqs` rows one step from its own state `h0[pass]`.
+    #[allow(clippy::too_many_arguments)]
+    fn pass(
+        &self,
+        target: bool,
+        c: &mut StackCache,
+        x: &[f32],
+        t: usize,
+        blocks: usize,
+        b: usize,
+        h0: Option<&[Vec<f32>]>,
+    ) {
         let p = if target { &self.target } else { &self.params };
         let (din, hid) = (self.din(), self.trunks[0].hidden());
         assert_eq!(x.len(), t * blocks * b * din, "Stack::forward: input length");
@@ -116,13 +141,30 @@ impl Stack {
         c.b = b;
         c.blocks = blocks;
         c.t = t;
-        let passes = if self.shared() { 1 } else { blocks };
+        let passes = self.passes(blocks);
         c.caches.resize_with(passes.max(c.caches.len()), TrunkCache::default);
         let seqs = if self.shared() { blocks * b } else { b };
-        let mut reset = vec![false; t * seqs];
-        reset[..seqs].fill(true);
-        let h0 = vec![0.0f32; if self.trunks[0].recurrent() { seqs * hid } else { 0 }];
+        // Trunk steps and sequences: t steps of `seqs`, or one step of `t * seqs`.
+        let (steps, rows_per_step, reset, zero) = match h0 {
+            None => {
+                let mut reset = vec![false; t * seqs];
+                reset[..seqs].fill(true);
+                (t, seqs, reset, vec![0.0f32; if self.recurrent() { seqs * hid } else { 0 }])
+            }
+            Some(h) => {
+                assert!(self.recurrent(), "Stack::forward_from: recurrent trunks only");
+                assert_eq!(h.len(), passes, "Stack::forward_from: one state buffer per network pass");
+                (1, t * seqs, vec![false; t * seqs], Vec::new())
+            }
+        };
         for j in 0..passes {
+            let state: &[f32] = match h0 {
+                None => &zero,
+                Some(h) => {
+                    assert_eq!(h[j].len(), t * seqs * hid, "Stack::forward_from: state length");
+                    &h[j]
+                }
+            };
             let cache = &mut c.caches[j];
             let z = cache.input(t * seqs, din);
             if self.shared() {
@@ -133,7 +175,7 @@ impl Stack {
                     z[tt * b * din..(tt + 1) * b * din].copy_from_slice(&x[src..src + b * din]);
                 }
             }
-            self.trunks[j].forward(p, cache, t, seqs, &reset, 1, &h0);
+            self.trunks[j].forward(p, cache, steps, rows_per_step, &reset, 1, state);
         }
     }
 
@@ -195,33 +237,7 @@ impl Stack {
         b: usize,
         h0: &[Vec<f32>],
     ) {
-        let p = if target { &self.target } else { &self.params };
-        let (din, hid) = (self.din(), self.trunks[0].hidden());
-        assert!(self.recurrent(), "Stack::forward_from: recurrent trunks only");
-        assert_eq!(x.len(), t * blocks * b * din, "Stack::forward_from: input length");
-        assert!(self.shared() || blocks == self.trunks.len(), "Stack::forward_from: one block per network");
-        c.b = b;
-        c.blocks = blocks;
-        c.t = t;
-        let passes = if self.shared() { 1 } else { blocks };
-        assert_eq!(h0.len(), passes, "Stack::forward_from: one state buffer per network pass");
-        c.caches.resize_with(passes.max(c.caches.len()), TrunkCache::default);
-        let rows = t * if self.shared() { blocks * b } else { b };
-        let reset = vec![false; rows];
-        for j in 0..passes {
-            assert_eq!(h0[j].len(), rows * hid, "Stack::forward_from: state length");
-            let cache = &mut c.caches[j];
-            let z = cache.input(rows, din);
-            if self.shared() {
-                z.copy_from_slice(x);
-            } else {
-                for tt in 0..t {
-                    let src = ((tt * blocks + j) * b) * din;
-                    z[tt * b * din..(tt + 1) * b * din].copy_from_slice(&x[src..src + b * din]);
-                }
-            }
-            self.trunks[j].forward(p, cache, 1, rows, &reset, 1, &h0[j]);
-        }
+        self.pass(target, c, x, t, blocks, b, Some(h0));
     }
 
     /// `[b, dout]` output of block `j` of the last (one-step) pass.
