@@ -183,21 +183,16 @@ impl Stack {
     /// place; zero them where an episode starts), online parameters, `x [blocks, b, din]`;
     /// outputs as after [`Stack::forward`] with one step.
     pub fn forward_step(&self, c: &mut StackCache, x: &[f32], blocks: usize, b: usize, h: &mut [f32]) {
-        let (din, hid) = (self.din(), self.trunks[0].hidden());
-        assert!(self.trunks[0].recurrent() && h.len() == blocks * b * hid, "Stack::forward_step: recurrent states");
-        c.b = b;
-        c.blocks = blocks;
-        c.t = 1;
-        let passes = if self.shared() { 1 } else { blocks };
-        c.caches.resize_with(passes.max(c.caches.len()), TrunkCache::default);
-        let seqs = if self.shared() { blocks * b } else { b };
-        let reset = vec![false; seqs];
-        for j in 0..passes {
-            let cache = &mut c.caches[j];
-            cache.input(seqs, din).copy_from_slice(&x[j * seqs * din..(j + 1) * seqs * din]);
-            let hj = &mut h[j * seqs * hid..(j + 1) * seqs * hid];
-            self.trunks[j].forward(&self.params, cache, 1, seqs, &reset, 1, hj);
-            hj.copy_from_slice(cache.h_last());
+        let hid = self.trunks[0].hidden();
+        assert!(self.recurrent() && h.len() == blocks * b * hid, "Stack::forward_step: recurrent states");
+        // One step of every row from its own state is `pass` with t = 1 and given states;
+        // the states after it are written back in place.
+        let passes = self.passes(blocks);
+        let per = h.len() / passes;
+        let h0: Vec<Vec<f32>> = h.chunks(per).map(<[f32]>::to_vec).collect();
+        self.pass(false, c, x, 1, blocks, b, Some(&h0));
+        for (j, hj) in h.chunks_mut(per).enumerate() {
+            hj.copy_from_slice(c.caches[j].h_last());
         }
     }
 
