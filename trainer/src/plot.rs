@@ -46,6 +46,22 @@ pub fn curve(runs: &[Vec<MetricsLine>], value: impl Fn(&MetricsLine) -> Option<f
     c
 }
 
+/// Most points a drawn curve keeps; longer ones are averaged in runs of consecutive points.
+const MAX_POINTS: usize = 400;
+
+/// `c` with runs of `k` consecutive points averaged (x, mean, min and max each), `k` the
+/// least that leaves at most `max_points`; returns `k` too (1: unchanged). The one-world
+/// off-policy runs log one episode per line (80,000 lines per 2M env-steps), which drawn
+/// raw is a solid block of noise.
+pub fn binned(c: Curve, max_points: usize) -> (Curve, usize) {
+    let k = c.x.len().div_ceil(max_points.max(1)).max(1);
+    if k == 1 {
+        return (c, 1);
+    }
+    let avg = |v: &[f64]| v.chunks(k).map(|b| b.iter().sum::<f64>() / b.len() as f64).collect::<Vec<_>>();
+    (Curve { x: avg(&c.x), mean: avg(&c.mean), lo: avg(&c.lo), hi: avg(&c.hi) }, k)
+}
+
 fn draw_panel(
     area: &DrawingArea<BitMapBackend, plotters::coord::Shift>,
     title: &str,
@@ -109,12 +125,14 @@ pub fn plot(runs: &[PathBuf], out: &Path) -> Result<(), String> {
     root.fill(&WHITE).map_err(|e| e.to_string())?;
     let (left, right) = root.split_horizontally(600);
     let label = format!("{} run(s): mean, min-max band", runs.len());
-    let train_r = curve(&data, |l| Some(l.train_reward as f64));
+    let (train_r, k) = binned(curve(&data, |l| Some(l.train_reward as f64)), MAX_POINTS);
     let eval_r = curve(&data, |l| l.eval.map(|e| e.reward as f64));
-    let train_s = curve(&data, |l| Some(l.train_success as f64));
+    let (train_s, _) = binned(curve(&data, |l| Some(l.train_success as f64)), MAX_POINTS);
     let eval_s = curve(&data, |l| l.eval.map(|e| e.s as f64));
-    let mut rc = vec![("training (sampled)", train_r, BLUE)];
-    let mut sc = vec![("training (sampled)", train_s, BLUE)];
+    let train_name =
+        if k > 1 { format!("training (sampled; mean of {k} iterations)") } else { "training (sampled)".to_string() };
+    let mut rc = vec![(train_name.as_str(), train_r, BLUE)];
+    let mut sc = vec![(train_name.as_str(), train_s, BLUE)];
     if !eval_r.x.is_empty() {
         rc.push(("evaluation (greedy)", eval_r, RED));
         sc.push(("evaluation (greedy)", eval_s, RED));
@@ -123,4 +141,29 @@ pub fn plot(runs: &[PathBuf], out: &Path) -> Result<(), String> {
     draw_panel(&right, "success rate", "S %", &sc)?;
     root.present().map_err(|e| format!("{}: {e}", out.display()))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn long_curves_are_averaged_in_runs_and_short_ones_kept() {
+        let n = 1000;
+        let c = || Curve {
+            x: (0..n).map(|i| i as f64).collect(),
+            mean: (0..n).map(|i| (i % 2) as f64).collect(),
+            lo: vec![-1.0; n],
+            hi: (0..n).map(|i| i as f64 * 2.0).collect(),
+        };
+        let (b, k) = binned(c(), 400);
+        assert_eq!(k, 3);
+        assert_eq!(b.x.len(), 334);
+        assert_eq!(b.x[0], 1.0); // mean of 0, 1, 2
+        assert!((b.mean[0] - 1.0 / 3.0).abs() < 1e-12 && (b.mean[1] - 2.0 / 3.0).abs() < 1e-12);
+        assert_eq!((b.lo[5], b.hi[1]), (-1.0, 8.0));
+        assert_eq!(*b.x.last().unwrap(), 999.0); // the last run holds one point
+        let (same, k1) = binned(c(), 1000);
+        assert_eq!((k1, same.x.len(), same.mean[1]), (1, n, 1.0));
+    }
 }
