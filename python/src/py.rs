@@ -253,7 +253,7 @@ impl PyGraph {
 /// Arguments: `task` ("target", "coverage", "formation", "line"), `agents`
 /// N, `worlds` K, `obstacles` (an int M, a pair (lo, hi) or "lo..hi": drawn
 /// per episode), `seed` (the run seed; world w's episode e depends only on
-/// (seed, w, e)), `obs_mode` ("local" [v, p, g - p] (6), "global", "nbd"),
+/// (seed, w, e)), `obs_mode` ("local" [v, p, g - p] (6), "global", "global-no-goals", "nbd"),
 /// `graph` (also build the agent-entity graph every step, the InforMARL
 /// network's input), `autoreset` (a world whose episode reached `episode_len`
 /// steps starts its next episode within the same step), `episode_len`,
@@ -521,7 +521,7 @@ impl PyVecEnv {
     fn obs_dim(&self) -> usize {
         self.w.obs_dim()
     }
-    /// The observation mode (`local`, `global`, `nbd`).
+    /// The observation mode (`local`, `global`, `global-no-goals`, `nbd`).
     #[getter]
     fn obs_mode(&self) -> &'static str {
         obs_mode_name(self.w.spec().obs_mode)
@@ -920,7 +920,7 @@ mod core_module {
         m.add("NUM_ACTIONS", super::NUM_ACTIONS)?;
         m.add("NOT_AGENT", super::NOT_AGENT)?;
         m.add("TASKS", super::Task::ALL.iter().map(|t| t.name()).collect::<Vec<_>>())?;
-        m.add("OBS_MODES", vec!["local", "global", "nbd"])?;
+        m.add("OBS_MODES", vec!["local", "global", "global-no-goals", "nbd"])?;
         m.add("__version__", env!("CARGO_PKG_VERSION"))?;
         Ok(())
     }

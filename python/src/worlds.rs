@@ -17,22 +17,24 @@ use crate::entity::EntityGraph;
 use shm_types::{GraphBatch, NUM_ACTIONS};
 use world_server::{EnvConfig, EpisodeMetrics, ObsMode, VecEnv};
 
-/// Parses an observation-mode name: `local`, `global`, `nbd` (also
+/// Parses an observation-mode name: `local`, `global`, `global-no-goals`, `nbd` (also
 /// `neighbourhood`, `neighborhood`), case-insensitive.
 pub fn parse_obs_mode(s: &str) -> Result<ObsMode, String> {
     match s.to_ascii_lowercase().as_str() {
         "local" => Ok(ObsMode::Local),
         "global" => Ok(ObsMode::Global),
+        "global-no-goals" => Ok(ObsMode::GlobalNoGoals),
         "nbd" | "neighbourhood" | "neighborhood" => Ok(ObsMode::Neighbourhood),
-        _ => Err(format!("obs_mode: unknown observation mode `{s}` (expected local, global or nbd)")),
+        _ => Err(format!("obs_mode: unknown observation mode `{s}` (expected local, global, global-no-goals or nbd)")),
     }
 }
 
-/// The name [`parse_obs_mode`] reads back (`local`, `global`, `nbd`).
+/// The name [`parse_obs_mode`] reads back (`local`, `global`, `global-no-goals`, `nbd`).
 pub fn obs_mode_name(m: ObsMode) -> &'static str {
     match m {
         ObsMode::Local => "local",
         ObsMode::Global => "global",
+        ObsMode::GlobalNoGoals => "global-no-goals",
         ObsMode::Neighbourhood => "nbd",
     }
 }

@@ -13,7 +13,10 @@ def _rand_actions(rng, k, n):
 
 
 @pytest.mark.parametrize("task", informarl.TASKS)
-@pytest.mark.parametrize("mode,width", [("local", 6), ("global", 6 + 2 * (2 * 3 + 2)), ("nbd", 6 + 2 * 3)])
+@pytest.mark.parametrize(
+    "mode,width",
+    [("local", 6), ("global", 6 + 2 * (2 * 3 + 2)), ("global-no-goals", 6 + 2 * (3 + 2)), ("nbd", 6 + 2 * 3)],
+)
 def test_shapes_and_dtypes(task, mode, width):
     env = informarl.VecEnv(task, 4, worlds=5, obstacles=(0, 2), obs_mode=mode, seed=3)
     assert (env.worlds, env.agents, env.obs_dim, env.obs_mode, env.task) == (5, 4, width, mode, task)

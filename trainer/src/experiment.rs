@@ -335,9 +335,11 @@ fn compare_row_name(m: Method) -> String {
         Method::Rmappo(ObsMode::Global) => "RMAPPO global".into(),
         Method::Rmappo(ObsMode::Local) => "RMAPPO local".into(),
         Method::Rmappo(ObsMode::Neighbourhood) => "RMAPPO neighbourhood".into(),
+        Method::Rmappo(ObsMode::GlobalNoGoals) => "RMAPPO global without goals".into(),
         Method::OffPolicy(k, mode) => {
             let mode = match mode {
                 ObsMode::Global => "global",
+                ObsMode::GlobalNoGoals => "global without goals",
                 ObsMode::Local => "local",
                 ObsMode::Neighbourhood => "neighbourhood",
             };
@@ -752,6 +754,13 @@ mod tests {
         assert!(plan(&Options { methods: o.methods.clone(), ..opts(Name::Tasks) }).is_err());
         assert!(plan(&Options { agents: vec![0], ..opts(Name::Transfer) }).is_err());
         assert!(Method::parse("qmix-sideways").unwrap_err().contains("rvdn-nbd"));
+        // Labels read back, the two-word mode too.
+        let m = Method::parse("rqmix-global-no-goals").unwrap();
+        assert_eq!(m, Method::OffPolicy(crate::algo::AlgorithmKind::Rqmix, ObsMode::GlobalNoGoals));
+        for m in [m, Method::parse("rmappo-nbd").unwrap(), Method::parse("vdn-global").unwrap()] {
+            assert_eq!(Method::parse(&m.label()).unwrap(), m);
+        }
+        assert!(Method::parse("rqmix-no-goals").is_err());
         let mean = plan(&Options { layer0: Some(policy::Layer0Agg::Mean), ..opts(Name::Tasks) }).unwrap();
         for j in &mean.jobs {
             let graph = j.spec.source == crate::model::ObsSource::Graph;

@@ -153,6 +153,8 @@ impl Layer0Arg {
 enum ObsModeArg {
     Local,
     Global,
+    /// Global without the other agents' goals (the authors' navigation observation).
+    GlobalNoGoals,
     Nbd,
 }
 
@@ -473,6 +475,7 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
     let mode = match a.obs_mode {
         ObsModeArg::Local => ObsMode::Local,
         ObsModeArg::Global => ObsMode::Global,
+        ObsModeArg::GlobalNoGoals => ObsMode::GlobalNoGoals,
         ObsModeArg::Nbd => ObsMode::Neighbourhood,
     };
     let method = match (a.model, a.model.off_policy()) {

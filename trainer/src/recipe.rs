@@ -39,7 +39,7 @@ impl Method {
         let known = || {
             let mut v = vec!["informarl".to_string(), "informarl-concat-critic".into()];
             for k in std::iter::once("rmappo").chain(OFF_POLICY_KINDS.iter().map(|k| k.name())) {
-                v.extend(["global", "local", "nbd"].map(|m| format!("{k}-{m}")));
+                v.extend(["global", "global-no-goals", "local", "nbd"].map(|m| format!("{k}-{m}")));
             }
             v.join(", ")
         };
@@ -49,13 +49,10 @@ impl Method {
             _ => {}
         }
         let err = || format!("unknown method {label:?}; known: {}", known());
-        let (algo, mode) = label.rsplit_once('-').ok_or_else(err)?;
-        let mode = match mode {
-            "global" => ObsMode::Global,
-            "local" => ObsMode::Local,
-            "nbd" => ObsMode::Neighbourhood,
-            _ => return Err(err()),
-        };
+        let (algo, mode) = [ObsMode::GlobalNoGoals, ObsMode::Global, ObsMode::Local, ObsMode::Neighbourhood]
+            .into_iter()
+            .find_map(|m| Some((label.strip_suffix(mode_label(m))?.strip_suffix('-')?, m)))
+            .ok_or_else(err)?;
         if algo == "rmappo" {
             return Ok(Method::Rmappo(mode));
         }
@@ -79,6 +76,7 @@ fn mode_label(m: ObsMode) -> &'static str {
     match m {
         ObsMode::Local => "local",
         ObsMode::Global => "global",
+        ObsMode::GlobalNoGoals => "global-no-goals",
         ObsMode::Neighbourhood => "nbd",
     }
 }

@@ -6,6 +6,8 @@
 //!   the goal entities other than i's assigned one (N - 1, by index), and of
 //!   the obstacles (M_max slots, zero beyond this episode's count).
 //!   Width `6 + 2 (2 (N - 1) + M_max)`.
+//! - Global without goals (`GlobalNoGoals`): the same without the goal entities, width
+//!   `6 + 2 (N - 1 + M_max)`: the authors' navigation scenario's global observation.
 //! - Neighbourhood: local, then `p - p_i` of the entities among those same
 //!   others closer than `nbd_dist`, nearest first, at most
 //!   `max_nbd_entities`, zero padded. Width `6 + 2 max_nbd_entities`.
@@ -19,6 +21,7 @@ impl VecEnv {
         match mode {
             ObsMode::Local => LOCAL_OBS_DIM,
             ObsMode::Global => LOCAL_OBS_DIM + 2 * (2 * (self.n - 1) + self.m_max),
+            ObsMode::GlobalNoGoals => LOCAL_OBS_DIM + 2 * (self.n - 1 + self.m_max),
             ObsMode::Neighbourhood => LOCAL_OBS_DIM + 2 * self.cfg.max_nbd_entities,
         }
     }
@@ -49,16 +52,18 @@ impl VecEnv {
                     continue;
                 }
                 let own = st.assign[r] as usize;
-                // The "other entities": agents j != i, goal entities k != own, obstacles.
+                let goals = mode != ObsMode::GlobalNoGoals;
+                // The "other entities": agents j != i, goal entities k != own (unless
+                // GlobalNoGoals), obstacles.
                 let others = (0..n)
                     .filter(|&j| j != i)
                     .map(|j| (st.px[a0 + j], st.py[a0 + j]))
-                    .chain((0..n).filter(|&k| k != own).map(|k| (st.tx[a0 + k], st.ty[a0 + k])))
+                    .chain((0..n).filter(|&k| goals && k != own).map(|k| (st.tx[a0 + k], st.ty[a0 + k])))
                     .chain((0..m).map(|q| (st.ox[o0 + q], st.oy[o0 + q])));
                 let rest = &mut o[LOCAL_OBS_DIM..];
                 rest.fill(0.0);
                 match mode {
-                    ObsMode::Global => {
+                    ObsMode::Global | ObsMode::GlobalNoGoals => {
                         for (slot, (x, y)) in others.enumerate() {
                             rest[2 * slot] = x - pix;
                             rest[2 * slot + 1] = y - piy;

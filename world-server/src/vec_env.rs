@@ -159,6 +159,11 @@ pub enum ObsMode {
     Local,
     /// Local plus relative positions of all other entities.
     Global,
+    /// [`ObsMode::Global`] without the other agents' goals: local, then the other agents'
+    /// and the obstacles' relative positions (`6 + 2 (N - 1 + M_max)`, 16 at N = M = 3),
+    /// the global observation of the authors' navigation scenario.
+    #[serde(rename = "global-no-goals")]
+    GlobalNoGoals,
     /// Local plus relative positions of the nearest entities within `nbd_dist`, zero padded.
     Neighbourhood,
 }

@@ -333,6 +333,15 @@ fn observation_modes_have_the_documented_layout() {
     // Agent 0: local, other agents, other goals, obstacles.
     let want0 = [0.1, 0.2, 0.0, 0.0, 0.0, 0.3, 0.5, 0.0, 3.0, 0.0, 0.0, -2.0, 3.0, 0.9, 0.0, -0.2, -5.0, 0.0];
     assert!(approx(&g[..18], &want0), "{:?}", &g[..18]);
+    // Without goals (the authors' global observation): local, other agents, obstacles.
+    assert_eq!(env.obs_dim(ObsMode::GlobalNoGoals), 6 + 2 * (2 + 2));
+    let mut ng = vec![0.0; 3 * 14];
+    env.obs(ObsMode::GlobalNoGoals, &mut ng);
+    let want0 = [0.1, 0.2, 0.0, 0.0, 0.0, 0.3, 0.5, 0.0, 3.0, 0.0, 0.0, -0.2, -5.0, 0.0];
+    assert!(approx(&ng[..14], &want0), "{:?}", &ng[..14]);
+    // Agent 2: agents 0 and 1, then the obstacles, relative to (3, 0).
+    let want2 = [-3.0, 0.0, -2.5, 0.0, -3.0, -0.2, -8.0, 0.0];
+    assert!(approx(&ng[28 + 6..42], &want2), "{:?}", &ng[34..42]);
     let mut nb = vec![0.0; 3 * 12];
     env.obs(ObsMode::Neighbourhood, &mut nb);
     // Agent 0 within 1.0: obstacle (0.2), agent 1 (0.5); nothing else: zero padded.
