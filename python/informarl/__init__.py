@@ -1,7 +1,7 @@
 """InforMARL from Python: the Rust worlds and trained policies.
 
 - :func:`parallel_env` -- the worlds as a PettingZoo ``ParallelEnv`` (one
-  world; observation modes ``graph``, ``local``, ``global``, ``nbd``; the
+  world; observation modes ``graph``, ``local``, ``global``, ``global-no-goals``, ``nbd``; the
   paper's metrics in ``infos`` at the end of an episode).
 - :class:`VecEnv` -- K worlds stepped in Rust per call, NumPy arrays in and
   out (batched observations, the agent-entity graph in CSR form, rewards,

@@ -13,7 +13,7 @@ from pettingzoo import ParallelEnv
 from ._core import EDGE_DIM, NODE_DIM, NUM_ACTIONS, VecEnv
 
 #: Observation modes of :func:`parallel_env`.
-PARALLEL_OBS_MODES = ("graph", "local", "global", "nbd")
+PARALLEL_OBS_MODES = ("graph", "local", "global", "global-no-goals", "nbd")
 
 
 def _action(value: Any, agent: str) -> int:
@@ -49,8 +49,10 @@ class InforMARLParallelEnv(ParallelEnv):
       p_j - p_i, g_j - p_i, |p_j - p_i|]``) and ``edge_links`` int64
       ``[E, 2]`` (sender node, receiving agent). For PyTorch Geometric:
       ``Data(x=nodes, edge_index=edge_links.T, edge_attr=edges)``.
-    - ``"local"`` (6), ``"global"`` and ``"nbd"``: the flat observations of the
-      trainer's RMAPPO baselines (float32 vectors).
+    - ``"local"`` (6), ``"global"``, ``"global-no-goals"`` (``"global"``
+      without the other agents' goals: the authors' global observation) and
+      ``"nbd"``: the flat observations of the trainer's baselines (float32
+      vectors).
 
     No task terminates; every agent is truncated after ``episode_len`` steps
     and then ``infos[agent]["episode"]`` holds the paper's metrics of the

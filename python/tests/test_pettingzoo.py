@@ -10,7 +10,7 @@ from pettingzoo.test import parallel_api_test, parallel_seed_test
 
 import informarl
 
-MODES = ("graph", "local", "global", "nbd")
+MODES = ("graph", "local", "global", "global-no-goals", "nbd")
 CASES = [(t, m) for t in informarl.TASKS for m in MODES]
 
 
