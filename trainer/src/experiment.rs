@@ -357,7 +357,9 @@ fn table1(m: Method, n: usize) -> Paper {
         Method::Rmappo(ObsMode::Global) => {
             [(173.13, 0.41, 0.67, 96.0), (327.39, 0.44, 4.29, 88.0), (366.81, 0.44, 6.93, 79.0)]
         }
-        Method::OffPolicy(k, ObsMode::Global) => match k {
+        // The paper's off-policy rows ran on the authors' global observation, which is
+        // `GlobalNoGoals` here; ours (`Global`) holds the other agents' goals too.
+        Method::OffPolicy(k, ObsMode::Global | ObsMode::GlobalNoGoals) => match k {
             K::Maddpg => [(-100.73, 0.97, 1.60, 5.0), (-206.07, 0.98, 6.01, 0.0), (-210.43, 1.00, 9.26, 0.0)],
             K::Rmaddpg => [(10.73, 0.75, 1.72, 23.0), (-122.07, 0.95, 4.61, 3.0), (-127.98, 1.00, 7.39, 0.0)],
             K::Matd3 => [(-90.31, 0.98, 1.11, 5.0), (-169.08, 0.99, 1.98, 1.0), (-173.20, 1.00, 3.50, 0.0)],
@@ -761,6 +763,9 @@ mod tests {
             assert_eq!(Method::parse(&m.label()).unwrap(), m);
         }
         assert!(Method::parse("rqmix-no-goals").is_err());
+        let ng = Options { methods: vec![m], agents: vec![3], ..opts(Name::Compare) };
+        let cell = &plan(&ng).unwrap().cells[0];
+        assert_eq!((cell.label.as_str(), cell.paper.s), ("RQMIX global without goals, N=3", Some(28.0)));
         let mean = plan(&Options { layer0: Some(policy::Layer0Agg::Mean), ..opts(Name::Tasks) }).unwrap();
         for j in &mean.jobs {
             let graph = j.spec.source == crate::model::ObsSource::Graph;
