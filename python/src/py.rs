@@ -10,9 +10,7 @@
 
 use crate::entity::{EntityGraph, EDGE_DIM, NODE_DIM};
 use crate::runner::PolicyRunner;
-use crate::worlds::{
-    check_action_shape, check_actions, obs_mode_name, parse_obs_mode, shape_str, Ended, Worlds, WorldsSpec,
-};
+use crate::worlds::{check_action_shape, check_actions, parse_obs_mode, shape_str, Ended, Worlds, WorldsSpec};
 use numpy::ndarray::{Array1, Array2, Array3};
 use numpy::{PyArray1, PyArray2, PyArray3, PyArrayDyn, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyFileNotFoundError, PyTypeError, PyValueError};
@@ -524,7 +522,7 @@ impl PyVecEnv {
     /// The observation mode (`local`, `global`, `global-no-goals`, `nbd`).
     #[getter]
     fn obs_mode(&self) -> &'static str {
-        obs_mode_name(self.w.spec().obs_mode)
+        self.w.spec().obs_mode.name()
     }
     /// Whether `step` and `reset` build the graph.
     #[getter]
@@ -639,7 +637,7 @@ impl PyPolicy {
     fn obs_mode_name(&self) -> &'static str {
         match self.r.obs_mode() {
             None => "graph",
-            Some(m) => obs_mode_name(m),
+            Some(m) => m.name(),
         }
     }
 }
@@ -920,7 +918,7 @@ mod core_module {
         m.add("NUM_ACTIONS", super::NUM_ACTIONS)?;
         m.add("NOT_AGENT", super::NOT_AGENT)?;
         m.add("TASKS", super::Task::ALL.iter().map(|t| t.name()).collect::<Vec<_>>())?;
-        m.add("OBS_MODES", vec!["local", "global", "global-no-goals", "nbd"])?;
+        m.add("OBS_MODES", world_server::ObsMode::ALL.map(|m| m.name()).to_vec())?;
         m.add("__version__", env!("CARGO_PKG_VERSION"))?;
         Ok(())
     }

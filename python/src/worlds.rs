@@ -17,26 +17,18 @@ use crate::entity::EntityGraph;
 use shm_types::{GraphBatch, NUM_ACTIONS};
 use world_server::{EnvConfig, EpisodeMetrics, ObsMode, VecEnv};
 
-/// Parses an observation-mode name: `local`, `global`, `global-no-goals`, `nbd` (also
-/// `neighbourhood`, `neighborhood`), case-insensitive.
+/// Parses an observation-mode name ([`ObsMode::name`]: `local`, `global`,
+/// `global-no-goals`, `nbd`; also `neighbourhood`, `neighborhood`), case-insensitive.
 pub fn parse_obs_mode(s: &str) -> Result<ObsMode, String> {
-    match s.to_ascii_lowercase().as_str() {
-        "local" => Ok(ObsMode::Local),
-        "global" => Ok(ObsMode::Global),
-        "global-no-goals" => Ok(ObsMode::GlobalNoGoals),
-        "nbd" | "neighbourhood" | "neighborhood" => Ok(ObsMode::Neighbourhood),
-        _ => Err(format!("obs_mode: unknown observation mode `{s}` (expected local, global, global-no-goals or nbd)")),
-    }
-}
-
-/// The name [`parse_obs_mode`] reads back (`local`, `global`, `global-no-goals`, `nbd`).
-pub fn obs_mode_name(m: ObsMode) -> &'static str {
-    match m {
-        ObsMode::Local => "local",
-        ObsMode::Global => "global",
-        ObsMode::GlobalNoGoals => "global-no-goals",
-        ObsMode::Neighbourhood => "nbd",
-    }
+    let lower = s.to_ascii_lowercase();
+    let name = match lower.as_str() {
+        "neighbourhood" | "neighborhood" => "nbd",
+        other => other,
+    };
+    ObsMode::ALL.into_iter().find(|m| m.name() == name).ok_or_else(|| {
+        let known: Vec<&str> = ObsMode::ALL.iter().map(|m| m.name()).collect();
+        format!("obs_mode: unknown observation mode `{s}` (expected one of {})", known.join(", "))
+    })
 }
 
 /// Everything that defines a [`Worlds`].

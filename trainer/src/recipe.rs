@@ -29,8 +29,8 @@ impl Method {
         match self {
             Method::Informarl => "informarl".into(),
             Method::InformarlConcatCritic => "informarl-concat-critic".into(),
-            Method::Rmappo(m) => format!("rmappo-{}", mode_label(m)),
-            Method::OffPolicy(k, m) => format!("{}-{}", k.name(), mode_label(m)),
+            Method::Rmappo(m) => format!("rmappo-{}", m.name()),
+            Method::OffPolicy(k, m) => format!("{}-{}", k.name(), m.name()),
         }
     }
 
@@ -39,7 +39,7 @@ impl Method {
         let known = || {
             let mut v = vec!["informarl".to_string(), "informarl-concat-critic".into()];
             for k in std::iter::once("rmappo").chain(OFF_POLICY_KINDS.iter().map(|k| k.name())) {
-                v.extend(["global", "global-no-goals", "local", "nbd"].map(|m| format!("{k}-{m}")));
+                v.extend(ObsMode::ALL.map(|m| format!("{k}-{}", m.name())));
             }
             v.join(", ")
         };
@@ -49,9 +49,9 @@ impl Method {
             _ => {}
         }
         let err = || format!("unknown method {label:?}; known: {}", known());
-        let (algo, mode) = [ObsMode::GlobalNoGoals, ObsMode::Global, ObsMode::Local, ObsMode::Neighbourhood]
+        let (algo, mode) = ObsMode::ALL
             .into_iter()
-            .find_map(|m| Some((label.strip_suffix(mode_label(m))?.strip_suffix('-')?, m)))
+            .find_map(|m| Some((label.strip_suffix(m.name())?.strip_suffix('-')?, m)))
             .ok_or_else(err)?;
         if algo == "rmappo" {
             return Ok(Method::Rmappo(mode));
@@ -71,15 +71,6 @@ pub const OFF_POLICY_KINDS: [AlgorithmKind; 8] = [
     AlgorithmKind::Vdn,
     AlgorithmKind::Rvdn,
 ];
-
-fn mode_label(m: ObsMode) -> &'static str {
-    match m {
-        ObsMode::Local => "local",
-        ObsMode::Global => "global",
-        ObsMode::GlobalNoGoals => "global-no-goals",
-        ObsMode::Neighbourhood => "nbd",
-    }
-}
 
 impl Preset {
     /// The preset's choices of world and network (beside its [`Preset::config`]).

@@ -168,6 +168,22 @@ pub enum ObsMode {
     Neighbourhood,
 }
 
+impl ObsMode {
+    /// Every mode, in the order the tools list them.
+    pub const ALL: [ObsMode; 4] = [ObsMode::Local, ObsMode::Global, ObsMode::GlobalNoGoals, ObsMode::Neighbourhood];
+
+    /// The mode's name in commands, method labels and Python (`local`, `global`,
+    /// `global-no-goals`, `nbd`).
+    pub fn name(self) -> &'static str {
+        match self {
+            ObsMode::Local => "local",
+            ObsMode::Global => "global",
+            ObsMode::GlobalNoGoals => "global-no-goals",
+            ObsMode::Neighbourhood => "nbd",
+        }
+    }
+}
+
 /// K worlds `[first_world, first_world + count)` of one run.
 #[derive(Clone, Debug)]
 pub struct VecEnv {
