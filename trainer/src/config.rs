@@ -115,8 +115,8 @@ pub enum Preset {
     Fast,
     /// Trained once, run with any number of agents: the fast setting with the
     /// mean in layer 0, obstacles drawn from 0..10 per episode and a training
-    /// collision penalty of 10, 640k env-steps with up to 3 agents (the authors'
-    /// 5M with more; trainer/SCALING.md).
+    /// collision penalty of 10 that also applies to near misses (margin 0.04),
+    /// 2M env-steps with up to 3 agents (the authors' 5M with more; trainer/SCALING.md).
     Transfer,
 }
 
@@ -134,8 +134,10 @@ impl Preset {
 
     /// The default env-step budget of a run with `agents` agents (the authors':
     /// 2M for N <= 3, 5M above). The transfer preset's own budget is measured for
-    /// N <= 3 only: with 7 agents, 640k env-steps left S at 0% (the return had only
-    /// begun to rise), so above 3 agents it keeps the authors' 5M.
+    /// N <= 3 only (its collision margin makes it learn slower than without, and
+    /// 2M env-steps is where seeds 1-3 had settled); with 7 agents and no margin,
+    /// 640k env-steps left S at 0% (the return had only begun to rise), so above 3
+    /// agents it keeps the authors' 5M.
     pub fn env_steps(self, agents: usize) -> u64 {
         match self {
             Preset::Transfer if agents <= 3 => TRANSFER_ENV_STEPS,
@@ -145,8 +147,8 @@ impl Preset {
     }
 }
 
-/// The transfer preset's env-step budget (N <= 3).
-pub const TRANSFER_ENV_STEPS: u64 = 640_000;
+/// The transfer preset's env-step budget (N <= 3): the authors' budget at that N.
+pub const TRANSFER_ENV_STEPS: u64 = 2_000_000;
 
 /// A config that cannot run, naming the field and what to do.
 #[derive(Debug, Clone, PartialEq)]

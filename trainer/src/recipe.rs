@@ -75,14 +75,16 @@ pub const OFF_POLICY_KINDS: [AlgorithmKind; 8] = [
 impl Preset {
     /// The preset's choices of world and network (beside its [`Preset::config`]).
     /// `Transfer` trains for any agent count: obstacles drawn from 0..10, a
-    /// collision penalty of [`TRANSFER_COLLISION_PENALTY`], and the mean over
-    /// sensed entities in layer 0 (the scale of the aggregate does not grow with
-    /// the number of neighbours; trainer/SCALING.md).
+    /// collision penalty of [`TRANSFER_COLLISION_PENALTY`] that also applies to
+    /// near misses within [`TRANSFER_COLLISION_MARGIN`] of contact, and the mean
+    /// over sensed entities in layer 0 (the scale of the aggregate does not grow
+    /// with the number of neighbours; trainer/SCALING.md).
     pub fn shape(self, env: &mut EnvConfig, model: &mut ModelConfig) {
         if self == Preset::Transfer {
             env.obstacles_min = 0;
             env.obstacles_max = 10;
             env.collision_penalty = Some(TRANSFER_COLLISION_PENALTY);
+            env.collision_margin = TRANSFER_COLLISION_MARGIN;
             model.layer0_agg = Layer0Agg::Mean;
         }
     }
@@ -90,6 +92,16 @@ impl Preset {
 
 /// The transfer preset's training collision penalty (the paper's is 5).
 pub const TRANSFER_COLLISION_PENALTY: f32 = 10.0;
+
+/// The transfer preset's collision margin: its penalty also applies to agents
+/// (and obstacles) closer than the contact distance plus this. With it, seeds 1-3
+/// at 2M env-steps collided 11-28% less per agent at m = 15 ... 3 than the
+/// preset without it at 640k, and took about four times as many env-steps to first
+/// reach S >= 99% in the periodic evaluation (1.1-1.4M against 0.24-0.32M;
+/// trainer/SCALING.md, section 3). Its upper bound, 0.04, is also about the most
+/// that keeps every goal reachable without the penalty: goals lie at least 0.1
+/// from obstacles, and an agent counts as at its goal within 0.05.
+pub const TRANSFER_COLLISION_MARGIN: f32 = world_server::MAX_COLLISION_MARGIN;
 
 /// Coverage trains without a collision penalty (evaluations keep the task's 1):
 /// with 3 agents, the fast preset and 480k env-steps, greedy S was 100% trained
@@ -173,5 +185,12 @@ mod tests {
         assert_eq!(tgt.env.collision_penalty, None);
         let tr = spec(Task::Target, 3, Method::Informarl, Preset::Transfer, 1).unwrap();
         assert_eq!(tr.env.collision_penalty, Some(TRANSFER_COLLISION_PENALTY));
+        assert_eq!(tr.env.collision_margin, TRANSFER_COLLISION_MARGIN);
+        // Evaluations count contacts only, with the paper's penalty.
+        assert_eq!(tr.env.with_paper_reward().collision_margin, 0.0);
+        assert_eq!(tr.env.with_paper_reward().collision_penalty, None);
+        assert_eq!(tr.train.env_steps, crate::config::TRANSFER_ENV_STEPS);
+        // The other presets train with contacts only.
+        assert_eq!(tgt.env.collision_margin, 0.0);
     }
 }
