@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The main job on built-in defaults: builds the workspace, trains InforMARL on the
 # Target task with 3 agents and the transfer recipe (`--preset transfer`: the mean
-# in layer 0, obstacles drawn from 0..10 per episode; trainer/SCALING.md), prints
+# in layer 0, obstacles drawn from 0..10 per episode, near misses penalised in
+# training, 2M env-steps; trainer/SCALING.md), prints
 # its evaluation table, then evaluates the same policy with 3, 7, 10 and 15 agents
 # (obstacles 0..10, 100 greedy episodes each), and finally plays 20 episodes with
 # 15 agents both in process and as a swarm (one agent process each over iceoryx2
