@@ -332,19 +332,18 @@ fn compare_row_name(m: Method) -> String {
     match m {
         Method::Informarl => "InforMARL (local)".into(),
         Method::InformarlConcatCritic => "InforMARL, concatenated-observation critic".into(),
-        Method::Rmappo(ObsMode::Global) => "RMAPPO global".into(),
-        Method::Rmappo(ObsMode::Local) => "RMAPPO local".into(),
-        Method::Rmappo(ObsMode::Neighbourhood) => "RMAPPO neighbourhood".into(),
-        Method::Rmappo(ObsMode::GlobalNoGoals) => "RMAPPO global without goals".into(),
-        Method::OffPolicy(k, mode) => {
-            let mode = match mode {
-                ObsMode::Global => "global",
-                ObsMode::GlobalNoGoals => "global without goals",
-                ObsMode::Local => "local",
-                ObsMode::Neighbourhood => "neighbourhood",
-            };
-            format!("{} {mode}", k.name().to_uppercase())
-        }
+        Method::Rmappo(mode) => format!("RMAPPO {}", mode_words(mode)),
+        Method::OffPolicy(k, mode) => format!("{} {}", k.name().to_uppercase(), mode_words(mode)),
+    }
+}
+
+/// An observation mode in the `compare` table's row names.
+fn mode_words(mode: ObsMode) -> &'static str {
+    match mode {
+        ObsMode::Global => "global",
+        ObsMode::GlobalNoGoals => "global without goals",
+        ObsMode::Local => "local",
+        ObsMode::Neighbourhood => "neighbourhood",
     }
 }
 
