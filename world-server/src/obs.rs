@@ -40,6 +40,7 @@ impl VecEnv {
         let n = self.n;
         assert_eq!(out.len(), self.k * n * dim, "VecEnv::obs: out must have worlds * agents * {dim} entries");
         let st = &self.st;
+        let goals = mode != ObsMode::GlobalNoGoals;
         for w in 0..self.k {
             let a0 = w * n;
             let (o0, m) = (w * self.m_max, st.n_obs[w] as usize);
@@ -52,7 +53,6 @@ impl VecEnv {
                     continue;
                 }
                 let own = st.assign[r] as usize;
-                let goals = mode != ObsMode::GlobalNoGoals;
                 // The "other entities": agents j != i, goal entities k != own (unless
                 // GlobalNoGoals), obstacles.
                 let others = (0..n)
