@@ -377,6 +377,7 @@ impl PyVecEnv {
             spawn_scale,
             collision_penalty: None,
             collision_margin: 0.0,
+            margin_shape: world_server::MarginShape::Step,
         };
         let spec = WorldsSpec {
             cfg,

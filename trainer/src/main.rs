@@ -1,5 +1,6 @@
 //! `trainer`: train InforMARL with MAPPO, evaluate, plot, benchmark.
 
+use clap::builder::TypedValueParser;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -11,7 +12,7 @@ use trainer::model::ObsSource;
 use trainer::recipe::{self, Method};
 use trainer::run::{train, CollectorKind, RunOptions, TrainError};
 use world_server::MetricsSummary;
-use world_server::{EnvConfig, ObsMode, Task};
+use world_server::{EnvConfig, MarginShape, ObsMode, Task};
 
 #[derive(Parser)]
 #[command(
@@ -184,6 +185,11 @@ struct WorldArgs {
     /// contact (near misses; 0..0.04, default 0); #col and evaluations count contacts only.
     #[arg(long)]
     collision_margin: Option<f32>,
+    /// How the penalty falls off across the collision margin: `step` (the whole penalty
+    /// inside it) or `linear` (the whole penalty at contact, falling to 0 at its edge).
+    #[arg(long, value_parser = clap::builder::PossibleValuesParser::new(["step", "linear"])
+        .map(|s| if s == "linear" { MarginShape::Linear } else { MarginShape::Step }))]
+    margin_shape: Option<MarginShape>,
 }
 
 #[derive(Args)]
@@ -451,6 +457,9 @@ fn apply_world_args(w: &WorldArgs, env: &mut EnvConfig) -> Result<(), Usage> {
     }
     if let Some(v) = w.collision_margin {
         env.collision_margin = v;
+    }
+    if let Some(v) = w.margin_shape {
+        env.margin_shape = v;
     }
     env.validate().map_err(|e| Usage(e.to_string()))
 }

@@ -158,6 +158,42 @@ pub struct EnvConfig {
     /// evaluations use 0 ([`EnvConfig::with_paper_reward`]).
     #[serde(default)]
     pub collision_margin: f32,
+    /// How the penalty falls off across the margin: [`MarginShape::Step`] (the whole
+    /// penalty up to the contact distance plus the margin) or [`MarginShape::Linear`]
+    /// (the whole penalty at contact, falling linearly to 0 at the margin's edge).
+    /// Contacts always cost the whole penalty; without a margin the two are the same.
+    #[serde(default)]
+    pub margin_shape: MarginShape,
+}
+
+/// How a near miss inside [`EnvConfig::collision_margin`] is penalised.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MarginShape {
+    /// The whole collision penalty anywhere inside the margin.
+    #[default]
+    Step,
+    /// The penalty times `(contact + margin - d) / margin` at distance `d` inside the
+    /// margin: 1 at contact, 0 at the margin's edge.
+    Linear,
+}
+
+impl MarginShape {
+    /// The share of the collision penalty a pair at distance `d` pays, with contact
+    /// distance `dmin` and margin `margin`.
+    #[inline]
+    pub fn weight(self, d: f32, dmin: f32, margin: f32) -> f32 {
+        if d < dmin {
+            1.0
+        } else if d < dmin + margin {
+            match self {
+                MarginShape::Step => 1.0,
+                MarginShape::Linear => (dmin + margin - d) / margin,
+            }
+        } else {
+            0.0
+        }
+    }
 }
 
 /// Largest [`EnvConfig::collision_margin`]: the contact pass visits pairs up to
@@ -178,6 +214,7 @@ impl Default for EnvConfig {
             spawn_scale: 1.0,
             collision_penalty: None,
             collision_margin: 0.0,
+            margin_shape: MarginShape::Step,
         }
     }
 }
@@ -200,7 +237,7 @@ impl EnvConfig {
 
     /// The same worlds with the task's own reward (its collision penalty, no margin).
     pub fn with_paper_reward(&self) -> EnvConfig {
-        EnvConfig { collision_penalty: None, collision_margin: 0.0, ..self.clone() }
+        EnvConfig { collision_penalty: None, collision_margin: 0.0, margin_shape: MarginShape::Step, ..self.clone() }
     }
 
     /// Checks every field; the error names the first bad one.

@@ -4,6 +4,7 @@
 //! reference computes rewards from the positions after a step and contact
 //! forces from the positions at the start of the next one: the same positions.
 
+use crate::config::MarginShape;
 use crate::physics::{contact_force, contact_range, ENTITY_RADIUS};
 use crate::vec_env::{Scratch, State};
 
@@ -17,10 +18,20 @@ pub const CONTACT_CELLS_PER_POINT: usize = 16;
 
 /// Fills `st.cfx/cfy` for world `w`'s agents and `sc.col_a` (other agents
 /// closer than the contact distance), `sc.col_o` (touching any obstacle), and
-/// the same within the contact distance plus `margin` in `sc.pen_a`, `sc.pen_o`
-/// (what the reward penalises; equal to the former when `margin` is 0).
+/// the same within the contact distance plus `margin`, weighted by `shape`, in
+/// `sc.pen_a`, `sc.pen_o` (what the reward penalises; equal to the former when
+/// `margin` is 0).
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn contact_pass(st: &mut State, sc: &mut Scratch, w: usize, n: usize, m_max: usize, ra: f32, margin: f32) {
+pub(crate) fn contact_pass(
+    st: &mut State,
+    sc: &mut Scratch,
+    w: usize,
+    n: usize,
+    m_max: usize,
+    ra: f32,
+    margin: f32,
+    shape: MarginShape,
+) {
     let a0 = w * n;
     let m = st.n_obs[w] as usize;
     let o0 = w * m_max;
@@ -38,9 +49,9 @@ pub(crate) fn contact_pass(st: &mut State, sc: &mut Scratch, w: usize, n: usize,
     cfy.fill(0.0);
     col_a.fill(0);
     col_o.fill(false);
-    pen_a.fill(0);
-    pen_o.fill(false);
-    let mut cols = Counts { col_a, col_o, pen_a, pen_o, margin };
+    pen_a.fill(0.0);
+    pen_o.fill(0.0);
+    let mut cols = Counts { col_a, col_o, pen_a, pen_o, margin, shape };
 
     let dmin_aa = 2.0 * ra;
     let dmin_ao = ra + ENTITY_RADIUS;
@@ -102,13 +113,15 @@ pub(crate) fn contact_pass(st: &mut State, sc: &mut Scratch, w: usize, n: usize,
     }
 }
 
-/// This step's overlap counts: contacts (#col) and penalised ones (contact + margin).
+/// This step's overlap counts: contacts (#col) and penalised ones (contact + margin,
+/// weighted by the margin's shape).
 struct Counts<'a> {
     col_a: &'a mut [u32],
     col_o: &'a mut [bool],
-    pen_a: &'a mut [u32],
-    pen_o: &'a mut [bool],
+    pen_a: &'a mut [f32],
+    pen_o: &'a mut [f32],
     margin: f32,
+    shape: MarginShape,
 }
 
 /// Agents i < j within contact range (`delta = p_i - p_j`): i gets +f, j gets -f (unit masses).
@@ -130,10 +143,9 @@ fn agent_pair(
         c.col_a[i] += 1;
         c.col_a[j] += 1;
     }
-    if d < dmin + c.margin {
-        c.pen_a[i] += 1;
-        c.pen_a[j] += 1;
-    }
+    let wgt = c.shape.weight(d, dmin, c.margin);
+    c.pen_a[i] += wgt;
+    c.pen_a[j] += wgt;
     let (fx, fy) = contact_force(dx, dy, d, dmin);
     cfx[i] += fx;
     cfy[i] += fy;
@@ -149,9 +161,7 @@ fn obstacle_pair(i: usize, dx: f32, dy: f32, d2: f32, dmin: f32, cfx: &mut [f32]
     if d < dmin {
         c.col_o[i] = true;
     }
-    if d < dmin + c.margin {
-        c.pen_o[i] = true;
-    }
+    c.pen_o[i] = c.pen_o[i].max(c.shape.weight(d, dmin, c.margin));
     let (fx, fy) = contact_force(dx, dy, d, dmin);
     cfx[i] += fx;
     cfy[i] += fy;

@@ -33,7 +33,7 @@ pub mod seeding;
 pub mod spawn;
 pub mod vec_env;
 
-pub use config::{parse_obstacles, ConfigError, EnvConfig, Task, MAX_COLLISION_MARGIN};
+pub use config::{parse_obstacles, ConfigError, EnvConfig, MarginShape, Task, MAX_COLLISION_MARGIN};
 pub use metrics::{EpisodeMetrics, MetricsSummary};
 pub use vec_env::{ObsMode, VecEnv, WorldInit, WorldView};
 

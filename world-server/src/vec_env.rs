@@ -75,10 +75,11 @@ pub(crate) struct Scratch {
     pub col_a: Vec<u32>,
     /// This step's "overlaps any obstacle" per agent of one world `[N]`.
     pub col_o: Vec<bool>,
-    /// Like `col_a`, `col_o` within the contact distance plus the collision margin (the reward's) `[N]`.
-    pub pen_a: Vec<u32>,
-    /// See `pen_a`.
-    pub pen_o: Vec<bool>,
+    /// The reward's penalised agent-agent events per agent of one world `[N]`: `col_a`
+    /// plus the near misses inside the collision margin, each weighted by the margin shape.
+    pub pen_a: Vec<f32>,
+    /// The same for obstacles: the largest weight over the obstacles (1 when touching one) `[N]`.
+    pub pen_o: Vec<f32>,
     /// Distance of each agent of one world to its assigned goal `[N]`.
     pub dist: Vec<f32>,
     /// Point coordinates handed to the grid `[P]`.
@@ -253,8 +254,8 @@ impl VecEnv {
             fy: z(k * n),
             col_a: vec![0; n],
             col_o: vec![false; n],
-            pen_a: vec![0; n],
-            pen_o: vec![false; n],
+            pen_a: z(n),
+            pen_o: z(n),
             dist: z(n),
             cost: vec![0.0; n * n],
             ..Default::default()
@@ -362,7 +363,16 @@ impl VecEnv {
         } else {
             self.solve_assignment(w);
         }
-        contact_pass(&mut self.st, &mut self.sc, w, n, self.m_max, self.agent_radius, self.cfg.collision_margin);
+        contact_pass(
+            &mut self.st,
+            &mut self.sc,
+            w,
+            n,
+            self.m_max,
+            self.agent_radius,
+            self.cfg.collision_margin,
+            self.cfg.margin_shape,
+        );
     }
 
     /// Sets world `w` to `init` and restarts its episode bookkeeping (step 0).
@@ -466,7 +476,16 @@ impl VecEnv {
     /// Everything after integration for world `w`; returns the team reward.
     fn post_step(&mut self, w: usize) -> f32 {
         let (n, a0) = (self.n, w * self.n);
-        contact_pass(&mut self.st, &mut self.sc, w, n, self.m_max, self.agent_radius, self.cfg.collision_margin);
+        contact_pass(
+            &mut self.st,
+            &mut self.sc,
+            w,
+            n,
+            self.m_max,
+            self.agent_radius,
+            self.cfg.collision_margin,
+            self.cfg.margin_shape,
+        );
         if self.assignment == Assignment::EveryStep {
             self.solve_assignment(w);
         }
@@ -500,13 +519,13 @@ impl VecEnv {
             st.complete[w] = step;
         }
         let (pen_a, pen_o) = (&self.sc.pen_a[..n], &self.sc.pen_o[..n]);
-        let penalised = pen_a.iter().sum::<u32>() + pen_o.iter().filter(|&&o| o).count() as u32;
-        debug_assert!(self.cfg.collision_margin > 0.0 || penalised == collisions);
+        let penalised = pen_a.iter().sum::<f32>() + pen_o.iter().sum::<f32>();
+        debug_assert!(self.cfg.collision_margin > 0.0 || penalised == collisions as f32);
         let team = self.scenario.team_reward(&StepOutcome {
             dist,
-            agent_overlaps: pen_a,
-            on_obstacle: pen_o,
-            collisions: penalised,
+            agent_penalty: pen_a,
+            obstacle_penalty: pen_o,
+            penalised,
             collision_penalty: self.cfg.collision_penalty.unwrap_or_else(|| self.scenario.collision_penalty()),
         });
         st.ret[w] += team;

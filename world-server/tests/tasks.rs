@@ -2,7 +2,7 @@
 //! rewards, assignments, goal geometry, observation layouts, physics laws.
 
 use rand::{Rng, SeedableRng};
-use world_server::{EnvConfig, ObsMode, Task, VecEnv, WorldInit};
+use world_server::{EnvConfig, MarginShape, ObsMode, Task, VecEnv, WorldInit};
 
 fn dist(a: [f32; 2], b: [f32; 2]) -> f32 {
     (a[0] - b[0]).hypot(a[1] - b[1])
@@ -250,6 +250,46 @@ fn the_collision_margin_penalises_near_misses_without_counting_them_as_collision
     let bad = EnvConfig { collision_margin: 0.05, ..EnvConfig::default() };
     assert!(bad.validate().unwrap_err().to_string().contains("collision_margin"));
     let shaped = EnvConfig { collision_margin: 0.03, ..EnvConfig::default() };
+    assert_eq!(shaped.with_paper_reward(), EnvConfig::default());
+}
+
+#[test]
+fn a_linear_margin_charges_a_near_miss_by_how_far_inside_the_margin_it_is() {
+    // Agents at rest, far from their goals; `gap`: the distance between agents 0 and 1;
+    // agent 2 sits 0.13 from an obstacle (contact at 0.1, a 0.04 margin: 0.01 from its edge).
+    let reward = |gap: f32, margin: f32, shape: MarginShape| {
+        let init = WorldInit {
+            pos: vec![[0.0, 0.0], [gap, 0.0], [0.6, -0.6]],
+            vel: vec![[0.0; 2]; 3],
+            goals: vec![[-1.0, 0.0], [1.0, 0.0], [-1.0, -1.0]],
+            obstacles: vec![[0.6, -0.47]],
+        };
+        let cfg = EnvConfig { collision_margin: margin, margin_shape: shape, ..EnvConfig::new(Task::Target, 3, 1) };
+        cfg.validate().unwrap();
+        let mut env = VecEnv::new(&cfg, 0, 0, 1).unwrap();
+        env.set_world(0, &init).unwrap();
+        let mut r = vec![0.0; 3];
+        env.step(&[0, 0, 0], &mut r);
+        (r[0], env.episode_metrics(0).col)
+    };
+    let (free, _) = reward(0.12, 0.0, MarginShape::Linear);
+    assert_eq!(free, reward(0.12, 0.0, MarginShape::Step).0, "without a margin the shapes are the same");
+    let (step, c_step) = reward(0.12, 0.04, MarginShape::Step);
+    let (lin, c_lin) = reward(0.12, 0.04, MarginShape::Linear);
+    assert_eq!((c_step, c_lin), (0.0, 0.0), "a near miss is not a collision");
+    // Step: 3 events of 5 (both agents of the pair, agent 2 at the obstacle) = 15.
+    assert!((free - step - 15.0).abs() < 1e-3, "{free} vs {step}");
+    // Linear: the pair 0.02 from the margin's edge of 0.04 (half each), the obstacle
+    // 0.01 (a quarter): 5 * (0.5 + 0.5 + 0.25) = 6.25.
+    assert!((free - lin - 6.25).abs() < 1e-3, "{free} vs {lin}");
+    // A contact costs the whole penalty whatever the shape; beyond the margin nothing.
+    for shape in [MarginShape::Step, MarginShape::Linear] {
+        assert_eq!(shape.weight(0.09, 0.1, 0.04), 1.0);
+        assert!((shape.weight(0.1, 0.1, 0.04) - 1.0).abs() < 1e-6);
+        assert_eq!(shape.weight(0.14, 0.1, 0.04), 0.0);
+    }
+    assert!((MarginShape::Linear.weight(0.13, 0.1, 0.04) - 0.25).abs() < 1e-6);
+    let shaped = EnvConfig { collision_margin: 0.04, margin_shape: MarginShape::Linear, ..EnvConfig::default() };
     assert_eq!(shaped.with_paper_reward(), EnvConfig::default());
 }
 

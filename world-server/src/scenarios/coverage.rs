@@ -50,7 +50,7 @@ impl Scenario for Coverage {
 
     fn team_reward(&self, s: &StepOutcome<'_>) -> f32 {
         let n = s.dist.len() as f32;
-        -s.dist.iter().sum::<f32>() / n - s.collision_penalty * s.collisions as f32
+        -s.dist.iter().sum::<f32>() / n - s.collision_penalty * s.penalised
     }
 
     fn episode_metrics(&self, ep: &EpisodeProgress<'_>) -> EpisodeMetrics {

@@ -50,13 +50,15 @@ pub enum Assignment {
 pub struct StepOutcome<'a> {
     /// Distance of each agent to its assigned goal entity.
     pub dist: &'a [f32],
-    /// Number of other agents overlapping each agent this step (closer than the
-    /// contact distance plus the config's collision margin, 0 in the paper).
-    pub agent_overlaps: &'a [u32],
-    /// Whether each agent overlaps any obstacle this step (same margin).
-    pub on_obstacle: &'a [bool],
-    /// Collision events of the step: the sum over agents of both of the above.
-    pub collisions: u32,
+    /// Penalised agent-agent events of each agent this step: the number of other
+    /// agents closer than the contact distance plus the config's collision margin
+    /// (0 in the paper), each near miss weighted by [`crate::MarginShape::weight`].
+    pub agent_penalty: &'a [f32],
+    /// Whether each agent overlaps any obstacle this step, 1 or 0 (with a margin:
+    /// the largest weight over the obstacles).
+    pub obstacle_penalty: &'a [f32],
+    /// Penalised events of the step: the sum over agents of both of the above.
+    pub penalised: f32,
     /// Reward per collision event: the config's [`crate::EnvConfig::collision_penalty`],
     /// else the task's own [`Scenario::collision_penalty`].
     pub collision_penalty: f32,

@@ -47,9 +47,8 @@ impl Scenario for Target {
 
     fn team_reward(&self, s: &StepOutcome<'_>) -> f32 {
         let mut team = 0.0f32;
-        for ((&d, &overlaps), &on_obstacle) in s.dist.iter().zip(s.agent_overlaps).zip(s.on_obstacle) {
-            let collisions = overlaps + on_obstacle as u32;
-            team += if d < GOAL_DIST { GOAL_REWARD } else { -d } - s.collision_penalty * collisions as f32;
+        for ((&d, &pa), &po) in s.dist.iter().zip(s.agent_penalty).zip(s.obstacle_penalty) {
+            team += if d < GOAL_DIST { GOAL_REWARD } else { -d } - s.collision_penalty * (pa + po);
         }
         team
     }
