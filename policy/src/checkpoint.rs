@@ -226,7 +226,8 @@ pub fn resolve(path: &Path) -> Result<PathBuf, CheckpointError> {
 }
 
 /// The newest `*.safetensors` (by name) in `dir` for which `check` succeeds;
-/// the others are skipped with a warning on stderr. `Ok(None)` when none passes.
+/// the others are skipped with a warning on stderr (the first three by name, then a
+/// count). `Ok(None)` when none passes.
 pub fn newest_that_loads(
     dir: &Path,
     check: impl Fn(&Path) -> Result<(), String>,
@@ -236,12 +237,30 @@ pub fn newest_that_loads(
         .filter(|p| p.extension().is_some_and(|x| x == "safetensors"))
         .collect();
     files.sort();
+    // A whole folder from another build fails file after file for one reason:
+    // name the first few, count the rest.
+    const NAMED: usize = 3;
+    let mut skipped = 0usize;
+    let more = |skipped: usize| {
+        if skipped > NAMED {
+            eprintln!("warning: skipped {} more checkpoint files in {}", skipped - NAMED, dir.display());
+        }
+    };
     while let Some(p) = files.pop() {
         match check(&p) {
-            Ok(()) => return Ok(Some(p)),
-            Err(e) => eprintln!("warning: skipping {e}"),
+            Ok(()) => {
+                more(skipped);
+                return Ok(Some(p));
+            }
+            Err(e) => {
+                skipped += 1;
+                if skipped <= NAMED {
+                    eprintln!("warning: skipping {e}");
+                }
+            }
         }
     }
+    more(skipped);
     Ok(None)
 }
 
