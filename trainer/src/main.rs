@@ -187,8 +187,8 @@ struct WorldArgs {
     collision_margin: Option<f32>,
     /// How the penalty falls off across the collision margin: `step` (the whole penalty
     /// inside it) or `linear` (the whole penalty at contact, falling to 0 at its edge).
-    #[arg(long, value_parser = clap::builder::PossibleValuesParser::new(["step", "linear"])
-        .map(|s| if s == "linear" { MarginShape::Linear } else { MarginShape::Step }))]
+    #[arg(long, value_parser = clap::builder::PossibleValuesParser::new(MarginShape::ALL.map(MarginShape::name))
+        .map(|s| MarginShape::ALL.into_iter().find(|m| m.name() == s).expect("clap accepts only these names")))]
     margin_shape: Option<MarginShape>,
 }
 

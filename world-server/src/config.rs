@@ -179,6 +179,17 @@ pub enum MarginShape {
 }
 
 impl MarginShape {
+    /// Every shape, in the order the tools list them.
+    pub const ALL: [MarginShape; 2] = [MarginShape::Step, MarginShape::Linear];
+
+    /// The shape's name in commands and config files (`step`, `linear`).
+    pub fn name(self) -> &'static str {
+        match self {
+            MarginShape::Step => "step",
+            MarginShape::Linear => "linear",
+        }
+    }
+
     /// The share of the collision penalty a pair at distance `d` pays, with contact
     /// distance `dmin` and margin `margin`.
     #[inline]

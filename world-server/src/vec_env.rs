@@ -363,16 +363,7 @@ impl VecEnv {
         } else {
             self.solve_assignment(w);
         }
-        contact_pass(
-            &mut self.st,
-            &mut self.sc,
-            w,
-            n,
-            self.m_max,
-            self.agent_radius,
-            self.cfg.collision_margin,
-            self.cfg.margin_shape,
-        );
+        self.contacts(w);
     }
 
     /// Sets world `w` to `init` and restarts its episode bookkeeping (step 0).
@@ -473,19 +464,17 @@ impl VecEnv {
         }
     }
 
+    /// The contact pass of world `w` at its current positions, with this run's
+    /// collision margin and its shape.
+    fn contacts(&mut self, w: usize) {
+        let (margin, shape) = (self.cfg.collision_margin, self.cfg.margin_shape);
+        contact_pass(&mut self.st, &mut self.sc, w, self.n, self.m_max, self.agent_radius, margin, shape);
+    }
+
     /// Everything after integration for world `w`; returns the team reward.
     fn post_step(&mut self, w: usize) -> f32 {
         let (n, a0) = (self.n, w * self.n);
-        contact_pass(
-            &mut self.st,
-            &mut self.sc,
-            w,
-            n,
-            self.m_max,
-            self.agent_radius,
-            self.cfg.collision_margin,
-            self.cfg.margin_shape,
-        );
+        self.contacts(w);
         if self.assignment == Assignment::EveryStep {
             self.solve_assignment(w);
         }

@@ -289,6 +289,10 @@ fn a_linear_margin_charges_a_near_miss_by_how_far_inside_the_margin_it_is() {
         assert_eq!(shape.weight(0.14, 0.1, 0.04), 0.0);
     }
     assert!((MarginShape::Linear.weight(0.13, 0.1, 0.04) - 0.25).abs() < 1e-6);
+    // The names the command line takes are the config file's.
+    for shape in MarginShape::ALL {
+        assert_eq!(serde_json::to_string(&shape).unwrap(), format!("\"{}\"", shape.name()));
+    }
     let shaped = EnvConfig { collision_margin: 0.04, margin_shape: MarginShape::Linear, ..EnvConfig::default() };
     assert_eq!(shaped.with_paper_reward(), EnvConfig::default());
 }
