@@ -4,11 +4,18 @@
 //! 301 repetitions), where per-call overheads rather than arithmetic dominate.
 //! `--reps N` sets the timed repetitions (more make the network dominate a profile);
 //! `--piece-chunks K` runs the minibatch in passes of K sequences (the trainer's update uses 8).
+//! `--no-reference` skips faer's own timing of the same products, so that a sampling
+//! profiler sees the network alone:
+//! `cargo build --release -p policy --example bench_network`, then
+//! `perf record -e cpu-clock target/release/examples/bench_network --reps 40 --piece-chunks 8 --no-reference`.
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let json = args.iter().any(|a| a == "--json");
-    let mut opts = policy::bench::NetworkBenchOpts::default();
+    let mut opts = policy::bench::NetworkBenchOpts {
+        matmul_reference: !args.iter().any(|a| a == "--no-reference"),
+        ..Default::default()
+    };
     if args.iter().any(|a| a == "--minibatch") {
         opts = policy::bench::NetworkBenchOpts { worlds: 4, steps: 10, chunk: 10, reps: 301, ..opts };
     }

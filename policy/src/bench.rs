@@ -39,6 +39,9 @@ pub struct NetworkBenchOpts {
     pub seed: u64,
     /// Network architecture.
     pub model: ModelConfig,
+    /// Also time faer alone on the network's products (`matmul_gflops`, `shapes`);
+    /// off, only the network runs, for a profiler.
+    pub matmul_reference: bool,
 }
 
 impl Default for NetworkBenchOpts {
@@ -53,6 +56,7 @@ impl Default for NetworkBenchOpts {
             reps: 7,
             seed: 1,
             model: ModelConfig::default(),
+            matmul_reference: true,
         }
     }
 }
@@ -80,7 +84,8 @@ pub struct NetworkBenchReport {
     /// Achieved GFLOP/s of actor + critic forward + backward (counted FLOPs of matmuls and
     /// elementwise work / median time).
     pub gflops: f64,
-    /// faer's GFLOP/s on the same list of products the network runs, each timed alone.
+    /// faer's GFLOP/s on the same list of products the network runs, each timed alone
+    /// (0 without [`NetworkBenchOpts::matmul_reference`]).
     pub matmul_gflops: f64,
     /// Achieved GFLOP/s of the backward passes alone (actor + critic).
     pub backward_gflops: f64,
@@ -194,9 +199,9 @@ pub fn network(opts: &NetworkBenchOpts) -> NetworkBenchReport {
     let (af, ab, cf, cb) = (median(af), median(ab), median(cf), median(cb));
     let total = af + ab + cf + cb;
 
-    // faer alone on the same products.
+    // faer alone on the same products (none without the reference).
     let mut distinct: Vec<([usize; 3], usize)> = vec![];
-    for s in &shapes {
+    for s in shapes.iter().filter(|_| opts.matmul_reference) {
         match distinct.iter_mut().find(|(d, _)| d == s) {
             Some((_, k)) => *k += 1,
             None => distinct.push((*s, 1)),
@@ -228,7 +233,7 @@ pub fn network(opts: &NetworkBenchOpts) -> NetworkBenchReport {
     NetworkBenchReport {
         samples_per_s: rows as f64 / total,
         gflops: (fwd_flops + bwd_flops) as f64 / total / 1e9,
-        matmul_gflops: mm_flops / mm_time / 1e9,
+        matmul_gflops: if mm_time > 0.0 { mm_flops / mm_time / 1e9 } else { 0.0 },
         backward_gflops: bwd_flops as f64 / (ab + cb) / 1e9,
         samples: rows,
         t,
@@ -254,7 +259,7 @@ impl NetworkBenchReport {
             "network bench: T={} x C={} x N={} = {} agent-steps, {} edges, in passes of {} sequences\n\
              actor fwd {:.1} ms, bwd {:.1} ms; critic fwd {:.1} ms, bwd {:.1} ms (medians)\n\
              {:.0} samples/s (actor+critic fwd+bwd), {:.2} GFLOP/s overall, backward {:.2} GFLOP/s\n\
-             faer matmul on the same products: {:.2} GFLOP/s; matmul share of FLOPs {:.0}%",
+             faer matmul on the same products: {}; matmul share of FLOPs {:.0}%",
             self.t,
             self.c,
             self.n,
@@ -268,7 +273,7 @@ impl NetworkBenchReport {
             self.samples_per_s,
             self.gflops,
             self.backward_gflops,
-            self.matmul_gflops,
+            if self.matmul_gflops > 0.0 { format!("{:.2} GFLOP/s", self.matmul_gflops) } else { "not measured".into() },
             self.matmul_share * 100.0
         )
     }
@@ -291,5 +296,10 @@ mod tests {
         assert_eq!((p.t, p.c, p.n, p.samples, p.piece_chunks), (10, 4, 3, 120, 3));
         assert!(p.gflops > 0.0 && p.matmul_gflops > 0.0 && p.edges > 0);
         assert!(p.shapes.iter().map(|s| s.count).sum::<usize>() > r.shapes.iter().map(|s| s.count).sum::<usize>());
+        // Without faer's reference: the network's own figures only.
+        let q =
+            network(&NetworkBenchOpts { worlds: 4, steps: 10, reps: 1, matmul_reference: false, ..Default::default() });
+        assert!(q.gflops > 0.0 && q.samples_per_s > 0.0);
+        assert_eq!((q.matmul_gflops, q.shapes.len()), (0.0, 0));
     }
 }
