@@ -375,9 +375,11 @@ impl PyVecEnv {
             nbd_dist,
             max_nbd_entities: count("max_nbd_entities", max_nbd_entities)?,
             spawn_scale,
+            spawn_scale_mix: Vec::new(),
             collision_penalty: None,
             collision_margin: 0.0,
             margin_shape: world_server::MarginShape::Step,
+            margin_waived_at_goal: false,
         };
         let spec = WorldsSpec {
             cfg,

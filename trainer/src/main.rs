@@ -177,6 +177,10 @@ struct WorldArgs {
     /// Scale of the spawn boxes (1: the paper's at every agent count; sqrt(N/3): the N = 3 density).
     #[arg(long)]
     spawn_scale: Option<f32>,
+    /// Training worlds of several densities: world w spawns at the w-th scale of this
+    /// comma-separated list, in turn (e.g. `1,1,0.6`); evaluations use --spawn-scale alone.
+    #[arg(long, value_delimiter = ',')]
+    spawn_scale_mix: Option<Vec<f32>>,
     /// Training reward per agent-agent overlap and for touching an obstacle (paper 5);
     /// evaluations always report the paper's reward.
     #[arg(long)]
@@ -190,6 +194,10 @@ struct WorldArgs {
     #[arg(long, value_parser = clap::builder::PossibleValuesParser::new(MarginShape::ALL.map(MarginShape::name))
         .map(|s| MarginShape::ALL.into_iter().find(|m| m.name() == s).expect("clap accepts only these names")))]
     margin_shape: Option<MarginShape>,
+    /// Training shaping: an agent within 0.05 of its goal pays the obstacle penalty for
+    /// contact only, not for a near miss inside the margin (agent-agent near misses still count).
+    #[arg(long)]
+    margin_waived_at_goal: bool,
 }
 
 #[derive(Args)]
@@ -452,6 +460,9 @@ fn apply_world_args(w: &WorldArgs, env: &mut EnvConfig) -> Result<(), Usage> {
     if let Some(v) = w.spawn_scale {
         env.spawn_scale = v;
     }
+    if let Some(v) = &w.spawn_scale_mix {
+        env.spawn_scale_mix = v.clone();
+    }
     if let Some(v) = w.collision_penalty {
         env.collision_penalty = Some(v);
     }
@@ -460,6 +471,9 @@ fn apply_world_args(w: &WorldArgs, env: &mut EnvConfig) -> Result<(), Usage> {
     }
     if let Some(v) = w.margin_shape {
         env.margin_shape = v;
+    }
+    if w.margin_waived_at_goal {
+        env.margin_waived_at_goal = true;
     }
     env.validate().map_err(|e| Usage(e.to_string()))
 }
@@ -640,8 +654,6 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
     Ok(())
 }
 
-/// A checkpoint's model and the worlds to run it in: its training worlds with
-/// the paper's reward, with the agent count, obstacles and spawn scale overridden.
 /// The world an evaluation runs in: the training world with the paper's reward and
 /// the agent count, obstacles and spawn scale overridden where given.
 fn eval_env(

@@ -146,6 +146,12 @@ pub struct EnvConfig {
     /// Scale of every spawn box (1.0 = the authors' environment). Larger values
     /// spread entities out, e.g. `sqrt(N / 3)` keeps the paper's N = 3 density.
     pub spawn_scale: f32,
+    /// Training worlds of several densities: when not empty, world `w` of a batch spawns
+    /// its episodes at scale `spawn_scale_mix[w % len]` instead of `spawn_scale` (e.g.
+    /// `[1, 1, 0.6]`: a third of the worlds three times as dense). Evaluations use
+    /// `spawn_scale` alone ([`EnvConfig::with_paper_reward`]).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub spawn_scale_mix: Vec<f32>,
     /// Penalty per collision event (each agent-agent overlap, and an agent on an
     /// obstacle) in the tasks whose reward has one; `None`: the task's own (Target 5,
     /// the authors'; Coverage 1). A training run may raise it; evaluations report the
@@ -164,6 +170,12 @@ pub struct EnvConfig {
     /// Contacts always cost the whole penalty; without a margin the two are the same.
     #[serde(default)]
     pub margin_shape: MarginShape,
+    /// Training shaping: an agent within 0.05 of its goal pays the obstacle part of
+    /// the penalty for contact only, not for a near miss inside the margin (a goal may
+    /// lie 0.1 from an obstacle, where the whole margin covers it). Agent-agent near
+    /// misses still count. No effect without a margin.
+    #[serde(default)]
+    pub margin_waived_at_goal: bool,
 }
 
 /// How a near miss inside [`EnvConfig::collision_margin`] is penalised.
@@ -223,9 +235,11 @@ impl Default for EnvConfig {
             nbd_dist: 1.0,
             max_nbd_entities: 3,
             spawn_scale: 1.0,
+            spawn_scale_mix: Vec::new(),
             collision_penalty: None,
             collision_margin: 0.0,
             margin_shape: MarginShape::Step,
+            margin_waived_at_goal: false,
         }
     }
 }
@@ -246,9 +260,17 @@ impl EnvConfig {
         EnvConfig { task, agents, obstacles_min: obstacles, obstacles_max: obstacles, ..Default::default() }
     }
 
-    /// The same worlds with the task's own reward (its collision penalty, no margin).
+    /// The same worlds with the task's own reward (its collision penalty, no margin) and
+    /// without the training-only spawn mix: what evaluations run.
     pub fn with_paper_reward(&self) -> EnvConfig {
-        EnvConfig { collision_penalty: None, collision_margin: 0.0, margin_shape: MarginShape::Step, ..self.clone() }
+        EnvConfig {
+            collision_penalty: None,
+            collision_margin: 0.0,
+            margin_shape: MarginShape::Step,
+            margin_waived_at_goal: false,
+            spawn_scale_mix: Vec::new(),
+            ..self.clone()
+        }
     }
 
     /// Checks every field; the error names the first bad one.
@@ -294,7 +316,22 @@ impl EnvConfig {
         if self.spawn_scale > 1.0e4 {
             return Err(ConfigError::new("spawn_scale", format!("at most 1e4, got {}", self.spawn_scale)));
         }
+        for &v in &self.spawn_scale_mix {
+            positive_finite("spawn_scale_mix", v)?;
+            if v > 1.0e4 {
+                return Err(ConfigError::new("spawn_scale_mix", format!("at most 1e4, got {v}")));
+            }
+        }
         Ok(())
+    }
+
+    /// The spawn scale of world `w`'s episodes: `spawn_scale_mix[w % len]`, else `spawn_scale`.
+    pub fn spawn_scale_of(&self, w: usize) -> f32 {
+        if self.spawn_scale_mix.is_empty() {
+            self.spawn_scale
+        } else {
+            self.spawn_scale_mix[w % self.spawn_scale_mix.len()]
+        }
     }
 
     /// Parses and validates a JSON config.

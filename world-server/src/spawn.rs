@@ -119,7 +119,7 @@ pub(crate) fn spawn_world(
     rng: &mut WorldRng,
 ) -> u32 {
     let ra = scenario.agent_radius();
-    let s = cfg.spawn_scale;
+    let s = cfg.spawn_scale_of(w);
     let m = if cfg.obstacles_min == cfg.obstacles_max {
         cfg.obstacles_min
     } else {

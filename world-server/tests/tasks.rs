@@ -254,6 +254,53 @@ fn the_collision_margin_penalises_near_misses_without_counting_them_as_collision
 }
 
 #[test]
+fn the_goal_waiver_spares_an_agent_at_its_goal_the_obstacle_near_miss_but_not_contact() {
+    // Agents 0 and 1 rest on their goals 0.12 apart (a near miss); agent 2 starts at
+    // (0.6, -0.6) with velocity `vy` towards an obstacle at `obst_y` and ends its step on its
+    // goal `goal_y`. Returns the team reward, #col and agent 2's distance to the obstacle.
+    let step = |vy: f32, goal_y: f32, obst_y: f32, waive: bool| {
+        let init = WorldInit {
+            pos: vec![[0.0, 0.0], [0.12, 0.0], [0.6, -0.6]],
+            vel: vec![[0.0; 2], [0.0; 2], [0.0, vy]],
+            goals: vec![[0.0, 0.0], [0.12, 0.0], [0.6, goal_y]],
+            obstacles: vec![[0.6, obst_y]],
+        };
+        let cfg = EnvConfig {
+            collision_margin: 0.04,
+            margin_shape: MarginShape::Linear,
+            margin_waived_at_goal: waive,
+            ..EnvConfig::new(Task::Target, 3, 1)
+        };
+        let mut env = VecEnv::new(&cfg, 0, 0, 1).unwrap();
+        env.set_world(0, &init).unwrap();
+        let mut r = vec![0.0; 3];
+        env.step(&[0, 0, 0], &mut r);
+        let w = env.world(0);
+        let (x, y) = (w.pos_x[2], w.pos_y[2]);
+        assert!(((x - 0.6).powi(2) + (y - goal_y).powi(2)).sqrt() < 0.05, "agent 2 ends on its goal");
+        (r[0], env.episode_metrics(0).col, (y - obst_y).abs())
+    };
+    // At rest 0.13 from the obstacle: a near miss (a quarter of the penalty 5), waived
+    // at the goal ...
+    let (charged, _, gap) = step(0.0, -0.6, -0.47, false);
+    let (waived, _, _) = step(0.0, -0.6, -0.47, true);
+    assert!((0.1..0.14).contains(&gap), "{gap}");
+    assert!((waived - charged - 1.25).abs() < 1e-3, "{waived} vs {charged}");
+    // ... the agent pair's near miss is not: 5 * (0.5 + 0.5) below the three goal rewards.
+    assert!((waived - (3.0 * 5.0 - 5.0)).abs() < 1e-3, "{waived}");
+    // Arriving into contact on the goal costs the whole penalty either way, and counts in #col.
+    let (c0, col0, gap) = step(0.8, -0.54, -0.45, false);
+    let (c1, col1, _) = step(0.8, -0.54, -0.45, true);
+    assert!(gap < 0.1, "agent 2 touches the obstacle: {gap}");
+    assert_eq!((c0, col0), (c1, col1));
+    assert_eq!(col1, 1.0);
+    assert!((c1 - (3.0 * 5.0 - 5.0 - 5.0)).abs() < 1e-3, "{c1}");
+    // Evaluations use the paper's reward: no waiver.
+    let cfg = EnvConfig { collision_margin: 0.04, margin_waived_at_goal: true, ..EnvConfig::default() };
+    assert_eq!(cfg.with_paper_reward(), EnvConfig::default());
+}
+
+#[test]
 fn a_linear_margin_charges_a_near_miss_by_how_far_inside_the_margin_it_is() {
     // Agents at rest, far from their goals; `gap`: the distance between agents 0 and 1;
     // agent 2 sits 0.13 from an obstacle (contact at 0.1, a 0.04 margin: 0.01 from its edge).
@@ -425,4 +472,29 @@ fn crowded_worlds_spawn_in_bounded_time() {
     let spread = EnvConfig { spawn_scale: (100.0f32 / 3.0).sqrt(), ..cfg };
     let env = VecEnv::new(&spread, 0, 0, 2).unwrap();
     assert_eq!(env.spawn_overlaps(0) + env.spawn_overlaps(1), 0);
+}
+
+#[test]
+fn a_spawn_scale_mix_gives_each_world_its_own_density_and_evaluations_none() {
+    let cfg = EnvConfig { spawn_scale_mix: vec![1.0, 0.3], ..EnvConfig::new(Task::Target, 20, 0) };
+    cfg.validate().unwrap();
+    let mut env = VecEnv::new(&cfg, 7, 0, 4).unwrap();
+    env.reset_all();
+    let extent = |env: &VecEnv, w: usize| {
+        let v = env.world(w);
+        v.pos_x.iter().chain(v.pos_y.iter()).fold(0.0f32, |a, &x| a.max(x.abs()))
+    };
+    for w in 0..4 {
+        let e = extent(&env, w);
+        if w % 2 == 1 {
+            // Agents spawn in [-s, s]^2.
+            assert!(e <= 0.3 + 1e-6, "world {w} spawns at 0.3: {e}");
+        } else {
+            assert!(e > 0.5, "world {w} spawns at 1: {e}");
+        }
+    }
+    assert_eq!(cfg.spawn_scale_of(3), 0.3);
+    assert_eq!(cfg.with_paper_reward().spawn_scale_of(3), 1.0);
+    let bad = EnvConfig { spawn_scale_mix: vec![1.0, -1.0], ..EnvConfig::default() };
+    assert!(bad.validate().unwrap_err().to_string().contains("spawn_scale_mix"));
 }
