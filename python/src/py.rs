@@ -377,6 +377,7 @@ impl PyVecEnv {
             spawn_scale,
             spawn_scale_mix: Vec::new(),
             collision_penalty: None,
+            obstacle_penalty: None,
             collision_margin: 0.0,
             margin_shape: world_server::MarginShape::Step,
             margin_waived_at_goal: false,

@@ -185,6 +185,10 @@ struct WorldArgs {
     /// evaluations always report the paper's reward.
     #[arg(long)]
     collision_penalty: Option<f32>,
+    /// Training reward for touching an obstacle, where it should differ from
+    /// --collision-penalty (default: the same); evaluations report the paper's reward.
+    #[arg(long)]
+    obstacle_penalty: Option<f32>,
     /// Training shaping: the collision penalty also applies within this distance beyond
     /// contact (near misses; 0..0.04, default 0); #col and evaluations count contacts only.
     #[arg(long)]
@@ -465,6 +469,9 @@ fn apply_world_args(w: &WorldArgs, env: &mut EnvConfig) -> Result<(), Usage> {
     }
     if let Some(v) = w.collision_penalty {
         env.collision_penalty = Some(v);
+    }
+    if let Some(v) = w.obstacle_penalty {
+        env.obstacle_penalty = Some(v);
     }
     if let Some(v) = w.collision_margin {
         env.collision_margin = v;

@@ -158,6 +158,11 @@ pub struct EnvConfig {
     /// task's reward ([`EnvConfig::with_paper_reward`]).
     #[serde(default)]
     pub collision_penalty: Option<f32>,
+    /// Training shaping: the penalty for touching (or nearly touching) an obstacle, where
+    /// it should differ from [`EnvConfig::collision_penalty`] (`None`: the same). Evaluations
+    /// use the task's own ([`EnvConfig::with_paper_reward`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub obstacle_penalty: Option<f32>,
     /// Training shaping: the collision penalty also applies to near misses, pairs
     /// closer than the contact distance plus this margin (0 = contact only, the
     /// paper; at most [`MAX_COLLISION_MARGIN`]). #col always counts contacts only;
@@ -237,6 +242,7 @@ impl Default for EnvConfig {
             spawn_scale: 1.0,
             spawn_scale_mix: Vec::new(),
             collision_penalty: None,
+            obstacle_penalty: None,
             collision_margin: 0.0,
             margin_shape: MarginShape::Step,
             margin_waived_at_goal: false,
@@ -265,6 +271,7 @@ impl EnvConfig {
     pub fn with_paper_reward(&self) -> EnvConfig {
         EnvConfig {
             collision_penalty: None,
+            obstacle_penalty: None,
             collision_margin: 0.0,
             margin_shape: MarginShape::Step,
             margin_waived_at_goal: false,
@@ -280,6 +287,11 @@ impl EnvConfig {
                 "collision_margin",
                 format!("must lie in [0, {MAX_COLLISION_MARGIN}], got {}", self.collision_margin),
             ));
+        }
+        if let Some(p) = self.obstacle_penalty {
+            if !p.is_finite() || p < 0.0 {
+                return Err(ConfigError::new("obstacle_penalty", format!("must be a finite number >= 0, got {p}")));
+            }
         }
         if let Some(p) = self.collision_penalty {
             if !p.is_finite() || p < 0.0 {

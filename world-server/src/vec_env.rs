@@ -515,12 +515,14 @@ impl VecEnv {
         let (pen_a, pen_o) = (&self.sc.pen_a[..n], &self.sc.pen_o[..n]);
         let penalised = pen_a.iter().sum::<f32>() + pen_o.iter().sum::<f32>();
         debug_assert!(self.cfg.collision_margin > 0.0 || penalised == collisions as f32);
+        let collision_penalty = self.cfg.collision_penalty.unwrap_or_else(|| self.scenario.collision_penalty());
         let team = self.scenario.team_reward(&StepOutcome {
             dist,
             agent_penalty: pen_a,
             obstacle_penalty: pen_o,
             penalised,
-            collision_penalty: self.cfg.collision_penalty.unwrap_or_else(|| self.scenario.collision_penalty()),
+            collision_penalty,
+            obstacle_collision_penalty: self.cfg.obstacle_penalty.unwrap_or(collision_penalty),
         });
         st.ret[w] += team;
         team

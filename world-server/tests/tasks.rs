@@ -498,3 +498,39 @@ fn a_spawn_scale_mix_gives_each_world_its_own_density_and_evaluations_none() {
     let bad = EnvConfig { spawn_scale_mix: vec![1.0, -1.0], ..EnvConfig::default() };
     assert!(bad.validate().unwrap_err().to_string().contains("spawn_scale_mix"));
 }
+
+#[test]
+fn an_obstacle_penalty_of_its_own_prices_obstacles_apart_from_agents() {
+    // As in the margin test: agents 0 and 1 a near miss 0.12 apart, agent 2 resting 0.13
+    // from an obstacle; linear margin 0.04, collision penalty 5.
+    let reward = |obstacle_penalty: Option<f32>| {
+        let init = WorldInit {
+            pos: vec![[0.0, 0.0], [0.12, 0.0], [0.6, -0.6]],
+            vel: vec![[0.0; 2]; 3],
+            goals: vec![[-1.0, 0.0], [1.0, 0.0], [-1.0, -1.0]],
+            obstacles: vec![[0.6, -0.47]],
+        };
+        let cfg = EnvConfig {
+            collision_margin: 0.04,
+            margin_shape: MarginShape::Linear,
+            obstacle_penalty,
+            ..EnvConfig::new(Task::Target, 3, 1)
+        };
+        cfg.validate().unwrap();
+        let mut env = VecEnv::new(&cfg, 0, 0, 1).unwrap();
+        env.set_world(0, &init).unwrap();
+        let mut r = vec![0.0; 3];
+        env.step(&[0, 0, 0], &mut r);
+        r[0]
+    };
+    let same = reward(None);
+    assert_eq!(reward(Some(5.0)).to_bits(), same.to_bits(), "the task's own penalty: the same reward");
+    // Obstacles free: the quarter-weight obstacle near miss (5 * 0.25) is no longer paid.
+    assert!((reward(Some(0.0)) - same - 1.25).abs() < 1e-3);
+    // Obstacles at 25: four times that.
+    assert!((same - reward(Some(25.0)) - 5.0).abs() < 1e-3);
+    let bad = EnvConfig { obstacle_penalty: Some(-1.0), ..EnvConfig::default() };
+    assert!(bad.validate().unwrap_err().to_string().contains("obstacle_penalty"));
+    let shaped = EnvConfig { obstacle_penalty: Some(2.0), ..EnvConfig::default() };
+    assert_eq!(shaped.with_paper_reward(), EnvConfig::default());
+}

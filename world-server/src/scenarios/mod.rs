@@ -62,6 +62,9 @@ pub struct StepOutcome<'a> {
     /// Reward per collision event: the config's [`crate::EnvConfig::collision_penalty`],
     /// else the task's own [`Scenario::collision_penalty`].
     pub collision_penalty: f32,
+    /// Reward per obstacle event: the config's [`crate::EnvConfig::obstacle_penalty`], else
+    /// `collision_penalty`.
+    pub obstacle_collision_penalty: f32,
 }
 
 /// One task's rules. Implementations are unit structs in this module's files.

@@ -46,9 +46,12 @@ impl Scenario for Target {
     }
 
     fn team_reward(&self, s: &StepOutcome<'_>) -> f32 {
+        let (cp, op) = (s.collision_penalty, s.obstacle_collision_penalty);
         let mut team = 0.0f32;
         for ((&d, &pa), &po) in s.dist.iter().zip(s.agent_penalty).zip(s.obstacle_penalty) {
-            team += if d < GOAL_DIST { GOAL_REWARD } else { -d } - s.collision_penalty * (pa + po);
+            // One penalty for both: the expression runs always had (bit-identical rewards).
+            let penalty = if op == cp { cp * (pa + po) } else { cp * pa + op * po };
+            team += if d < GOAL_DIST { GOAL_REWARD } else { -d } - penalty;
         }
         team
     }
