@@ -179,7 +179,7 @@ pub struct EnvConfig {
     /// the penalty for contact only, not for a near miss inside the margin (a goal may
     /// lie 0.1 from an obstacle, where the whole margin covers it). Agent-agent near
     /// misses still count. No effect without a margin.
-    #[serde(default)]
+    #[serde(default, skip_serializing_if = "is_false")]
     pub margin_waived_at_goal: bool,
 }
 
@@ -248,6 +248,12 @@ impl Default for EnvConfig {
             margin_waived_at_goal: false,
         }
     }
+}
+
+/// Serde: leave a switched-off training shaping out of saved configs (they stay readable by
+/// builds that predate it).
+fn is_false(b: &bool) -> bool {
+    !*b
 }
 
 fn positive_finite(field: &str, v: f32) -> Result<(), ConfigError> {

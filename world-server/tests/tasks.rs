@@ -495,6 +495,13 @@ fn a_spawn_scale_mix_gives_each_world_its_own_density_and_evaluations_none() {
     }
     assert_eq!(cfg.spawn_scale_of(3), 0.3);
     assert_eq!(cfg.with_paper_reward().spawn_scale_of(3), 1.0);
+    // Switched-off shapings stay out of saved configs; switched on, they round-trip.
+    let text = serde_json::to_string(&EnvConfig::default()).unwrap();
+    for field in ["spawn_scale_mix", "obstacle_penalty", "margin_waived_at_goal"] {
+        assert!(!text.contains(field), "{field} in {text}");
+    }
+    let on = EnvConfig { obstacle_penalty: Some(3.0), margin_waived_at_goal: true, ..cfg.clone() };
+    assert_eq!(EnvConfig::from_json_str(&serde_json::to_string(&on).unwrap()).unwrap(), on);
     let bad = EnvConfig { spawn_scale_mix: vec![1.0, -1.0], ..EnvConfig::default() };
     assert!(bad.validate().unwrap_err().to_string().contains("spawn_scale_mix"));
 }
