@@ -375,12 +375,8 @@ impl PyVecEnv {
             nbd_dist,
             max_nbd_entities: count("max_nbd_entities", max_nbd_entities)?,
             spawn_scale,
-            spawn_scale_mix: Vec::new(),
-            collision_penalty: None,
-            obstacle_penalty: None,
-            collision_margin: 0.0,
-            margin_shape: world_server::MarginShape::Step,
-            margin_waived_at_goal: false,
+            // The paper's reward, no training shaping.
+            ..EnvConfig::default()
         };
         let spec = WorldsSpec {
             cfg,

@@ -250,6 +250,25 @@ impl Default for EnvConfig {
     }
 }
 
+/// A spawn scale (`spawn_scale`, or one of `spawn_scale_mix`): finite, > 0, at most 1e4.
+fn spawn_scale_in_range(field: &str, v: f32) -> Result<(), ConfigError> {
+    positive_finite(field, v)?;
+    if v > 1.0e4 {
+        return Err(ConfigError::new(field, format!("at most 1e4, got {v}")));
+    }
+    Ok(())
+}
+
+/// A penalty, where set: a finite number >= 0.
+fn non_negative_penalty(field: &str, p: Option<f32>) -> Result<(), ConfigError> {
+    match p {
+        Some(p) if !p.is_finite() || p < 0.0 => {
+            Err(ConfigError::new(field, format!("must be a finite number >= 0, got {p}")))
+        }
+        _ => Ok(()),
+    }
+}
+
 /// Serde: leave a switched-off training shaping out of saved configs (they stay readable by
 /// builds that predate it).
 fn is_false(b: &bool) -> bool {
@@ -294,16 +313,8 @@ impl EnvConfig {
                 format!("must lie in [0, {MAX_COLLISION_MARGIN}], got {}", self.collision_margin),
             ));
         }
-        if let Some(p) = self.obstacle_penalty {
-            if !p.is_finite() || p < 0.0 {
-                return Err(ConfigError::new("obstacle_penalty", format!("must be a finite number >= 0, got {p}")));
-            }
-        }
-        if let Some(p) = self.collision_penalty {
-            if !p.is_finite() || p < 0.0 {
-                return Err(ConfigError::new("collision_penalty", format!("must be a finite number >= 0, got {p}")));
-            }
-        }
+        non_negative_penalty("obstacle_penalty", self.obstacle_penalty)?;
+        non_negative_penalty("collision_penalty", self.collision_penalty)?;
         if self.agents == 0 {
             return Err(ConfigError::new("agents", "must be at least 1, got 0"));
         }
@@ -330,15 +341,9 @@ impl EnvConfig {
             return Err(ConfigError::new("episode_len", "too large"));
         }
         positive_finite("nbd_dist", self.nbd_dist)?;
-        positive_finite("spawn_scale", self.spawn_scale)?;
-        if self.spawn_scale > 1.0e4 {
-            return Err(ConfigError::new("spawn_scale", format!("at most 1e4, got {}", self.spawn_scale)));
-        }
+        spawn_scale_in_range("spawn_scale", self.spawn_scale)?;
         for &v in &self.spawn_scale_mix {
-            positive_finite("spawn_scale_mix", v)?;
-            if v > 1.0e4 {
-                return Err(ConfigError::new("spawn_scale_mix", format!("at most 1e4, got {v}")));
-            }
+            spawn_scale_in_range("spawn_scale_mix", v)?;
         }
         Ok(())
     }

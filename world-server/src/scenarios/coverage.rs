@@ -50,13 +50,7 @@ impl Scenario for Coverage {
 
     fn team_reward(&self, s: &StepOutcome<'_>) -> f32 {
         let n = s.dist.len() as f32;
-        let (cp, op) = (s.collision_penalty, s.obstacle_collision_penalty);
-        let penalty = if op == cp {
-            cp * s.penalised
-        } else {
-            cp * s.agent_penalty.iter().sum::<f32>() + op * s.obstacle_penalty.iter().sum::<f32>()
-        };
-        -s.dist.iter().sum::<f32>() / n - penalty
+        -s.dist.iter().sum::<f32>() / n - s.total_penalty()
     }
 
     fn episode_metrics(&self, ep: &EpisodeProgress<'_>) -> EpisodeMetrics {

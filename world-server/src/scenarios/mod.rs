@@ -67,6 +67,31 @@ pub struct StepOutcome<'a> {
     pub obstacle_collision_penalty: f32,
 }
 
+impl StepOutcome<'_> {
+    /// What agent `i` pays for its collision events this step. With one penalty for
+    /// agents and obstacles this is the expression rewards always used (runs stay bit-identical).
+    #[inline]
+    pub fn penalty_of(&self, i: usize) -> f32 {
+        let (cp, op) = (self.collision_penalty, self.obstacle_collision_penalty);
+        let (pa, po) = (self.agent_penalty[i], self.obstacle_penalty[i]);
+        if op == cp {
+            cp * (pa + po)
+        } else {
+            cp * pa + op * po
+        }
+    }
+
+    /// What all agents pay for their collision events this step (the same rule).
+    pub fn total_penalty(&self) -> f32 {
+        let (cp, op) = (self.collision_penalty, self.obstacle_collision_penalty);
+        if op == cp {
+            cp * self.penalised
+        } else {
+            cp * self.agent_penalty.iter().sum::<f32>() + op * self.obstacle_penalty.iter().sum::<f32>()
+        }
+    }
+}
+
 /// One task's rules. Implementations are unit structs in this module's files.
 pub trait Scenario: std::fmt::Debug + Sync {
     /// Radius of the agents (contacts, spawn spacing, drawing).

@@ -46,12 +46,9 @@ impl Scenario for Target {
     }
 
     fn team_reward(&self, s: &StepOutcome<'_>) -> f32 {
-        let (cp, op) = (s.collision_penalty, s.obstacle_collision_penalty);
         let mut team = 0.0f32;
-        for ((&d, &pa), &po) in s.dist.iter().zip(s.agent_penalty).zip(s.obstacle_penalty) {
-            // One penalty for both: the expression runs always had (bit-identical rewards).
-            let penalty = if op == cp { cp * (pa + po) } else { cp * pa + op * po };
-            team += if d < GOAL_DIST { GOAL_REWARD } else { -d } - penalty;
+        for (i, &d) in s.dist.iter().enumerate() {
+            team += if d < GOAL_DIST { GOAL_REWARD } else { -d } - s.penalty_of(i);
         }
         team
     }
