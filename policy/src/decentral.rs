@@ -13,7 +13,7 @@
 
 use crate::gnn::{Gnn, ENTITY_ROWS};
 use crate::model::Actor;
-use crate::ops::LN_EPS;
+use crate::ops::{inner, LN_EPS};
 use crate::scratch::grow;
 use shm_types::{EDGE_FEAT_DIM, LOCAL_OBS_DIM, NUM_ACTIONS, TYPE_AGENT};
 
@@ -45,31 +45,11 @@ pub struct AgentScratch {
     g: Vec<f32>,
 }
 
-/// `a . b` in 8 partial sums, so that it vectorises (one serial sum ran at
-/// scalar speed).
-#[inline(always)]
-fn dot8(a: &[f32], b: &[f32]) -> f32 {
-    let n = a.len();
-    let b = &b[..n];
-    let m = n / 8 * 8;
-    let mut acc = [0.0f32; 8];
-    for (r, v) in a[..m].chunks_exact(8).zip(b[..m].chunks_exact(8)) {
-        for l in 0..8 {
-            acc[l] += r[l] * v[l];
-        }
-    }
-    let mut s = ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
-    for k in m..n {
-        s += a[k] * b[k];
-    }
-    s
-}
-
 /// `y [out] = W [out, in] x [in] (+ b)`.
 fn matvec(w: &[f32], x: &[f32], b: Option<&[f32]>, y: &mut [f32]) {
     let din = x.len();
     for (o, yo) in y.iter_mut().enumerate() {
-        *yo = dot8(&w[o * din..(o + 1) * din], x) + b.map_or(0.0, |b| b[o]);
+        *yo = inner(&w[o * din..(o + 1) * din], x) + b.map_or(0.0, |b| b[o]);
     }
 }
 
@@ -234,7 +214,7 @@ pub fn message(
         }
         for hh in 0..h {
             let hs = hh * hid..(hh + 1) * hid;
-            score[k * h + hh] = dot8(&ownp[hs.clone()], &kvk[hs]) / (hid as f32).sqrt();
+            score[k * h + hh] = inner(&ownp[hs.clone()], &kvk[hs]) / (hid as f32).sqrt();
         }
     }
     assert_eq!(next_agent * hid, neighbour_msgs.len(), "decentral::message: one message per sensed agent");

@@ -61,8 +61,6 @@ struct ConvCache {
     p: Vec<f32>,
     /// `[2, PW]` entity rows' stacked projections.
     pt: Vec<f32>,
-    /// `[E, HC]` edge projections `W_e e_ij`.
-    ew: Vec<f32>,
     /// `[E, H]` attention weights.
     att: Vec<f32>,
     /// `[R, C]` output `h^l` of the agents.
@@ -100,6 +98,8 @@ pub struct GnnCache {
     /// `[2, C]` layer-0 state of goal / obstacle.
     h0t: Vec<f32>,
     convs: Vec<ConvCache>,
+    /// Per-receiver scratch of the attention layers' forward pass.
+    rx: Vec<f32>,
     // backward scratch
     dh: Vec<f32>,
     dht: Vec<f32>,
@@ -107,7 +107,6 @@ pub struct GnnCache {
     dht2: Vec<f32>,
     dp: Vec<f32>,
     dpt: Vec<f32>,
-    dew: Vec<f32>,
     dbuf: Vec<f32>,
     dkv: Vec<f32>,
     de1: Vec<f32>,
@@ -234,6 +233,17 @@ impl Gnn {
         self.edge_features.dim()
     }
 
+    /// `(C, H, de)`: the compile-time values where given (non-zero), else this GNN's own.
+    /// The attention layers are instantiated for the default shapes (C = 16, H = 3,
+    /// de = 1 or 3) and once for any shape (all 0).
+    #[inline(always)]
+    fn dims<const C: usize, const H: usize, const DE: usize>(&self) -> (usize, usize, usize) {
+        let d =
+            (if C > 0 { C } else { self.hid }, if H > 0 { H } else { self.heads }, if DE > 0 { DE } else { self.de() });
+        debug_assert_eq!(d, (self.hid, self.heads, self.de()), "conv instantiated for another shape");
+        d
+    }
+
     /// Row of the entity state table for a non-agent type code.
     #[inline]
     pub(crate) fn entity_row(ty: u8) -> usize {
@@ -348,14 +358,35 @@ impl Gnn {
             };
             let cc = &mut rest[0];
             let (ef, offsets, src, ty) = (&c.ef[..e * de], &c.offsets[..r + 1], &c.src[..e], &c.ty[..e]);
-            crate::with_avx2!(self.conv_fwd(l, params, x, xt, ef, offsets, src, ty, e, cc));
+            let rx = &mut c.rx;
+            macro_rules! fwd {
+                ($c:literal, $h:literal, $de:literal) => {
+                    crate::with_avx2!(self.conv_fwd::<$c, $h, $de>(l, params, x, xt, ef, offsets, src, ty, e, cc, rx))
+                };
+            }
+            match (hid, self.heads, de) {
+                (16, 3, 1) => fwd!(16, 3, 1),
+                (16, 3, 3) => fwd!(16, 3, 3),
+                _ => fwd!(0, 0, 0),
+            }
         }
     }
 
-    /// One TransformerConv layer forward. `x [R, D]`, `xt [2, D]`, `ef [E, de]`.
+    /// One TransformerConv layer forward. `x [R, D]`, `xt [2, D]`, `ef [E, de]`,
+    /// `rx` per-receiver scratch.
+    ///
+    /// The edge term `W_e e_ij` of keys and values is never formed per edge: it enters the
+    /// score as `e_ij . (W_e^T q_i)` (per receiver and head, `de` numbers) and the output as
+    /// `W_e (sum_j a_ij e_ij)`, so the per-edge work is one `C`-long dot and one `C`-long
+    /// axpy per head. The FLOP count stays that of the layer as written (the edge
+    /// projection included), so that `bench network`'s GFLOP/s stay comparable.
+    ///
+    /// `C`, `H`, `DE` are the layer's width, heads and edge-feature width when known at
+    /// compile time (0: read from `self`), so that the per-head loops of the common shapes
+    /// have constant trip counts and compile to whole vectors ([`Self::dims`]).
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn conv_fwd(
+    fn conv_fwd<const C: usize, const H: usize, const DE: usize>(
         &self,
         l: usize,
         params: &[f32],
@@ -367,8 +398,10 @@ impl Gnn {
         ty: &[u8],
         e: usize,
         cc: &mut ConvCache,
+        rx: &mut Vec<f32>,
     ) {
-        let (hid, h, de, pw) = (self.hid, self.heads, self.de(), self.pw());
+        let (hid, h, de) = self.dims::<C, H, DE>();
+        let pw = self.pw();
         let hc = h * hid;
         let r = offsets.len() - 1;
         let o = &self.convs[l];
@@ -379,14 +412,15 @@ impl Gnn {
         ops::linear_fwd(view(x, hid, r), w, Some(b), p);
         let pt = grow(&mut cc.pt, ENTITY_ROWS * pw);
         ops::linear_fwd(view(xt, hid, ENTITY_ROWS), w, Some(b), pt);
-        let ew = grow(&mut cc.ew, e * hc);
-        ops::linear_fwd(view(ef, de, e), we, None, ew);
         let att = grow(&mut cc.att, e * h);
         let out = grow(&mut cc.out, r * hid);
-        let (p, pt, ew) = (&cc.p[..r * pw], &cc.pt[..ENTITY_ROWS * pw], &cc.ew[..e * hc]);
+        let (p, pt) = (&cc.p[..r * pw], &cc.pt[..ENTITY_ROWS * pw]);
         let scale = 1.0 / (hid as f32).sqrt();
         let inv_h = 1.0 / h as f32;
-        // sender's [k (HC), v (HC)] projections
+        // [H, de] W_e^T q_i, [H, de] sum_j a_ij e_ij, [HC] sum_j a_ij v_j
+        let (qwe, rest) = grow(rx, 2 * h * de + hc).split_at_mut(h * de);
+        let (sef, acc) = rest.split_at_mut(h * de);
+        // sender's [k (HC), v (HC)] projections, without the edge term
         let kv_of = |k: usize| -> &[f32] {
             let s = src[k];
             if s != NOT_AGENT {
@@ -396,17 +430,22 @@ impl Gnn {
                 &pt[t * pw + hc..t * pw + 3 * hc]
             }
         };
-        // Pass 1: scores q_i . k_ij / sqrt(C), k_ij = W_k h_j + b_k + W_e e_ij, less their
-        // maximum over the receiver's incoming edges (per head).
+        // Pass 1: scores q_i . (k_j + W_e e_ij) / sqrt(C), less their maximum over the
+        // receiver's incoming edges (per head).
         for i in 0..r {
             let (a, bnd) = (offsets[i] as usize, offsets[i + 1] as usize);
+            if a == bnd {
+                continue;
+            }
             let q = &p[i * pw..i * pw + hc];
+            we_t_times(we, q, hid, h, de, qwe);
             for k in a..bnd {
                 let kv = kv_of(k);
-                let ewk = &ew[k * hc..(k + 1) * hc];
+                let efk = &ef[k * de..(k + 1) * de];
                 for hh in 0..h {
                     let hs = hh * hid..(hh + 1) * hid;
-                    att[k * h + hh] = ops::dot_sum(&q[hs.clone()], &kv[hs.clone()], &ewk[hs]) * scale;
+                    let s = ops::inner(&q[hs.clone()], &kv[hs]) + ops::inner(efk, &qwe[hh * de..(hh + 1) * de]);
+                    att[k * h + hh] = s * scale;
                 }
             }
             for hh in 0..h {
@@ -442,17 +481,25 @@ impl Gnn {
                         att[k * h + hh] *= inv;
                     }
                 }
-                // mean over heads of sum_j a_ij v_ij, v_ij = W_v h_j + b_v + W_e e_ij
+                // mean over heads of sum_j a_ij (v_j + W_e e_ij)
+                acc.fill(0.0);
+                sef.fill(0.0);
                 for k in a..bnd {
-                    let kv = kv_of(k);
-                    let ewk = &ew[k * hc..(k + 1) * hc];
+                    let vv = &kv_of(k)[hc..];
+                    let efk = &ef[k * de..(k + 1) * de];
                     for hh in 0..h {
-                        let wgt = att[k * h + hh] * inv_h;
-                        let base = hh * hid;
-                        let (vh, ewh) = (&kv[hc + base..hc + base + hid], &ewk[base..base + hid]);
-                        for ((o, &v), &ew) in outr.iter_mut().zip(vh).zip(ewh) {
-                            *o += wgt * (v + ew);
+                        let wgt = att[k * h + hh];
+                        let hs = hh * hid..(hh + 1) * hid;
+                        ops::axpy::<C>(&mut acc[hs.clone()], wgt, &vv[hs]);
+                        for (s, &f) in sef[hh * de..(hh + 1) * de].iter_mut().zip(efk) {
+                            *s += wgt * f;
                         }
+                    }
+                }
+                we_times_add(we, sef, hid, h, de, acc);
+                for hh in 0..h {
+                    for (o, &v) in outr.iter_mut().zip(&acc[hh * hid..(hh + 1) * hid]) {
+                        *o += inv_h * v;
                     }
                 }
             }
@@ -460,7 +507,8 @@ impl Gnn {
                 *v = v.max(0.0);
             }
         }
-        flops_add(e * (6 * hc + 14 * h) + 2 * r * hid);
+        // (as written: the edge projection 2 E HC de, then the attention and the sums)
+        flops_add(2 * e * hc * de + e * (6 * hc + 14 * h) + 2 * r * hid);
         let out_t = grow(&mut cc.out_t, ENTITY_ROWS * hid);
         for t in 0..ENTITY_ROWS {
             for cidx in 0..hid {
@@ -478,7 +526,16 @@ impl Gnn {
         grow(&mut c.dh, r * hid).copy_from_slice(dout);
         zeroed(&mut c.dht, ENTITY_ROWS * hid);
         for l in (0..self.convs.len()).rev() {
-            crate::with_avx2!(self.conv_bwd(l, params, c, grads));
+            macro_rules! bwd {
+                ($c:literal, $h:literal, $de:literal) => {
+                    crate::with_avx2!(self.conv_bwd::<$c, $h, $de>(l, params, c, grads))
+                };
+            }
+            match (hid, self.heads, self.de()) {
+                (16, 3, 1) => bwd!(16, 3, 1),
+                (16, 3, 3) => bwd!(16, 3, 3),
+                _ => bwd!(0, 0, 0),
+            }
             std::mem::swap(&mut c.dh, &mut c.dh2);
             std::mem::swap(&mut c.dht, &mut c.dht2);
         }
@@ -586,31 +643,47 @@ impl Gnn {
 
     /// TransformerConv layer `l` backward: reads `c.dh [R, C]`, `c.dht [2, C]` (output
     /// gradients), writes the input gradients to `c.dh2 [R, D]`, `c.dht2 [2, D]`.
+    ///
+    /// As in the forward pass, the edge term `W_e e_ij` is folded per receiver: with
+    /// `ds` the score gradients and `w = a / H` the value weights of receiver i's edges,
+    /// `t_h = sum_j ds_ijh e_ij / sqrt(C)` and `u_h = sum_j w_ijh e_ij` give
+    /// `dq_h += W_e,h t_h` and `dW_e,h += q_h t_h^T + dpre u_h^T`.
     #[inline(always)]
-    fn conv_bwd(&self, l: usize, params: &[f32], c: &mut GnnCache, grads: &mut [f32]) {
-        let (r, e, hid, h, de, pw) = (c.r, c.e, self.hid, self.heads, self.de(), self.pw());
+    fn conv_bwd<const C: usize, const H: usize, const DE: usize>(
+        &self,
+        l: usize,
+        params: &[f32],
+        c: &mut GnnCache,
+        grads: &mut [f32],
+    ) {
+        let (hid, h, de) = self.dims::<C, H, DE>();
+        let (r, e, pw) = (c.r, c.e, self.pw());
         let hc = h * hid;
         let o = &self.convs[l];
         let w = &params[o.w..o.w + pw * hid];
+        let we = &params[o.we..o.we + hc * de];
         let cc = &c.convs[l];
-        let (p, pt, ew, att) = (&cc.p[..r * pw], &cc.pt[..ENTITY_ROWS * pw], &cc.ew[..e * hc], &cc.att[..e * h]);
+        let (p, pt, att) = (&cc.p[..r * pw], &cc.pt[..ENTITY_ROWS * pw], &cc.att[..e * h]);
         let (out, out_t) = (&cc.out[..r * hid], &cc.out_t[..ENTITY_ROWS * hid]);
-        let (offsets, src, ty) = (&c.offsets[..r + 1], &c.src[..e], &c.ty[..e]);
+        let (offsets, src, ty, ef) = (&c.offsets[..r + 1], &c.src[..e], &c.ty[..e], &c.ef[..e * de]);
         let dp = zeroed(&mut c.dp, r * pw);
         let dpt = zeroed(&mut c.dpt, ENTITY_ROWS * pw);
-        let dew = grow(&mut c.dew, e * hc);
         let dh = &mut c.dh[..r * hid];
         ops::relu_bwd(dh, out); // dh now = d(pre-activation)
         let maxdeg = (0..r).map(|i| (offsets[i + 1] - offsets[i]) as usize).max().unwrap_or(0);
         let dbuf = grow(&mut c.dbuf, maxdeg * h);
-        let (dq_buf, dkv_buf) = grow(&mut c.dkv, 3 * hc).split_at_mut(hc);
+        // [HC] dq, [H, de] W_e^T dpre, t, u
+        let (dq, rest) = grow(&mut c.dkv, hc + 3 * h * de).split_at_mut(hc);
+        let (dwe_r, rest) = rest.split_at_mut(h * de);
+        let (tt, uu) = rest.split_at_mut(h * de);
+        let gwe = &mut grads[o.we..o.we + hc * de];
         let scale = 1.0 / (hid as f32).sqrt();
         let inv_h = 1.0 / h as f32;
         for i in 0..r {
             let (a, bnd) = (offsets[i] as usize, offsets[i + 1] as usize);
             let dpre = &dh[i * hid..(i + 1) * hid];
-            for cidx in 0..hid {
-                dp[i * pw + 3 * hc + cidx] += dpre[cidx];
+            for (d, &v) in dp[i * pw + 3 * hc..(i + 1) * pw].iter_mut().zip(dpre) {
+                *d += v;
             }
             if a == bnd {
                 continue;
@@ -624,14 +697,15 @@ impl Gnn {
                     (false, Self::entity_row(ty[k]) * pw + hc)
                 }
             };
-            // da_kh = (1/H) sum_c dpre_c v_kh,c
+            // da_kh = (1/H) dpre . (v_kh + W_e,h e_k)
+            we_t_times_rep(we, dpre, hid, h, de, dwe_r);
             for k in a..bnd {
                 let (is_agent, off) = kv_off(k);
-                let kv = if is_agent { &p[off..off + 2 * hc] } else { &pt[off..off + 2 * hc] };
-                let ewk = &ew[k * hc..(k + 1) * hc];
+                let vv = if is_agent { &p[off + hc..off + 2 * hc] } else { &pt[off + hc..off + 2 * hc] };
+                let efk = &ef[k * de..(k + 1) * de];
                 for hh in 0..h {
-                    let base = hh * hid;
-                    let s = ops::dot_sum(dpre, &kv[hc + base..hc + base + hid], &ewk[base..base + hid]);
+                    let s = ops::inner(dpre, &vv[hh * hid..(hh + 1) * hid])
+                        + ops::inner(efk, &dwe_r[hh * de..(hh + 1) * de]);
                     dbuf[(k - a) * h + hh] = s * inv_h;
                 }
             }
@@ -646,46 +720,48 @@ impl Gnn {
                     dbuf[j] = att[k * h + hh] * (dbuf[j] - s);
                 }
             }
-            let dq = &mut dq_buf[..hc];
             dq.fill(0.0);
+            tt.fill(0.0);
+            uu.fill(0.0);
             for k in a..bnd {
                 let (is_agent, off) = kv_off(k);
-                let kv = if is_agent { &p[off..off + 2 * hc] } else { &pt[off..off + 2 * hc] };
-                let ewk = &ew[k * hc..(k + 1) * hc];
-                let dewk = &mut dew[k * hc..(k + 1) * hc];
-                let dkv = &mut dkv_buf[..2 * hc];
-                let (dkk, dvv) = dkv.split_at_mut(hc);
+                let efk = &ef[k * de..(k + 1) * de];
                 for hh in 0..h {
                     let dsh = dbuf[(k - a) * h + hh] * scale;
                     let wgt = att[k * h + hh] * inv_h;
                     let hs = hh * hid..(hh + 1) * hid;
-                    let (kh, qh, ewh) = (&kv[hs.clone()], &q[hs.clone()], &ewk[hs.clone()]);
-                    let (dqh, dewh) = (&mut dq[hs.clone()], &mut dewk[hs.clone()]);
-                    let (dkh, dvh) = (&mut dkk[hs.clone()], &mut dvv[hs]);
-                    // Four zipped loops (no indexing) so that each vectorises.
-                    for ((dq, &k), &ew) in dqh.iter_mut().zip(kh).zip(ewh) {
-                        *dq += dsh * (k + ew);
+                    {
+                        let kk = if is_agent { &p[off..off + hc] } else { &pt[off..off + hc] };
+                        ops::axpy::<C>(&mut dq[hs.clone()], dsh, &kk[hs.clone()]);
                     }
-                    for (dk, &q) in dkh.iter_mut().zip(qh) {
-                        *dk = dsh * q;
-                    }
-                    for (dv, &d) in dvh.iter_mut().zip(dpre) {
-                        *dv = wgt * d;
-                    }
-                    for ((de, &dk), &dv) in dewh.iter_mut().zip(dkh.iter()).zip(dvh.iter()) {
-                        *de = dk + dv;
+                    let dst = if is_agent { &mut dp[off..off + 2 * hc] } else { &mut dpt[off..off + 2 * hc] };
+                    let (dk, dv) = dst.split_at_mut(hc);
+                    ops::axpy::<C>(&mut dk[hs.clone()], dsh, &q[hs.clone()]);
+                    ops::axpy::<C>(&mut dv[hs], wgt, dpre);
+                    for ((t, u), &f) in
+                        tt[hh * de..(hh + 1) * de].iter_mut().zip(&mut uu[hh * de..(hh + 1) * de]).zip(efk)
+                    {
+                        *t += dsh * f;
+                        *u += wgt * f;
                     }
                 }
-                let dst = if is_agent { &mut dp[off..off + 2 * hc] } else { &mut dpt[off..off + 2 * hc] };
-                for (d, v) in dst.iter_mut().zip(dkv.iter()) {
-                    *d += v;
+            }
+            // dq_h += W_e,h t_h; dW_e,h += q_h t_h^T + dpre u_h^T
+            we_times_add(we, tt, hid, h, de, dq);
+            for hh in 0..h {
+                for cidx in 0..hid {
+                    let j = hh * hid + cidx;
+                    for d in 0..de {
+                        gwe[j * de + d] += q[j] * tt[hh * de + d] + dpre[cidx] * uu[hh * de + d];
+                    }
                 }
             }
             for (d, v) in dp[i * pw..i * pw + hc].iter_mut().zip(dq.iter()) {
                 *d += v;
             }
         }
-        flops_add(e * (14 * hc + 8 * h) + r * hid);
+        // (as written: the attention backward, then the edge projection's dW_e, 2 E HC de)
+        flops_add(e * (14 * hc + 8 * h) + r * hid + 2 * e * hc * de);
         // entity rows: out_t = relu(skip(xt))
         for t in 0..ENTITY_ROWS {
             for cidx in 0..hid {
@@ -700,21 +776,59 @@ impl Gnn {
             (&c.convs[l - 1].out[..r * hid], &c.convs[l - 1].out_t[..ENTITY_ROWS * hid])
         };
         let dx = grow(&mut c.dh2, r * hid);
-        {
-            let (dw, db) = wb_mut(grads, o.w, pw * hid, pw);
-            ops::linear_bwd(view(x, hid, r), w, view(&c.dp, pw, r), dw, Some(db), Some((dx, Accum::Replace)));
-            let dxt = grow(&mut c.dht2, ENTITY_ROWS * hid);
-            ops::linear_bwd(
-                view(xt, hid, ENTITY_ROWS),
-                w,
-                view(&c.dpt, pw, ENTITY_ROWS),
-                dw,
-                Some(db),
-                Some((dxt, Accum::Replace)),
-            );
+        let (dw, db) = wb_mut(grads, o.w, pw * hid, pw);
+        ops::linear_bwd(view(x, hid, r), w, view(&c.dp, pw, r), dw, Some(db), Some((dx, Accum::Replace)));
+        let dxt = grow(&mut c.dht2, ENTITY_ROWS * hid);
+        ops::linear_bwd(
+            view(xt, hid, ENTITY_ROWS),
+            w,
+            view(&c.dpt, pw, ENTITY_ROWS),
+            dw,
+            Some(db),
+            Some((dxt, Accum::Replace)),
+        );
+    }
+}
+
+/// `out [H, de] = W_e^T x` per head: `out_hd = sum_c We[hC + c, d] x[c']`, with `x` the
+/// `[HC]` query (`x_h` its head `h`). `we [HC, de]` row-major.
+#[inline(always)]
+fn we_t_times(we: &[f32], x: &[f32], hid: usize, h: usize, de: usize, out: &mut [f32]) {
+    for hh in 0..h {
+        for d in 0..de {
+            let mut s = 0.0f32;
+            for cidx in 0..hid {
+                let j = hh * hid + cidx;
+                s += we[j * de + d] * x[j];
+            }
+            out[hh * de + d] = s;
         }
-        let we = &params[o.we..o.we + hc * de];
-        ops::linear_bwd(view(&c.ef, de, e), we, view(&c.dew, hc, e), &mut grads[o.we..o.we + hc * de], None, None);
+    }
+}
+
+/// As [`we_t_times`] with one `[C]` vector `x` for every head: `out_hd = sum_c We[hC + c, d] x[c]`.
+#[inline(always)]
+fn we_t_times_rep(we: &[f32], x: &[f32], hid: usize, h: usize, de: usize, out: &mut [f32]) {
+    for hh in 0..h {
+        for d in 0..de {
+            let mut s = 0.0f32;
+            for cidx in 0..hid {
+                s += we[(hh * hid + cidx) * de + d] * x[cidx];
+            }
+            out[hh * de + d] = s;
+        }
+    }
+}
+
+/// `y [HC] += W_e s` per head: `y[hC + c] += sum_d We[hC + c, d] s[h, d]`.
+#[inline(always)]
+fn we_times_add(we: &[f32], s: &[f32], hid: usize, h: usize, de: usize, y: &mut [f32]) {
+    for hh in 0..h {
+        let sh = &s[hh * de..(hh + 1) * de];
+        for cidx in 0..hid {
+            let j = hh * hid + cidx;
+            y[j] += ops::inner(&we[j * de..(j + 1) * de], sh);
+        }
     }
 }
 

@@ -479,7 +479,10 @@ mod tests {
         };
         let n = critic.num_params();
         fd_check_floor("critic params", &mut params, &grads, (0..n).step_by(3), 1e-3, 3e-2, 0.05, &mut loss);
-        fd_check_tensors("critic tensors", critic.layout(), &mut params, &grads, 1e-2, 2e-3, &mut loss);
+        // 3e-3: the layer-0 bias of the critic's GNN sums over every edge, and its f32
+        // rounding alone measured 1.9e-3 (2.1e-3 after the attention layers changed their
+        // summation order); a wrong gradient is off by far more.
+        fd_check_tensors("critic tensors", critic.layout(), &mut params, &grads, 1e-2, 3e-3, &mut loss);
     }
 
     #[test]

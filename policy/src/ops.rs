@@ -122,6 +122,44 @@ pub fn view_strided(buf: &[f32], width: usize, rows: usize, stride: usize) -> Ma
     MatRef::from_column_major_slice_with_stride(&buf[..(rows - 1) * stride + width], width, rows, stride)
 }
 
+/// `a . b` with 8 independent partial sums, so that it vectorises (one serial sum ran
+/// at scalar speed; the summation order differs from a sequential loop by rounding only).
+#[inline(always)]
+pub fn inner(a: &[f32], b: &[f32]) -> f32 {
+    let n = a.len();
+    let b = &b[..n];
+    let m = n / 8 * 8;
+    let mut acc = [0.0f32; 8];
+    for (x, y) in a[..m].chunks_exact(8).zip(b[..m].chunks_exact(8)) {
+        for l in 0..8 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    let mut s = ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
+    for k in m..n {
+        s += a[k] * b[k];
+    }
+    s
+}
+
+/// `y += a x`. With `C > 0` the slices must be `C` long and the loop compiles to whole
+/// vectors: the attention layers' per-head loops, written in place, stayed scalar (LLVM
+/// unrolled their 16 iterations, then could not prove the rows apart to vectorise them;
+/// the arguments of a function are known not to overlap).
+#[inline(always)]
+pub fn axpy<const C: usize>(y: &mut [f32], a: f32, x: &[f32]) {
+    if C > 0 {
+        let (y, x): (&mut [f32; C], &[f32; C]) = (y.try_into().unwrap(), x.try_into().unwrap());
+        for k in 0..C {
+            y[k] += a * x[k];
+        }
+    } else {
+        for (v, &u) in y.iter_mut().zip(x) {
+            *v += a * u;
+        }
+    }
+}
+
 /// `sum_k a_k (b_k + c_k)` with 8 independent partial sums (vectorises; the summation
 /// order differs from a sequential loop by rounding only).
 #[inline(always)]
