@@ -438,7 +438,7 @@ impl Gnn {
                 continue;
             }
             let q = &p[i * pw..i * pw + hc];
-            we_t_times(we, q, hid, h, de, qwe);
+            we_t_times(we, q, hid, hid, h, de, qwe);
             for k in a..bnd {
                 let kv = kv_of(k);
                 let efk = &ef[k * de..(k + 1) * de];
@@ -698,7 +698,7 @@ impl Gnn {
                 }
             };
             // da_kh = (1/H) dpre . (v_kh + W_e,h e_k)
-            we_t_times_rep(we, dpre, hid, h, de, dwe_r);
+            we_t_times(we, dpre, 0, hid, h, de, dwe_r);
             for k in a..bnd {
                 let (is_agent, off) = kv_off(k);
                 let vv = if is_agent { &p[off + hc..off + 2 * hc] } else { &pt[off + hc..off + 2 * hc] };
@@ -749,10 +749,11 @@ impl Gnn {
             // dq_h += W_e,h t_h; dW_e,h += q_h t_h^T + dpre u_h^T
             we_times_add(we, tt, hid, h, de, dq);
             for hh in 0..h {
-                for cidx in 0..hid {
+                let (th, uh) = (&tt[hh * de..(hh + 1) * de], &uu[hh * de..(hh + 1) * de]);
+                for (cidx, &g) in dpre.iter().enumerate() {
                     let j = hh * hid + cidx;
-                    for d in 0..de {
-                        gwe[j * de + d] += q[j] * tt[hh * de + d] + dpre[cidx] * uu[hh * de + d];
+                    for ((gw, &t), &u) in gwe[j * de..(j + 1) * de].iter_mut().zip(th).zip(uh) {
+                        *gw += q[j] * t + g * u;
                     }
                 }
             }
@@ -790,30 +791,17 @@ impl Gnn {
     }
 }
 
-/// `out [H, de] = W_e^T x` per head: `out_hd = sum_c We[hC + c, d] x[c']`, with `x` the
-/// `[HC]` query (`x_h` its head `h`). `we [HC, de]` row-major.
+/// `out [H, de] = W_e^T x` per head: `out_hd = sum_c We[hC + c, d] x[h * stride + c]`,
+/// `we [HC, de]` row-major. `stride = C`: `x` is `[HC]`, one part per head (a query);
+/// `stride = 0`: `x` is one `[C]` vector for every head (an output gradient).
 #[inline(always)]
-fn we_t_times(we: &[f32], x: &[f32], hid: usize, h: usize, de: usize, out: &mut [f32]) {
+fn we_t_times(we: &[f32], x: &[f32], stride: usize, hid: usize, h: usize, de: usize, out: &mut [f32]) {
     for hh in 0..h {
+        let xh = &x[hh * stride..hh * stride + hid];
         for d in 0..de {
             let mut s = 0.0f32;
-            for cidx in 0..hid {
-                let j = hh * hid + cidx;
-                s += we[j * de + d] * x[j];
-            }
-            out[hh * de + d] = s;
-        }
-    }
-}
-
-/// As [`we_t_times`] with one `[C]` vector `x` for every head: `out_hd = sum_c We[hC + c, d] x[c]`.
-#[inline(always)]
-fn we_t_times_rep(we: &[f32], x: &[f32], hid: usize, h: usize, de: usize, out: &mut [f32]) {
-    for hh in 0..h {
-        for d in 0..de {
-            let mut s = 0.0f32;
-            for cidx in 0..hid {
-                s += we[(hh * hid + cidx) * de + d] * x[cidx];
+            for (cidx, &xv) in xh.iter().enumerate() {
+                s += we[(hh * hid + cidx) * de + d] * xv;
             }
             out[hh * de + d] = s;
         }
