@@ -393,6 +393,11 @@ pub struct JobDone {
     pub env_steps: u64,
     /// Seconds of rollouts and updates, over all invocations (evaluations and checkpoints not counted).
     pub seconds: f64,
+    /// The budget (`--env-steps`) it was trained for: `env_steps` is that rounded down to
+    /// whole iterations (5M at 3,200 env-steps per iteration trains 4,998,400). 0 in
+    /// files from before this field, whose budgets were whole iterations.
+    #[serde(default)]
+    pub budget: u64,
 }
 
 fn read_json<T: for<'de> Deserialize<'de>>(p: &Path) -> Option<T> {
@@ -468,7 +473,7 @@ pub fn run(o: &Options) -> Result<(), String> {
                 ));
             }
         }
-        is_done.push(d.is_some_and(|d| d.env_steps == j.spec.train.env_steps));
+        is_done.push(d.is_some_and(|d| d.budget == j.spec.train.env_steps || d.env_steps == j.spec.train.env_steps));
     }
     let todo: Vec<&Job> = plan.jobs.iter().zip(&is_done).filter(|(_, &d)| !d).map(|(j, _)| j).collect();
     let left_steps: u64 = todo.iter().map(|j| j.spec.train.env_steps).sum();
@@ -529,7 +534,10 @@ pub fn run(o: &Options) -> Result<(), String> {
         // the rollouts and updates its metrics lines record.
         let lines = crate::plot::read_metrics(&dir)?;
         let seconds = lines.iter().map(|l| l.rollout_s + l.update_s).sum();
-        write_json(&dir.join("done.json"), &JobDone { env_steps: out.env_steps, seconds })?;
+        write_json(
+            &dir.join("done.json"),
+            &JobDone { env_steps: out.env_steps, seconds, budget: j.spec.train.env_steps },
+        )?;
         trained_steps += j.spec.train.env_steps;
     }
     // Cells: every seed of the group in the test setting.
