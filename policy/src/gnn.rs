@@ -16,6 +16,19 @@ use faer::Accum;
 use shm_types::graph::NOT_AGENT;
 use shm_types::{GraphBatch, EDGE_FEAT_DIM, NUM_ENTITY_TYPES, TYPE_AGENT};
 
+/// Calls `$body!(C, H, DE)` with the compile-time shape of `$gnn`'s attention layers: the
+/// default shapes (16 channels, 3 heads, edge width 1 or 3) get their own instance, any
+/// other shape the general one (all 0, read at run time; [`Gnn::dims`]).
+macro_rules! for_conv_shape {
+    ($gnn:expr, $body:ident) => {
+        match ($gnn.hid, $gnn.heads, $gnn.de()) {
+            (16, 3, 1) => $body!(16, 3, 1),
+            (16, 3, 3) => $body!(16, 3, 3),
+            _ => $body!(0, 0, 0),
+        }
+    };
+}
+
 /// Number of non-agent entity types with a state table row (goal, obstacle).
 pub const ENTITY_ROWS: usize = 2;
 
@@ -233,9 +246,8 @@ impl Gnn {
         self.edge_features.dim()
     }
 
-    /// `(C, H, de)`: the compile-time values where given (non-zero), else this GNN's own.
-    /// The attention layers are instantiated for the default shapes (C = 16, H = 3,
-    /// de = 1 or 3) and once for any shape (all 0).
+    /// `(C, H, de)`: the compile-time values where given (non-zero), else this GNN's own
+    /// (the instances are chosen by `for_conv_shape!`).
     #[inline(always)]
     fn dims<const C: usize, const H: usize, const DE: usize>(&self) -> (usize, usize, usize) {
         let d =
@@ -364,11 +376,7 @@ impl Gnn {
                     crate::with_avx2!(self.conv_fwd::<$c, $h, $de>(l, params, x, xt, ef, offsets, src, ty, e, cc, rx))
                 };
             }
-            match (hid, self.heads, de) {
-                (16, 3, 1) => fwd!(16, 3, 1),
-                (16, 3, 3) => fwd!(16, 3, 3),
-                _ => fwd!(0, 0, 0),
-            }
+            for_conv_shape!(self, fwd);
         }
     }
 
@@ -531,11 +539,7 @@ impl Gnn {
                     crate::with_avx2!(self.conv_bwd::<$c, $h, $de>(l, params, c, grads))
                 };
             }
-            match (hid, self.heads, self.de()) {
-                (16, 3, 1) => bwd!(16, 3, 1),
-                (16, 3, 3) => bwd!(16, 3, 3),
-                _ => bwd!(0, 0, 0),
-            }
+            for_conv_shape!(self, bwd);
             std::mem::swap(&mut c.dh, &mut c.dh2);
             std::mem::swap(&mut c.dht, &mut c.dht2);
         }

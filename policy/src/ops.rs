@@ -160,26 +160,6 @@ pub fn axpy<const C: usize>(y: &mut [f32], a: f32, x: &[f32]) {
     }
 }
 
-/// `sum_k a_k (b_k + c_k)` with 8 independent partial sums (vectorises; the summation
-/// order differs from a sequential loop by rounding only).
-#[inline(always)]
-pub fn dot_sum(a: &[f32], b: &[f32], c: &[f32]) -> f32 {
-    let n = a.len();
-    let (b, c) = (&b[..n], &c[..n]);
-    let m = n / 8 * 8;
-    let mut acc = [0.0f32; 8];
-    for ((x, y), z) in a[..m].chunks_exact(8).zip(b[..m].chunks_exact(8)).zip(c[..m].chunks_exact(8)) {
-        for l in 0..8 {
-            acc[l] += x[l] * (y[l] + z[l]);
-        }
-    }
-    let mut s = ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
-    for k in m..n {
-        s += a[k] * (b[k] + c[k]);
-    }
-    s
-}
-
 /// Mean and (two-pass) variance of one row, with 8 partial sums.
 #[inline(always)]
 fn mean_var(x: &[f32]) -> (f32, f32) {

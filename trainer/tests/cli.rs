@@ -140,20 +140,19 @@ fn an_experiment_trains_evaluates_tabulates_and_resumes_without_retraining() {
     let err = String::from_utf8_lossy(&fourth.stderr);
     assert!(fourth.status.success(), "{err}");
     assert!(err.contains("0 done, 4 to train") && err.contains("resuming informarl-target-n3-s1"), "{err}");
-    let done: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(job.join("done.json")).unwrap()).unwrap();
-    assert_eq!(done["env_steps"], 6400);
+    let done_steps = || -> serde_json::Value {
+        let done: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(job.join("done.json")).unwrap()).unwrap();
+        done["env_steps"].clone()
+    };
+    assert_eq!(done_steps(), 6400);
     // A budget that is not a whole number of iterations (3,200 env-steps each) trains
     // what fits, and then counts as done: 8,000 trains no more than 6,400.
     more[5] = "8000";
     let fifth = trainer().args(more).output().unwrap();
     let err = String::from_utf8_lossy(&fifth.stderr);
     assert!(fifth.status.success() && err.contains("0 done, 4 to train"), "{err}");
-    assert_eq!(
-        serde_json::from_str::<serde_json::Value>(&std::fs::read_to_string(job.join("done.json")).unwrap()).unwrap()
-            ["env_steps"],
-        6400
-    );
+    assert_eq!(done_steps(), 6400);
     let sixth = trainer().args(more).output().unwrap();
     let err = String::from_utf8_lossy(&sixth.stderr);
     assert!(err.contains("4 done, 0 to train"), "{err}");
