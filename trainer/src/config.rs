@@ -69,6 +69,11 @@ pub struct TrainConfig {
     /// have one scale across agent counts. Evaluation reports the paper's reward.
     #[serde(default)]
     pub reward_per_agent: bool,
+    /// Decay both learning rates linearly over the budget: iteration `i` of `n`
+    /// updates with `lr * (1 - i / n)` (the authors' `use_linear_lr_decay`, off
+    /// in their runs and by default here).
+    #[serde(default)]
+    pub lr_decay: bool,
 }
 
 impl Default for TrainConfig {
@@ -100,6 +105,7 @@ impl Default for TrainConfig {
             stop_at_success: None,
             agent_mix: Vec::new(),
             reward_per_agent: false,
+            lr_decay: false,
         }
     }
 }
@@ -175,6 +181,18 @@ impl TrainConfig {
     /// World-steps in one rollout (`worlds * rollout_len`).
     pub fn batch_world_steps(&self) -> usize {
         self.worlds * self.rollout_len
+    }
+
+    /// The factor on both learning rates in iteration `iteration` (0-based): 1
+    /// without `lr_decay`, else `1 - iteration / iterations` over the budget's
+    /// whole iterations (a resumed run with a larger budget follows the new
+    /// budget's line from where it stands).
+    pub fn lr_factor(&self, iteration: u64) -> f32 {
+        if !self.lr_decay {
+            return 1.0;
+        }
+        let n = (self.env_steps / self.batch_world_steps().max(1) as u64).max(1);
+        (1.0 - iteration.min(n) as f64 / n as f64) as f32
     }
 
     /// Recurrent chunks in one rollout.

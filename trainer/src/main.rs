@@ -279,6 +279,10 @@ struct TrainArgs {
     /// Train on the team reward divided by the agent count (one return scale across agent counts).
     #[arg(long)]
     reward_per_agent: bool,
+    /// Decay both learning rates linearly to 0 over the budget (the authors'
+    /// `use_linear_lr_decay`; off in their runs).
+    #[arg(long)]
+    lr_decay: bool,
     /// Layer-0 aggregation over the sensed entities: the paper's sum, the mean, sum / sqrt(count),
     /// or attention pooling
     /// (default: the preset's; paper and fast: sum).
@@ -553,6 +557,9 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
     }
     if a.reward_per_agent {
         tc.reward_per_agent = true;
+    }
+    if a.lr_decay {
+        tc.lr_decay = true;
     }
     if a.model.off_policy().is_some() {
         // MAPPO's minibatch split does not apply; one "minibatch" passes its check for any --worlds.

@@ -365,6 +365,10 @@ impl Learner {
         iteration: u64,
     ) -> Result<UpdateStats, NanError> {
         let _flush = policy::fpmode::FlushGuard::new();
+        // 0. This iteration's learning rates (the linear decay, when on).
+        let f = cfg.lr_factor(iteration);
+        self.actor_adam.lr = cfg.lr_actor * f;
+        self.critic_adam.lr = cfg.lr_critic * f;
         // 1. GAE, then advantages normalised over the whole batch.
         self.compute_gae(ro, cfg);
         let m = ro.adv.len() as f64;

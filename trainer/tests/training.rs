@@ -85,6 +85,46 @@ fn a_run_that_mixes_agent_counts_resumes_bit_for_bit_and_trains_each_count_in_tu
     let _ = std::fs::remove_dir_all(&plain);
 }
 
+#[test]
+fn a_run_with_the_linear_lr_decay_resumes_bit_for_bit() {
+    let mut spec = easy_spec(6);
+    spec.train.lr_decay = true;
+    check_resume(spec, "lr-decay");
+}
+
+#[test]
+fn the_linear_lr_decay_scales_each_update_by_what_is_left_of_the_budget() {
+    // One epoch of one minibatch is one Adam step, which from fresh moments moves
+    // every weight by lr * g / (|g| + eps): at half the budget, half the move;
+    // at its end, none.
+    use trainer::ppo::Learner;
+    use trainer::rollout::Collector;
+    let mut spec = easy_spec(10);
+    spec.env.agents = 2;
+    spec.train.num_mini_batch = 1;
+    spec.train.ppo_epochs = 1;
+    let plain = spec.train.clone();
+    let decay = TrainConfig { lr_decay: true, ..plain.clone() };
+    assert_eq!((decay.lr_factor(0), decay.lr_factor(5), decay.lr_factor(10)), (1.0, 0.5, 0.0));
+    assert_eq!(plain.lr_factor(5), 1.0);
+    let fresh = || Model::new(spec.model.clone(), spec.source, 2).unwrap();
+    let mut col = Collector::new(&spec.env, plain.seed, plain.worlds, &fresh()).unwrap();
+    let ro = col.collect(&fresh(), plain.seed, plain.rollout_len, false, false, 1);
+    let moved = |cfg: &TrainConfig, iteration: u64| {
+        let mut model = fresh();
+        let before = model.actor_params.clone();
+        Learner::new(&model, cfg).update(&mut model, &mut ro.clone(), cfg, iteration).unwrap();
+        model.actor_params.iter().zip(&before).map(|(a, b)| a - b).collect::<Vec<f32>>()
+    };
+    let (full, half, none) = (moved(&plain, 5), moved(&decay, 5), moved(&decay, 10));
+    let largest = full.iter().fold(0.0f32, |m, d| m.max(d.abs()));
+    assert!(largest > 1e-4, "the plain update must move the weights ({largest})");
+    let off = full.iter().zip(&half).map(|(f, h)| (0.5 * f - h).abs()).fold(0.0f32, f32::max);
+    assert!(off < 1e-3 * largest, "half the budget left: the move is not half ({off:.2e} of {largest:.2e})");
+    assert!(none.iter().all(|&d| d == 0.0), "at the end of the budget the update must not move the weights");
+    assert_eq!(moved(&plain, 0), moved(&decay, 0), "the first iteration updates at the full rate");
+}
+
 fn check_resume(spec: RunSpec, name: &str) {
     let a = tmp(&format!("resume-a-{name}"));
     let b = tmp(&format!("resume-b-{name}"));
