@@ -38,6 +38,16 @@ fn easy_spec(iters: u64) -> RunSpec {
     }
 }
 
+/// One rollout of `spec`'s worlds by a fresh model of weight seed `weights`
+/// (the data of the single-update tests), and that fresh model's maker.
+fn one_rollout(spec: &RunSpec, weights: u64) -> (impl Fn() -> Model + '_, trainer::rollout::Rollout) {
+    let fresh = move || Model::new(spec.model.clone(), spec.source, weights).unwrap();
+    let cfg = &spec.train;
+    let mut col = trainer::rollout::Collector::new(&spec.env, cfg.seed, cfg.worlds, &fresh()).unwrap();
+    let ro = col.collect(&fresh(), cfg.seed, cfg.rollout_len, false, false, 1);
+    (fresh, ro)
+}
+
 #[test]
 fn a_tiny_run_lowers_the_value_loss_and_beats_random() {
     let spec = easy_spec(40);
@@ -98,7 +108,6 @@ fn the_linear_lr_decay_scales_each_update_by_what_is_left_of_the_budget() {
     // every weight by lr * g / (|g| + eps): at half the budget, half the move;
     // at its end, none.
     use trainer::ppo::Learner;
-    use trainer::rollout::Collector;
     let mut spec = easy_spec(10);
     spec.env.agents = 2;
     spec.train.num_mini_batch = 1;
@@ -107,9 +116,7 @@ fn the_linear_lr_decay_scales_each_update_by_what_is_left_of_the_budget() {
     let decay = TrainConfig { lr_decay: true, ..plain.clone() };
     assert_eq!((decay.lr_factor(0), decay.lr_factor(5), decay.lr_factor(10)), (1.0, 0.5, 0.0));
     assert_eq!(plain.lr_factor(5), 1.0);
-    let fresh = || Model::new(spec.model.clone(), spec.source, 2).unwrap();
-    let mut col = Collector::new(&spec.env, plain.seed, plain.worlds, &fresh()).unwrap();
-    let ro = col.collect(&fresh(), plain.seed, plain.rollout_len, false, false, 1);
+    let (fresh, ro) = one_rollout(&spec, 2);
     let moved = |cfg: &TrainConfig, iteration: u64| {
         let mut model = fresh();
         let before = model.actor_params.clone();
@@ -241,16 +248,13 @@ fn a_shards_gradient_in_pieces_is_the_one_pass_gradient() {
     // with the graph: pieces of 16 (the default), 5 (uneven) and 1 chunk must give the
     // same update as one pass per shard, up to rounding.
     use trainer::ppo::Learner;
-    use trainer::rollout::Collector;
     let mut spec = easy_spec(1);
     spec.env.agents = 2;
     spec.env.obstacles_max = 2;
     spec.train.num_mini_batch = 1;
     spec.train.ppo_epochs = 2;
     let cfg = spec.train.clone();
-    let fresh = || Model::new(spec.model.clone(), spec.source, 2).unwrap();
-    let mut col = Collector::new(&spec.env, cfg.seed, cfg.worlds, &fresh()).unwrap();
-    let ro = col.collect(&fresh(), cfg.seed, cfg.rollout_len, false, false, 1);
+    let (fresh, ro) = one_rollout(&spec, 2);
     assert_eq!(cfg.chunks(), 80, "the test needs a minibatch that is halved");
     let run = |piece: usize| {
         let mut model = fresh();
