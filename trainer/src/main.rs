@@ -581,6 +581,11 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
         if let Some(v) = a.lr {
             oc.lr = v;
         }
+        if a.lr_decay {
+            return Err(Usage(
+                "--lr-decay decays MAPPO's learning rates; the off-policy baselines keep theirs constant".into(),
+            ));
+        }
         oc.validate().map_err(Usage)?;
     } else if a.share_policy.is_some() || a.buffer_size.is_some() || a.batch_size.is_some() {
         return Err(Usage("--share-policy, --buffer-size and --batch-size set the off-policy baselines only".into()));

@@ -34,6 +34,9 @@ fn bad_input_exits_2_naming_the_problem() {
     let (c, e) = run_err(&["train", "--obstacles", "5..2", "--out", o]);
     assert_eq!(c, 2, "{e}");
     assert!(e.contains("obstacles"), "{e}");
+    let (c, e) = run_err(&["train", "--model", "maddpg", "--lr-decay", "--out", o]);
+    assert_eq!(c, 2, "{e}");
+    assert!(e.contains("--lr-decay"), "{e}");
     assert!(!e.contains("panicked"), "{e}");
 
     std::fs::create_dir_all(&out).unwrap();
