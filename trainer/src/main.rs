@@ -202,6 +202,10 @@ struct WorldArgs {
     /// contact only, not for a near miss inside the margin (agent-agent near misses still count).
     #[arg(long)]
     margin_waived_at_goal: bool,
+    /// Training shaping: each agent's collision penalties go to that agent alone, not into
+    /// the shared team reward (MAPPO adds the agent's own advantage over them to the team's).
+    #[arg(long)]
+    penalties_own: bool,
 }
 
 #[derive(Args)]
@@ -486,6 +490,9 @@ fn apply_world_args(w: &WorldArgs, env: &mut EnvConfig) -> Result<(), Usage> {
     if w.margin_waived_at_goal {
         env.margin_waived_at_goal = true;
     }
+    if w.penalties_own {
+        env.penalties_own = true;
+    }
     env.validate().map_err(|e| Usage(e.to_string()))
 }
 
@@ -584,6 +591,11 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
         if a.lr_decay {
             return Err(Usage(
                 "--lr-decay decays MAPPO's learning rates; the off-policy baselines keep theirs constant".into(),
+            ));
+        }
+        if spec.env.penalties_own {
+            return Err(Usage(
+                "--penalties-own credits penalties in MAPPO's advantages; the off-policy baselines learn from the team reward".into(),
             ));
         }
         oc.validate().map_err(Usage)?;

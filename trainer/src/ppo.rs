@@ -156,7 +156,11 @@ impl GradShard {
                 if nets.actor() {
                     self.actions[s * n..(s + 1) * n].copy_from_slice(&ro.actions[e * n..(e + 1) * n]);
                     self.old_logp[s * n..(s + 1) * n].copy_from_slice(&ro.logp[e * n..(e + 1) * n]);
-                    self.adv[s * n..(s + 1) * n].fill(adv_norm[e]);
+                    if adv_norm.len() == ro.adv.len() {
+                        self.adv[s * n..(s + 1) * n].fill(adv_norm[e]);
+                    } else {
+                        self.adv[s * n..(s + 1) * n].copy_from_slice(&adv_norm[e * n..(e + 1) * n]);
+                    }
                 }
                 if nets.critic() {
                     self.old_values[s] = ro.values[e];
@@ -354,6 +358,39 @@ impl Learner {
                 &mut ro.ret[r],
             );
         }
+        // Penalties credited to the agents that earned them: each agent's own GAE over
+        // its own penalties, with no baseline (the critic predicts the team's return).
+        let n = ro.n;
+        ro.adv_own.clear();
+        if ro.own_rewards.is_empty() {
+            return;
+        }
+        ro.adv_own.resize(ro.worlds * t * n, 0.0);
+        let zeros = vec![0.0; t];
+        let (mut a, mut g) = (vec![0.0; t], vec![0.0; t]);
+        for w in 0..ro.worlds {
+            for i in 0..n {
+                for (k, d) in rewards.iter_mut().enumerate() {
+                    *d = ro.own_rewards[(w * t + k) * n + i] * reward_scale;
+                }
+                let ends = &ro.ends[w * t..(w + 1) * t];
+                gae(&rewards, &zeros, ends, &zeros, 0.0, cfg.gamma, cfg.gae_lambda, cfg.time_limit, &mut a, &mut g);
+                for (k, &x) in a.iter().enumerate() {
+                    ro.adv_own[(w * t + k) * n + i] = x;
+                }
+            }
+        }
+    }
+
+    /// The advantage of every sample the actor learns from, before normalisation:
+    /// `[K, T]` (one per world and step, shared by its agents), or `[K, T, N]` when the
+    /// worlds credit penalties to the agents (the team's plus the agent's own).
+    fn raw_advantages(ro: &Rollout) -> std::borrow::Cow<'_, [f32]> {
+        if ro.adv_own.is_empty() {
+            return std::borrow::Cow::Borrowed(&ro.adv);
+        }
+        let n = ro.n;
+        std::borrow::Cow::Owned(ro.adv_own.iter().enumerate().map(|(s, &own)| ro.adv[s / n] + own).collect())
     }
 
     /// One MAPPO update on a collected rollout.
@@ -371,12 +408,14 @@ impl Learner {
         self.critic_adam.lr = cfg.lr_critic * f;
         // 1. GAE, then advantages normalised over the whole batch.
         self.compute_gae(ro, cfg);
-        let m = ro.adv.len() as f64;
-        let mean = ro.adv.iter().map(|&a| a as f64).sum::<f64>() / m;
-        let var = ro.adv.iter().map(|&a| (a as f64 - mean).powi(2)).sum::<f64>() / m;
+        let adv = Self::raw_advantages(ro);
+        let m = adv.len() as f64;
+        let mean = adv.iter().map(|&a| a as f64).sum::<f64>() / m;
+        let var = adv.iter().map(|&a| (a as f64 - mean).powi(2)).sum::<f64>() / m;
         let std = var.sqrt() as f32;
         self.adv_norm.clear();
-        self.adv_norm.extend(ro.adv.iter().map(|&a| (a - mean as f32) / (std + 1e-5)));
+        self.adv_norm.extend(adv.iter().map(|&a| (a - mean as f32) / (std + 1e-5)));
+        drop(adv);
         if !std.is_finite() {
             return Err(NanError("the advantages (rewards or values are not finite)".into()));
         }

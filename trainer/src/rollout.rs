@@ -55,6 +55,10 @@ pub struct Rollout {
     pub values: Vec<f32>,
     /// `[K, T]` team reward received after the step.
     pub rewards: Vec<f32>,
+    /// `[K, T, N]` each agent's own collision penalty of the step (<= 0), when the worlds
+    /// credit penalties to the agents that earned them (`EnvConfig::penalties_own`);
+    /// empty otherwise (the penalties are in `rewards`).
+    pub own_rewards: Vec<f32>,
     /// `[K, T]` an episode starts at this step (recurrent state reset before it).
     pub starts: Vec<bool>,
     /// `[K, T]` an episode ended (time limit) after this step.
@@ -71,6 +75,9 @@ pub struct Rollout {
     pub shard_first: Vec<usize>,
     /// `[K, T]` advantages (filled by GAE).
     pub adv: Vec<f32>,
+    /// `[K, T, N]` each agent's advantage over its own penalties (filled by GAE when
+    /// `own_rewards` is not empty; empty otherwise).
+    pub adv_own: Vec<f32>,
     /// `[K, T]` returns (filled by GAE; denormalised units).
     pub ret: Vec<f32>,
     /// Metrics of the episodes that ended in this rollout.
@@ -126,6 +133,7 @@ struct ShardOut {
     logp: Vec<f32>,
     values: Vec<f32>,
     rewards: Vec<f32>,
+    own_rewards: Vec<f32>,
     starts: Vec<bool>,
     ends: Vec<bool>,
     end_values: Vec<f32>,
@@ -199,6 +207,7 @@ impl Shard {
             logp: vec![0.0; w_n * t_len * n],
             values: vec![0.0; w_n * t_len],
             rewards: vec![0.0; w_n * t_len],
+            own_rewards: if self.env.config().penalties_own { vec![0.0; w_n * t_len * n] } else { Vec::new() },
             starts: vec![false; w_n * t_len],
             ends: vec![false; w_n * t_len],
             end_values: vec![0.0; w_n * t_len],
@@ -281,6 +290,9 @@ impl Shard {
         for w in 0..w_n {
             let e = w * t_len + t;
             out.rewards[e] = self.rewards[w * n];
+            if !out.own_rewards.is_empty() {
+                out.own_rewards[e * n..(e + 1) * n].copy_from_slice(&self.env.own_penalties()[w * n..(w + 1) * n]);
+            }
             if self.env.steps_done(w) >= ep_len {
                 out.ends[e] = true;
                 any_end = true;
@@ -503,6 +515,7 @@ impl Collector {
             r.logp.extend_from_slice(&o.logp);
             r.values.extend_from_slice(&o.values);
             r.rewards.extend_from_slice(&o.rewards);
+            r.own_rewards.extend_from_slice(&o.own_rewards);
             r.starts.extend_from_slice(&o.starts);
             r.ends.extend_from_slice(&o.ends);
             r.end_values.extend_from_slice(&o.end_values);

@@ -38,6 +38,12 @@ fn bad_input_exits_2_naming_the_problem() {
     assert_eq!(c, 2, "{e}");
     assert!(e.contains("--lr-decay"), "{e}");
     assert!(!e.contains("panicked"), "{e}");
+    let (c, e) = run_err(&["train", "--model", "qmix", "--penalties-own", "--out", o]);
+    assert_eq!(c, 2, "{e}");
+    assert!(e.contains("--penalties-own"), "{e}");
+    let (c, e) = run_err(&["train", "--task", "line", "--penalties-own", "--out", o]);
+    assert_eq!(c, 2, "{e}");
+    assert!(e.contains("penalties_own") && e.contains("line"), "{e}");
 
     std::fs::create_dir_all(&out).unwrap();
     let bogus = out.join("bogus.safetensors");

@@ -132,6 +132,62 @@ fn the_linear_lr_decay_scales_each_update_by_what_is_left_of_the_budget() {
     assert_eq!(moved(&plain, 0), moved(&decay, 0), "the first iteration updates at the full rate");
 }
 
+#[test]
+fn own_penalties_give_each_agent_the_advantage_of_its_own_collisions() {
+    // Five agents, three obstacles and a margin: contacts and near misses in most worlds.
+    use trainer::ppo::Learner;
+    let mut spec = easy_spec(4);
+    spec.env = EnvConfig {
+        collision_margin: 0.04,
+        collision_penalty: Some(10.0),
+        ..EnvConfig::new(world_server::Task::Target, 5, 3)
+    };
+    let (_, shared) = one_rollout(&spec, 3);
+    spec.env.penalties_own = true;
+    let (fresh, mut own) = one_rollout(&spec, 3);
+    let (k, t, n) = (own.worlds, own.t, own.n);
+    assert!(shared.own_rewards.is_empty() && own.own_rewards.len() == k * t * n);
+    // The same episodes (rewards do not choose actions): the shared team reward is the
+    // goal terms plus every agent's own penalty.
+    assert_eq!(shared.actions, own.actions);
+    let mut penalised = 0;
+    for e in 0..k * t {
+        let p: f32 = own.own_rewards[e * n..(e + 1) * n].iter().sum();
+        penalised += own.own_rewards[e * n..(e + 1) * n].iter().filter(|&&x| x < 0.0).count();
+        assert!((shared.rewards[e] - (own.rewards[e] + p)).abs() < 1e-3, "sample {e}");
+    }
+    assert!(penalised > 50, "the test needs collisions ({penalised})");
+    // Each agent's own advantage is the lambda-return of its own penalties (no baseline).
+    let cfg = &spec.train;
+    Learner::new(&fresh(), cfg).compute_gae(&mut own, cfg);
+    assert_eq!(own.adv_own.len(), k * t * n);
+    let mut differ = 0;
+    for w in 0..k {
+        for i in 0..n {
+            let mut next = 0.0f32;
+            for s in (0..t).rev() {
+                let e = w * t + s;
+                if own.ends[e] {
+                    next = 0.0;
+                }
+                let want = own.own_rewards[e * n + i] + cfg.gamma * cfg.gae_lambda * next;
+                let got = own.adv_own[e * n + i];
+                assert!(
+                    (got - want).abs() <= 1e-4 * want.abs().max(1.0),
+                    "world {w} agent {i} step {s}: {got} vs {want}"
+                );
+                next = got;
+                differ += usize::from(i > 0 && got != own.adv_own[e * n]);
+            }
+        }
+    }
+    assert!(differ > 0, "agents that collide differently must get different advantages");
+    // With the option off, nothing apart.
+    let mut plain = shared.clone();
+    Learner::new(&fresh(), cfg).compute_gae(&mut plain, cfg);
+    assert!(plain.adv_own.is_empty());
+}
+
 fn check_resume(spec: RunSpec, name: &str) {
     let a = tmp(&format!("resume-a-{name}"));
     let b = tmp(&format!("resume-b-{name}"));

@@ -181,6 +181,14 @@ pub struct EnvConfig {
     /// misses still count. No effect without a margin.
     #[serde(default, skip_serializing_if = "is_false")]
     pub margin_waived_at_goal: bool,
+    /// Training shaping: each agent's collision penalties (contacts and near misses,
+    /// agent-agent and obstacle) go to that agent alone instead of into the shared team
+    /// reward, so a policy-gradient step credits the agent that collided. The rest of
+    /// the reward (the goal terms) stays shared. The world then reports the penalties
+    /// apart ([`crate::VecEnv::own_penalties`]); evaluations share them as the paper
+    /// does ([`EnvConfig::with_paper_reward`]).
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub penalties_own: bool,
 }
 
 /// How a near miss inside [`EnvConfig::collision_margin`] is penalised.
@@ -246,6 +254,7 @@ impl Default for EnvConfig {
             collision_margin: 0.0,
             margin_shape: MarginShape::Step,
             margin_waived_at_goal: false,
+            penalties_own: false,
         }
     }
 }
@@ -300,6 +309,7 @@ impl EnvConfig {
             collision_margin: 0.0,
             margin_shape: MarginShape::Step,
             margin_waived_at_goal: false,
+            penalties_own: false,
             spawn_scale_mix: Vec::new(),
             ..self.clone()
         }
@@ -344,6 +354,12 @@ impl EnvConfig {
         spawn_scale_in_range("spawn_scale", self.spawn_scale)?;
         for &v in &self.spawn_scale_mix {
             spawn_scale_in_range("spawn_scale_mix", v)?;
+        }
+        if self.penalties_own && self.task.scenario().collision_penalty() == 0.0 {
+            return Err(ConfigError::new(
+                "penalties_own",
+                format!("the {} task's reward has no collision penalty to credit", self.task.name()),
+            ));
         }
         Ok(())
     }

@@ -80,6 +80,9 @@ pub(crate) struct Scratch {
     pub pen_a: Vec<f32>,
     /// The same for obstacles: the largest weight over the obstacles (1 when touching one) `[N]`.
     pub pen_o: Vec<f32>,
+    /// Each agent's own collision penalty of the last step, in reward units (<= 0), when
+    /// [`crate::EnvConfig::penalties_own`]; zeros otherwise `[K * N]`.
+    pub own_pen: Vec<f32>,
     /// Distance of each agent of one world to its assigned goal `[N]`.
     pub dist: Vec<f32>,
     /// Point coordinates handed to the grid `[P]`.
@@ -256,6 +259,7 @@ impl VecEnv {
             col_o: vec![false; n],
             pen_a: z(n),
             pen_o: z(n),
+            own_pen: z(k * n),
             dist: z(n),
             cost: vec![0.0; n * n],
             ..Default::default()
@@ -516,16 +520,40 @@ impl VecEnv {
         let penalised = pen_a.iter().sum::<f32>() + pen_o.iter().sum::<f32>();
         debug_assert!(self.cfg.collision_margin > 0.0 || penalised == collisions as f32);
         let collision_penalty = self.cfg.collision_penalty.unwrap_or_else(|| self.scenario.collision_penalty());
-        let team = self.scenario.team_reward(&StepOutcome {
+        let outcome = StepOutcome {
             dist,
             agent_penalty: pen_a,
             obstacle_penalty: pen_o,
             penalised,
             collision_penalty,
             obstacle_collision_penalty: self.cfg.obstacle_penalty.unwrap_or(collision_penalty),
+        };
+        if !self.cfg.penalties_own {
+            let team = self.scenario.team_reward(&outcome);
+            st.ret[w] += team;
+            return team;
+        }
+        // Penalties to the agents that earned them: the team reward of a step without
+        // penalties, and each agent's own apart. The return logged sums both.
+        let team = self.scenario.team_reward(&StepOutcome {
+            collision_penalty: 0.0,
+            obstacle_collision_penalty: 0.0,
+            ..outcome
         });
-        st.ret[w] += team;
+        let own = &mut self.sc.own_pen[a0..a0 + n];
+        for (i, o) in own.iter_mut().enumerate() {
+            *o = -outcome.penalty_of(i);
+        }
+        st.ret[w] += team + own.iter().sum::<f32>();
         team
+    }
+
+    /// Each agent's own collision penalty of the last step, in reward units (<= 0),
+    /// `[K * N]`: with [`crate::EnvConfig::penalties_own`] the rewards of
+    /// [`VecEnv::step`] leave these out and an agent's reward is the team reward plus
+    /// its own entry; without it, zeros (the penalties are in the team reward).
+    pub fn own_penalties(&self) -> &[f32] {
+        &self.sc.own_pen
     }
 
     /// Metrics of world `w`'s current episode so far (docs/REFERENCE.md; T

@@ -301,6 +301,50 @@ fn the_goal_waiver_spares_an_agent_at_its_goal_the_obstacle_near_miss_but_not_co
 }
 
 #[test]
+fn own_penalties_go_to_the_agents_that_collide_and_add_up_to_the_shared_ones() {
+    // Agents 0 and 1 run into each other (0.08 apart, closing: 0.09 after the step), agent
+    // 2 rests 0.13 from an obstacle (a near miss inside the 0.04 margin), agent 3 is alone;
+    // nobody is at a goal.
+    let init = WorldInit {
+        pos: vec![[0.0, 0.0], [0.08, 0.0], [0.6, -0.6], [-0.6, 0.6]],
+        vel: vec![[0.2, 0.0], [-0.2, 0.0], [0.0; 2], [0.0; 2]],
+        goals: vec![[-0.7, -0.7], [0.7, 0.7], [-0.7, 0.0], [0.7, 0.0]],
+        obstacles: vec![[0.6, -0.47]],
+    };
+    let run = |own: bool| {
+        let cfg = EnvConfig {
+            collision_margin: 0.04,
+            collision_penalty: Some(10.0),
+            penalties_own: own,
+            ..EnvConfig::new(Task::Target, 4, 1)
+        };
+        cfg.validate().unwrap();
+        let mut env = VecEnv::new(&cfg, 0, 0, 1).unwrap();
+        env.set_world(0, &init).unwrap();
+        let mut r = vec![0.0; 4];
+        env.step(&[0, 0, 0, 0], &mut r);
+        (r, env.own_penalties().to_vec(), env.episode_metrics(0))
+    };
+    let (shared, none, m_shared) = run(false);
+    let (team, own, m_own) = run(true);
+    assert_eq!(none, vec![0.0; 4], "shared penalties: nothing apart");
+    assert!(shared.iter().chain(&team).all(|&x| x == shared[0] || x == team[0]), "one team reward per world");
+    // Agents 0 and 1 each pay one contact (10), agent 2 its near miss (10, a step margin),
+    // agent 3 nothing; the team reward then holds the goal terms alone.
+    assert_eq!(own, vec![-10.0, -10.0, -10.0, 0.0]);
+    assert!((team[0] - (shared[0] + 30.0)).abs() < 1e-4, "{} vs {}", team[0], shared[0]);
+    // The same world otherwise: the logged return sums both parts, #col counts contacts.
+    assert!((m_own.reward - m_shared.reward).abs() < 1e-4);
+    assert_eq!((m_own.col, m_shared.col), (2.0, 2.0));
+    // Evaluations share them again; a task without a collision penalty refuses the option.
+    let cfg = EnvConfig { penalties_own: true, ..EnvConfig::default() };
+    assert_eq!(cfg.with_paper_reward(), EnvConfig::default());
+    let bad = EnvConfig { penalties_own: true, ..EnvConfig::new(Task::Formation, 3, 0) };
+    let e = bad.validate().unwrap_err().to_string();
+    assert!(e.starts_with("penalties_own:") && e.contains("formation"), "{e}");
+}
+
+#[test]
 fn a_linear_margin_charges_a_near_miss_by_how_far_inside_the_margin_it_is() {
     // Agents at rest, far from their goals; `gap`: the distance between agents 0 and 1;
     // agent 2 sits 0.13 from an obstacle (contact at 0.1, a 0.04 margin: 0.01 from its edge).
@@ -497,10 +541,10 @@ fn a_spawn_scale_mix_gives_each_world_its_own_density_and_evaluations_none() {
     assert_eq!(cfg.with_paper_reward().spawn_scale_of(3), 1.0);
     // Switched-off shapings stay out of saved configs; switched on, they round-trip.
     let text = serde_json::to_string(&EnvConfig::default()).unwrap();
-    for field in ["spawn_scale_mix", "obstacle_penalty", "margin_waived_at_goal"] {
+    for field in ["spawn_scale_mix", "obstacle_penalty", "margin_waived_at_goal", "penalties_own"] {
         assert!(!text.contains(field), "{field} in {text}");
     }
-    let on = EnvConfig { obstacle_penalty: Some(3.0), margin_waived_at_goal: true, ..cfg.clone() };
+    let on = EnvConfig { obstacle_penalty: Some(3.0), margin_waived_at_goal: true, penalties_own: true, ..cfg.clone() };
     assert_eq!(EnvConfig::from_json_str(&serde_json::to_string(&on).unwrap()).unwrap(), on);
     let bad = EnvConfig { spawn_scale_mix: vec![1.0, -1.0], ..EnvConfig::default() };
     assert!(bad.validate().unwrap_err().to_string().contains("spawn_scale_mix"));
