@@ -80,9 +80,6 @@ pub(crate) struct Scratch {
     pub pen_a: Vec<f32>,
     /// The same for obstacles: the largest weight over the obstacles (1 when touching one) `[N]`.
     pub pen_o: Vec<f32>,
-    /// Each agent's own collision penalty of the last step, in reward units (<= 0), when
-    /// [`crate::EnvConfig::penalties_own`]; zeros otherwise `[K * N]`.
-    pub own_pen: Vec<f32>,
     /// Distance of each agent of one world to its assigned goal `[N]`.
     pub dist: Vec<f32>,
     /// Point coordinates handed to the grid `[P]`.
@@ -209,6 +206,10 @@ pub struct VecEnv {
     pub(crate) agent_radius: f32,
     pub(crate) st: State,
     pub(crate) sc: Scratch,
+    /// Output of the last step, read after it (so not scratch): each agent's own collision
+    /// penalty in reward units (<= 0) when [`crate::EnvConfig::penalties_own`], zeros
+    /// otherwise `[K * N]`.
+    pub(crate) own_pen: Vec<f32>,
 }
 
 impl VecEnv {
@@ -259,7 +260,6 @@ impl VecEnv {
             col_o: vec![false; n],
             pen_a: z(n),
             pen_o: z(n),
-            own_pen: z(k * n),
             dist: z(n),
             cost: vec![0.0; n * n],
             ..Default::default()
@@ -277,6 +277,7 @@ impl VecEnv {
             agent_radius,
             st,
             sc,
+            own_pen: vec![0.0; k * n],
         };
         for w in 0..k {
             env.start_episode(w, 0);
@@ -540,7 +541,7 @@ impl VecEnv {
             obstacle_collision_penalty: 0.0,
             ..outcome
         });
-        let own = &mut self.sc.own_pen[a0..a0 + n];
+        let own = &mut self.own_pen[a0..a0 + n];
         for (i, o) in own.iter_mut().enumerate() {
             *o = -outcome.penalty_of(i);
         }
@@ -553,7 +554,7 @@ impl VecEnv {
     /// [`VecEnv::step`] leave these out and an agent's reward is the team reward plus
     /// its own entry; without it, zeros (the penalties are in the team reward).
     pub fn own_penalties(&self) -> &[f32] {
-        &self.sc.own_pen
+        &self.own_pen
     }
 
     /// Metrics of world `w`'s current episode so far (docs/REFERENCE.md; T
