@@ -274,26 +274,59 @@ pub const LN_EPS: f32 = 1e-5;
 /// LayerNorm over the last dimension. Shapes: `x, y, xhat [rows, w]`, `rstd [rows]`, `g, b [w]`.
 /// Keeps `xhat` and `rstd` for the backward pass.
 pub fn layernorm_fwd(x: &[f32], w: usize, g: &[f32], b: &[f32], y: &mut [f32], xhat: &mut [f32], rstd: &mut [f32]) {
-    crate::with_avx2!(layernorm_fwd_impl(x, w, g, b, y, xhat, rstd))
+    // The network's widths (the GNN's 16, the trunk's 64) as constants, so that each row's
+    // loops unroll into whole vectors without trip-count checks; the same arithmetic in the
+    // same order for every width, so the results do not depend on the path taken.
+    match w {
+        16 => crate::with_avx2!(layernorm_fwd_impl::<16>(x, w, g, b, y, xhat, rstd)),
+        64 => crate::with_avx2!(layernorm_fwd_impl::<64>(x, w, g, b, y, xhat, rstd)),
+        _ => crate::with_avx2!(layernorm_fwd_impl::<0>(x, w, g, b, y, xhat, rstd)),
+    }
+    flops_add(rstd.len() * w * 8);
 }
 
+/// Rows per block of [`layernorm_fwd_impl`]: their `1 / sqrt(var + eps)` go through one
+/// vector square root and division (a scalar `vdivss` per row was the function's hottest
+/// instruction in a profile). Both are correctly rounded, so the results are bit for bit
+/// those of one row at a time.
+const LN_BLOCK: usize = 8;
+
+/// [`layernorm_fwd`] with the width `W` known at compile time (0: `w` at run time).
 #[inline(always)]
-fn layernorm_fwd_impl(x: &[f32], w: usize, g: &[f32], b: &[f32], y: &mut [f32], xhat: &mut [f32], rstd: &mut [f32]) {
+fn layernorm_fwd_impl<const W: usize>(
+    x: &[f32],
+    w: usize,
+    g: &[f32],
+    b: &[f32],
+    y: &mut [f32],
+    xhat: &mut [f32],
+    rstd: &mut [f32],
+) {
+    let w = if W > 0 { W } else { w };
     let rows = rstd.len();
     let (g, b) = (&g[..w], &b[..w]);
-    for r in 0..rows {
-        let xr = &x[r * w..(r + 1) * w];
-        let (mean, var) = mean_var(xr);
-        let rs = 1.0 / (var + LN_EPS).sqrt();
-        rstd[r] = rs;
-        let (yr, hr) = (&mut y[r * w..(r + 1) * w], &mut xhat[r * w..(r + 1) * w]);
-        for ((((yk, hk), &xk), &gk), &bk) in yr.iter_mut().zip(hr.iter_mut()).zip(xr).zip(g).zip(b) {
-            let h = (xk - mean) * rs;
-            *hk = h;
-            *yk = h * gk + bk;
+    let (x, y, xhat) = (&x[..rows * w], &mut y[..rows * w], &mut xhat[..rows * w]);
+    for r0 in (0..rows).step_by(LN_BLOCK) {
+        let nb = LN_BLOCK.min(rows - r0);
+        let (mut mean, mut var) = ([0.0f32; LN_BLOCK], [0.0f32; LN_BLOCK]);
+        for j in 0..nb {
+            (mean[j], var[j]) = mean_var(&x[(r0 + j) * w..(r0 + j + 1) * w]);
+        }
+        let mut rs = [0.0f32; LN_BLOCK];
+        for j in 0..LN_BLOCK {
+            rs[j] = 1.0 / (var[j] + LN_EPS).sqrt();
+        }
+        rstd[r0..r0 + nb].copy_from_slice(&rs[..nb]);
+        for j in 0..nb {
+            let r = r0 + j;
+            let (xr, yr, hr) = (&x[r * w..(r + 1) * w], &mut y[r * w..(r + 1) * w], &mut xhat[r * w..(r + 1) * w]);
+            for ((((yk, hk), &xk), &gk), &bk) in yr.iter_mut().zip(hr.iter_mut()).zip(xr).zip(g).zip(b) {
+                let h = (xk - mean[j]) * rs[j];
+                *hk = h;
+                *yk = h * gk + bk;
+            }
         }
     }
-    flops_add(rows * w * 8);
 }
 
 /// LayerNorm backward. Shapes as [`layernorm_fwd`]; `dy [rows, w]`; writes `dx`,
@@ -309,7 +342,9 @@ pub fn layernorm_bwd(
     dg: &mut [f32],
     db: &mut [f32],
 ) {
-    crate::with_avx2!(layernorm_bwd_impl(dy, w, g, xhat, rstd, dx, dg, db))
+    // (Constant widths as in the forward pass compiled to scalar code here: slower.)
+    crate::with_avx2!(layernorm_bwd_impl(dy, w, g, xhat, rstd, dx, dg, db));
+    flops_add(rstd.len() * w * 11);
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -354,7 +389,6 @@ fn layernorm_bwd_impl(
             *o = rs * (d * gk - m1 - h * m2);
         }
     }
-    flops_add(rows * w * 11);
 }
 
 /// In-place ReLU.
@@ -647,6 +681,30 @@ mod tests {
         let x0 = x.clone();
         fd_check("layernorm dg", &mut g, &dg, 0..w, 1e-3, 5e-3, |g| fwd(&x0, g, &b0));
         fd_check("layernorm db", &mut b, &db, 0..w, 1e-3, 5e-3, |b| fwd(&x0, &g0, b));
+    }
+
+    #[test]
+    fn layernorm_forward_is_one_row_at_a_time_bit_for_bit_at_every_width() {
+        // The blocked, constant-width paths (16, 64) and the run-time one (13) against
+        // the textbook row loop with the same summation order; row counts that leave
+        // a partial block.
+        for (w, rows) in [(16, 21), (64, 9), (13, 7), (16, 8)] {
+            let x: Vec<f32> = rand_vec(rows * w, 11).iter().map(|v| v * 3.0 + 0.5).collect();
+            let (g, b) = (rand_vec(w, 12), rand_vec(w, 13));
+            let (mut y, mut h, mut r) = (vec![0.0; rows * w], vec![0.0; rows * w], vec![0.0; rows]);
+            layernorm_fwd(&x, w, &g, &b, &mut y, &mut h, &mut r);
+            for row in 0..rows {
+                let xr = &x[row * w..(row + 1) * w];
+                let (mean, var) = mean_var(xr);
+                let rs = 1.0 / (var + LN_EPS).sqrt();
+                assert_eq!(r[row].to_bits(), rs.to_bits(), "w {w} row {row}: rstd");
+                for k in 0..w {
+                    let hk = (xr[k] - mean) * rs;
+                    assert_eq!(h[row * w + k].to_bits(), hk.to_bits(), "w {w} row {row} col {k}: xhat");
+                    assert_eq!(y[row * w + k].to_bits(), (hk * g[k] + b[k]).to_bits(), "w {w} row {row} col {k}: y");
+                }
+            }
+        }
     }
 
     #[test]
