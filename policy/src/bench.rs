@@ -85,8 +85,13 @@ pub struct NetworkBenchReport {
     /// elementwise work / median time).
     pub gflops: f64,
     /// faer's GFLOP/s on the same list of products the network runs, each timed alone
-    /// (0 without [`NetworkBenchOpts::matmul_reference`]).
+    /// (median over the repetitions; 0 without [`NetworkBenchOpts::matmul_reference`]).
     pub matmul_gflops: f64,
+    /// `gflops / matmul_gflops` of each repetition, network and faer timed one after the
+    /// other, median over the repetitions (0 without the reference): the share of faer's
+    /// rate the network reaches, steadier on a shared host than the quotient of the two
+    /// medians.
+    pub ratio: f64,
     /// Achieved GFLOP/s of the backward passes alone (actor + critic).
     pub backward_gflops: f64,
     /// Agent-steps in the minibatch (T * C * N).
@@ -186,20 +191,8 @@ pub fn network(opts: &NetworkBenchOpts) -> NetworkBenchReport {
     let shapes = ops::take_shapes();
     ops::record_shapes(false);
 
-    let (mut af, mut ab, mut cf, mut cb) = (vec![], vec![], vec![], vec![]);
-    for _ in 0..opts.reps.max(1) {
-        let mut times = [0.0f64; 4];
-        pass(&mut times, &mut [0; 2]);
-        af.push(times[0]);
-        ab.push(times[1]);
-        cf.push(times[2]);
-        cb.push(times[3]);
-    }
-    ops::flops_take();
-    let (af, ab, cf, cb) = (median(af), median(ab), median(cf), median(cb));
-    let total = af + ab + cf + cb;
-
-    // faer alone on the same products (none without the reference).
+    // faer alone on the same products (none without the reference): its operands per
+    // distinct shape, and how many products of that shape one timing runs.
     let mut distinct: Vec<([usize; 3], usize)> = vec![];
     for s in shapes.iter().filter(|_| opts.matmul_reference) {
         match distinct.iter_mut().find(|(d, _)| d == s) {
@@ -207,33 +200,63 @@ pub fn network(opts: &NetworkBenchOpts) -> NetworkBenchReport {
             None => distinct.push((*s, 1)),
         }
     }
-    let mut mm_time = 0.0;
-    let mut mm_flops = 0.0;
-    let mut per_shape = vec![];
-    for ([m, k, nn], count) in distinct {
-        let a = Mat::<f32>::from_fn(m, k, |i, j| ((i * 7 + j * 3) % 11) as f32 * 0.1);
-        let b = Mat::<f32>::from_fn(k, nn, |i, j| ((i * 5 + j) % 13) as f32 * 0.1);
-        let mut out = Mat::<f32>::zeros(m, nn);
-        let flop = 2.0 * (m * k * nn) as f64;
-        let inner = ((2e7 / flop.max(1.0)) as usize).clamp(1, 10_000);
-        let mut ts = vec![];
-        for _ in 0..opts.reps.max(1) {
+    let mut operands: Vec<_> = distinct
+        .iter()
+        .map(|&([m, k, nn], _)| {
+            let a = Mat::<f32>::from_fn(m, k, |i, j| ((i * 7 + j * 3) % 11) as f32 * 0.1);
+            let b = Mat::<f32>::from_fn(k, nn, |i, j| ((i * 5 + j) % 13) as f32 * 0.1);
+            let flop = 2.0 * (m * k * nn) as f64;
+            (a, b, Mat::<f32>::zeros(m, nn), flop, ((2e7 / flop.max(1.0)) as usize).clamp(1, 10_000))
+        })
+        .collect();
+    let mm_flops: f64 = distinct.iter().zip(&operands).map(|((_, count), o)| o.3 * *count as f64).sum();
+
+    // Timed repetitions: each one network pass, then faer on every shape, so that the two
+    // rates of a repetition come from the same seconds of the host (on a shared host the
+    // rate drifts by a quarter within a minute; timed apart, their ratio drifted with it).
+    let (mut af, mut ab, mut cf, mut cb) = (vec![], vec![], vec![], vec![]);
+    let (mut mm_rates, mut ratios) = (vec![], vec![]);
+    let mut shape_times: Vec<Vec<f64>> = vec![vec![]; distinct.len()];
+    let all_flops = (fwd_flops + bwd_flops) as f64;
+    for _ in 0..opts.reps.max(1) {
+        let mut times = [0.0f64; 4];
+        pass(&mut times, &mut [0; 2]);
+        af.push(times[0]);
+        ab.push(times[1]);
+        cf.push(times[2]);
+        cb.push(times[3]);
+        if operands.is_empty() {
+            continue;
+        }
+        let mut mm_time = 0.0;
+        for (((a, b, out, _, inner), (_, count)), st) in operands.iter_mut().zip(&distinct).zip(&mut shape_times) {
             let t0 = Instant::now();
-            for _ in 0..inner {
+            for _ in 0..*inner {
                 matmul(out.as_mut(), Accum::Replace, a.as_ref(), b.as_ref(), 1.0f32, Par::Seq);
             }
-            ts.push(t0.elapsed().as_secs_f64() / inner as f64);
+            let ts = t0.elapsed().as_secs_f64() / *inner as f64;
+            st.push(ts);
+            mm_time += ts * *count as f64;
         }
-        let tm = median(ts);
-        mm_time += tm * count as f64;
-        mm_flops += flop * count as f64;
-        per_shape.push(MatmulShape { m, k, n: nn, count, gflops: flop / tm / 1e9 });
+        let rate = mm_flops / mm_time / 1e9;
+        mm_rates.push(rate);
+        ratios.push(all_flops / times.iter().sum::<f64>() / 1e9 / rate);
     }
+    ops::flops_take();
+    let (af, ab, cf, cb) = (median(af), median(ab), median(cf), median(cb));
+    let total = af + ab + cf + cb;
+    let per_shape = distinct
+        .iter()
+        .zip(&operands)
+        .zip(shape_times)
+        .map(|((&([m, k, n], count), o), ts)| MatmulShape { m, k, n, count, gflops: o.3 / median(ts) / 1e9 })
+        .collect();
     let mm_counted: f64 = shapes.iter().map(|[m, k, n]| 2.0 * (m * k * n) as f64).sum();
     NetworkBenchReport {
         samples_per_s: rows as f64 / total,
         gflops: (fwd_flops + bwd_flops) as f64 / total / 1e9,
-        matmul_gflops: if mm_time > 0.0 { mm_flops / mm_time / 1e9 } else { 0.0 },
+        matmul_gflops: if mm_rates.is_empty() { 0.0 } else { median(mm_rates) },
+        ratio: if ratios.is_empty() { 0.0 } else { median(ratios) },
         backward_gflops: bwd_flops as f64 / (ab + cb) / 1e9,
         samples: rows,
         t,
@@ -273,7 +296,14 @@ impl NetworkBenchReport {
             self.samples_per_s,
             self.gflops,
             self.backward_gflops,
-            if self.matmul_gflops > 0.0 { format!("{:.2} GFLOP/s", self.matmul_gflops) } else { "not measured".into() },
+            if self.matmul_gflops > 0.0 {
+                format!(
+                    "{:.2} GFLOP/s (network / faer, timed in the same repetitions: {:.2})",
+                    self.matmul_gflops, self.ratio
+                )
+            } else {
+                "not measured".into()
+            },
             self.matmul_share * 100.0
         )
     }
@@ -291,6 +321,13 @@ mod tests {
         assert!(r.matmul_share > 0.0 && r.matmul_share < 1.0);
         assert!(!r.shapes.is_empty());
         assert_eq!(r.piece_chunks, 4);
+        // One repetition: its ratio is the quotient of the two rates it reports.
+        assert!(
+            (r.ratio - r.gflops / r.matmul_gflops).abs() < 1e-9 * r.ratio,
+            "{} {}",
+            r.ratio,
+            r.gflops / r.matmul_gflops
+        );
         // In passes of 3 sequences (3 + 1): the same minibatch size, two passes' products.
         let p = network(&NetworkBenchOpts { worlds: 4, steps: 10, reps: 1, piece_chunks: 3, ..Default::default() });
         assert_eq!((p.t, p.c, p.n, p.samples, p.piece_chunks), (10, 4, 3, 120, 3));
@@ -300,6 +337,6 @@ mod tests {
         let q =
             network(&NetworkBenchOpts { worlds: 4, steps: 10, reps: 1, matmul_reference: false, ..Default::default() });
         assert!(q.gflops > 0.0 && q.samples_per_s > 0.0);
-        assert_eq!((q.matmul_gflops, q.shapes.len()), (0.0, 0));
+        assert_eq!((q.matmul_gflops, q.ratio, q.shapes.len()), (0.0, 0.0, 0));
     }
 }
