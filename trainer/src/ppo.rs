@@ -138,6 +138,10 @@ impl GradShard {
         self.h_actor.resize(c_n * n * h, 0.0);
         self.h_critic.resize(c_n * h, 0.0);
         self.graph.clear(0, n);
+        // The advantages' layout, by the rule of `Learner::raw_advantages`: one per agent
+        // when the worlds credit penalties to the agents, else one per world and step.
+        let per_agent = !ro.adv_own.is_empty();
+        debug_assert_eq!(adv_norm.len(), if per_agent { ro.adv.len() * n } else { ro.adv.len() });
         for (c, &id) in ids.iter().enumerate() {
             let e0 = id * chunk_len;
             if nets.actor() {
@@ -156,10 +160,10 @@ impl GradShard {
                 if nets.actor() {
                     self.actions[s * n..(s + 1) * n].copy_from_slice(&ro.actions[e * n..(e + 1) * n]);
                     self.old_logp[s * n..(s + 1) * n].copy_from_slice(&ro.logp[e * n..(e + 1) * n]);
-                    if adv_norm.len() == ro.adv.len() {
-                        self.adv[s * n..(s + 1) * n].fill(adv_norm[e]);
-                    } else {
+                    if per_agent {
                         self.adv[s * n..(s + 1) * n].copy_from_slice(&adv_norm[e * n..(e + 1) * n]);
+                    } else {
+                        self.adv[s * n..(s + 1) * n].fill(adv_norm[e]);
                     }
                 }
                 if nets.critic() {
