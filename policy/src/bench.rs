@@ -124,6 +124,50 @@ pub struct NetworkBenchReport {
     pub shapes: Vec<MatmulShape>,
 }
 
+/// faer's reference on one product shape of the network: operands, and the seconds per
+/// product of each timing.
+struct ShapeRef {
+    /// `[m, k, n]`: `(m x k) * (k x n)`.
+    dims: [usize; 3],
+    /// How often the network performs this product per pass.
+    count: usize,
+    a: Mat<f32>,
+    b: Mat<f32>,
+    out: Mat<f32>,
+    /// FLOPs of one product.
+    flop: f64,
+    /// Products per timing (about 2e7 FLOPs, so that small shapes time above the clock's grain).
+    inner: usize,
+    times: Vec<f64>,
+}
+
+impl ShapeRef {
+    fn new([m, k, n]: [usize; 3]) -> Self {
+        let flop = 2.0 * (m * k * n) as f64;
+        ShapeRef {
+            dims: [m, k, n],
+            count: 1,
+            a: Mat::<f32>::from_fn(m, k, |i, j| ((i * 7 + j * 3) % 11) as f32 * 0.1),
+            b: Mat::<f32>::from_fn(k, n, |i, j| ((i * 5 + j) % 13) as f32 * 0.1),
+            out: Mat::<f32>::zeros(m, n),
+            flop,
+            inner: ((2e7 / flop.max(1.0)) as usize).clamp(1, 10_000),
+            times: vec![],
+        }
+    }
+
+    /// Times `inner` products, records and returns the seconds per product.
+    fn time(&mut self) -> f64 {
+        let t0 = Instant::now();
+        for _ in 0..self.inner {
+            matmul(self.out.as_mut(), Accum::Replace, self.a.as_ref(), self.b.as_ref(), 1.0f32, Par::Seq);
+        }
+        let ts = t0.elapsed().as_secs_f64() / self.inner as f64;
+        self.times.push(ts);
+        ts
+    }
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.partial_cmp(b).unwrap());
     v[v.len() / 2]
@@ -191,33 +235,23 @@ pub fn network(opts: &NetworkBenchOpts) -> NetworkBenchReport {
     let shapes = ops::take_shapes();
     ops::record_shapes(false);
 
-    // faer alone on the same products (none without the reference): its operands per
-    // distinct shape, and how many products of that shape one timing runs.
-    let mut distinct: Vec<([usize; 3], usize)> = vec![];
-    for s in shapes.iter().filter(|_| opts.matmul_reference) {
-        match distinct.iter_mut().find(|(d, _)| d == s) {
-            Some((_, k)) => *k += 1,
-            None => distinct.push((*s, 1)),
+    // faer alone on the same products (none without the reference): one entry per
+    // distinct shape, with its operands and how many products one timing runs.
+    let mut refs: Vec<ShapeRef> = vec![];
+    for &[m, k, n] in shapes.iter().filter(|_| opts.matmul_reference) {
+        match refs.iter_mut().find(|r| r.dims == [m, k, n]) {
+            Some(r) => r.count += 1,
+            None => refs.push(ShapeRef::new([m, k, n])),
         }
     }
-    let mut operands: Vec<_> = distinct
-        .iter()
-        .map(|&([m, k, nn], _)| {
-            let a = Mat::<f32>::from_fn(m, k, |i, j| ((i * 7 + j * 3) % 11) as f32 * 0.1);
-            let b = Mat::<f32>::from_fn(k, nn, |i, j| ((i * 5 + j) % 13) as f32 * 0.1);
-            let flop = 2.0 * (m * k * nn) as f64;
-            (a, b, Mat::<f32>::zeros(m, nn), flop, ((2e7 / flop.max(1.0)) as usize).clamp(1, 10_000))
-        })
-        .collect();
-    let mm_flops: f64 = distinct.iter().zip(&operands).map(|((_, count), o)| o.3 * *count as f64).sum();
+    let mm_counted: f64 = shapes.iter().map(|[m, k, n]| 2.0 * (m * k * n) as f64).sum();
+    let all_flops = (fwd_flops + bwd_flops) as f64;
 
     // Timed repetitions: each one network pass, then faer on every shape, so that the two
     // rates of a repetition come from the same seconds of the host (on a shared host the
     // rate drifts by a quarter within a minute; timed apart, their ratio drifted with it).
     let (mut af, mut ab, mut cf, mut cb) = (vec![], vec![], vec![], vec![]);
     let (mut mm_rates, mut ratios) = (vec![], vec![]);
-    let mut shape_times: Vec<Vec<f64>> = vec![vec![]; distinct.len()];
-    let all_flops = (fwd_flops + bwd_flops) as f64;
     for _ in 0..opts.reps.max(1) {
         let mut times = [0.0f64; 4];
         pass(&mut times, &mut [0; 2]);
@@ -225,36 +259,27 @@ pub fn network(opts: &NetworkBenchOpts) -> NetworkBenchReport {
         ab.push(times[1]);
         cf.push(times[2]);
         cb.push(times[3]);
-        if operands.is_empty() {
+        if refs.is_empty() {
             continue;
         }
-        let mut mm_time = 0.0;
-        for (((a, b, out, _, inner), (_, count)), st) in operands.iter_mut().zip(&distinct).zip(&mut shape_times) {
-            let t0 = Instant::now();
-            for _ in 0..*inner {
-                matmul(out.as_mut(), Accum::Replace, a.as_ref(), b.as_ref(), 1.0f32, Par::Seq);
-            }
-            let ts = t0.elapsed().as_secs_f64() / *inner as f64;
-            st.push(ts);
-            mm_time += ts * *count as f64;
-        }
-        let rate = mm_flops / mm_time / 1e9;
+        let mm_time: f64 = refs.iter_mut().map(|r| r.time() * r.count as f64).sum();
+        let rate = mm_counted / mm_time / 1e9;
         mm_rates.push(rate);
         ratios.push(all_flops / times.iter().sum::<f64>() / 1e9 / rate);
     }
     ops::flops_take();
     let (af, ab, cf, cb) = (median(af), median(ab), median(cf), median(cb));
     let total = af + ab + cf + cb;
-    let per_shape = distinct
-        .iter()
-        .zip(&operands)
-        .zip(shape_times)
-        .map(|((&([m, k, n], count), o), ts)| MatmulShape { m, k, n, count, gflops: o.3 / median(ts) / 1e9 })
+    let per_shape = refs
+        .into_iter()
+        .map(|r| {
+            let [m, k, n] = r.dims;
+            MatmulShape { m, k, n, count: r.count, gflops: r.flop / median(r.times) / 1e9 }
+        })
         .collect();
-    let mm_counted: f64 = shapes.iter().map(|[m, k, n]| 2.0 * (m * k * n) as f64).sum();
     NetworkBenchReport {
         samples_per_s: rows as f64 / total,
-        gflops: (fwd_flops + bwd_flops) as f64 / total / 1e9,
+        gflops: all_flops / total / 1e9,
         matmul_gflops: if mm_rates.is_empty() { 0.0 } else { median(mm_rates) },
         ratio: if ratios.is_empty() { 0.0 } else { median(ratios) },
         backward_gflops: bwd_flops as f64 / (ab + cb) / 1e9,
@@ -270,7 +295,7 @@ pub fn network(opts: &NetworkBenchOpts) -> NetworkBenchReport {
         critic_backward_ms: cb * 1e3,
         forward_gflop: fwd_flops as f64 / 1e9,
         backward_gflop: bwd_flops as f64 / 1e9,
-        matmul_share: mm_counted / (fwd_flops + bwd_flops) as f64,
+        matmul_share: mm_counted / all_flops,
         shapes: per_shape,
     }
 }

@@ -138,9 +138,7 @@ impl GradShard {
         self.h_actor.resize(c_n * n * h, 0.0);
         self.h_critic.resize(c_n * h, 0.0);
         self.graph.clear(0, n);
-        // The advantages' layout, by the rule of `Learner::raw_advantages`: one per agent
-        // when the worlds credit penalties to the agents, else one per world and step.
-        let per_agent = !ro.adv_own.is_empty();
+        let per_agent = ro.advantages_per_agent();
         debug_assert_eq!(adv_norm.len(), if per_agent { ro.adv.len() * n } else { ro.adv.len() });
         for (c, &id) in ids.iter().enumerate() {
             let e0 = id * chunk_len;
@@ -390,7 +388,7 @@ impl Learner {
     /// `[K, T]` (one per world and step, shared by its agents), or `[K, T, N]` when the
     /// worlds credit penalties to the agents (the team's plus the agent's own).
     fn raw_advantages(ro: &Rollout) -> std::borrow::Cow<'_, [f32]> {
-        if ro.adv_own.is_empty() {
+        if !ro.advantages_per_agent() {
             return std::borrow::Cow::Borrowed(&ro.adv);
         }
         let n = ro.n;

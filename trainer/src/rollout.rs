@@ -85,6 +85,13 @@ pub struct Rollout {
 }
 
 impl Rollout {
+    /// Whether the actor's advantages are per agent (`[K, T, N]`: the team's plus each
+    /// agent's own, when the worlds credit penalties to the agents) or shared by a
+    /// world's agents (`[K, T]`).
+    pub fn advantages_per_agent(&self) -> bool {
+        !self.adv_own.is_empty()
+    }
+
     /// Which shard holds global world `w`, and its index there.
     pub fn locate(&self, w: usize) -> (usize, usize) {
         let s = self.shard_first.partition_point(|&f| f <= w) - 1;
