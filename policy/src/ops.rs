@@ -343,8 +343,68 @@ pub fn layernorm_bwd(
     db: &mut [f32],
 ) {
     // (Constant widths as in the forward pass compiled to scalar code here: slower.)
+    #[cfg(target_arch = "x86_64")]
+    if w % 8 == 0 && has_avx2() {
+        let n = rstd.len() * w;
+        let (dy, xhat, dx, g, dg, db) = (&dy[..n], &xhat[..n], &mut dx[..n], &g[..w], &mut dg[..w], &mut db[..w]);
+        // SAFETY: the CPU has AVX2 and FMA; every slice was cut to the length the loops read.
+        unsafe { layernorm_bwd_avx2(dy, w, g, xhat, rstd, dx, dg, db) };
+        flops_add(rstd.len() * w * 11);
+        return;
+    }
     crate::with_avx2!(layernorm_bwd_impl(dy, w, g, xhat, rstd, dx, dg, db));
     flops_add(rstd.len() * w * 11);
+}
+
+/// [`layernorm_bwd_impl`] in AVX intrinsics for widths that are a multiple of 8 (the
+/// network's 16 and 64): written out because LLVM compiled the row sums of the portable
+/// form to scalar multiplies and lane inserts (a profile's hottest lines of the function).
+/// The same operations in the same order (no fused multiply-add, the eight lanes summed
+/// left to right), so the results are bit for bit those of the portable form.
+///
+/// # Safety
+/// The CPU must have AVX2; `dy`, `xhat`, `dx` hold `rstd.len() * w` values, `g`, `dg`,
+/// `db` hold `w`, and `w % 8 == 0`.
+#[cfg(target_arch = "x86_64")]
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn layernorm_bwd_avx2(
+    dy: &[f32],
+    w: usize,
+    g: &[f32],
+    xhat: &[f32],
+    rstd: &[f32],
+    dx: &mut [f32],
+    dg: &mut [f32],
+    db: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    debug_assert!(w % 8 == 0 && dy.len() >= rstd.len() * w && xhat.len() >= rstd.len() * w);
+    debug_assert!(dx.len() >= rstd.len() * w && g.len() >= w && dg.len() >= w && db.len() >= w);
+    let inv = 1.0 / w as f32;
+    let (gp, dgp, dbp) = (g.as_ptr(), dg.as_mut_ptr(), db.as_mut_ptr());
+    for (r, &rs) in rstd.iter().enumerate() {
+        let (dyr, hr, dxr) = (dy.as_ptr().add(r * w), xhat.as_ptr().add(r * w), dx.as_mut_ptr().add(r * w));
+        let (mut a1, mut a2) = (_mm256_setzero_ps(), _mm256_setzero_ps());
+        for c in (0..w).step_by(8) {
+            let (d, h, gv) = (_mm256_loadu_ps(dyr.add(c)), _mm256_loadu_ps(hr.add(c)), _mm256_loadu_ps(gp.add(c)));
+            _mm256_storeu_ps(dgp.add(c), _mm256_add_ps(_mm256_loadu_ps(dgp.add(c)), _mm256_mul_ps(d, h)));
+            _mm256_storeu_ps(dbp.add(c), _mm256_add_ps(_mm256_loadu_ps(dbp.add(c)), d));
+            let dh = _mm256_mul_ps(d, gv);
+            a1 = _mm256_add_ps(a1, dh);
+            a2 = _mm256_add_ps(a2, _mm256_mul_ps(dh, h));
+        }
+        let (mut t1, mut t2) = ([0.0f32; 8], [0.0f32; 8]);
+        _mm256_storeu_ps(t1.as_mut_ptr(), a1);
+        _mm256_storeu_ps(t2.as_mut_ptr(), a2);
+        let (s1, s2) = (t1.iter().sum::<f32>(), t2.iter().sum::<f32>());
+        let (m1, m2, vrs) = (_mm256_set1_ps(s1 * inv), _mm256_set1_ps(s2 * inv), _mm256_set1_ps(rs));
+        for c in (0..w).step_by(8) {
+            let (d, h, gv) = (_mm256_loadu_ps(dyr.add(c)), _mm256_loadu_ps(hr.add(c)), _mm256_loadu_ps(gp.add(c)));
+            let o = _mm256_sub_ps(_mm256_sub_ps(_mm256_mul_ps(d, gv), m1), _mm256_mul_ps(h, m2));
+            _mm256_storeu_ps(dxr.add(c), _mm256_mul_ps(vrs, o));
+        }
+    }
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -702,6 +762,28 @@ mod tests {
                     let hk = (xr[k] - mean) * rs;
                     assert_eq!(h[row * w + k].to_bits(), hk.to_bits(), "w {w} row {row} col {k}: xhat");
                     assert_eq!(y[row * w + k].to_bits(), (hk * g[k] + b[k]).to_bits(), "w {w} row {row} col {k}: y");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn layernorm_backward_intrinsics_are_the_portable_loop_bit_for_bit() {
+        // `layernorm_bwd` (the AVX path at widths 16 and 64 where the CPU has it) against
+        // the portable loop; dg and db start non-zero, as they do across a minibatch.
+        for (w, rows) in [(16, 21), (64, 9), (16, 1)] {
+            let dy = rand_vec(rows * w, 21);
+            let h: Vec<f32> = rand_vec(rows * w, 22).iter().map(|v| v * 1.7).collect();
+            let r: Vec<f32> = rand_vec(rows, 23).iter().map(|v| 1.0 + v.abs() * 4.0).collect();
+            let g = rand_vec(w, 24);
+            let (dg0, db0) = (rand_vec(w, 25), rand_vec(w, 26));
+            let (mut dx, mut dg, mut db) = (vec![0.0; rows * w], dg0.clone(), db0.clone());
+            layernorm_bwd(&dy, w, &g, &h, &r, &mut dx, &mut dg, &mut db);
+            let (mut dx2, mut dg2, mut db2) = (vec![0.0; rows * w], dg0, db0);
+            layernorm_bwd_impl(&dy, w, &g, &h, &r, &mut dx2, &mut dg2, &mut db2);
+            for (name, a, b) in [("dx", &dx, &dx2), ("dg", &dg, &dg2), ("db", &db, &db2)] {
+                for (k, (x, y)) in a.iter().zip(b.iter()).enumerate() {
+                    assert_eq!(x.to_bits(), y.to_bits(), "w {w} rows {rows}: {name}[{k}] {x} vs {y}");
                 }
             }
         }
