@@ -344,7 +344,7 @@ pub fn layernorm_bwd(
 ) {
     // (Constant widths as in the forward pass compiled to scalar code here: slower.)
     #[cfg(target_arch = "x86_64")]
-    if w % 8 == 0 && has_avx2() {
+    if w.is_multiple_of(8) && has_avx2() {
         let n = rstd.len() * w;
         let (dy, xhat, dx, g, dg, db) = (&dy[..n], &xhat[..n], &mut dx[..n], &g[..w], &mut dg[..w], &mut db[..w]);
         // SAFETY: the CPU has AVX2 and FMA; every slice was cut to the length the loops read.
@@ -379,7 +379,7 @@ unsafe fn layernorm_bwd_avx2(
     db: &mut [f32],
 ) {
     use std::arch::x86_64::*;
-    debug_assert!(w % 8 == 0 && dy.len() >= rstd.len() * w && xhat.len() >= rstd.len() * w);
+    debug_assert!(w.is_multiple_of(8) && dy.len() >= rstd.len() * w && xhat.len() >= rstd.len() * w);
     debug_assert!(dx.len() >= rstd.len() * w && g.len() >= w && dg.len() >= w && db.len() >= w);
     let inv = 1.0 / w as f32;
     let (gp, dgp, dbp) = (g.as_ptr(), dg.as_mut_ptr(), db.as_mut_ptr());
