@@ -331,7 +331,8 @@ fn layernorm_fwd_impl<const W: usize>(
 
 /// LayerNorm backward. Shapes as [`layernorm_fwd`]; `dy [rows, w]`; writes `dx`,
 /// accumulates `dg`, `db`.
-#[allow(clippy::too_many_arguments)]
+// `% 8 == 0`: `is_multiple_of` is newer than the workspace's declared Rust 1.85.
+#[allow(clippy::too_many_arguments, clippy::manual_is_multiple_of)]
 pub fn layernorm_bwd(
     dy: &[f32],
     w: usize,
@@ -344,7 +345,7 @@ pub fn layernorm_bwd(
 ) {
     // (Constant widths as in the forward pass compiled to scalar code here: slower.)
     #[cfg(target_arch = "x86_64")]
-    if w.is_multiple_of(8) && has_avx2() {
+    if w % 8 == 0 && has_avx2() {
         let n = rstd.len() * w;
         let (dy, xhat, dx, g, dg, db) = (&dy[..n], &xhat[..n], &mut dx[..n], &g[..w], &mut dg[..w], &mut db[..w]);
         // SAFETY: the CPU has AVX2 and FMA; every slice was cut to the length the loops read.
@@ -366,7 +367,7 @@ pub fn layernorm_bwd(
 /// The CPU must have AVX2; `dy`, `xhat`, `dx` hold `rstd.len() * w` values, `g`, `dg`,
 /// `db` hold `w`, and `w % 8 == 0`.
 #[cfg(target_arch = "x86_64")]
-#[allow(clippy::too_many_arguments)]
+#[allow(clippy::too_many_arguments, clippy::manual_is_multiple_of)]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn layernorm_bwd_avx2(
     dy: &[f32],
@@ -379,7 +380,7 @@ unsafe fn layernorm_bwd_avx2(
     db: &mut [f32],
 ) {
     use std::arch::x86_64::*;
-    debug_assert!(w.is_multiple_of(8) && dy.len() >= rstd.len() * w && xhat.len() >= rstd.len() * w);
+    debug_assert!(w % 8 == 0 && dy.len() >= rstd.len() * w && xhat.len() >= rstd.len() * w);
     debug_assert!(dx.len() >= rstd.len() * w && g.len() >= w && dg.len() >= w && db.len() >= w);
     let inv = 1.0 / w as f32;
     let (gp, dgp, dbp) = (g.as_ptr(), dg.as_mut_ptr(), db.as_mut_ptr());
