@@ -671,8 +671,8 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
         "trained {} iterations, {} env-steps in {:.1} s ({:.0} env-steps/s); evaluating {} greedy episodes",
         done.iterations,
         done.env_steps,
-        done.seconds,
-        done.env_steps as f64 / done.seconds.max(1e-9),
+        done.run_seconds,
+        done.env_steps as f64 / done.run_seconds.max(1e-9),
         a.eval_episodes
     );
     let rep = done.algorithm.evaluate(&env.with_paper_reward(), a.eval_episodes, a.seed, a.threads).map_err(Usage)?;

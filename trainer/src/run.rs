@@ -48,7 +48,8 @@ pub struct MetricsLine {
     /// Agents per world in this iteration's rollout.
     #[serde(default)]
     pub agents: usize,
-    /// Wall-clock seconds since the run (or its resumption) started.
+    /// Wall-clock seconds of the run so far, across resumes (a resumed run goes on from the
+    /// last line it kept; time between the kill and the resume is not counted).
     pub time_s: f64,
     /// Environment steps per second of this iteration.
     pub env_steps_per_s: f64,
@@ -99,6 +100,8 @@ pub struct TrainOutcome {
     pub env_steps: u64,
     /// Wall-clock seconds of this invocation.
     pub seconds: f64,
+    /// Wall-clock seconds of the whole run, across resumes (the `time_s` of its last line).
+    pub run_seconds: f64,
 }
 
 fn io(e: impl std::fmt::Display, what: &Path) -> TrainError {
@@ -173,7 +176,9 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
     let (mut algo, mut iteration) = crate::algo::start(spec, opts)?;
     write_atomic(&spec_path, serde_json::to_string_pretty(spec).unwrap().as_bytes())?;
     let metrics_path = out.join("metrics.jsonl");
-    truncate_metrics(&metrics_path, iteration)?;
+    // The run's clock goes on from the last kept line, so that `time_s` counts the whole
+    // run's training time across resumes.
+    let time_before = truncate_metrics(&metrics_path, iteration)?;
     let mut metrics =
         std::fs::OpenOptions::new().create(true).append(true).open(&metrics_path).map_err(|e| io(e, &metrics_path))?;
 
@@ -196,7 +201,7 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
             iteration,
             env_steps: iteration * per_iter,
             agents: rep.agents,
-            time_s: start.elapsed().as_secs_f64(),
+            time_s: time_before + start.elapsed().as_secs_f64(),
             env_steps_per_s: rep.env_steps as f64 / (rep.rollout_s + rep.update_s),
             rollout_s: rep.rollout_s,
             update_s: rep.update_s,
@@ -245,6 +250,7 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
         iterations: iteration,
         env_steps: iteration * per_iter,
         seconds: start.elapsed().as_secs_f64(),
+        run_seconds: time_before + start.elapsed().as_secs_f64(),
     })
 }
 
@@ -262,18 +268,27 @@ fn same_algorithm(a: &TrainConfig, b: &TrainConfig) -> bool {
     strip(a) == strip(b)
 }
 
-/// Drops metrics lines past `iteration` (work lost since the last checkpoint of a killed run).
-fn truncate_metrics(path: &Path, iteration: u64) -> Result<(), TrainError> {
-    let Ok(text) = std::fs::read_to_string(path) else { return Ok(()) };
+/// Drops metrics lines past `iteration` (work lost since the last checkpoint of a killed run);
+/// returns the largest `time_s` of the lines kept (0 for none).
+fn truncate_metrics(path: &Path, iteration: u64) -> Result<f64, TrainError> {
+    let Ok(text) = std::fs::read_to_string(path) else { return Ok(0.0) };
+    let mut time_s = 0.0f64;
     let kept: Vec<&str> = text
         .lines()
-        .filter(|l| serde_json::from_str::<MetricsLine>(l).map(|m| m.iteration <= iteration).unwrap_or(false))
+        .filter(|l| match serde_json::from_str::<MetricsLine>(l) {
+            Ok(m) if m.iteration <= iteration => {
+                time_s = time_s.max(m.time_s);
+                true
+            }
+            _ => false,
+        })
         .collect();
     let mut s = kept.join("\n");
     if !s.is_empty() {
         s.push('\n');
     }
-    write_atomic(path, s.as_bytes())
+    write_atomic(path, s.as_bytes())?;
+    Ok(time_s)
 }
 
 /// Writes `bytes` to `path` through a temporary file and a rename, so a kill leaves the old or the new file.

@@ -142,6 +142,9 @@ fn a_resumed_run_ends_bit_for_bit_where_an_uninterrupted_one_does() {
                 .collect()
         };
         assert_eq!(strip(&a), strip(&b), "{}", kind.name());
+        // The run's clock goes on across the resume.
+        let times: Vec<f64> = trainer::plot::read_metrics(&b).unwrap().iter().map(|m| m.time_s).collect();
+        assert!(times.windows(2).all(|w| w[0] <= w[1]), "{}: time_s restarted at the resume: {times:?}", kind.name());
         let _ = std::fs::remove_dir_all(&a);
         let _ = std::fs::remove_dir_all(&b);
     }
