@@ -344,16 +344,17 @@ pub fn layernorm_bwd(
     db: &mut [f32],
 ) {
     // (Constant widths as in the forward pass compiled to scalar code here: slower.)
-    #[cfg(target_arch = "x86_64")]
-    if w % 8 == 0 && has_avx2() {
-        let n = rstd.len() * w;
-        let (dy, xhat, dx, g, dg, db) = (&dy[..n], &xhat[..n], &mut dx[..n], &g[..w], &mut dg[..w], &mut db[..w]);
-        // SAFETY: the CPU has AVX2 and FMA; every slice was cut to the length the loops read.
-        unsafe { layernorm_bwd_avx2(dy, w, g, xhat, rstd, dx, dg, db) };
-        flops_add(rstd.len() * w * 11);
-        return;
+    if cfg!(target_arch = "x86_64") && w % 8 == 0 && has_avx2() {
+        #[cfg(target_arch = "x86_64")]
+        {
+            let n = rstd.len() * w;
+            let (dy, xhat, dx, g, dg, db) = (&dy[..n], &xhat[..n], &mut dx[..n], &g[..w], &mut dg[..w], &mut db[..w]);
+            // SAFETY: the CPU has AVX2 and FMA; every slice was cut to the length the loops read.
+            unsafe { layernorm_bwd_avx2(dy, w, g, xhat, rstd, dx, dg, db) };
+        }
+    } else {
+        crate::with_avx2!(layernorm_bwd_impl(dy, w, g, xhat, rstd, dx, dg, db));
     }
-    crate::with_avx2!(layernorm_bwd_impl(dy, w, g, xhat, rstd, dx, dg, db));
     flops_add(rstd.len() * w * 11);
 }
 
