@@ -11,8 +11,9 @@
 //! 3. evaluates every cell for every seed (cached in `OUT/cells/`);
 //! 4. writes `OUT/RESULTS.md` (mean and spread over seeds, cell by cell beside
 //!    the paper's numbers, with the command, env-steps, wall-clock and the
-//!    machine) and `OUT/plots/<group>.png` (learning curves: mean and min-max
-//!    band over seeds).
+//!    machine), `OUT/plots/<group>.png` (learning curves: mean and min-max
+//!    band over seeds) and, with several groups, `OUT/plots/NAME.png` (every
+//!    group on one chart, as the paper draws its ablations).
 //!
 //! Experiments: `compare` (Table 1), `transfer` (Table 2), `tasks` (Table 3),
 //! `radius` (the sensing-radius ablation), `critic` (graph aggregation vs
@@ -308,7 +309,7 @@ pub fn plan(o: &Options) -> Result<Plan, String> {
                     paper: Paper::default(),
                 });
             }
-            note = "The paper shows this ablation as a figure (diminishing returns beyond rho = 1), without table numbers.";
+            note = "The paper shows this ablation as a figure, without table numbers: rho = 0.1 and 0.2 stay below the reward of rho = 0.5 to 5, and beyond rho = 0.5 the returns diminish.";
         }
         Name::Critic => {
             for (m, name) in [
@@ -567,11 +568,22 @@ pub fn run(o: &Options) -> Result<(), String> {
     // Plots per group.
     let plots = o.out.join("plots");
     std::fs::create_dir_all(&plots).map_err(|e| format!("{}: {e}", plots.display()))?;
-    let mut groups: Vec<&str> = plan.jobs.iter().map(|j| j.group.as_str()).collect();
-    groups.dedup();
+    let groups = group_names(&plan);
     for g in &groups {
         let dirs: Vec<PathBuf> = plan.jobs.iter().filter(|j| j.group == *g).map(|j| runs.join(&j.key)).collect();
         crate::plot::plot(&dirs, &plots.join(format!("{g}.png")))?;
+    }
+    // Every group on one chart, named as in the table (its first cell's label).
+    if groups.len() > 1 {
+        let all: Vec<(String, Vec<PathBuf>)> = groups
+            .iter()
+            .map(|g| {
+                let label = plan.cells.iter().find(|c| c.group == *g).map_or(g.to_string(), |c| c.label.clone());
+                let dirs = plan.jobs.iter().filter(|j| j.group == *g).map(|j| runs.join(&j.key)).collect();
+                (label, dirs)
+            })
+            .collect();
+        crate::plot::plot_groups(&all, &plots.join(format!("{}.png", o.name.as_str())))?;
     }
     let md = results_markdown(o, &plan, &rows, &runs)?;
     let path = o.out.join("RESULTS.md");
@@ -610,6 +622,13 @@ fn mean_sd(v: &[f32]) -> (f32, f32) {
     let m = v.iter().sum::<f32>() / n;
     let var = if v.len() > 1 { v.iter().map(|x| (x - m).powi(2)).sum::<f32>() / (n - 1.0) } else { 0.0 };
     (m, var.sqrt())
+}
+
+/// The plan's job groups in order, each once (a group's jobs are listed together).
+fn group_names(plan: &Plan) -> Vec<&str> {
+    let mut groups: Vec<&str> = plan.jobs.iter().map(|j| j.group.as_str()).collect();
+    groups.dedup();
+    groups
 }
 
 fn results_markdown(
@@ -663,6 +682,10 @@ fn results_markdown(
         );
     }
     md += &format!("\n{}\n", plan.note);
+    if group_names(plan).len() > 1 {
+        let n = o.name.as_str();
+        md += &format!("\n![learning curves of every setting, mean and min-max band over seeds](plots/{n}.png)\n");
+    }
     Ok(md)
 }
 

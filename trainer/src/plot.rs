@@ -143,9 +143,132 @@ pub fn plot(runs: &[PathBuf], out: &Path) -> Result<(), String> {
     Ok(())
 }
 
+/// Colours of the groups in [`plot_groups`], in turn.
+const PALETTE: [RGBColor; 8] = [
+    BLUE,
+    RED,
+    RGBColor(0, 150, 0),
+    RGBColor(230, 140, 0),
+    MAGENTA,
+    RGBColor(0, 170, 190),
+    RGBColor(120, 60, 160),
+    BLACK,
+];
+
+/// Writes one curve per group (name, its run folders: one per seed) to `out` (PNG):
+/// the training reward (sampled actions) on the left, the periodic greedy
+/// evaluation's reward on the right (training S % where no run evaluated), each
+/// the mean over the group's runs with a min-max band. This is the paper's form
+/// for its ablations: the groups of one experiment on one chart.
+pub fn plot_groups(groups: &[(String, Vec<PathBuf>)], out: &Path) -> Result<(), String> {
+    if groups.is_empty() || groups.iter().any(|(_, r)| r.is_empty()) {
+        return Err("plot: give at least one group with at least one run folder".into());
+    }
+    let mut data = Vec::with_capacity(groups.len());
+    for (name, runs) in groups {
+        let d: Vec<Vec<MetricsLine>> = runs.iter().map(|r| read_metrics(r)).collect::<Result<_, _>>()?;
+        if d.iter().any(|m| m.is_empty()) {
+            return Err(format!("plot: a run of {name} has no metrics yet"));
+        }
+        data.push(d);
+    }
+    plotters::style::register_font("sans-serif", FontStyle::Normal, FONT)
+        .map_err(|_| "plot: cannot load the built-in font".to_string())?;
+    let root = BitMapBackend::new(out, (1200, 500)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let (left, right) = root.split_horizontally(600);
+    let mut train = Vec::with_capacity(groups.len());
+    let mut eval = Vec::with_capacity(groups.len());
+    for (i, ((name, _), d)) in groups.iter().zip(&data).enumerate() {
+        let color = PALETTE[i % PALETTE.len()];
+        train.push((name.as_str(), binned(curve(d, |l| Some(l.train_reward as f64)), MAX_POINTS).0, color));
+        eval.push((name.as_str(), curve(d, |l| l.eval.map(|e| e.reward as f64)), color));
+    }
+    let seeds = data.iter().map(|d| d.len()).max().unwrap_or(0);
+    draw_panel(&left, &format!("training reward (up to {seeds} seeds: mean, min-max)"), "episode team reward", &train)?;
+    if eval.iter().all(|c| !c.1.x.is_empty()) {
+        draw_panel(&right, "greedy evaluation reward", "episode team reward", &eval)?;
+    } else {
+        let s: Vec<_> = groups
+            .iter()
+            .zip(&data)
+            .enumerate()
+            .map(|(i, ((name, _), d))| {
+                let c = binned(curve(d, |l| Some(l.train_success as f64)), MAX_POINTS).0;
+                (name.as_str(), c, PALETTE[i % PALETTE.len()])
+            })
+            .collect();
+        draw_panel(&right, "training success rate", "S %", &s)?;
+    }
+    root.present().map_err(|e| format!("{}: {e}", out.display()))?;
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A run folder whose metrics.jsonl holds `iters` lines of training reward `reward(i)`.
+    fn fake_run(dir: &Path, iters: u64, reward: impl Fn(u64) -> f32) {
+        std::fs::create_dir_all(dir).unwrap();
+        let lines: String = (1..=iters)
+            .map(|i| {
+                let l = MetricsLine {
+                    iteration: i,
+                    env_steps: i * 3200,
+                    agents: 3,
+                    time_s: i as f64,
+                    env_steps_per_s: 3200.0,
+                    rollout_s: 0.1,
+                    update_s: 0.9,
+                    train_reward: reward(i),
+                    train_success: i as f32,
+                    train_col: 1.0,
+                    stats: Default::default(),
+                    eval: None,
+                };
+                serde_json::to_string(&l).unwrap() + "\n"
+            })
+            .collect();
+        std::fs::write(dir.join("metrics.jsonl"), lines).unwrap();
+    }
+
+    /// Pixels of `img` within 40 of `c` in every channel, in the left half.
+    fn count_near(img: &image::RgbImage, c: RGBColor) -> usize {
+        img.enumerate_pixels()
+            .filter(|(x, _, p)| {
+                *x < img.width() / 2 && p.0.iter().zip([c.0, c.1, c.2]).all(|(&a, b)| (a as i32 - b as i32).abs() < 40)
+            })
+            .count()
+    }
+
+    #[test]
+    fn every_group_gets_its_own_curve_and_a_missing_run_is_named() {
+        let base = std::env::temp_dir().join(format!("informarl-plot-groups-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&base);
+        for s in 0..2 {
+            fake_run(&base.join(format!("a{s}")), 50, |i| i as f32 + s as f32);
+            fake_run(&base.join(format!("b{s}")), 50, |i| 100.0 - i as f32 - s as f32);
+        }
+        let group = |g: &str| (format!("group {g}"), (0..2).map(|s| base.join(format!("{g}{s}"))).collect::<Vec<_>>());
+        let out = base.join("all.png");
+        plot_groups(&[group("a"), group("b")], &out).unwrap();
+        let img = image::open(&out).unwrap().to_rgb8();
+        assert_eq!((img.width(), img.height()), (1200, 500));
+        let (blue, red) = (count_near(&img, PALETTE[0]), count_near(&img, PALETTE[1]));
+        assert!(blue > 200 && red > 200, "both groups' curves drawn: {blue} blue, {red} red pixels");
+        // One group only: no red curve.
+        plot_groups(&[group("a")], &out).unwrap();
+        let red_one = count_near(&image::open(&out).unwrap().to_rgb8(), PALETTE[1]);
+        assert!(red_one * 10 < red, "{red_one} red pixels with one group, {red} with two");
+        // A run without metrics: an error naming its group, no panic.
+        std::fs::create_dir_all(base.join("empty")).unwrap();
+        std::fs::write(base.join("empty/metrics.jsonl"), "").unwrap();
+        let e = plot_groups(&[group("a"), ("group c".into(), vec![base.join("empty")])], &out).unwrap_err();
+        assert!(e.contains("group c"), "{e}");
+        assert!(plot_groups(&[], &out).is_err());
+        let _ = std::fs::remove_dir_all(&base);
+    }
 
     #[test]
     fn long_curves_are_averaged_in_runs_and_short_ones_kept() {
