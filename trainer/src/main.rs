@@ -277,6 +277,13 @@ struct TrainArgs {
     /// Give goals and obstacles a learned per-type layer-0 state.
     #[arg(long)]
     per_type_state: bool,
+    /// UniMP (TransformerConv) layers after layer 0 (default 2, the paper's table; the
+    /// authors' code runs 3). The swarm runs one message round per layer.
+    #[arg(long)]
+    gnn_layers: Option<usize>,
+    /// Width of every GNN state (default 16, the paper's).
+    #[arg(long)]
+    gnn_hidden: Option<usize>,
     /// Agent counts to train with, one per iteration in turn, e.g. `3,5,7,10,15` (default: --agents only).
     #[arg(long, value_delimiter = ',')]
     agent_mix: Option<Vec<usize>>,
@@ -613,7 +620,23 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
         if let Some(l) = a.layer0 {
             m.layer0_agg = l.agg();
         }
+        if let Some(l) = a.gnn_layers {
+            m.gnn_layers = l;
+        }
+        if let Some(h) = a.gnn_hidden {
+            m.gnn_hidden = h;
+        }
     } else if let ObsSource::Flat(mode) = spec.source {
+        let gnn_flags = a.rel_pos_edges
+            || a.per_type_state
+            || a.layer0.is_some()
+            || a.gnn_layers.is_some()
+            || a.gnn_hidden.is_some();
+        if gnn_flags {
+            return Err(Usage(
+                "--rel-pos-edges, --per-type-state, --layer0, --gnn-layers and --gnn-hidden shape InforMARL's GNN; this model has none".into(),
+            ));
+        }
         if !spec.train.agent_mix.is_empty() {
             return Err(Usage("--agent-mix trains InforMARL only (an RMAPPO network's input fixes N)".into()));
         }

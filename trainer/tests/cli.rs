@@ -44,6 +44,13 @@ fn bad_input_exits_2_naming_the_problem() {
     let (c, e) = run_err(&["train", "--task", "line", "--penalties-own", "--out", o]);
     assert_eq!(c, 2, "{e}");
     assert!(e.contains("penalties_own") && e.contains("line"), "{e}");
+    let (c, e) = run_err(&["train", "--model", "rmappo", "--gnn-layers", "3", "--out", o]);
+    assert_eq!(c, 2, "{e}");
+    assert!(e.contains("--gnn-layers"), "{e}");
+    let (c, e) =
+        run_err(&["train", "--gnn-hidden", "0", "--preset", "fast", "--env-steps", "400", "--worlds", "8", "--out", o]);
+    assert_eq!(c, 2, "{e}");
+    assert!(e.contains("gnn_hidden"), "{e}");
 
     std::fs::create_dir_all(&out).unwrap();
     let bogus = out.join("bogus.safetensors");
@@ -105,6 +112,28 @@ fn train_then_eval_round_trip() {
     assert!((0.0..=100.0).contains(&s));
     let t_ = v["T"].as_f64().unwrap();
     assert!((0.0..=1.0).contains(&t_));
+
+    // The GNN's depth and width from the command line: recorded, and the checkpoint
+    // evaluates with them (a 3-layer, 8-wide network has other tensor shapes).
+    let deep = tmp("deep");
+    let t = trainer()
+        .args(["train", "--agents", "2", "--obstacles", "1", "--worlds", "8", "--env-steps", "400"])
+        .args(["--num-mini-batch", "2", "--ppo-epochs", "1", "--eval-every", "0", "--quiet"])
+        .args(["--gnn-layers", "3", "--gnn-hidden", "8", "--out", deep.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(t.status.success(), "{}", String::from_utf8_lossy(&t.stderr));
+    let spec: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(deep.join("spec.json")).unwrap()).unwrap();
+    assert_eq!(
+        (spec["model"]["gnn_layers"].as_u64(), spec["model"]["gnn_hidden"].as_u64()),
+        (Some(3), Some(8)),
+        "{spec}"
+    );
+    let e =
+        trainer().args(["eval", "--checkpoint", deep.to_str().unwrap(), "--episodes", "2", "--json"]).output().unwrap();
+    assert!(e.status.success(), "{}", String::from_utf8_lossy(&e.stderr));
+    let _ = std::fs::remove_dir_all(&deep);
 
     let png = out.join("curves.png");
     let p = trainer().args(["plot", o, "--out", png.to_str().unwrap()]).output().unwrap();
