@@ -589,7 +589,8 @@ pub fn run(o: &Options) -> Result<(), String> {
     let path = o.out.join("RESULTS.md");
     crate::run::write_atomic(&path, md.as_bytes()).map_err(|e| e.to_string())?;
     print!("{md}");
-    eprintln!("wrote {} and {} plots in {}", path.display(), groups.len(), plots.display());
+    let n_plots = groups.len() + usize::from(groups.len() > 1);
+    eprintln!("wrote {} and {n_plots} plots in {}", path.display(), plots.display());
     Ok(())
 }
 
