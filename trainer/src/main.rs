@@ -174,6 +174,12 @@ struct WorldArgs {
     /// Sensing radius rho.
     #[arg(long)]
     sensing_radius: Option<f32>,
+    /// `--obs-mode nbd` only: the distance within which other entities enter the observation (default 1).
+    #[arg(long)]
+    nbd_dist: Option<f32>,
+    /// `--obs-mode nbd` only: the most entities in the observation, nearest first, zero padded (default 3).
+    #[arg(long)]
+    max_nbd_entities: Option<usize>,
     /// Scale of the spawn boxes (1: the paper's at every agent count; sqrt(N/3): the N = 3 density).
     #[arg(long)]
     spawn_scale: Option<f32>,
@@ -475,6 +481,12 @@ fn apply_world_args(w: &WorldArgs, env: &mut EnvConfig) -> Result<(), Usage> {
     }
     if let Some(r) = w.sensing_radius {
         env.sensing_radius = r;
+    }
+    if let Some(d) = w.nbd_dist {
+        env.nbd_dist = d;
+    }
+    if let Some(k) = w.max_nbd_entities {
+        env.max_nbd_entities = k;
     }
     if let Some(v) = w.spawn_scale {
         env.spawn_scale = v;

@@ -44,6 +44,9 @@ fn bad_input_exits_2_naming_the_problem() {
     let (c, e) = run_err(&["train", "--task", "line", "--penalties-own", "--out", o]);
     assert_eq!(c, 2, "{e}");
     assert!(e.contains("penalties_own") && e.contains("line"), "{e}");
+    let (c, e) = run_err(&["train", "--model", "rmappo", "--obs-mode", "nbd", "--nbd-dist", "0", "--out", o]);
+    assert_eq!(c, 2, "{e}");
+    assert!(e.contains("nbd_dist"), "{e}");
     let (c, e) = run_err(&["train", "--model", "rmappo", "--gnn-layers", "3", "--out", o]);
     assert_eq!(c, 2, "{e}");
     assert!(e.contains("--gnn-layers"), "{e}");
@@ -134,6 +137,20 @@ fn train_then_eval_round_trip() {
         trainer().args(["eval", "--checkpoint", deep.to_str().unwrap(), "--episodes", "2", "--json"]).output().unwrap();
     assert!(e.status.success(), "{}", String::from_utf8_lossy(&e.stderr));
     let _ = std::fs::remove_dir_all(&deep);
+    // The neighbourhood observation's slots from the command line: 6 + 2 * 8 wide.
+    let nbd = tmp("nbd");
+    let t = trainer()
+        .args(["train", "--model", "rmappo", "--obs-mode", "nbd", "--nbd-dist", "0.5", "--max-nbd-entities", "8"])
+        .args(["--agents", "2", "--obstacles", "1", "--worlds", "8", "--env-steps", "400", "--num-mini-batch", "2"])
+        .args(["--ppo-epochs", "1", "--eval-every", "0", "--quiet", "--out", nbd.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(t.status.success(), "{}", String::from_utf8_lossy(&t.stderr));
+    let spec: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(nbd.join("spec.json")).unwrap()).unwrap();
+    assert_eq!(spec["model"]["kind"]["Mlp"]["obs_dim"].as_u64(), Some(22), "{spec}");
+    assert_eq!((spec["env"]["nbd_dist"].as_f64(), spec["env"]["max_nbd_entities"].as_u64()), (Some(0.5), Some(8)));
+    let _ = std::fs::remove_dir_all(&nbd);
 
     let png = out.join("curves.png");
     let p = trainer().args(["plot", o, "--out", png.to_str().unwrap()]).output().unwrap();
