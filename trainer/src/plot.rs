@@ -110,19 +110,32 @@ fn draw_panel(
     Ok(())
 }
 
+/// The metrics of `runs`; an error naming `whose` ("a run", "a run of GROUP") when one
+/// has no lines yet.
+fn read_runs(runs: &[PathBuf], whose: &str) -> Result<Vec<Vec<MetricsLine>>, String> {
+    let data: Vec<Vec<MetricsLine>> = runs.iter().map(|r| read_metrics(r)).collect::<Result<_, _>>()?;
+    if data.iter().any(|d| d.is_empty()) {
+        return Err(format!("plot: {whose} has no metrics yet"));
+    }
+    Ok(data)
+}
+
+/// The white 1200 x 500 PNG canvas of `out`, with the built-in font registered.
+fn canvas(out: &Path) -> Result<DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>, String> {
+    plotters::style::register_font("sans-serif", FontStyle::Normal, FONT)
+        .map_err(|_| "plot: cannot load the built-in font".to_string())?;
+    let root = BitMapBackend::new(out, (1200, 500)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    Ok(root)
+}
+
 /// Writes the learning curves of `runs` (run folders; several = several seeds) to `out` (PNG).
 pub fn plot(runs: &[PathBuf], out: &Path) -> Result<(), String> {
     if runs.is_empty() {
         return Err("plot: give at least one run folder".into());
     }
-    let data: Vec<Vec<MetricsLine>> = runs.iter().map(|r| read_metrics(r)).collect::<Result<_, _>>()?;
-    if data.iter().any(|d| d.is_empty()) {
-        return Err("plot: a run has no metrics yet".into());
-    }
-    plotters::style::register_font("sans-serif", FontStyle::Normal, FONT)
-        .map_err(|_| "plot: cannot load the built-in font".to_string())?;
-    let root = BitMapBackend::new(out, (1200, 500)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let data = read_runs(runs, "a run")?;
+    let root = canvas(out)?;
     let (left, right) = root.split_horizontally(600);
     let label = format!("{} run(s): mean, min-max band", runs.len());
     let (train_r, k) = binned(curve(&data, |l| Some(l.train_reward as f64)), MAX_POINTS);
@@ -164,41 +177,23 @@ pub fn plot_groups(groups: &[(String, Vec<PathBuf>)], out: &Path) -> Result<(), 
     if groups.is_empty() || groups.iter().any(|(_, r)| r.is_empty()) {
         return Err("plot: give at least one group with at least one run folder".into());
     }
-    let mut data = Vec::with_capacity(groups.len());
-    for (name, runs) in groups {
-        let d: Vec<Vec<MetricsLine>> = runs.iter().map(|r| read_metrics(r)).collect::<Result<_, _>>()?;
-        if d.iter().any(|m| m.is_empty()) {
-            return Err(format!("plot: a run of {name} has no metrics yet"));
-        }
-        data.push(d);
-    }
-    plotters::style::register_font("sans-serif", FontStyle::Normal, FONT)
-        .map_err(|_| "plot: cannot load the built-in font".to_string())?;
-    let root = BitMapBackend::new(out, (1200, 500)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    let data: Vec<_> =
+        groups.iter().map(|(name, runs)| read_runs(runs, &format!("a run of {name}"))).collect::<Result<_, _>>()?;
+    let root = canvas(out)?;
     let (left, right) = root.split_horizontally(600);
-    let mut train = Vec::with_capacity(groups.len());
-    let mut eval = Vec::with_capacity(groups.len());
+    let (mut train, mut eval, mut train_s) = (vec![], vec![], vec![]);
     for (i, ((name, _), d)) in groups.iter().zip(&data).enumerate() {
         let color = PALETTE[i % PALETTE.len()];
         train.push((name.as_str(), binned(curve(d, |l| Some(l.train_reward as f64)), MAX_POINTS).0, color));
         eval.push((name.as_str(), curve(d, |l| l.eval.map(|e| e.reward as f64)), color));
+        train_s.push((name.as_str(), binned(curve(d, |l| Some(l.train_success as f64)), MAX_POINTS).0, color));
     }
     let seeds = data.iter().map(|d| d.len()).max().unwrap_or(0);
     draw_panel(&left, &format!("training reward (up to {seeds} seeds: mean, min-max)"), "episode team reward", &train)?;
     if eval.iter().all(|c| !c.1.x.is_empty()) {
         draw_panel(&right, "greedy evaluation reward", "episode team reward", &eval)?;
     } else {
-        let s: Vec<_> = groups
-            .iter()
-            .zip(&data)
-            .enumerate()
-            .map(|(i, ((name, _), d))| {
-                let c = binned(curve(d, |l| Some(l.train_success as f64)), MAX_POINTS).0;
-                (name.as_str(), c, PALETTE[i % PALETTE.len()])
-            })
-            .collect();
-        draw_panel(&right, "training success rate", "S %", &s)?;
+        draw_panel(&right, "training success rate", "S %", &train_s)?;
     }
     root.present().map_err(|e| format!("{}: {e}", out.display()))?;
     Ok(())

@@ -245,12 +245,13 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
         b.finish_and_clear();
     }
     algo.finish();
+    let seconds = start.elapsed().as_secs_f64();
     Ok(TrainOutcome {
         algorithm: algo,
         iterations: iteration,
         env_steps: iteration * per_iter,
-        seconds: start.elapsed().as_secs_f64(),
-        run_seconds: time_before + start.elapsed().as_secs_f64(),
+        seconds,
+        run_seconds: time_before + seconds,
     })
 }
 
