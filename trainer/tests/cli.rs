@@ -47,6 +47,12 @@ fn bad_input_exits_2_naming_the_problem() {
     let (c, e) = run_err(&["train", "--model", "rmappo", "--obs-mode", "nbd", "--nbd-dist", "0", "--out", o]);
     assert_eq!(c, 2, "{e}");
     assert!(e.contains("nbd_dist"), "{e}");
+    let (c, e) = run_err(&["train", "--model", "rmappo", "--max-nbd-entities", "8", "--out", o]);
+    assert_eq!(c, 2, "{e}");
+    assert!(e.contains("--obs-mode nbd"), "{e}");
+    let (c, e) = run_err(&["train", "--obs-mode", "nbd", "--nbd-dist", "0.5", "--out", o]);
+    assert_eq!(c, 2, "{e}");
+    assert!(e.contains("--nbd-dist"), "{e}");
     let (c, e) = run_err(&["train", "--model", "rmappo", "--gnn-layers", "3", "--out", o]);
     assert_eq!(c, 2, "{e}");
     assert!(e.contains("--gnn-layers"), "{e}");
