@@ -383,7 +383,7 @@ pub fn table(ds: &[Diagnosis]) -> String {
     row("  en route", &|d| format!("{:.1}", d.agent_col_en_route));
     row("obstacle overlaps per episode", &|d| format!("{:.1}", d.obstacle_col));
     row("  of them near the agent's goal", &|d| format!("{:.1}", d.obstacle_col_at_goal));
-    row("overlaps after the first 5 steps (of #col)", &|d| format!("{:.1}", d.col_by_early_step.iter().sum::<f32>()));
+    row("overlaps in steps 1-5 (of #col)", &|d| format!("{:.1}", d.col_by_early_step.iter().sum::<f32>()));
     out += "(in parentheses: the same share over all agents' goals)\n";
     out
 }
