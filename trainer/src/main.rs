@@ -543,13 +543,6 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
         (_, Some(kind)) => Method::OffPolicy(kind, mode),
         _ => Method::Rmappo(mode),
     };
-    if (a.world.nbd_dist.is_some() || a.world.max_nbd_entities.is_some())
-        && (method == Method::Informarl || mode != ObsMode::Neighbourhood)
-    {
-        return Err(Usage(
-            "--nbd-dist and --max-nbd-entities shape the neighbourhood observation: pass --obs-mode nbd with a flat model (rmappo or an off-policy one)".into(),
-        ));
-    }
     // The preset's run, then the command line's overrides.
     let mut spec = recipe::spec(task, a.world.agents, method, a.preset, a.seed).map_err(Usage)?;
     apply_world_args(&a.world, &mut spec.env)?;
@@ -627,6 +620,13 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
         oc.validate().map_err(Usage)?;
     } else if a.share_policy.is_some() || a.buffer_size.is_some() || a.batch_size.is_some() {
         return Err(Usage("--share-policy, --buffer-size and --batch-size set the off-policy baselines only".into()));
+    }
+    if (a.world.nbd_dist.is_some() || a.world.max_nbd_entities.is_some())
+        && spec.source != ObsSource::Flat(ObsMode::Neighbourhood)
+    {
+        return Err(Usage(
+            "--nbd-dist and --max-nbd-entities shape the neighbourhood observation: pass --obs-mode nbd with a flat model (rmappo or an off-policy one)".into(),
+        ));
     }
     if spec.source == ObsSource::Graph {
         let m = &mut spec.model;
