@@ -122,7 +122,9 @@ pub enum Preset {
     /// Trained once, run with any number of agents: the fast setting with the
     /// mean in layer 0, obstacles drawn from 0..10 per episode and a training
     /// collision penalty of 10 that also applies to near misses (margin 0.04),
-    /// 2M env-steps with up to 3 agents (the authors' 5M with more; trainer/SCALING.md).
+    /// 2M env-steps with up to 3 agents (the authors' 5M with more); then, in
+    /// `trainer train`, a refinement stage of 1M env-steps with 7 agents
+    /// (trainer/SCALING.md, section 4).
     Transfer,
 }
 

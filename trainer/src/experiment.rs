@@ -64,7 +64,9 @@ pub struct Options {
     pub seeds: u64,
     /// Output folder.
     pub out: PathBuf,
-    /// Settings of every job (`--preset transfer`: the transfer recipe for every n).
+    /// Settings of every job (`--preset transfer`: the transfer recipe for every n, its
+    /// first stage only: a job trained with n agents is a row of the paper's table, and
+    /// `trainer train`'s refinement with 7 agents would change that n).
     pub preset: Preset,
     /// Env-step budget of every job (default: the preset's for the job's N).
     pub env_steps: Option<u64>,

@@ -9,6 +9,7 @@
 //! - [`ppo`]: the update (epochs of recurrent minibatches, clip, Adam);
 //! - [`algo`]: the algorithm seam; [`mappo`]: MAPPO behind it; [`offpolicy`]: MADDPG, MATD3, QMIX, VDN behind it;
 //! - [`run`]: a training run with metrics, checkpoints and resume, for any algorithm; [`ckpt`] MAPPO's files;
+//! - [`stages`]: a run of two stages (the transfer preset's refinement) in one command;
 //! - [`eval`]: greedy evaluation and the paper's table; [`plot`]: learning curves;
 //! - [`render`]: one greedy episode as GIF frames;
 //! - [`diagnose`]: what changes inside a policy and its episodes as the agent count grows;
@@ -35,5 +36,6 @@ pub mod recipe;
 pub mod render;
 pub mod rollout;
 pub mod run;
+pub mod stages;
 pub mod swarm_collect;
 pub mod valuenorm;

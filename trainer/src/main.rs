@@ -10,7 +10,8 @@ use trainer::eval::evaluate;
 use trainer::gae::TimeLimit;
 use trainer::model::ObsSource;
 use trainer::recipe::{self, Method};
-use trainer::run::{train, CollectorKind, RunOptions, TrainError};
+use trainer::run::{CollectorKind, RunOptions, TrainError};
+use trainer::stages::{first_stage_dir, has_checkpoints, train_staged, Refine};
 use world_server::MetricsSummary;
 use world_server::{EnvConfig, MarginShape, ObsMode, Task};
 
@@ -218,12 +219,26 @@ struct WorldArgs {
 struct TrainArgs {
     #[command(flatten)]
     world: WorldArgs,
-    /// Settings preset: the authors' (paper), our faster one (fast), or the transfer recipe (transfer).
+    /// Settings preset: the authors' (paper), our faster one (fast), or the transfer recipe
+    /// (transfer: 2M env-steps with 3 agents, then a refinement stage of 1M with 7; see
+    /// --refine-env-steps).
     #[arg(long, value_enum, default_value_t = Preset::Paper)]
     preset: Preset,
     /// Stop once a periodic greedy evaluation (see --eval-every) reaches this success rate (%).
+    /// In a run with a refinement stage it ends the first stage.
     #[arg(long)]
     stop_at_success: Option<f32>,
+    /// Env-steps of the refinement stage that follows the first (InforMARL only): the
+    /// first stage's weights trained on with --refine-agents agents, a fresh optimiser,
+    /// both learning rates decaying to 0 and the near-miss charge against obstacles
+    /// waived at the goal. Default: the transfer preset's 1000000; none with the other
+    /// presets. 0: no refinement (the transfer preset's first stage alone). The first
+    /// stage lands in OUT/stage-1, the refined policy in OUT.
+    #[arg(long)]
+    refine_env_steps: Option<u64>,
+    /// Agents per world in the refinement stage (default 7).
+    #[arg(long)]
+    refine_agents: Option<usize>,
     /// Environment-step budget (default: the authors' 2e6 for N <= 3, 5e6 above).
     #[arg(long)]
     env_steps: Option<u64>,
@@ -367,7 +382,8 @@ struct ExperimentArgs {
     /// Output folder (default: experiments/NAME).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Settings of every job (paper, fast, or transfer: the transfer recipe for every n).
+    /// Settings of every job (paper, fast, or transfer: the transfer recipe for every n,
+    /// without `trainer train`'s refinement stage, which would change the n trained with).
     #[arg(long, value_enum, default_value_t = Preset::Fast)]
     preset: Preset,
     /// Env-step budget of every job (default: the preset's for the job's agent count).
@@ -664,20 +680,21 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
         spec.model = policy::ModelConfig::mlp(probe.obs_dim(mode), spec.env.agents);
     }
     let (env, tc, source) = (spec.env.clone(), spec.train.clone(), spec.source);
+    let refine = refinement(&a, &spec)?;
 
     let out = match (&a.out, a.resume) {
         (Some(o), _) => o.clone(),
         (None, true) => return Err(Usage("--resume needs --out RUN_FOLDER".into())),
         (None, false) => default_out(&a.world.task, env.agents, a.seed),
     };
-    if !a.resume && out.join("checkpoints").read_dir().map(|mut d| d.next().is_some()).unwrap_or(false) {
+    if !a.resume && (has_checkpoints(&out) || has_checkpoints(&first_stage_dir(&out))) {
         return Err(Usage(format!(
             "{} already holds a run; pass --resume to continue it, or another --out",
             out.display()
         )));
     }
     eprintln!(
-        "training {} on {} with {} agents, obstacles {}..={}, {} worlds, {} env-steps -> {}",
+        "training {} on {} with {} agents, obstacles {}..={}, {} worlds, {} env-steps{} -> {}",
         if source == ObsSource::Graph {
             "InforMARL"
         } else if spec.algorithm.is_off_policy() {
@@ -691,6 +708,9 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
         env.obstacles_max,
         tc.worlds,
         tc.env_steps,
+        refine
+            .map(|r| format!(", then a refinement with {} agents for {} env-steps", r.agents, r.env_steps))
+            .unwrap_or_default(),
         out.display()
     );
     let opts = RunOptions {
@@ -701,7 +721,7 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
         collector: a.collector,
         init_from: a.init_from.clone(),
     };
-    let done = match train(&spec, &opts) {
+    let (done, first_stage) = match train_staged(&spec, refine.as_ref(), &opts) {
         Ok(d) => d,
         Err(TrainError::Invalid(m)) => return Err(Usage(m)),
         Err(e) => {
@@ -709,13 +729,23 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
             std::process::exit(1);
         }
     };
+    if let Some(f) = first_stage {
+        eprintln!(
+            "stage 1: {} iterations, {} env-steps in {:.1} s; stage 2 (refinement): {} iterations, {} env-steps in {:.1} s",
+            f.iterations, f.env_steps, f.seconds, done.iterations, done.env_steps, done.run_seconds
+        );
+    }
+    let (env_steps, seconds) = match first_stage {
+        Some(f) => (f.env_steps + done.env_steps, f.seconds + done.run_seconds),
+        None => (done.env_steps, done.run_seconds),
+    };
     eprintln!(
-        "trained {} iterations, {} env-steps in {:.1} s ({:.0} env-steps/s); evaluating {} greedy episodes",
-        done.iterations,
-        done.env_steps,
-        done.run_seconds,
-        done.env_steps as f64 / done.run_seconds.max(1e-9),
-        a.eval_episodes
+        "trained {} env-steps in {:.1} s ({:.0} env-steps/s); evaluating {} greedy episodes with {} agents",
+        env_steps,
+        seconds,
+        env_steps as f64 / seconds.max(1e-9),
+        a.eval_episodes,
+        env.agents
     );
     let rep = done.algorithm.evaluate(&env.with_paper_reward(), a.eval_episodes, a.seed, a.threads).map_err(Usage)?;
     let _ = trainer::run::write_atomic(&out.join("eval.json"), serde_json::to_string_pretty(&rep).unwrap().as_bytes());
@@ -725,6 +755,24 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
         rep.row(&format!("{} N={} M={}..{}", a.world.task, env.agents, env.obstacles_min, env.obstacles_max))
     );
     Ok(())
+}
+
+/// The refinement stage of a `trainer train` run: the preset's (InforMARL only) with
+/// the command line's changes; None for none.
+fn refinement(a: &TrainArgs, spec: &trainer::run::RunSpec) -> Result<Option<Refine>, Usage> {
+    let graph = spec.source == ObsSource::Graph && spec.model.critic_concat_agents.is_none();
+    let asked = a.refine_env_steps.is_some() || a.refine_agents.is_some();
+    let base = if graph { a.preset.refine() } else { None };
+    if a.refine_env_steps == Some(0) || (base.is_none() && !asked) {
+        return Ok(None);
+    }
+    let base = base.unwrap_or(trainer::stages::TRANSFER_REFINE);
+    let r = Refine {
+        agents: a.refine_agents.unwrap_or(base.agents),
+        env_steps: a.refine_env_steps.unwrap_or(base.env_steps),
+    };
+    r.check(spec).map_err(|e| Usage(format!("--refine-env-steps/--refine-agents: {e}")))?;
+    Ok(Some(r))
 }
 
 /// The world an evaluation runs in: the training world with the paper's reward and

@@ -18,6 +18,28 @@ pub fn read_metrics(run: &Path) -> Result<Vec<MetricsLine>, String> {
         .collect()
 }
 
+/// Reads a run folder's metrics over all its stages: a run with a refinement stage
+/// ([`crate::stages`]) keeps its first stage in `stage-1/`; its lines come first, and
+/// the refinement's follow with their iterations, env-steps and times counted on from
+/// the first stage's last line. A run of one stage, or a file: [`read_metrics`].
+pub fn read_run_metrics(run: &Path) -> Result<Vec<MetricsLine>, String> {
+    let first = crate::stages::first_stage_dir(run);
+    if !run.is_dir() || !first.join("metrics.jsonl").is_file() {
+        return read_metrics(run);
+    }
+    let mut lines = read_metrics(&first)?;
+    let (it, steps, t) = lines.last().map(|l| (l.iteration, l.env_steps, l.time_s)).unwrap_or_default();
+    if run.join("metrics.jsonl").is_file() {
+        lines.extend(read_metrics(run)?.into_iter().map(|mut l| {
+            l.iteration += it;
+            l.env_steps += steps;
+            l.time_s += t;
+            l
+        }));
+    }
+    Ok(lines)
+}
+
 /// One curve: mean, min and max over runs at each env-step count present in all runs.
 pub struct Curve {
     /// Environment steps.
@@ -113,7 +135,7 @@ fn draw_panel(
 /// The metrics of `runs`; an error naming `whose` ("a run", "a run of GROUP") when one
 /// has no lines yet.
 fn read_runs(runs: &[PathBuf], whose: &str) -> Result<Vec<Vec<MetricsLine>>, String> {
-    let data: Vec<Vec<MetricsLine>> = runs.iter().map(|r| read_metrics(r)).collect::<Result<_, _>>()?;
+    let data: Vec<Vec<MetricsLine>> = runs.iter().map(|r| read_run_metrics(r)).collect::<Result<_, _>>()?;
     if data.iter().any(|d| d.is_empty()) {
         return Err(format!("plot: {whose} has no metrics yet"));
     }

@@ -5,6 +5,7 @@ use crate::algo::AlgorithmKind;
 use crate::config::Preset;
 use crate::model::ObsSource;
 use crate::run::RunSpec;
+use crate::stages::{Refine, TRANSFER_REFINE};
 use policy::{Layer0Agg, ModelConfig};
 use world_server::{EnvConfig, ObsMode, Task};
 
@@ -87,6 +88,12 @@ impl Preset {
             env.collision_margin = TRANSFER_COLLISION_MARGIN;
             model.layer0_agg = Layer0Agg::Mean;
         }
+    }
+
+    /// The refinement stage that follows the preset's run ([`crate::stages`]):
+    /// [`TRANSFER_REFINE`] for `Transfer`, none for the others.
+    pub fn refine(self) -> Option<Refine> {
+        (self == Preset::Transfer).then_some(TRANSFER_REFINE)
     }
 }
 

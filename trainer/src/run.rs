@@ -96,12 +96,17 @@ pub struct TrainOutcome {
     pub algorithm: Box<dyn Algorithm>,
     /// Iterations done.
     pub iterations: u64,
+    /// Iterations done by this invocation (the rest were done before a resume).
+    pub iterations_here: u64,
     /// Environment steps done.
     pub env_steps: u64,
     /// Wall-clock seconds of this invocation.
     pub seconds: f64,
     /// Wall-clock seconds of the whole run, across resumes (the `time_s` of its last line).
     pub run_seconds: f64,
+    /// Whether the run is over: its budget spent or its `stop_at_success` goal met (not
+    /// stopped by `max_iterations`).
+    pub finished: bool,
 }
 
 fn io(e: impl std::fmt::Display, what: &Path) -> TrainError {
@@ -116,7 +121,8 @@ pub struct RunOptions {
     pub out: PathBuf,
     /// Continue from the latest checkpoint in `out`.
     pub resume: bool,
-    /// Show a progress bar (else a line every few iterations when stderr is not a terminal).
+    /// Show progress: a bar on a terminal, else a line every 10 iterations and at each
+    /// evaluation (false: nothing).
     pub progress: bool,
     /// Stop after this many iterations of this invocation (tests; None: run to the budget).
     pub max_iterations: Option<u64>,
@@ -188,9 +194,11 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
     let start_iter = iteration;
     let bar = progress_bar(opts.progress, total_iters, iteration);
     let eval_env = spec.env.with_paper_reward();
+    let mut finished = true;
     while iteration < total_iters {
         if let Some(max) = opts.max_iterations {
             if iteration - start_iter >= max {
+                finished = false;
                 break;
             }
         }
@@ -220,7 +228,9 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
             metrics.flush().map_err(|e| io(e, &metrics_path))?;
             algo.save(out, iteration, iteration * per_iter)?;
         }
-        report_progress(&bar, &line, total_iters, start.elapsed().as_secs_f64(), iteration - start_iter);
+        if opts.progress {
+            report_progress(&bar, &line, total_iters, start.elapsed().as_secs_f64(), iteration - start_iter);
+        }
         if let (Some(goal), Some(e)) = (cfg.stop_at_success, line.eval) {
             if e.s >= goal {
                 if iteration % cfg.checkpoint_every as u64 != 0 {
@@ -249,9 +259,11 @@ pub fn train(spec: &RunSpec, opts: &RunOptions) -> Result<TrainOutcome, TrainErr
     Ok(TrainOutcome {
         algorithm: algo,
         iterations: iteration,
+        iterations_here: iteration - start_iter,
         env_steps: iteration * per_iter,
         seconds,
         run_seconds: time_before + seconds,
+        finished,
     })
 }
 

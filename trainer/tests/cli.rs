@@ -266,3 +266,105 @@ fn compare_runs_chosen_off_policy_rows_and_names_an_unknown_method() {
     assert_eq!(std::fs::read_dir(out.join("cells")).unwrap().count(), 2);
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// The newest checkpoint file of a run folder: its name, its safetensors header (a
+/// JSON object, whose key order varies between writes) and a digest of its tensor bytes.
+fn last_checkpoint(run: &std::path::Path) -> (String, serde_json::Value, u64) {
+    use std::hash::{Hash, Hasher};
+    let mut files: Vec<_> = std::fs::read_dir(run.join("checkpoints")).unwrap().map(|e| e.unwrap().path()).collect();
+    files.sort();
+    let p = files.pop().expect("a checkpoint");
+    let bytes = std::fs::read(&p).unwrap();
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    bytes[8 + n..].hash(&mut h);
+    (p.file_name().unwrap().to_string_lossy().into_owned(), header, h.finish())
+}
+
+#[test]
+fn a_staged_run_equals_its_two_commands_and_resumes_across_the_stage_boundary() {
+    // The transfer preset with a small budget: 2 iterations of 3 agents, then a
+    // refinement of 2 iterations with 4 agents.
+    let small = ["--preset", "transfer", "--worlds", "8", "--env-steps", "400", "--eval-every", "0"];
+    let quiet = ["--eval-episodes", "2", "--checkpoint-every", "1", "--quiet"];
+    let staged = tmp("staged");
+    let t = trainer()
+        .args(["train"])
+        .args(small)
+        .args(quiet)
+        .args(["--refine-env-steps", "400", "--refine-agents", "4", "--out", staged.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&t.stderr);
+    assert!(t.status.success(), "{err}");
+    assert!(err.contains("then a refinement with 4 agents for 400 env-steps"), "{err}");
+    assert!(err.contains("stage 1: 2 iterations, 400 env-steps"), "{err}");
+    let spec: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(staged.join("spec.json")).unwrap()).unwrap();
+    assert_eq!(spec["env"]["agents"].as_u64(), Some(4), "{spec}");
+    assert_eq!(spec["env"]["margin_waived_at_goal"].as_bool(), Some(true), "{spec}");
+    assert_eq!(spec["train"]["lr_decay"].as_bool(), Some(true), "{spec}");
+    // The whole run's curve: stage 1's lines, then the refinement's counted on.
+    let lines = trainer::plot::read_run_metrics(&staged).unwrap();
+    let seen: Vec<(u64, u64, usize)> = lines.iter().map(|l| (l.iteration, l.env_steps, l.agents)).collect();
+    assert_eq!(seen, [(1, 200, 3), (2, 400, 3), (3, 600, 4), (4, 800, 4)]);
+    assert!(lines.windows(2).all(|w| w[1].time_s >= w[0].time_s), "time runs on across the stages");
+
+    // The same as two commands: the first stage alone, then --init-from it.
+    let one = tmp("stage-one");
+    let two = tmp("stage-two");
+    let t = trainer()
+        .args(["train"])
+        .args(small)
+        .args(quiet)
+        .args(["--refine-env-steps", "0", "--out", one.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(t.status.success(), "{}", String::from_utf8_lossy(&t.stderr));
+    let t = trainer()
+        .args(["train"])
+        .args(small)
+        .args(quiet)
+        .args(["--refine-env-steps", "0", "--agents", "4", "--margin-waived-at-goal", "--lr-decay"])
+        .args(["--init-from", one.to_str().unwrap(), "--out", two.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(t.status.success(), "{}", String::from_utf8_lossy(&t.stderr));
+    assert_eq!(last_checkpoint(&staged.join("stage-1")), last_checkpoint(&one), "stage 1 = the first command");
+    let want = last_checkpoint(&two);
+    assert_eq!(last_checkpoint(&staged), want, "stage 2 = the second command");
+
+    // Stopped after 1 iteration (in stage 1), then after 2 more (across the boundary),
+    // then resumed to the end: the same policy.
+    let cut = tmp("staged-cut");
+    let run = |extra: &[&str]| {
+        let t = trainer()
+            .args(["train"])
+            .args(small)
+            .args(quiet)
+            .args(["--refine-env-steps", "400", "--refine-agents", "4", "--out", cut.to_str().unwrap()])
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(t.status.success(), "{}", String::from_utf8_lossy(&t.stderr));
+        String::from_utf8_lossy(&t.stderr).into_owned()
+    };
+    run(&["--max-iterations", "1"]);
+    assert!(!cut.join("spec.json").exists(), "stopped in stage 1: no refinement begun");
+    run(&["--resume", "--max-iterations", "2"]);
+    let err = run(&["--resume"]);
+    assert!(!err.contains("stage 1 of 2"), "stage 1 was over and is not run again: {err}");
+    assert_eq!(last_checkpoint(&cut), want);
+    // The folder without --resume is refused, as a run of one stage is.
+    let (c, e) = run_err(&["train", "--preset", "transfer", "--out", cut.to_str().unwrap()]);
+    assert_eq!(c, 2, "{e}");
+    assert!(e.contains("already holds a run"), "{e}");
+    // A refinement of a flat-observation network is refused.
+    let (c, e) = run_err(&["train", "--model", "rmappo", "--refine-env-steps", "400", "--out", cut.to_str().unwrap()]);
+    assert_eq!(c, 2, "{e}");
+    assert!(e.contains("only InforMARL's graph network"), "{e}");
+    for d in [staged, one, two, cut] {
+        let _ = std::fs::remove_dir_all(&d);
+    }
+}

@@ -1,0 +1,165 @@
+//! A run of two stages in one command: the run its spec asks for, then a
+//! refinement ([`Refine`]) that starts from the weights the first stage ended
+//! with, as `trainer train --init-from FIRST_RUN ...` would.
+//!
+//! Folder layout of a run `DIR` with a refinement: `DIR/stage-1/` is the first
+//! stage, a whole run folder of its own (spec, metrics, checkpoints); `DIR`
+//! itself is the refinement's run folder, so `DIR`'s latest checkpoint is the
+//! policy the run ends with and `trainer eval --checkpoint DIR` evaluates it.
+//!
+//! Each stage is [`crate::run::train`] unchanged, so a staged run computes
+//! exactly what the two commands compute one after the other (the test
+//! `a_staged_run_equals_its_two_commands` checks it byte for byte), and each
+//! stage resumes as any run does. The refinement starts once the first stage is
+//! over: `DIR/spec.json` is written when it starts, which marks the first stage
+//! done for a resume.
+
+use crate::model::ObsSource;
+use crate::run::{train, MetricsLine, RunOptions, RunSpec, TrainError, TrainOutcome};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// The second stage of a run: more training from the first stage's weights with
+/// `agents` agents, a fresh optimiser, both learning rates decaying linearly to 0
+/// over its `env_steps`, and the near-miss charge against obstacles waived for an
+/// agent at its goal (`EnvConfig::margin_waived_at_goal`); everything else as the
+/// first stage. trainer/SCALING.md, section 4, has the runs that chose it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Refine {
+    /// Agents per world in the refinement.
+    pub agents: usize,
+    /// Its env-step budget.
+    pub env_steps: u64,
+}
+
+/// The transfer preset's refinement: 1M env-steps with 7 agents.
+pub const TRANSFER_REFINE: Refine = Refine { agents: 7, env_steps: 1_000_000 };
+
+/// The first stage's folder inside a staged run's folder.
+pub fn first_stage_dir(out: &Path) -> PathBuf {
+    out.join("stage-1")
+}
+
+impl Refine {
+    /// The refinement's spec: `first` with this agent count and budget, the
+    /// learning-rate decay, the waiver at the goal, and no early stop (the first
+    /// stage's policy may already meet a `stop_at_success` goal).
+    pub fn spec(&self, first: &RunSpec) -> RunSpec {
+        let mut s = first.clone();
+        s.env.agents = self.agents;
+        s.env.margin_waived_at_goal = true;
+        s.train.lr_decay = true;
+        s.train.env_steps = self.env_steps;
+        s.train.stop_at_success = None;
+        s
+    }
+
+    /// Why `first` cannot be refined, if it cannot: the refinement changes the agent
+    /// count, which only InforMARL's graph network (with its graph critic) allows.
+    pub fn check(&self, first: &RunSpec) -> Result<(), String> {
+        if self.agents == 0 {
+            return Err("the refinement needs at least 1 agent".into());
+        }
+        if first.source != ObsSource::Graph || first.model.critic_concat_agents.is_some() {
+            return Err(
+                "a refinement stage changes the agent count, which only InforMARL's graph network allows".into()
+            );
+        }
+        if self.env_steps < first.train.batch_world_steps() as u64 {
+            return Err(format!(
+                "the refinement's budget ({} env-steps) is less than one iteration ({} env-steps)",
+                self.env_steps,
+                first.train.batch_world_steps()
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Whether run folder `dir` holds any checkpoint file.
+pub fn has_checkpoints(dir: &Path) -> bool {
+    dir.join("checkpoints").read_dir().map(|mut d| d.next().is_some()).unwrap_or(false)
+}
+
+/// The last line of a run folder's metrics.jsonl.
+fn last_line(dir: &Path) -> Option<MetricsLine> {
+    let text = std::fs::read_to_string(dir.join("metrics.jsonl")).ok()?;
+    text.lines().rev().find_map(|l| serde_json::from_str(l).ok())
+}
+
+/// What one stage of a staged run did (in all its invocations).
+#[derive(Clone, Copy, Debug)]
+pub struct StageDone {
+    /// Iterations of the stage.
+    pub iterations: u64,
+    /// Env-steps of the stage.
+    pub env_steps: u64,
+    /// Wall-clock seconds of the stage across resumes.
+    pub seconds: f64,
+}
+
+/// Trains `first` into `opts.out` and, when `refine` is given, refines it there
+/// (first stage in [`first_stage_dir`]). Returns the outcome of the last stage
+/// that ran and what the first stage did, when it had a folder of its own. A
+/// first stage stopped short (`max_iterations`) returns without refining.
+pub fn train_staged(
+    first: &RunSpec,
+    refine: Option<&Refine>,
+    opts: &RunOptions,
+) -> Result<(TrainOutcome, Option<StageDone>), TrainError> {
+    let Some(refine) = refine else { return train(first, opts).map(|o| (o, None)) };
+    refine.check(first).map_err(TrainError::Invalid)?;
+    let out = &opts.out;
+    let stage1 = first_stage_dir(out);
+    if !opts.resume && (has_checkpoints(&stage1) || has_checkpoints(out)) {
+        return Err(TrainError::Invalid(format!(
+            "{} already holds a run; pass --resume to continue it, or another --out",
+            out.display()
+        )));
+    }
+    let refining = opts.resume && out.join("spec.json").is_file();
+    if refining && !stage1.is_dir() {
+        return Err(TrainError::Invalid(format!(
+            "--resume: {} holds a run of one stage (no stage-1/); resume it without the refinement \
+             (--refine-env-steps 0)",
+            out.display()
+        )));
+    }
+    let mut done_here = 0;
+    let first_done = if refining {
+        let l = last_line(&stage1).unwrap_or_default();
+        StageDone { iterations: l.iteration, env_steps: l.env_steps, seconds: l.time_s }
+    } else {
+        eprintln!("stage 1 of 2 -> {}", stage1.display());
+        let o1 = RunOptions {
+            out: stage1.clone(),
+            resume: opts.resume && has_checkpoints(&stage1),
+            progress: opts.progress,
+            max_iterations: opts.max_iterations,
+            collector: opts.collector,
+            init_from: opts.init_from.clone(),
+        };
+        let o = train(first, &o1)?;
+        if !o.finished {
+            return Ok((o, None));
+        }
+        done_here = o.iterations_here;
+        StageDone { iterations: o.iterations, env_steps: o.env_steps, seconds: o.run_seconds }
+    };
+    let second = refine.spec(first);
+    eprintln!(
+        "stage 2 of 2: refining with {} agents, {} env-steps, learning rates decaying to 0 -> {}",
+        refine.agents,
+        refine.env_steps,
+        out.display()
+    );
+    let o2 = RunOptions {
+        out: out.clone(),
+        resume: has_checkpoints(out),
+        progress: opts.progress,
+        max_iterations: opts.max_iterations.map(|m| m.saturating_sub(done_here)),
+        collector: opts.collector,
+        init_from: Some(stage1),
+    };
+    train(&second, &o2).map(|o| (o, Some(first_done)))
+}
