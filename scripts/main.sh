@@ -1,14 +1,15 @@
 #!/usr/bin/env bash
 # The main job on built-in defaults: builds the workspace, trains InforMARL on the
-# Target task with 3 agents and the transfer recipe (`--preset transfer`: the mean
-# in layer 0, obstacles drawn from 0..10 per episode, near misses penalised in
-# training, 2M env-steps; trainer/SCALING.md), prints
+# Target task with the transfer recipe (`--preset transfer`: the mean in layer 0,
+# obstacles drawn from 0..10 per episode, near misses penalised in training, 2M
+# env-steps with 3 agents, then a refinement of 1M with 7; trainer/SCALING.md), prints
 # its evaluation table, then evaluates the same policy with 3, 7, 10 and 15 agents
 # (obstacles 0..10, 100 greedy episodes each), and finally plays 20 episodes with
 # 15 agents both in process and as a swarm (one agent process each over iceoryx2
 # shared memory) and prints both results and the swarm's decentralisation latency.
 #
-#   scripts/main.sh [TRAINER_TRAIN_ARGS...]    e.g. --preset paper (the authors' settings, 2M env-steps)
+#   scripts/main.sh [TRAINER_TRAIN_ARGS...]    e.g. --preset paper (the authors' settings, 2M env-steps),
+#                                              or --refine-env-steps 0 (the recipe's first stage alone)
 #
 # Extra arguments go to `trainer train` (see `trainer train --help`); without a
 # `--preset` the transfer preset is used. The run lands in runs/main-<date>-<time>/.
