@@ -511,7 +511,7 @@ pub fn run(o: &Options) -> Result<(), String> {
     let mut trained_steps = 0u64;
     for (k, j) in todo.iter().enumerate() {
         let dir = runs.join(&j.key);
-        let resume = dir.join("checkpoints").read_dir().map(|mut d| d.next().is_some()).unwrap_or(false);
+        let resume = crate::run::has_checkpoints(&dir);
         eprintln!(
             "[{}/{}] {} {} ({} env-steps){}",
             k + 1,

@@ -11,7 +11,7 @@ use trainer::gae::TimeLimit;
 use trainer::model::ObsSource;
 use trainer::recipe::{self, Method};
 use trainer::run::{CollectorKind, RunOptions, TrainError};
-use trainer::stages::{first_stage_dir, has_checkpoints, train_staged, Refine};
+use trainer::stages::{train_staged, Refine};
 use world_server::MetricsSummary;
 use world_server::{EnvConfig, MarginShape, ObsMode, Task};
 
@@ -687,12 +687,6 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
         (None, true) => return Err(Usage("--resume needs --out RUN_FOLDER".into())),
         (None, false) => default_out(&a.world.task, env.agents, a.seed),
     };
-    if !a.resume && (has_checkpoints(&out) || has_checkpoints(&first_stage_dir(&out))) {
-        return Err(Usage(format!(
-            "{} already holds a run; pass --resume to continue it, or another --out",
-            out.display()
-        )));
-    }
     eprintln!(
         "training {} on {} with {} agents, obstacles {}..={}, {} worlds, {} env-steps{} -> {}",
         if source == ObsSource::Graph {
@@ -760,9 +754,8 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
 /// The refinement stage of a `trainer train` run: the preset's (InforMARL only) with
 /// the command line's changes; None for none.
 fn refinement(a: &TrainArgs, spec: &trainer::run::RunSpec) -> Result<Option<Refine>, Usage> {
-    let graph = spec.source == ObsSource::Graph && spec.model.critic_concat_agents.is_none();
     let asked = a.refine_env_steps.is_some() || a.refine_agents.is_some();
-    let base = if graph { a.preset.refine() } else { None };
+    let base = if trainer::stages::refinable(spec) { a.preset.refine() } else { None };
     if a.refine_env_steps == Some(0) || (base.is_none() && !asked) {
         return Ok(None);
     }

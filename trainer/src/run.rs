@@ -304,6 +304,11 @@ fn truncate_metrics(path: &Path, iteration: u64) -> Result<f64, TrainError> {
     Ok(time_s)
 }
 
+/// Whether run folder `dir` holds any checkpoint file (a run to resume, or not to overwrite).
+pub fn has_checkpoints(dir: &Path) -> bool {
+    dir.join("checkpoints").read_dir().map(|mut d| d.next().is_some()).unwrap_or(false)
+}
+
 /// Writes `bytes` to `path` through a temporary file and a rename, so a kill leaves the old or the new file.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), TrainError> {
     let tmp = path.with_extension("tmp");

@@ -9,13 +9,14 @@
 //!
 //! Each stage is [`crate::run::train`] unchanged, so a staged run computes
 //! exactly what the two commands compute one after the other (the test
-//! `a_staged_run_equals_its_two_commands` checks it byte for byte), and each
+//! `a_staged_run_equals_its_two_commands` checks their checkpoints' headers and
+//! tensor bytes), and each
 //! stage resumes as any run does. The refinement starts once the first stage is
 //! over: `DIR/spec.json` is written when it starts, which marks the first stage
 //! done for a resume.
 
 use crate::model::ObsSource;
-use crate::run::{train, MetricsLine, RunOptions, RunSpec, TrainError, TrainOutcome};
+use crate::run::{has_checkpoints, train, RunOptions, RunSpec, TrainError, TrainOutcome};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -40,6 +41,12 @@ pub fn first_stage_dir(out: &Path) -> PathBuf {
     out.join("stage-1")
 }
 
+/// Whether a run of `spec` can be refined with another agent count: InforMARL's graph
+/// network with its graph critic (an MLP's input or a concatenated-observation critic fixes N).
+pub fn refinable(spec: &RunSpec) -> bool {
+    spec.source == ObsSource::Graph && spec.model.critic_concat_agents.is_none()
+}
+
 impl Refine {
     /// The refinement's spec: `first` with this agent count and budget, the
     /// learning-rate decay, the waiver at the goal, and no early stop (the first
@@ -60,7 +67,7 @@ impl Refine {
         if self.agents == 0 {
             return Err("the refinement needs at least 1 agent".into());
         }
-        if first.source != ObsSource::Graph || first.model.critic_concat_agents.is_some() {
+        if !refinable(first) {
             return Err(
                 "a refinement stage changes the agent count, which only InforMARL's graph network allows".into()
             );
@@ -76,17 +83,6 @@ impl Refine {
     }
 }
 
-/// Whether run folder `dir` holds any checkpoint file.
-pub fn has_checkpoints(dir: &Path) -> bool {
-    dir.join("checkpoints").read_dir().map(|mut d| d.next().is_some()).unwrap_or(false)
-}
-
-/// The last line of a run folder's metrics.jsonl.
-fn last_line(dir: &Path) -> Option<MetricsLine> {
-    let text = std::fs::read_to_string(dir.join("metrics.jsonl")).ok()?;
-    text.lines().rev().find_map(|l| serde_json::from_str(l).ok())
-}
-
 /// What one stage of a staged run did (in all its invocations).
 #[derive(Clone, Copy, Debug)]
 pub struct StageDone {
@@ -99,7 +95,8 @@ pub struct StageDone {
 }
 
 /// Trains `first` into `opts.out` and, when `refine` is given, refines it there
-/// (first stage in [`first_stage_dir`]). Returns the outcome of the last stage
+/// (first stage in [`first_stage_dir`]). Without `opts.resume` a folder that holds
+/// checkpoints (of either stage) is refused rather than overwritten. Returns the outcome of the last stage
 /// that ran and what the first stage did, when it had a folder of its own. A
 /// first stage stopped short (`max_iterations`) returns without refining.
 pub fn train_staged(
@@ -107,16 +104,17 @@ pub fn train_staged(
     refine: Option<&Refine>,
     opts: &RunOptions,
 ) -> Result<(TrainOutcome, Option<StageDone>), TrainError> {
-    let Some(refine) = refine else { return train(first, opts).map(|o| (o, None)) };
-    refine.check(first).map_err(TrainError::Invalid)?;
     let out = &opts.out;
     let stage1 = first_stage_dir(out);
+    // Saved work is never overwritten: a folder with checkpoints, of either stage, needs --resume.
     if !opts.resume && (has_checkpoints(&stage1) || has_checkpoints(out)) {
         return Err(TrainError::Invalid(format!(
             "{} already holds a run; pass --resume to continue it, or another --out",
             out.display()
         )));
     }
+    let Some(refine) = refine else { return train(first, opts).map(|o| (o, None)) };
+    refine.check(first).map_err(TrainError::Invalid)?;
     let refining = opts.resume && out.join("spec.json").is_file();
     if refining && !stage1.is_dir() {
         return Err(TrainError::Invalid(format!(
@@ -125,10 +123,10 @@ pub fn train_staged(
             out.display()
         )));
     }
-    let mut done_here = 0;
-    let first_done = if refining {
-        let l = last_line(&stage1).unwrap_or_default();
-        StageDone { iterations: l.iteration, env_steps: l.env_steps, seconds: l.time_s }
+    // What stage 1 did, and how many of this invocation's iterations it took.
+    let (first_done, done_here) = if refining {
+        let l = crate::plot::read_metrics(&stage1).ok().and_then(|v| v.last().cloned()).unwrap_or_default();
+        (StageDone { iterations: l.iteration, env_steps: l.env_steps, seconds: l.time_s }, 0)
     } else {
         eprintln!("stage 1 of 2 -> {}", stage1.display());
         let o1 = RunOptions {
@@ -143,8 +141,7 @@ pub fn train_staged(
         if !o.finished {
             return Ok((o, None));
         }
-        done_here = o.iterations_here;
-        StageDone { iterations: o.iterations, env_steps: o.env_steps, seconds: o.run_seconds }
+        (StageDone { iterations: o.iterations, env_steps: o.env_steps, seconds: o.run_seconds }, o.iterations_here)
     };
     let second = refine.spec(first);
     eprintln!(
