@@ -75,13 +75,18 @@ fn processes_with_a_checkpoint_equal_the_batched_reference() {
     save(&dir.join("checkpoints/ckpt-000007.safetensors"), &ck).unwrap();
 
     let (s, kk, e) = (seed.to_string(), k.to_string(), episodes.to_string());
+    // Deadlines no step should reach, the world's well above the agents': an
+    // agent's message deadline starts when its packet arrives, after the world's
+    // step deadline started, so with equal deadlines one agent held up for the
+    // whole message deadline (a stalled CI host: once in CI, 2 s at 2 s each)
+    // becomes a missed step and the comparison with the reference cannot hold.
     let w =
-        world(&run, &["--agents", "3", "--worlds", &kk, "--episodes", &e, "--seed", &s, "--step-deadline-ms", "2000"]);
+        world(&run, &["--agents", "3", "--worlds", &kk, "--episodes", &e, "--seed", &s, "--step-deadline-ms", "20000"]);
     // Connect before any agent joins: the world cannot step before, so no transition is missed.
     let mut col = TrainerLink::connect(&Ipc::new(), &run, Duration::from_secs(20)).unwrap();
     let dir_s = dir.to_string_lossy().to_string();
     let agents: Vec<Child> = (0..n)
-        .map(|i| agent(&run, i, &["--checkpoint", &dir_s, "--seed", &s, "--message-deadline-ms", "2000"]))
+        .map(|i| agent(&run, i, &["--checkpoint", &dir_s, "--seed", &s, "--message-deadline-ms", "8000"]))
         .collect();
     let mut got = Vec::new();
     let mut done = 0;
@@ -100,12 +105,14 @@ fn processes_with_a_checkpoint_equal_the_batched_reference() {
     let out = wait_with_deadline(w, Duration::from_secs(30));
     assert!(out.status.success(), "world-server: {}", String::from_utf8_lossy(&out.stderr));
     let rep: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    // Each agent's own account (steps, missing neighbour messages), to tell a
+    // stalled process from a lost message should the world report a fault.
+    let agent_out: Vec<Output> = agents.into_iter().map(|a| wait_with_deadline(a, Duration::from_secs(10))).collect();
+    let accounts: Vec<String> = agent_out.iter().map(|o| String::from_utf8_lossy(&o.stderr).into_owned()).collect();
     assert_eq!(rep["agents"], 3);
-    assert_eq!(rep["faults"].as_array().unwrap().len(), 0, "{rep}");
+    assert_eq!(rep["faults"].as_array().unwrap().len(), 0, "{rep}\nagents:\n{}", accounts.join("\n"));
     assert!(rep["latency_us"]["p50"].as_f64().unwrap() > 0.0);
-    for a in agents {
-        let o = wait_with_deadline(a, Duration::from_secs(10));
-        let err = String::from_utf8_lossy(&o.stderr);
+    for (o, err) in agent_out.iter().zip(&accounts) {
         assert!(o.status.success(), "agent: {err}");
         // Each agent process reports the farthest thing its packets held: within rho.
         let far: f32 = err
