@@ -279,6 +279,12 @@ pub struct AgentReport {
     pub weights_version: u64,
     /// Steps on which a beacons-only round 0 ran (see [`AgentBrain::beacon_round`]).
     pub beacon_rounds: u64,
+    /// Times the agent slept waiting for neighbours' messages: once in every round
+    /// it had to wait in ([`Self::rounds_waited`]), and again after each wake-up
+    /// that still found one missing.
+    pub message_waits: u64,
+    /// Message rounds in which the agent slept at least once.
+    pub rounds_waited: u64,
     /// Largest distance from this agent of anything a packet handed it (tests:
     /// nothing beyond the sensing radius).
     pub max_sensed_distance: f32,
@@ -605,6 +611,7 @@ impl<'a, P: AgentPort, B: AgentBrain> AgentLoop<'a, P, B> {
             // sender that is still valid (a neighbour that skipped the round sends
             // it with its round-1 message).
             let mut announced = false;
+            let mut waited = false;
             loop {
                 let pending: Vec<u16> = union
                     .iter()
@@ -653,6 +660,9 @@ impl<'a, P: AgentPort, B: AgentBrain> AgentLoop<'a, P, B> {
                 }
                 match deadline.remaining() {
                     Some(d) => {
+                        self.report.message_waits += 1;
+                        self.report.rounds_waited += u64::from(!waited);
+                        waited = true;
                         let _ = self.port.wait(d).map_err(AgentError::Ipc)?;
                     }
                     None => {

@@ -126,6 +126,13 @@ fn flow<T: Transport + Default + 'static>(rounds: usize, agents: usize, worlds: 
         assert_eq!(r.steps, episodes * len as u64);
         assert_eq!(r.weights_version, episodes);
         assert_eq!(r.missing_messages, 0);
+        // Each round an agent waited in counts once; every further sleep is a wake-up
+        // that still found a message missing.
+        assert!(r.rounds_waited <= r.steps * rounds as u64, "{r:?}");
+        assert!(r.message_waits >= r.rounds_waited, "{r:?}");
+        if rounds == 0 {
+            assert_eq!(r.message_waits, 0, "{r:?}");
+        }
     }
     // Every episode's metrics came with its last transition (the `world/metrics`
     // samples can be gone once the world server dropped its publisher).
@@ -229,6 +236,11 @@ fn vanished_agent_gets_noops_until_it_rejoins() {
     assert!(kinds.contains(&(2, "rejoined")), "{kinds:?}");
     assert!(report.noop_fills >= (len as u64 - 4) * worlds as u64);
     for a in [a0, a1, replacement.unwrap()] {
-        assert_eq!(a.join().unwrap().unwrap().exit, Some(AgentExit::Shutdown));
+        let r = a.join().unwrap().unwrap();
+        assert_eq!(r.exit, Some(AgentExit::Shutdown));
+        // Giving up on a message means having slept until the deadline in that round.
+        if r.missing_messages > 0 {
+            assert!(r.rounds_waited >= 1 && r.message_waits >= r.rounds_waited, "{r:?}");
+        }
     }
 }
