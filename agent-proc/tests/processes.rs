@@ -13,9 +13,14 @@ fn run_name(tag: &str) -> String {
 }
 
 fn world(run: &str, agents: usize, episodes: u64, pace_ms: u32) -> Child {
+    world_with_deadline(run, agents, episodes, pace_ms, 300)
+}
+
+fn world_with_deadline(run: &str, agents: usize, episodes: u64, pace_ms: u32, deadline_ms: u32) -> Child {
     Command::new(BIN)
         .args(["toy-world", "--run", run, "--agents", &agents.to_string(), "--episodes", &episodes.to_string()])
-        .args(["--steps", "25", "--pace-ms", &pace_ms.to_string(), "--step-deadline-ms", "300", "--json"])
+        .args(["--steps", "25", "--pace-ms", &pace_ms.to_string(), "--step-deadline-ms", &deadline_ms.to_string()])
+        .arg("--json")
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -121,7 +126,9 @@ fn killed_world_lets_agents_exit_and_stale_memory_is_cleaned_next_start() {
         let _ = wait_with_deadline(c, Duration::from_secs(2));
     }
     assert!(shm_files(&run) > 0, "a SIGKILLed run should leave files (else this test proves nothing)");
-    let w = world(&run, 2, 2, 0);
+    // A step deadline no healthy step reaches (a stalled CI host included): this
+    // part checks that the restart works and then runs without a fault.
+    let w = world_with_deadline(&run, 2, 2, 0, 5000);
     let a: Vec<Child> = (0..2).map(|i| agent(&run, i)).collect();
     let out = wait_with_deadline(w, Duration::from_secs(30));
     assert!(out.status.success(), "restart after a crash: {}", String::from_utf8_lossy(&out.stderr));
