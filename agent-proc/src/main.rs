@@ -208,12 +208,13 @@ fn serve(a: ServeArgs) -> ExitCode {
     match report {
         Ok(r) => {
             eprintln!(
-                "agent-proc {agent}: {:?} after {} steps ({} missing neighbour messages, {} waits for messages in {} rounds, goal round on {} steps, weights v{}, farthest sensed {} )",
+                "agent-proc {agent}: {:?} after {} steps ({} missing neighbour messages, {} waits for messages in {} rounds, {} lost wake-ups, goal round on {} steps, weights v{}, farthest sensed {} )",
                 r.exit.unwrap_or(swarm::AgentExit::Shutdown),
                 r.steps,
                 r.missing_messages,
                 r.message_waits,
                 r.rounds_waited,
+                r.lost_wakeups,
                 r.beacon_rounds,
                 r.weights_version,
                 r.max_sensed_distance

@@ -208,6 +208,10 @@ pub struct AgentConfig {
     pub startup_timeout: Duration,
     /// Per step, wait at most this long (from the packet) for neighbours' messages.
     pub message_deadline: Duration,
+    /// While waiting for messages, look again after at most this long even if no
+    /// wake-up came (a sender notifies after each write; this bounds what a lost
+    /// notification costs).
+    pub message_nap: Duration,
     /// With no new packet, wake up this often (to re-announce a join, check the world).
     pub idle_tick: Duration,
     /// With no new packet, check whether the world's process still lives this often
@@ -240,6 +244,7 @@ impl AgentConfig {
             agent,
             startup_timeout: Duration::from_secs(30),
             message_deadline: Duration::from_millis(100),
+            message_nap: Duration::from_millis(20),
             idle_tick: Duration::from_millis(100),
             liveness_interval: Duration::from_secs(1),
             idle_timeout: Duration::from_secs(600),
@@ -285,6 +290,9 @@ pub struct AgentReport {
     pub message_waits: u64,
     /// Message rounds in which the agent slept at least once.
     pub rounds_waited: u64,
+    /// Naps (see [`AgentConfig::message_nap`]) that ended by their timeout with a
+    /// missing message in by then: a wake-up that was lost (or came late).
+    pub lost_wakeups: u64,
     /// Largest distance from this agent of anything a packet handed it (tests:
     /// nothing beyond the sensing radius).
     pub max_sensed_distance: f32,
@@ -612,6 +620,7 @@ impl<'a, P: AgentPort, B: AgentBrain> AgentLoop<'a, P, B> {
             // it with its round-1 message).
             let mut announced = false;
             let mut waited = false;
+            let mut napped_with: Option<usize> = None;
             loop {
                 let pending: Vec<u16> = union
                     .iter()
@@ -643,6 +652,10 @@ impl<'a, P: AgentPort, B: AgentBrain> AgentLoop<'a, P, B> {
                     })
                     .collect();
                 let left = still.len();
+                if let Some(before) = napped_with.take() {
+                    // A message that came in during a nap no wake-up ended.
+                    self.report.lost_wakeups += u64::from(left < before);
+                }
                 if left == 0 {
                     break;
                 }
@@ -663,7 +676,14 @@ impl<'a, P: AgentPort, B: AgentBrain> AgentLoop<'a, P, B> {
                         self.report.message_waits += 1;
                         self.report.rounds_waited += u64::from(!waited);
                         waited = true;
-                        let _ = self.port.wait(d).map_err(AgentError::Ipc)?;
+                        // Naps of at most `message_nap`: should a wake-up be lost, the
+                        // next look comes after a nap, not at the deadline.
+                        let nap = d.min(self.cfg.message_nap);
+                        let t = Instant::now();
+                        let woken = self.port.wait(nap).map_err(AgentError::Ipc)?;
+                        if !woken && t.elapsed() >= nap {
+                            napped_with = Some(left);
+                        }
                     }
                     None => {
                         gave_up = true;

@@ -67,6 +67,10 @@ pub struct WorldConfig {
     pub sensing_radius: f32,
     /// Per step, wait at most this long for the actions of live agents.
     pub step_deadline: Duration,
+    /// While waiting for actions, look again after at most this long even if no
+    /// wake-up came (an agent notifies after sending; this bounds what a lost
+    /// notification costs).
+    pub action_nap: Duration,
     /// Wait at most this long for all N agents to join at the start.
     pub join_timeout: Duration,
     /// Before each episode wait for weights newer than the last (training with the swarm collector).
@@ -84,6 +88,7 @@ impl WorldConfig {
             first_episode: 1,
             sensing_radius: shm_types::DEFAULT_SENSING_RADIUS,
             step_deadline: Duration::from_millis(250),
+            action_nap: Duration::from_millis(20),
             join_timeout: Duration::from_secs(30),
             sync_weights: false,
             weights_timeout: Duration::from_secs(600),
@@ -511,7 +516,7 @@ impl<'a, P: WorldPort, W: WorldSim> WorldLoop<'a, P, W> {
                 return Ok(());
             }
             match deadline.remaining() {
-                Some(d) => self.port.wait(d).map_err(WorldError::Ipc)?,
+                Some(d) => self.port.wait(d.min(self.cfg.action_nap)).map_err(WorldError::Ipc)?,
                 None => return Ok(()),
             }
         }

@@ -35,7 +35,7 @@ fn snapshots(sim: &ToyWorld) -> Vec<WorldSnapshot> {
 /// with the weights of that episode: sensor packets, every message round,
 /// actions, transitions, metrics and weights all flowed; no agent was handed
 /// anything beyond its sensing radius. Generic over the transport.
-fn flow<T: Transport + Default + 'static>(rounds: usize, agents: usize, worlds: usize, scale: f32) {
+fn flow<T: Transport + Default + 'static>(rounds: usize, agents: usize, worlds: usize, scale: f32) -> Vec<AgentReport> {
     let run = unique("flow");
     let (episodes, len, obstacles) = (3u64, 6usize, 2usize);
     let biases = [[0.0f32, 0.0], [3.0, 0.0], [0.0, -3.0]];
@@ -119,6 +119,7 @@ fn flow<T: Transport + Default + 'static>(rounds: usize, agents: usize, worlds: 
     assert!(report.faults.is_empty(), "{:?}", report.faults);
     assert_eq!(report.rounds_us.len(), rounds);
     assert_eq!(report.episodes.len(), episodes as usize);
+    let mut reports = Vec::new();
     for a in agent_threads {
         let r = a.join().unwrap().unwrap();
         assert_eq!(r.exit, Some(AgentExit::Shutdown));
@@ -133,6 +134,7 @@ fn flow<T: Transport + Default + 'static>(rounds: usize, agents: usize, worlds: 
         if rounds == 0 {
             assert_eq!(r.message_waits, 0, "{r:?}");
         }
+        reports.push(r);
     }
     // Every episode's metrics came with its last transition (the `world/metrics`
     // samples can be gone once the world server dropped its publisher).
@@ -140,6 +142,7 @@ fn flow<T: Transport + Default + 'static>(rounds: usize, agents: usize, worlds: 
     while let Some(m) = col.try_recv_metrics().unwrap() {
         assert_eq!(m.agents as usize, agents);
     }
+    reports
 }
 
 #[test]
@@ -161,6 +164,86 @@ fn messages_flow_in_a_spread_out_swarm_of_thirty_agents() {
 #[test]
 fn acting_on_the_packet_alone_works() {
     flow::<Local>(0, 2, 1, 1.0);
+}
+
+/// `Local`, except that agent 0 never wakes the agents it writes messages for:
+/// every wake-up it owes is lost.
+#[derive(Default)]
+struct MuteAgentZero(Local);
+
+/// An agent port that forwards everything, but drops its message notifications if `mute`.
+struct MaybeMute<P> {
+    port: P,
+    mute: bool,
+}
+
+impl Transport for MuteAgentZero {
+    type World = <Local as Transport>::World;
+    type Agent = MaybeMute<<Local as Transport>::Agent>;
+    type Trainer = <Local as Transport>::Trainer;
+    fn world(&self, run: &str, shape: RunShape) -> Result<Self::World, String> {
+        self.0.world(run, shape)
+    }
+    fn agent(&self, run: &str, agent: usize) -> Result<Self::Agent, transport::OpenError> {
+        Ok(MaybeMute { port: self.0.agent(run, agent)?, mute: agent == 0 })
+    }
+    fn trainer(&self, run: &str) -> Result<Self::Trainer, transport::OpenError> {
+        self.0.trainer(run)
+    }
+}
+
+impl<P: transport::AgentPort> transport::AgentPort for MaybeMute<P> {
+    fn shape(&self) -> RunShape {
+        self.port.shape()
+    }
+    fn take_senses(&mut self, f: &mut dyn FnMut(&SensesHeader, &[SenseItem])) -> Result<bool, String> {
+        self.port.take_senses(f)
+    }
+    fn write_messages(&mut self, slots: &[BoardSlot]) -> Result<(), String> {
+        self.port.write_messages(slots)
+    }
+    fn notify(&mut self, to: &[u16], episode: u64, step: u32, round: usize) -> Result<(), String> {
+        if self.mute {
+            return Ok(());
+        }
+        self.port.notify(to, episode, step, round)
+    }
+    fn announce_wait(&mut self, episode: u64, step: u32, round: usize, beacons: bool, missing: &[u16]) {
+        self.port.announce_wait(episode, step, round, beacons, missing)
+    }
+    fn read_message(&mut self, from: usize, gen: u32, world: usize, round: usize) -> Result<BoardSlot, String> {
+        self.port.read_message(from, gen, world, round)
+    }
+    fn generation(&self) -> u32 {
+        self.port.generation()
+    }
+    fn open_peers(&mut self) {
+        self.port.open_peers()
+    }
+    fn send_action(&mut self, header: &ActionHeader, rows: &[ActionRow]) -> Result<(), String> {
+        self.port.send_action(header, rows)
+    }
+    fn take_weights(&mut self, have: u64, buf: &mut Vec<f32>) -> Result<Option<WeightsHeader>, String> {
+        self.port.take_weights(have, buf)
+    }
+    fn wait(&mut self, timeout: Duration) -> Result<bool, String> {
+        self.port.wait(timeout)
+    }
+    fn world_liveness(&mut self) -> Liveness {
+        self.port.world_liveness()
+    }
+}
+
+/// Lost wake-ups cost a nap, not the message deadline: with agent 0's
+/// notifications all dropped, every step still completes with every message
+/// in (`flow` checks the actions, no faults, no missing message, within its 5 s
+/// deadlines per step), and the agents that waited for agent 0 report the
+/// wake-ups that did not come.
+#[test]
+fn lost_wakeups_cost_a_nap_not_the_deadline() {
+    let reports = flow::<MuteAgentZero>(2, 4, 3, 1.0);
+    let lost: u64 = reports.iter().map(|r| r.lost_wakeups).sum();
+    assert!(lost > 0, "no agent noticed agent 0's missing wake-ups: {reports:?}");
 }
 
 /// Agent 2 vanishes mid-episode: the world reports it, fills no-ops, the

@@ -247,9 +247,15 @@ fn a_killed_remote_agent_and_a_killed_bridge_are_handled_as_a_local_agent_death(
         .iter()
         .map(|f| (f["agent"].as_u64().unwrap(), f["kind"].as_str().unwrap().to_string()))
         .collect();
-    // Agent 2 first (killed), then agent 1 (its host's bridge killed); agent 0 never.
-    assert_eq!(kinds.first(), Some(&(2, "missed-deadline".to_string())), "{kinds:?}");
-    assert!(kinds.contains(&(1, "missed-deadline".to_string())), "{kinds:?}");
+    // Agent 2 leaves first (killed), then agent 1 (its host's bridge killed), and
+    // neither comes back; agent 0 never faults. (A step both remote agents miss
+    // and rejoin after, e.g. while the bridge's routes settle under load, is
+    // allowed before that: once in a test-suite run here.)
+    let last =
+        |a: u64| kinds.iter().rposition(|k| k.0 == a).unwrap_or_else(|| panic!("no fault of agent {a}: {kinds:?}"));
+    let (l1, l2) = (last(1), last(2));
+    assert_eq!((kinds[l2].1.as_str(), kinds[l1].1.as_str()), ("missed-deadline", "missed-deadline"), "{kinds:?}");
+    assert!(l2 < l1, "agent 2 (killed) must leave before agent 1 (its bridge killed): {kinds:?}");
     assert!(kinds.iter().all(|k| k.0 != 0), "{kinds:?}");
     assert_eq!(rep["steps"], 1000);
     assert!(rep["noop_fills"].as_u64().unwrap() > 0);
