@@ -283,6 +283,9 @@ struct TrainArgs {
     /// Critic learning rate.
     #[arg(long)]
     critic_lr: Option<f32>,
+    /// Weight of the policy's entropy bonus in the PPO loss (the authors': 0.01).
+    #[arg(long)]
+    entropy_coef: Option<f32>,
     /// PPO epochs per rollout.
     #[arg(long)]
     ppo_epochs: Option<usize>,
@@ -578,6 +581,9 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
     }
     if let Some(v) = a.critic_lr {
         tc.lr_critic = v;
+    }
+    if let Some(v) = a.entropy_coef {
+        tc.entropy_coef = v;
     }
     if let Some(v) = a.ppo_epochs {
         tc.ppo_epochs = v;

@@ -60,6 +60,9 @@ fn bad_input_exits_2_naming_the_problem() {
         run_err(&["train", "--gnn-hidden", "0", "--preset", "fast", "--env-steps", "400", "--worlds", "8", "--out", o]);
     assert_eq!(c, 2, "{e}");
     assert!(e.contains("gnn_hidden"), "{e}");
+    let (c, e) = run_err(&["train", "--entropy-coef=-0.01", "--out", o]);
+    assert_eq!(c, 2, "{e}");
+    assert!(e.contains("entropy_coef"), "{e}");
 
     std::fs::create_dir_all(&out).unwrap();
     let bogus = out.join("bogus.safetensors");
@@ -128,7 +131,7 @@ fn train_then_eval_round_trip() {
     let t = trainer()
         .args(["train", "--agents", "2", "--obstacles", "1", "--worlds", "8", "--env-steps", "400"])
         .args(["--num-mini-batch", "2", "--ppo-epochs", "1", "--eval-every", "0", "--quiet"])
-        .args(["--gnn-layers", "3", "--gnn-hidden", "8", "--out", deep.to_str().unwrap()])
+        .args(["--gnn-layers", "3", "--gnn-hidden", "8", "--entropy-coef", "0.003", "--out", deep.to_str().unwrap()])
         .output()
         .unwrap();
     assert!(t.status.success(), "{}", String::from_utf8_lossy(&t.stderr));
@@ -139,6 +142,7 @@ fn train_then_eval_round_trip() {
         (Some(3), Some(8)),
         "{spec}"
     );
+    assert_eq!(spec["train"]["entropy_coef"].as_f64().map(|v| (v * 1e6).round()), Some(3000.0), "{spec}");
     let e =
         trainer().args(["eval", "--checkpoint", deep.to_str().unwrap(), "--episodes", "2", "--json"]).output().unwrap();
     assert!(e.status.success(), "{}", String::from_utf8_lossy(&e.stderr));
