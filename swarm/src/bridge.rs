@@ -47,6 +47,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::writer::EntryHandleMut;
 use iceoryx2::prelude::{ipc, WaitSetBuilder};
 use shm_types::payload::*;
+use zenoh::qos::CongestionControl;
 use zenoh::Wait;
 
 use crate::iox::*;
@@ -229,8 +230,14 @@ fn out_thread(
     let (n, kw) = (cfg.shape.agents, cfg.shape.worlds);
     let k = keys(&cfg.run);
     let node = run.node::<S>(&format!("{}/bridge/out", run.names.prefix()))?;
+    // Block, not zenoh's default Drop: nothing here is sent twice (a weights blob aside),
+    // so a sample dropped on a full queue would cost a step's whole deadline.
     let put = |key: String, bytes: Vec<u8>| -> Result<(), String> {
-        session.put(key, bytes).wait().map_err(|e| format!("zenoh put: {e}"))
+        session
+            .put(key, bytes)
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .map_err(|e| format!("zenoh put: {e}"))
     };
     let mut sent = 0u64;
     // Wake-ups: what the remote agents would be woken for (packets, neighbours'
@@ -497,7 +504,11 @@ fn in_thread(
             break;
         } else if key == "ping" {
             if !cfg.world_host {
-                session.put(k("pong"), bytes.to_vec()).wait().map_err(|e| format!("zenoh put: {e}"))?;
+                session
+                    .put(k("pong"), bytes.to_vec())
+                    .congestion_control(CongestionControl::Block)
+                    .wait()
+                    .map_err(|e| format!("zenoh put: {e}"))?;
             }
         } else if key == "pong" {
             if let Ok(p) = bytemuck::try_pod_read_unaligned::<Ping>(&bytes) {
