@@ -43,8 +43,33 @@ pub fn swarm_trains_as_in_process(tag: &str, worlds: usize, iterations: u64, num
     let lb = trainer::plot::read_metrics(&base.join("swarm")).unwrap();
     assert_eq!(la.len() as u64, iterations);
     assert_eq!(lb.len() as u64, iterations);
+    // On a difference, what the swarm's processes said (faults, missed deadlines).
+    let swarm_logs = || {
+        let dir = base.join("swarm/swarm-logs");
+        let mut names: Vec<_> = std::fs::read_dir(&dir)
+            .map(|d| {
+                d.filter_map(|e| e.ok())
+                    .map(|e| e.path())
+                    .filter(|p| p.to_string_lossy().ends_with(".err.log"))
+                    .collect()
+            })
+            .unwrap_or_default();
+        names.sort();
+        names
+            .iter()
+            .map(|p| format!("--- {}\n{}", p.display(), std::fs::read_to_string(p).unwrap_or_default()))
+            .collect::<Vec<_>>()
+            .join("\n")
+    };
     for (x, y) in la.iter().zip(&lb) {
-        assert_eq!(x.train_reward, y.train_reward, "iteration {}: team rewards differ", x.iteration);
+        assert!(
+            x.train_reward == y.train_reward,
+            "iteration {}: team rewards differ: {} in process, {} through the swarm\n{}",
+            x.iteration,
+            x.train_reward,
+            y.train_reward,
+            swarm_logs()
+        );
         assert_eq!(
             x.stats.mappo().unwrap().policy_loss,
             y.stats.mappo().unwrap().policy_loss,
