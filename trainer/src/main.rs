@@ -749,11 +749,7 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
     );
     let rep = done.algorithm.evaluate(&env.with_paper_reward(), a.eval_episodes, a.seed, a.threads).map_err(Usage)?;
     let _ = trainer::run::write_atomic(&out.join("eval.json"), serde_json::to_string_pretty(&rep).unwrap().as_bytes());
-    println!("{}", MetricsSummary::header());
-    println!(
-        "{}",
-        rep.row(&format!("{} N={} M={}..{}", a.world.task, env.agents, env.obstacles_min, env.obstacles_max))
-    );
+    print_table(&rep, &env);
     Ok(())
 }
 
@@ -798,16 +794,27 @@ fn eval_env(
     Ok(env)
 }
 
+/// Prints the evaluation table: header and row (task, agents, obstacle counts), after a
+/// line that names the spawn boxes' scale where it is not the paper's (a run trained with
+/// `--spawn-scale` evaluates in its own boxes unless `trainer eval --spawn-scale 1` says
+/// otherwise).
+fn print_table(rep: &MetricsSummary, env: &EnvConfig) {
+    if env.spawn_scale != 1.0 {
+        println!("spawn boxes scaled by {} (the paper's: --spawn-scale 1)", env.spawn_scale);
+    }
+    println!("{}", MetricsSummary::header());
+    println!(
+        "{}",
+        rep.row(&format!("{} N={} M={}..{}", env.task.name(), env.agents, env.obstacles_min, env.obstacles_max))
+    );
+}
+
 /// Prints an evaluation: one JSON object, or the summary table's header and row.
 fn print_eval(rep: &MetricsSummary, env: &EnvConfig, json: bool) {
     if json {
         println!("{}", serde_json::json!({"reward": rep.reward, "T": rep.t, "col": rep.col, "S": rep.s}));
     } else {
-        println!("{}", MetricsSummary::header());
-        println!(
-            "{}",
-            rep.row(&format!("{} N={} M={}..{}", env.task.name(), env.agents, env.obstacles_min, env.obstacles_max))
-        );
+        print_table(rep, env);
     }
 }
 

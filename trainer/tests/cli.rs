@@ -131,7 +131,8 @@ fn train_then_eval_round_trip() {
     let t = trainer()
         .args(["train", "--agents", "2", "--obstacles", "1", "--worlds", "8", "--env-steps", "400"])
         .args(["--num-mini-batch", "2", "--ppo-epochs", "1", "--eval-every", "0", "--quiet"])
-        .args(["--gnn-layers", "3", "--gnn-hidden", "8", "--entropy-coef", "0.003", "--out", deep.to_str().unwrap()])
+        .args(["--gnn-layers", "3", "--gnn-hidden", "8", "--entropy-coef", "0.003", "--spawn-scale", "0.8"])
+        .args(["--out", deep.to_str().unwrap()])
         .output()
         .unwrap();
     assert!(t.status.success(), "{}", String::from_utf8_lossy(&t.stderr));
@@ -146,6 +147,20 @@ fn train_then_eval_round_trip() {
     let e =
         trainer().args(["eval", "--checkpoint", deep.to_str().unwrap(), "--episodes", "2", "--json"]).output().unwrap();
     assert!(e.status.success(), "{}", String::from_utf8_lossy(&e.stderr));
+    // Trained in boxes scaled by 0.8: the table says it evaluated in them, unless told the paper's.
+    let eval_table = |extra: &[&str]| {
+        let e = trainer()
+            .args(["eval", "--checkpoint", deep.to_str().unwrap(), "--episodes", "2"])
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(e.status.success(), "{}", String::from_utf8_lossy(&e.stderr));
+        String::from_utf8_lossy(&e.stdout).to_string()
+    };
+    let own = eval_table(&[]);
+    assert!(own.contains("spawn boxes scaled by 0.8") && own.contains("reward"), "{own}");
+    let paper = eval_table(&["--spawn-scale", "1"]);
+    assert!(!paper.contains("spawn boxes") && paper.contains("reward"), "{paper}");
     let _ = std::fs::remove_dir_all(&deep);
     // The neighbourhood observation's slots from the command line: 6 + 2 * 8 wide.
     let nbd = tmp("nbd");
