@@ -146,6 +146,13 @@ fn zconfig(cfg: &BridgeConfig) -> Result<zenoh::Config, String> {
     Ok(z)
 }
 
+/// Every sample a bridge sends goes out here, with `Block` congestion control rather
+/// than zenoh's default `Drop`: nothing but the weights is ever sent twice, so a sample
+/// dropped from a full queue would cost a step's whole deadline.
+fn put_sample(session: &zenoh::Session, key: String, bytes: Vec<u8>) -> Result<(), String> {
+    session.put(key, bytes).congestion_control(CongestionControl::Block).wait().map_err(|e| format!("zenoh put: {e}"))
+}
+
 /// Runs one bridge until the world server has gone (world host), the world
 /// host's bridge says so or stops answering (agent host), or SIGTERM/SIGINT.
 pub fn run_bridge(cfg: &BridgeConfig) -> Result<BridgeReport, String> {
@@ -230,15 +237,7 @@ fn out_thread(
     let (n, kw) = (cfg.shape.agents, cfg.shape.worlds);
     let k = keys(&cfg.run);
     let node = run.node::<S>(&format!("{}/bridge/out", run.names.prefix()))?;
-    // Block, not zenoh's default Drop: nothing here is sent twice (a weights blob aside),
-    // so a sample dropped on a full queue would cost a step's whole deadline.
-    let put = |key: String, bytes: Vec<u8>| -> Result<(), String> {
-        session
-            .put(key, bytes)
-            .congestion_control(CongestionControl::Block)
-            .wait()
-            .map_err(|e| format!("zenoh put: {e}"))
-    };
+    let put = |key: String, bytes: Vec<u8>| put_sample(session, key, bytes);
     let mut sent = 0u64;
     // Wake-ups: what the remote agents would be woken for (packets, neighbours'
     // messages, weights), and on an agent host the world's (local actions).
@@ -504,11 +503,7 @@ fn in_thread(
             break;
         } else if key == "ping" {
             if !cfg.world_host {
-                session
-                    .put(k("pong"), bytes.to_vec())
-                    .congestion_control(CongestionControl::Block)
-                    .wait()
-                    .map_err(|e| format!("zenoh put: {e}"))?;
+                put_sample(session, k("pong"), bytes.to_vec())?;
             }
         } else if key == "pong" {
             if let Ok(p) = bytemuck::try_pod_read_unaligned::<Ping>(&bytes) {

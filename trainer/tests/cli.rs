@@ -144,11 +144,7 @@ fn train_then_eval_round_trip() {
         "{spec}"
     );
     assert_eq!(spec["train"]["entropy_coef"].as_f64().map(|v| (v * 1e6).round()), Some(3000.0), "{spec}");
-    let e =
-        trainer().args(["eval", "--checkpoint", deep.to_str().unwrap(), "--episodes", "2", "--json"]).output().unwrap();
-    assert!(e.status.success(), "{}", String::from_utf8_lossy(&e.stderr));
-    // Trained in boxes scaled by 0.8: the table says it evaluated in them, unless told the paper's.
-    let eval_table = |extra: &[&str]| {
+    let run_eval = |extra: &[&str]| {
         let e = trainer()
             .args(["eval", "--checkpoint", deep.to_str().unwrap(), "--episodes", "2"])
             .args(extra)
@@ -157,9 +153,11 @@ fn train_then_eval_round_trip() {
         assert!(e.status.success(), "{}", String::from_utf8_lossy(&e.stderr));
         String::from_utf8_lossy(&e.stdout).to_string()
     };
-    let own = eval_table(&[]);
+    run_eval(&["--json"]);
+    // Trained in boxes scaled by 0.8: the table says it evaluated in them, unless told the paper's.
+    let own = run_eval(&[]);
     assert!(own.contains("spawn boxes scaled by 0.8") && own.contains("reward"), "{own}");
-    let paper = eval_table(&["--spawn-scale", "1"]);
+    let paper = run_eval(&["--spawn-scale", "1"]);
     assert!(!paper.contains("spawn boxes") && paper.contains("reward"), "{paper}");
     let _ = std::fs::remove_dir_all(&deep);
     // The neighbourhood observation's slots from the command line: 6 + 2 * 8 wide.
