@@ -4,7 +4,7 @@
 # decentralisation latency, stops everything and leaves no shared-memory files.
 #
 #   scripts/launch-swarm.sh --agents N --episodes E [--task target|coverage|formation|line]
-#                           [--checkpoint C] [--json] [--worlds K] [--seed S] [--greedy]
+#                           [--checkpoint C] [--json] [--worlds K] [--seed S] [--greedy [--shield]]
 #                           [--obstacles M|A..B] [--spawn-scale X] [--run NAME] [--toy]
 #                           [--hosts H | --layout "h0:0-3 h1:4-6"] [--bin-dir DIR]
 #
@@ -12,6 +12,8 @@
 # (policy::init_params for --seed, what the trainer starts from); C may be a
 # checkpoint file or a trainer run folder. Deadlines and start-up timeouts grow with N.
 # --toy uses the toy world and toy brain built into agent-proc (no policy needed).
+# --shield (Target, with --greedy): every agent passes its greedy action through the
+# contact shield with what it senses (agent-proc --shield; trainer eval --shield in process).
 # Many hosts: --layout says which agents run on which host (the first host also runs
 # the world server); --hosts H splits the agents into H equal blocks. Each host is
 # simulated on this machine (its own shared-memory domain, INFORMARL_HOST=tag) and
@@ -20,10 +22,10 @@
 # Binaries come from --bin-dir (default: ${CARGO_TARGET_DIR:-target}/release).
 set -euo pipefail
 
-usage() { sed -n '2,21p' "$0" | sed 's/^# \{0,1\}//'; exit "${1:-2}"; }
+usage() { sed -n '2,22p' "$0" | sed 's/^# \{0,1\}//'; exit "${1:-2}"; }
 
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
-AGENTS="" EPISODES="" CHECKPOINT="" JSON=0 WORLDS=1 RUN="swarm$$" TOY=0 SEED=0 GREEDY=0 OBSTACLES=3
+AGENTS="" EPISODES="" CHECKPOINT="" JSON=0 WORLDS=1 RUN="swarm$$" TOY=0 SEED=0 GREEDY=0 SHIELD=0 OBSTACLES=3
 TASK=target HOSTS=1 LAYOUT="" SPAWN=""
 BIN_DIR="${CARGO_TARGET_DIR:-$ROOT/target}/release"
 while [ $# -gt 0 ]; do
@@ -41,6 +43,7 @@ while [ $# -gt 0 ]; do
     --hosts) HOSTS="${2:-}"; shift 2 ;;
     --layout) LAYOUT="${2:-}"; shift 2 ;;
     --greedy) GREEDY=1; shift ;;
+    --shield) SHIELD=1; shift ;;
     --json) JSON=1; shift ;;
     --toy) TOY=1; shift ;;
     -h|--help) usage 0 ;;
@@ -57,6 +60,9 @@ is_int "$SEED" || { echo "launch-swarm: --seed must be a non-negative integer, g
 is_int "$HOSTS" && [ "$HOSTS" -ge 1 ] && [ "$HOSTS" -le "$AGENTS" ] || { echo "launch-swarm: --hosts must be 1..N, got '$HOSTS'" >&2; exit 2; }
 [ -z "$CHECKPOINT" ] || [ -e "$CHECKPOINT" ] || { echo "launch-swarm: --checkpoint $CHECKPOINT: no such file or folder" >&2; exit 2; }
 if [ "$TOY" = 1 ] && { [ "$HOSTS" != 1 ] || [ -n "$LAYOUT" ]; }; then echo "launch-swarm: --toy runs on one host" >&2; exit 2; fi
+if [ "$SHIELD" = 1 ] && { [ "$GREEDY" != 1 ] || [ "$TASK" != target ] || [ "$TOY" = 1 ]; }; then
+  echo "launch-swarm: --shield needs --greedy and the target task (and no --toy)" >&2; exit 2
+fi
 
 # Layout: "tag:ranges" per host; the first host runs the world server.
 if [ -z "$LAYOUT" ]; then
@@ -109,6 +115,7 @@ else
   AGENT_EXTRA=(--seed "$SEED")
   [ -n "$CHECKPOINT" ] && AGENT_EXTRA+=(--checkpoint "$CHECKPOINT")
   [ "$GREEDY" = 1 ] && AGENT_EXTRA+=(--greedy)
+  [ "$SHIELD" = 1 ] && AGENT_EXTRA+=(--shield)
 fi
 
 TMP="$(mktemp -d)"

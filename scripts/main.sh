@@ -6,7 +6,8 @@
 # its evaluation table, then evaluates the same policy with 3, 7, 10 and 15 agents
 # (obstacles 0..10, 100 greedy episodes each), and finally plays 20 episodes with
 # 15 agents both in process and as a swarm (one agent process each over iceoryx2
-# shared memory) and prints both results and the swarm's decentralisation latency.
+# shared memory) and prints both results and the swarm's decentralisation latency;
+# then the same evaluations and swarm with the contact shield (`--shield`).
 #
 #   scripts/main.sh [TRAINER_TRAIN_ARGS...]    e.g. --preset paper (the authors' settings, 2M env-steps),
 #                                              or --refine-env-steps 0 (the recipe's first stage alone)
@@ -30,6 +31,12 @@ printf '%-8s %s\n' "agents" "summary"
 for m in 3 7 10 15; do
     printf '%-8s %s\n' "$m" "$("$BIN/trainer" eval --checkpoint "$OUT" --agents "$m" --obstacles 0..10 --json)"
 done
+echo
+echo "the same, each greedy action through the contact shield (trainer eval --shield; trainer/SCALING.md, \"A contact shield\"):"
+printf '%-8s %s\n' "agents" "summary"
+for m in 3 7 10 15; do
+    printf '%-8s %s\n' "$m" "$("$BIN/trainer" eval --checkpoint "$OUT" --agents "$m" --obstacles 0..10 --json --shield)"
+done
 SWARM_AGENTS="${SWARM_AGENTS:-15}"
 echo
 echo "the same 20 episodes with $SWARM_AGENTS agents, in process and as a swarm (a world server + $SWARM_AGENTS agent processes):"
@@ -38,4 +45,9 @@ printf '%-12s %s\n' "in-process" "$("$BIN/trainer" eval --checkpoint "$OUT" --ag
 # (trainer::eval::EVAL_SEED_OFFSET);
 # the swarm with 20 worlds, one episode each, and that seed plays the same episodes.
 scripts/launch-swarm.sh --agents "$SWARM_AGENTS" --obstacles 0..10 --worlds 20 --episodes 1 --greedy \
+    --seed $((0xE7A1000000 + 1)) --checkpoint "$OUT" --bin-dir "$BIN"
+echo
+echo "the same 20 episodes with the contact shield, in process and as a swarm (each agent process shields its own action with what it senses):"
+printf '%-12s %s\n' "in-process" "$("$BIN/trainer" eval --checkpoint "$OUT" --agents "$SWARM_AGENTS" --obstacles 0..10 --episodes 20 --seed 1 --json --shield)"
+scripts/launch-swarm.sh --agents "$SWARM_AGENTS" --obstacles 0..10 --worlds 20 --episodes 1 --greedy --shield \
     --seed $((0xE7A1000000 + 1)) --checkpoint "$OUT" --bin-dir "$BIN"

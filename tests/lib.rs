@@ -9,6 +9,7 @@ use policy::{Actor, ModelConfig};
 use shm_types::payload::{TransitionHeader, TransitionRow};
 use trainer::model::{Model, ObsSource};
 use trainer::rollout::Collector;
+use world_server::shield::ShieldConfig;
 use world_server::EnvConfig;
 
 /// One step of a rollout, all K worlds: `[K * N]` arrays (`w * N + i`).
@@ -54,9 +55,25 @@ pub fn reference_rollout(
     params: &[f32],
     greedy: bool,
 ) -> Vec<StepRecord> {
+    reference_rollout_shielded(cfg, seed, worlds, episodes, model, params, greedy, None)
+}
+
+/// [`reference_rollout`] with the greedy actions through the contact shield when `shield` is given.
+#[allow(clippy::too_many_arguments)]
+pub fn reference_rollout_shielded(
+    cfg: &EnvConfig,
+    seed: u64,
+    worlds: usize,
+    episodes: u64,
+    model: &ModelConfig,
+    params: &[f32],
+    greedy: bool,
+    shield: Option<ShieldConfig>,
+) -> Vec<StepRecord> {
     let (_, critic) = policy::init_params(model, seed);
     let m = Model::from_params(model.clone(), ObsSource::Graph, params.to_vec(), critic).expect("reference model");
     let mut col = Collector::new(cfg, seed, worlds, &m).expect("reference collector");
+    col.shield = shield;
     let t_len = cfg.episode_len * episodes as usize;
     let ro = col.collect(&m, seed, t_len, false, greedy, 1);
     let (k, n) = (worlds, cfg.agents);

@@ -18,18 +18,23 @@
 //!   `sample_with(logits, action_uniform(seed, episode, world, agent, step))`,
 //!   the draw of the trainer's in-process collector.
 //!
+//! With a shield (`PolicyBrain::with_shield`, greedy only) the greedy action
+//! passes through `world_server::shield` with what the agent senses.
+//!
 //! Edge order equals `world_server::graph_build`'s pair scan (other agents, goals,
 //! obstacles, each by index), so sums run in the same order as the batched graph
 //! of small worlds. A neighbour whose message of a round did not arrive is left
 //! out of that layer (and, without its goal, of the whole step).
 
-use policy::categorical::{action_uniform, greedy, sample_with};
+use policy::categorical::{action_uniform, greedy, log_prob, sample_with};
 use policy::checkpoint::{load, resolve};
 use policy::decentral::{act, embed, message, AgentScratch, Sensed};
 use policy::{init_params, Actor, ModelConfig, ModelKind};
 use shm_types::payload::{ActionRow, MessageRow, MSG_WIDTH};
 use shm_types::{edge, LOCAL_OBS_DIM, NUM_ACTIONS, TYPE_AGENT, TYPE_GOAL, TYPE_OBSTACLE};
 use swarm::agent::{AgentBrain, Inbox, StepCtx};
+use world_server::physics;
+use world_server::shield::{shielded_action, Body, ShieldConfig, Surroundings};
 
 /// Where a brain's weights come from.
 #[derive(Clone, Debug)]
@@ -66,6 +71,10 @@ pub struct PolicyBrain {
     layer_sensed: Vec<Sensed>,
     msgs: Vec<f32>,
     scratch: AgentScratch,
+    /// Greedy actions only: the contact shield, with its buffers.
+    shield: Option<ShieldConfig>,
+    shield_agents: Vec<Body>,
+    shield_obstacles: Vec<[f32; 2]>,
 }
 
 impl PolicyBrain {
@@ -119,7 +128,42 @@ impl PolicyBrain {
             layer_sensed: Vec::new(),
             msgs: Vec::new(),
             scratch: AgentScratch::default(),
+            shield: None,
+            shield_agents: Vec::new(),
+            shield_obstacles: Vec::new(),
         })
+    }
+
+    /// Passes every greedy action through the contact shield (`world_server::shield`,
+    /// Target's radii) with what this agent senses, as `trainer eval --shield` does
+    /// in process; errors unless the brain acts greedily.
+    pub fn with_shield(mut self, cfg: ShieldConfig) -> Result<Self, String> {
+        if !self.greedy {
+            return Err("the contact shield acts on greedy actions (add --greedy)".into());
+        }
+        cfg.validate()?;
+        self.shield = Some(cfg);
+        Ok(self)
+    }
+
+    /// The shielded action of world `w` from `logits`: the sensed agents and
+    /// obstacles of this step's packet, the own body and goal.
+    fn shielded(&mut self, cfg: &ShieldConfig, ctx: &StepCtx, w: usize, logits: &[f32]) -> usize {
+        let s = ctx.senses;
+        let me = s.me(w);
+        self.shield_agents.clear();
+        self.shield_agents.extend(s.agents(w).iter().map(|a| Body { pos: a.pos, vel: a.vel }));
+        self.shield_obstacles.clear();
+        self.shield_obstacles.extend(s.obstacles(w).iter().map(|o| o.pos));
+        let sur = Surroundings {
+            me: Body { pos: me.pos, vel: me.vel },
+            goal: me.goal,
+            agents: &self.shield_agents,
+            obstacles: &self.shield_obstacles,
+            agent_radius: physics::AGENT_RADIUS,
+            obstacle_radius: physics::ENTITY_RADIUS,
+        };
+        shielded_action(cfg, &sur, logits)
     }
 
     /// The actor's flat parameters.
@@ -285,7 +329,10 @@ impl AgentBrain for PolicyBrain {
                 &mut self.scratch,
                 &mut logits,
             );
-            let (a, lp) = if self.greedy {
+            let (a, lp) = if let Some(cfg) = self.shield {
+                let a = self.shielded(&cfg, ctx, w, &logits);
+                (a, log_prob(&logits, a))
+            } else if self.greedy {
                 greedy(&logits)
             } else {
                 let u = action_uniform(self.seed, ctx.episode, w as u64, me as u64, ctx.step as u64);

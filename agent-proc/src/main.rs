@@ -42,6 +42,11 @@ struct ServeArgs {
     /// Take the most likely action instead of sampling (evaluation).
     #[arg(long)]
     greedy: bool,
+    /// With --greedy: pass every action through the contact shield (Target): the most
+    /// likely action that what this agent senses predicts to cause no contact, as
+    /// `trainer eval --shield` in process.
+    #[arg(long)]
+    shield: bool,
     /// Per step, wait at most this many ms for the sensed agents' messages.
     #[arg(long, default_value_t = 100.0)]
     message_deadline_ms: f64,
@@ -203,6 +208,12 @@ fn serve(a: ServeArgs) -> ExitCode {
             Ok(b) => b,
             Err(e) => return fail(format!("--checkpoint: {e}")),
         };
+        if a.shield {
+            brain = match brain.with_shield(world_server::shield::ShieldConfig::default()) {
+                Ok(b) => b,
+                Err(e) => return fail(format!("--shield: {e}")),
+            };
+        }
         run_agent(&Ipc::new(), &cfg, &mut brain)
     };
     match report {

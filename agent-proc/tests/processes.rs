@@ -153,4 +153,11 @@ fn bad_arguments_exit_2_with_the_field_named() {
     let o = Command::new(BIN).args(["toy-world", "--run", "x", "--step-deadline-ms=-1"]).output().unwrap();
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--step-deadline-ms"));
+    // The shield acts on greedy actions: refused before the agent joins anything.
+    let o = Command::new(BIN).args(["--run", "x", "--agent", "0", "--shield"]).output().unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("--shield")
+            && String::from_utf8_lossy(&o.stderr).contains("--greedy")
+    );
 }

@@ -9,10 +9,11 @@ use std::thread;
 use std::time::Duration;
 
 use agent_proc::PolicyBrain;
-use e2e_tests::{assert_same_rollout, reference_rollout, sharp_params, StepRecord};
+use e2e_tests::{assert_same_rollout, reference_rollout, reference_rollout_shielded, sharp_params, StepRecord};
 use shm_types::payload::TRANSITION_LAST_STEP;
 use swarm::sim::VecEnvSim;
 use swarm::{run_agent, run_world_server, AgentConfig, AgentExit, Local, TrainerLink, Transport, WorldConfig};
+use world_server::shield::ShieldConfig;
 use world_server::{EnvConfig, Task};
 
 fn unique(tag: &str) -> String {
@@ -23,7 +24,19 @@ fn unique(tag: &str) -> String {
 
 /// Generic over the transport: the same test runs over any implementation of the seam.
 fn swarm_equals_reference<T: Transport + Default + 'static>(task: Task, greedy: bool, obstacles: (usize, usize)) {
-    let (n, k, episodes, seed) = (3usize, 4usize, 3u64, 11u64);
+    swarm_equals_reference_with::<T>(task, greedy, obstacles, 3, None);
+}
+
+/// [`swarm_equals_reference`] with `n` agents and, when given, the contact shield on
+/// both sides (agents: `PolicyBrain::with_shield`; reference: the collector's).
+fn swarm_equals_reference_with<T: Transport + Default + 'static>(
+    task: Task,
+    greedy: bool,
+    obstacles: (usize, usize),
+    n: usize,
+    shield: Option<ShieldConfig>,
+) {
+    let (k, episodes, seed) = (4usize, 3u64, 11u64);
     let env_cfg = EnvConfig { obstacles_min: obstacles.0, obstacles_max: obstacles.1, ..EnvConfig::new(task, n, 3) };
     // Agents start from a different initialisation: the trainer's weights (sent
     // before every episode) must replace it.
@@ -46,6 +59,9 @@ fn swarm_equals_reference<T: Transport + Default + 'static>(task: Task, greedy: 
                 let mut cfg = AgentConfig::new(&r, i);
                 cfg.message_deadline = Duration::from_secs(10);
                 let mut brain = PolicyBrain::new(&agent_proc::Weights::Fresh, seed, greedy).unwrap();
+                if let Some(s) = shield {
+                    brain = brain.with_shield(s).unwrap();
+                }
                 run_agent(&T::default(), &cfg, &mut brain)
             })
         })
@@ -95,8 +111,15 @@ fn swarm_equals_reference<T: Transport + Default + 'static>(task: Task, greedy: 
         beacon_rounds += r.beacon_rounds;
     }
     assert!(beacon_rounds > 0, "no agent ever ran the goal round");
-    let want = reference_rollout(&env_cfg, seed, k, episodes, &model, &params, greedy);
+    let want = reference_rollout_shielded(&env_cfg, seed, k, episodes, &model, &params, greedy, shield);
     assert_same_rollout(&got, &want);
+    if shield.is_some() {
+        // The shield acted: without it the reference takes other actions.
+        let bare = reference_rollout(&env_cfg, seed, k, episodes, &model, &params, greedy);
+        let changed: usize =
+            want.iter().zip(&bare).map(|(a, b)| a.actions.iter().zip(&b.actions).filter(|(x, y)| x != y).count()).sum();
+        assert!(changed > 0, "the shield changed no action: the test does not exercise it");
+    }
     // The episode metrics are the worlds' means.
     let mean: f32 = (0..k)
         .map(|w| want[(episodes as usize) * 25 - 25..].iter().map(|s| s.rewards[w * n]).sum::<f32>())
@@ -119,6 +142,12 @@ fn target_with_varying_obstacles_equals_the_batched_reference() {
 #[test]
 fn greedy_actions_equal_the_batched_reference() {
     swarm_equals_reference::<Local>(Task::Target, true, (3, 3));
+}
+
+#[test]
+fn shielded_greedy_actions_equal_the_batched_reference() {
+    // Eight agents, so that the shield has contacts to avert.
+    swarm_equals_reference_with::<Local>(Task::Target, true, (3, 3), 8, Some(ShieldConfig::default()));
 }
 
 #[test]

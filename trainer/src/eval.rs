@@ -2,7 +2,8 @@
 
 use crate::model::Model;
 use crate::rollout::Collector;
-use world_server::{EnvConfig, MetricsSummary};
+use world_server::shield::ShieldConfig;
+use world_server::{EnvConfig, MetricsSummary, Task};
 
 /// Offset between training and evaluation world seeds, so that evaluation
 /// episodes are never training episodes.
@@ -16,8 +17,71 @@ pub fn evaluate(
     seed: u64,
     threads: usize,
 ) -> Result<MetricsSummary, String> {
+    evaluate_shielded(model, env, episodes, seed, threads, None)
+}
+
+/// [`evaluate`], with every greedy action passed through the contact shield
+/// (`world_server::shield`) when `shield` is given. The shield is Target's.
+pub fn evaluate_shielded(
+    model: &Model,
+    env: &EnvConfig,
+    episodes: usize,
+    seed: u64,
+    threads: usize,
+    shield: Option<ShieldConfig>,
+) -> Result<MetricsSummary, String> {
+    if let Some(cfg) = &shield {
+        if env.task != Task::Target {
+            return Err(format!(
+                "the contact shield is for the target task (its own goals and radii), not {}",
+                env.task.name()
+            ));
+        }
+        cfg.validate()?;
+    }
     let _flush = policy::fpmode::FlushGuard::new();
     let mut col = Collector::new(env, seed.wrapping_add(EVAL_SEED_OFFSET), episodes, model)?;
+    col.shield = shield;
     let ro = col.collect(model, seed, env.episode_len, false, true, threads);
     Ok(MetricsSummary::from_episodes(&ro.episodes))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::ObsSource;
+    use policy::ModelConfig;
+
+    /// A fresh actor with its policy head scaled up, so that its greedy agents
+    /// drive hard in their own directions and run into each other.
+    fn sharp_model() -> Model {
+        let cfg = ModelConfig::default();
+        let mut m = Model::new(cfg, ObsSource::Graph, 5).unwrap();
+        let r = policy::Actor::new(&m.cfg).layout().get("head.weight").unwrap().range();
+        m.actor_params[r].iter_mut().for_each(|x| *x *= 100.0);
+        m
+    }
+
+    #[test]
+    fn the_shield_averts_contacts_of_a_reckless_policy() {
+        let model = sharp_model();
+        let env = EnvConfig::new(Task::Target, 10, 3);
+        let bare = evaluate(&model, &env, 40, 1, 1).unwrap();
+        let shielded = evaluate_shielded(&model, &env, 40, 1, 1, Some(ShieldConfig::default())).unwrap();
+        assert!(bare.col > 5.0, "the reckless policy collides too little to test: {}", bare.col);
+        // Measured: 3.2 against 5.05 (at full speed a one-step look-ahead cannot always
+        // brake in time, and obstacles count near the goal only).
+        assert!(shielded.col < 0.75 * bare.col, "shielded #col {} against {}", shielded.col, bare.col);
+    }
+
+    #[test]
+    fn the_shield_is_refused_for_other_tasks_and_bad_settings() {
+        let model = sharp_model();
+        let cov = EnvConfig::new(Task::Coverage, 3, 3);
+        let e = evaluate_shielded(&model, &cov, 2, 1, 1, Some(ShieldConfig::default())).unwrap_err();
+        assert!(e.contains("target"), "{e}");
+        let bad = ShieldConfig { goal_zone: -1.0, ..Default::default() };
+        let e = evaluate_shielded(&model, &EnvConfig::new(Task::Target, 3, 3), 2, 1, 1, Some(bad)).unwrap_err();
+        assert!(e.contains("goal_zone"), "{e}");
+    }
 }

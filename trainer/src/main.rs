@@ -6,12 +6,13 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use trainer::algo::AlgorithmKind;
 use trainer::config::{Preset, TrainConfig};
-use trainer::eval::evaluate;
+use trainer::eval::evaluate_shielded;
 use trainer::gae::TimeLimit;
 use trainer::model::ObsSource;
 use trainer::recipe::{self, Method};
 use trainer::run::{CollectorKind, RunOptions, TrainError};
 use trainer::stages::{train_staged, Refine};
+use world_server::shield::ShieldConfig;
 use world_server::MetricsSummary;
 use world_server::{EnvConfig, MarginShape, ObsMode, Task};
 
@@ -369,9 +370,15 @@ struct EvalArgs {
     /// Worker threads.
     #[arg(long, default_value_t = 2)]
     threads: usize,
-    /// Print one JSON object {reward, T, col, S} instead of the table.
+    /// Print one JSON object {reward, T, col, S} instead of the table (with `"shield": true`
+    /// under --shield).
     #[arg(long)]
     json: bool,
+    /// Pass every greedy action through the contact shield (Target only): an agent takes
+    /// its most likely action that its sensed surroundings predict to cause no contact,
+    /// as `agent-proc --shield` does in a swarm (trainer/SCALING.md, "A contact shield").
+    #[arg(long)]
+    shield: bool,
 }
 
 #[derive(Args)]
@@ -810,10 +817,17 @@ fn print_table(rep: &MetricsSummary, env: &EnvConfig) {
 }
 
 /// Prints an evaluation: one JSON object, or the summary table's header and row.
-fn print_eval(rep: &MetricsSummary, env: &EnvConfig, json: bool) {
+fn print_eval(rep: &MetricsSummary, env: &EnvConfig, json: bool, shield: bool) {
     if json {
-        println!("{}", serde_json::json!({"reward": rep.reward, "T": rep.t, "col": rep.col, "S": rep.s}));
+        let mut j = serde_json::json!({"reward": rep.reward, "T": rep.t, "col": rep.col, "S": rep.s});
+        if shield {
+            j["shield"] = true.into();
+        }
+        println!("{j}");
     } else {
+        if shield {
+            println!("greedy actions through the contact shield (world_server::shield, its default settings)");
+        }
         print_table(rep, env);
     }
 }
@@ -844,8 +858,9 @@ fn cmd_eval(a: EvalArgs) -> Result<(), Usage> {
     if a.episodes == 0 {
         return Err(Usage("--episodes must be at least 1".into()));
     }
-    let rep = evaluate(&model, &env, a.episodes, a.seed, a.threads).map_err(Usage)?;
-    print_eval(&rep, &env, a.json);
+    let shield = a.shield.then(ShieldConfig::default);
+    let rep = evaluate_shielded(&model, &env, a.episodes, a.seed, a.threads, shield).map_err(Usage)?;
+    print_eval(&rep, &env, a.json, a.shield);
     Ok(())
 }
 
@@ -854,6 +869,9 @@ fn cmd_eval(a: EvalArgs) -> Result<(), Usage> {
 fn eval_offpolicy(a: EvalArgs) -> Result<(), Usage> {
     let path = trainer::offpolicy::ckpt::resolve(&a.checkpoint).map_err(|e| Usage(format!("--checkpoint: {e}")))?;
     let (spec, algo, _) = trainer::offpolicy::ckpt::load(&path).map_err(|e| Usage(format!("--checkpoint: {e}")))?;
+    if a.shield {
+        return Err(Usage(format!("--shield: not for off-policy ({}) checkpoints", spec.algorithm.name())));
+    }
     if a.episodes == 0 {
         return Err(Usage("--episodes must be at least 1".into()));
     }
@@ -868,7 +886,7 @@ fn eval_offpolicy(a: EvalArgs) -> Result<(), Usage> {
     }
     let env = eval_env(&spec.env, None, a.obstacles.as_deref(), a.spawn_scale)?;
     let rep = algo.evaluate_greedy(&env, a.episodes, a.seed).map_err(Usage)?;
-    print_eval(&rep, &env, a.json);
+    print_eval(&rep, &env, a.json, false);
     Ok(())
 }
 

@@ -15,6 +15,7 @@ use crate::model::{Model, ObsSource};
 use policy::categorical::action_uniform;
 use policy::{ActorCache, CriticCache, SeqInput};
 use shm_types::{GraphBatch, NUM_ACTIONS};
+use world_server::shield::{shielded_action_in, ShieldConfig, ShieldScratch};
 use world_server::{EnvConfig, EpisodeMetrics, VecEnv};
 
 /// Number of world shards a rollout is split into (and so the parallelism of collection).
@@ -330,7 +331,9 @@ impl Shard {
         Ok(())
     }
 
-    /// Runs a whole rollout of `t_len` steps with actions drawn in-process.
+    /// Runs a whole rollout of `t_len` steps with actions drawn in-process
+    /// (greedy ones through `shield` when given).
+    #[allow(clippy::too_many_arguments)]
     fn collect(
         &mut self,
         model: &Model,
@@ -339,9 +342,10 @@ impl Shard {
         ep_len: usize,
         bootstrap: bool,
         greedy: bool,
+        shield: Option<ShieldConfig>,
     ) -> ShardOut {
         let mut out = self.begin(model, t_len);
-        let mut src = Sampled { seed, greedy };
+        let mut src = Sampled { seed, greedy, shield, scratch: ShieldScratch::default() };
         for t in 0..t_len {
             self.step(&mut out, model, t, t_len, ep_len, bootstrap, greedy, &mut src)
                 .expect("in-process action choice cannot fail");
@@ -374,6 +378,11 @@ pub struct Sampled {
     pub seed: u64,
     /// Take the most likely action instead.
     pub greedy: bool,
+    /// Greedy actions only: pass them through the contact shield
+    /// (`world_server::shield`), as `agent-proc --shield` does.
+    pub shield: Option<ShieldConfig>,
+    /// The shield's buffers.
+    pub scratch: ShieldScratch,
 }
 
 impl ActionSource for Sampled {
@@ -390,7 +399,10 @@ impl ActionSource for Sampled {
             for i in 0..n {
                 let r = w * n + i;
                 let z = &logits[r * NUM_ACTIONS..(r + 1) * NUM_ACTIONS];
-                let (a, lp) = if self.greedy {
+                let (a, lp) = if let (true, Some(cfg)) = (self.greedy, &self.shield) {
+                    let a = shielded_action_in(cfg, &env.world(w), i, z, &mut self.scratch);
+                    (a as u8, policy::categorical::log_prob(z, a))
+                } else if self.greedy {
                     greedy_action(z)
                 } else {
                     let u = action_uniform(
@@ -416,6 +428,8 @@ pub struct Collector {
     pub shards: Vec<Shard>,
     /// Episode length of the worlds.
     pub episode_len: usize,
+    /// Contact shield for greedy actions (evaluation; `None`: the policy's own argmax).
+    pub shield: Option<ShieldConfig>,
 }
 
 impl Collector {
@@ -429,7 +443,7 @@ impl Collector {
             v.push(Shard::new(env_cfg, seed, first, count, model)?);
             first += count;
         }
-        Ok(Collector { shards: v, episode_len: env_cfg.episode_len })
+        Ok(Collector { shards: v, episode_len: env_cfg.episode_len, shield: None })
     }
 
     /// Moves every world to episode `e` (the next rollout starts episode `e + 1`), as after `e` rollouts.
@@ -461,7 +475,7 @@ impl Collector {
         threads: usize,
     ) -> Rollout {
         let _flush = policy::fpmode::FlushGuard::new();
-        let ep_len = self.episode_len;
+        let (ep_len, shield) = (self.episode_len, self.shield);
         let outs: Vec<ShardOut> = if threads > 1 && self.shards.len() > 1 {
             std::thread::scope(|sc| {
                 let hs: Vec<_> = self
@@ -469,14 +483,14 @@ impl Collector {
                     .iter_mut()
                     .map(|s| {
                         sc.spawn(move || {
-                            policy::fpmode::flushed(|| s.collect(model, seed, t_len, ep_len, bootstrap, greedy))
+                            policy::fpmode::flushed(|| s.collect(model, seed, t_len, ep_len, bootstrap, greedy, shield))
                         })
                     })
                     .collect();
                 hs.into_iter().map(|h| h.join().expect("rollout thread panicked")).collect()
             })
         } else {
-            self.shards.iter_mut().map(|s| s.collect(model, seed, t_len, ep_len, bootstrap, greedy)).collect()
+            self.shards.iter_mut().map(|s| s.collect(model, seed, t_len, ep_len, bootstrap, greedy, shield)).collect()
         };
         self.assemble(model, t_len, outs)
     }

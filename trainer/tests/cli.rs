@@ -124,6 +124,17 @@ fn train_then_eval_round_trip() {
     assert!((0.0..=100.0).contains(&s));
     let t_ = v["T"].as_f64().unwrap();
     assert!((0.0..=1.0).contains(&t_));
+    // Through the contact shield: said in the JSON and above the table.
+    let sh = trainer()
+        .args(["eval", "--checkpoint", o, "--agents", "5", "--episodes", "6", "--json", "--shield"])
+        .output()
+        .unwrap();
+    assert!(sh.status.success(), "{}", String::from_utf8_lossy(&sh.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&sh.stdout).expect("one JSON object");
+    assert_eq!(v["shield"].as_bool(), Some(true), "{v}");
+    let sh = trainer().args(["eval", "--checkpoint", o, "--episodes", "2", "--shield"]).output().unwrap();
+    let text = String::from_utf8_lossy(&sh.stdout);
+    assert!(text.contains("contact shield") && text.contains("reward"), "{text}");
 
     // The GNN's depth and width from the command line: recorded, and the checkpoint
     // evaluates with them (a 3-layer, 8-wide network has other tensor shapes).

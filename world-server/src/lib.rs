@@ -12,6 +12,8 @@
 //!   [`contacts`]: the per-step contact pass.
 //! - [`graph_build`]: the agent-entity graph into `shm_types::GraphBatch`.
 //! - [`obs`]: local / global / neighbourhood observations.
+//! - [`shield`]: the one-step contact shield for greedy actions (Target), from
+//!   what an agent senses; the same function in process and in an agent process.
 //! - [`metrics`]: [`EpisodeMetrics`], [`MetricsSummary`]. [`seeding`]: per-(seed, world, episode) streams.
 //! - [`grid`]: the spatial grid. [`replay`]: replaying recorded episodes.
 //! - [`render`]: GIF rendering of frames. [`bench`](mod@bench): throughput measurement.
@@ -30,6 +32,7 @@ pub mod render;
 pub mod replay;
 pub mod scenarios;
 pub mod seeding;
+pub mod shield;
 pub mod spawn;
 pub mod vec_env;
 

@@ -1,0 +1,327 @@
+//! A one-step contact shield for greedy actions (Target): an agent's most
+//! likely action, unless that action is predicted to bring it into contact
+//! with something it senses, in which case its most likely action that is not.
+//!
+//! Decentralised: an agent applies it with what it senses (its own position,
+//! velocity and goal; the positions and velocities of the agents and the
+//! positions of the obstacles within its sensing radius), in process
+//! ([`crate::VecEnv`] worlds, `trainer eval --shield`) and in its own process
+//! (`agent-proc --shield`) alike, through this one function.
+//!
+//! The prediction is the world's own integrator ([`physics::integrate_one`])
+//! without contact forces: the agent's next position under each of the five
+//! actions, and every sensed agent's next position as if it took the no-op.
+//! The rules, for a candidate action that moves the agent closer to an entity
+//! (a move away from it is always allowed, so an agent already in contact can leave):
+//! - **agents:** forbidden when the predicted distance falls below the contact
+//!   distance plus [`ShieldConfig::agent_margin`];
+//!   - waived on the final approach: within [`ShieldConfig::goal_zone`] of its
+//!     goal and not yet on it, a move that brings the agent closer to its goal is
+//!     allowed (a goal may lie next to another agent's);
+//!   - waived in crowds: farther than `goal_zone` from its goal, with more than
+//!     [`ShieldConfig::crowd_count`] agents within [`ShieldConfig::crowd_radius`]
+//!     (a one-step rule stalls agents that must pass through a crowd);
+//! - **obstacles:** within `goal_zone` of its goal only, forbidden when the
+//!   predicted distance falls below the contact distance (en route the policy's
+//!   own avoidance is kept: forbidding contact there stalls agents behind obstacles).
+//!
+//! When every action is forbidden the agent takes the one that keeps the largest
+//! predicted clearance to everything it senses. The defaults are the measured
+//! choice of trainer/SCALING.md ("A contact shield").
+
+use crate::physics::{self, ACCEL, ACTION_DIRS, GOAL_DIST, MASS};
+use crate::WorldView;
+use serde::{Deserialize, Serialize};
+use shm_types::edge::{senses, squared_distance};
+use shm_types::NUM_ACTIONS;
+
+/// The shield's settings (see the module documentation for the rules).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ShieldConfig {
+    /// Added to the agent-agent contact distance below which a closing move is
+    /// forbidden (negative: a graze of that depth is tolerated).
+    pub agent_margin: f32,
+    /// Distance to the agent's own goal within which the obstacle rule and the
+    /// final-approach waiver apply.
+    pub goal_zone: f32,
+    /// Radius of the crowd count.
+    pub crowd_radius: f32,
+    /// En route, the agent rule stands down with more than this many agents within `crowd_radius`.
+    pub crowd_count: usize,
+}
+
+impl Default for ShieldConfig {
+    fn default() -> Self {
+        ShieldConfig { agent_margin: -0.01, goal_zone: 0.15, crowd_radius: 0.5, crowd_count: 4 }
+    }
+}
+
+impl ShieldConfig {
+    /// Checks the settings: finite, `goal_zone` and `crowd_radius` positive,
+    /// `agent_margin` above minus the contact distance of two agents.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.goal_zone.is_finite() && self.goal_zone > 0.0) {
+            return Err(format!("shield goal_zone must be positive, got {}", self.goal_zone));
+        }
+        if !(self.crowd_radius.is_finite() && self.crowd_radius > 0.0) {
+            return Err(format!("shield crowd_radius must be positive, got {}", self.crowd_radius));
+        }
+        if !(self.agent_margin.is_finite() && self.agent_margin > -2.0 * physics::AGENT_RADIUS) {
+            return Err(format!(
+                "shield agent_margin must be finite and above -{}, got {}",
+                2.0 * physics::AGENT_RADIUS,
+                self.agent_margin
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// A moving body as sensed: position and velocity.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Body {
+    /// Position.
+    pub pos: [f32; 2],
+    /// Velocity.
+    pub vel: [f32; 2],
+}
+
+/// What one agent senses, for the shield.
+#[derive(Clone, Copy, Debug)]
+pub struct Surroundings<'a> {
+    /// The agent itself.
+    pub me: Body,
+    /// Its own goal.
+    pub goal: [f32; 2],
+    /// The other agents it senses.
+    pub agents: &'a [Body],
+    /// The obstacles it senses.
+    pub obstacles: &'a [[f32; 2]],
+    /// Agent radius.
+    pub agent_radius: f32,
+    /// Obstacle radius.
+    pub obstacle_radius: f32,
+}
+
+fn dist(a: [f32; 2], b: [f32; 2]) -> f32 {
+    ((a[0] - b[0]) * (a[0] - b[0]) + (a[1] - b[1]) * (a[1] - b[1])).sqrt()
+}
+
+/// Next position of a body under the world's integrator with force `f` and no contact.
+fn predict(b: Body, f: [f32; 2]) -> [f32; 2] {
+    let (mut p, mut v) = (b.pos, b.vel);
+    physics::integrate_one(&mut p, &mut v, f);
+    p
+}
+
+/// The action the shield lets the agent take: the most likely of `logits`
+/// (`[NUM_ACTIONS]`; the first on ties, as `policy::categorical::argmax`) that
+/// breaks no rule, else the one with the largest predicted clearance.
+pub fn shielded_action(cfg: &ShieldConfig, s: &Surroundings<'_>, logits: &[f32]) -> usize {
+    debug_assert_eq!(logits.len(), NUM_ACTIONS);
+    let mut order: [usize; NUM_ACTIONS] = std::array::from_fn(|a| a);
+    // Stable: equal logits keep index order, so the first choice is the argmax.
+    order.sort_by(|&a, &b| logits[b].partial_cmp(&logits[a]).unwrap_or(std::cmp::Ordering::Equal));
+    let gd = dist(s.me.pos, s.goal);
+    let near = gd < cfg.goal_zone;
+    let on_goal = gd < GOAL_DIST;
+    let r2 = cfg.crowd_radius * cfg.crowd_radius;
+    let crowd = s.agents.iter().filter(|b| squared_distance(s.me.pos, b.pos) < r2).count();
+    let agent_rule = near || crowd <= cfg.crowd_count;
+    let d_agents = 2.0 * s.agent_radius;
+    let d_obst = s.agent_radius + s.obstacle_radius;
+    let (mut best, mut best_clear) = (order[0], f32::NEG_INFINITY);
+    for &a in &order {
+        let f = [ACTION_DIRS[a][0] * ACCEL * MASS, ACTION_DIRS[a][1] * ACCEL * MASS];
+        let q = predict(s.me, f);
+        let approach = near && !on_goal && dist(q, s.goal) < gd;
+        let mut ok = true;
+        let mut clear = f32::INFINITY;
+        for b in s.agents {
+            let (d0, d1) = (dist(s.me.pos, b.pos), dist(q, predict(*b, [0.0, 0.0])));
+            clear = clear.min(d1 - d_agents);
+            if agent_rule && !approach && d1 < d0 && d1 < d_agents + cfg.agent_margin {
+                ok = false;
+            }
+        }
+        for &o in s.obstacles {
+            let (d0, d1) = (dist(s.me.pos, o), dist(q, o));
+            clear = clear.min(d1 - d_obst);
+            if near && d1 < d0 && d1 < d_obst {
+                ok = false;
+            }
+        }
+        if ok {
+            return a;
+        }
+        if clear > best_clear {
+            (best, best_clear) = (a, clear);
+        }
+    }
+    best
+}
+
+/// Reusable buffers for [`shielded_action_in`].
+#[derive(Clone, Debug, Default)]
+pub struct ShieldScratch {
+    agents: Vec<Body>,
+    obstacles: Vec<[f32; 2]>,
+}
+
+/// [`shielded_action`] for agent `i` of a world as [`crate::VecEnv::world`] shows it:
+/// the agents and obstacles within its sensing radius (the sensing rule of
+/// `shm_types::edge::senses`, which is also what a swarm agent is handed).
+pub fn shielded_action_in(
+    cfg: &ShieldConfig,
+    view: &WorldView<'_>,
+    i: usize,
+    logits: &[f32],
+    scratch: &mut ShieldScratch,
+) -> usize {
+    let me = [view.pos_x[i], view.pos_y[i]];
+    let rho = view.sensing_radius;
+    scratch.agents.clear();
+    scratch.obstacles.clear();
+    for j in (0..view.pos_x.len()).filter(|&j| j != i) {
+        let p = [view.pos_x[j], view.pos_y[j]];
+        if senses(squared_distance(me, p), rho) {
+            scratch.agents.push(Body { pos: p, vel: [view.vel_x[j], view.vel_y[j]] });
+        }
+    }
+    for (&x, &y) in view.obstacle_x.iter().zip(view.obstacle_y) {
+        if senses(squared_distance(me, [x, y]), rho) {
+            scratch.obstacles.push([x, y]);
+        }
+    }
+    let s = Surroundings {
+        me: Body { pos: me, vel: [view.vel_x[i], view.vel_y[i]] },
+        goal: [view.goal_x[i], view.goal_y[i]],
+        agents: &scratch.agents,
+        obstacles: &scratch.obstacles,
+        agent_radius: view.agent_radius,
+        obstacle_radius: view.entity_radius,
+    };
+    shielded_action(cfg, &s, logits)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const R: f32 = physics::AGENT_RADIUS;
+
+    fn at(pos: [f32; 2], goal: [f32; 2], agents: &[Body], obstacles: &[[f32; 2]], logits: &[f32]) -> usize {
+        let s = Surroundings {
+            me: Body { pos, vel: [0.0, 0.0] },
+            goal,
+            agents,
+            obstacles,
+            agent_radius: R,
+            obstacle_radius: physics::ENTITY_RADIUS,
+        };
+        shielded_action(&ShieldConfig::default(), &s, logits)
+    }
+
+    /// Logits preferring `a`, then `b`, then the rest.
+    fn prefer(a: usize, b: usize) -> [f32; NUM_ACTIONS] {
+        let mut z = [0.0; NUM_ACTIONS];
+        z[a] = 2.0;
+        z[b] = 1.0;
+        z
+    }
+
+    #[test]
+    fn free_space_keeps_the_greedy_action() {
+        let z = [0.1, -0.3, 0.7, 0.2, 0.0];
+        assert_eq!(at([0.0, 0.0], [0.8, 0.8], &[], &[], &z), 2);
+        // Ties: the first, as argmax.
+        assert_eq!(at([0.0, 0.0], [0.8, 0.8], &[], &[], &[0.5, 0.5, 0.5, 0.5, 0.5]), 0);
+    }
+
+    #[test]
+    fn a_move_into_a_sensed_agent_is_replaced_by_the_next_likely_safe_one() {
+        // A neighbour 0.13 to the right: +x (action 1) would close to 0.08, below 0.1 - 0.01; +y is safe.
+        let nbr = [Body { pos: [0.13, 0.0], vel: [0.0, 0.0] }];
+        assert_eq!(at([0.0, 0.0], [0.8, 0.8], &nbr, &[], &prefer(1, 3)), 3);
+        // Without the neighbour, +x stands.
+        assert_eq!(at([0.0, 0.0], [0.8, 0.8], &[], &[], &prefer(1, 3)), 1);
+        // A neighbour moving away is predicted where it will be: +x is safe again.
+        let leaving = [Body { pos: [0.13, 0.0], vel: [1.0, 0.0] }];
+        assert_eq!(at([0.0, 0.0], [0.8, 0.8], &leaving, &[], &prefer(1, 3)), 1);
+    }
+
+    #[test]
+    fn moving_away_is_allowed_even_in_contact() {
+        // Already overlapping the neighbour at +x: -x moves away and stands.
+        let nbr = [Body { pos: [0.08, 0.0], vel: [0.0, 0.0] }];
+        assert_eq!(at([0.0, 0.0], [-0.8, 0.0], &nbr, &[], &prefer(2, 0)), 2);
+    }
+
+    #[test]
+    fn the_final_approach_to_the_goal_is_waived_but_not_drifting_on_it() {
+        // 0.1 from the goal (inside the zone), a neighbour parked just past it:
+        // the move towards the goal is allowed although it closes in on the neighbour.
+        let nbr = [Body { pos: [0.13, 0.0], vel: [0.0, 0.0] }];
+        assert_eq!(at([0.0, 0.0], [0.1, 0.0], &nbr, &[], &prefer(1, 3)), 1);
+        // On the goal already (0.04 away), the same move is forbidden.
+        assert_eq!(at([0.0, 0.0], [0.04, 0.0], &nbr, &[], &prefer(1, 3)), 3);
+    }
+
+    #[test]
+    fn obstacles_count_near_the_goal_only() {
+        let obst = [[0.13, 0.0]];
+        // Near the goal: +x into the obstacle is forbidden.
+        assert_eq!(at([0.0, 0.0], [0.0, 0.1], &[], &obst, &prefer(1, 3)), 3);
+        // En route, the policy keeps its own avoidance.
+        assert_eq!(at([0.0, 0.0], [0.8, 0.8], &[], &obst, &prefer(1, 3)), 1);
+    }
+
+    #[test]
+    fn the_agent_rule_stands_down_in_a_crowd_en_route() {
+        let mut crowd = vec![Body { pos: [0.13, 0.0], vel: [0.0, 0.0] }];
+        for k in 0..4 {
+            crowd.push(Body { pos: [-0.3, -0.3 + 0.15 * k as f32], vel: [0.0, 0.0] });
+        }
+        // Five agents within 0.5: more than four, the rule stands down en route.
+        assert_eq!(at([0.0, 0.0], [0.8, 0.8], &crowd, &[], &prefer(1, 3)), 1);
+        // Three others and the one in the way, four in all: it applies.
+        assert_eq!(at([0.0, 0.0], [0.8, 0.8], &crowd[..4], &[], &prefer(1, 3)), 3);
+    }
+
+    #[test]
+    fn boxed_in_takes_the_largest_clearance() {
+        // Four neighbours 0.14 away closing in at speed 1 from all sides: every action
+        // ends closer than 0.09 to one of them; the no-op keeps the most room.
+        let nbr: Vec<Body> = [
+            ([0.14, 0.0], [-1.0, 0.0]),
+            ([-0.14, 0.0], [1.0, 0.0]),
+            ([0.0, 0.14], [0.0, -1.0]),
+            ([0.0, -0.14], [0.0, 1.0]),
+        ]
+        .iter()
+        .map(|&(pos, vel)| Body { pos, vel })
+        .collect();
+        assert_eq!(at([0.0, 0.0], [0.8, 0.8], &nbr, &[], &prefer(1, 3)), 0);
+    }
+
+    #[test]
+    fn the_prediction_is_the_worlds_step_without_contacts() {
+        // Action +y from a moving start: the world's integrator, damping and all.
+        let b = Body { pos: [0.1, -0.2], vel: [0.4, 0.3] };
+        let q = predict(b, [0.0, ACCEL * MASS]);
+        let v = [0.4 * (1.0 - physics::DAMPING), 0.3 * (1.0 - physics::DAMPING) + ACCEL * physics::DT];
+        assert!((q[0] - (0.1 + v[0] * physics::DT)).abs() < 1e-6 && (q[1] - (-0.2 + v[1] * physics::DT)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn bad_settings_are_refused() {
+        assert!(ShieldConfig::default().validate().is_ok());
+        for bad in [
+            ShieldConfig { goal_zone: 0.0, ..Default::default() },
+            ShieldConfig { crowd_radius: f32::NAN, ..Default::default() },
+            ShieldConfig { agent_margin: -0.2, ..Default::default() },
+        ] {
+            assert!(bad.validate().is_err(), "{bad:?}");
+        }
+    }
+}
