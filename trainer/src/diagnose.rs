@@ -17,6 +17,11 @@
 //!   the two is within 0.15 of its own goal, and obstacle overlaps;
 //! - the success rate with sampled instead of greedy actions.
 //!
+//! With a contact shield (`trainer diagnose --shield`) the greedy episodes take
+//! the shield's actions (`world_server::shield`); everything above is measured
+//! on them, the replay then checks the shield's actions are the replayed logits'
+//! choice only when the shield kept the argmax, and the sampled run stays unshielded.
+//!
 //! Trainer docs (`trainer/SCALING.md`) hold what it found.
 
 use crate::eval::EVAL_SEED_OFFSET;
@@ -25,6 +30,7 @@ use crate::rollout::{Collector, Rollout};
 use policy::{ActorCache, SeqInput};
 use serde::Serialize;
 use shm_types::{GraphBatch, NUM_ACTIONS, TYPE_AGENT, TYPE_GOAL, TYPE_OBSTACLE};
+use world_server::shield::ShieldConfig;
 use world_server::EnvConfig;
 
 /// In-degree buckets of the layer-0 norm table (lower bounds).
@@ -65,6 +71,8 @@ pub struct Diagnosis {
     pub spawn_scale: f32,
     /// Episodes.
     pub episodes: usize,
+    /// The greedy actions went through the contact shield.
+    pub shield: bool,
     /// Greedy success rate (%).
     pub success_greedy: f32,
     /// Sampled-action success rate (%), same episodes.
@@ -125,6 +133,7 @@ pub fn diagnose(
     episodes: usize,
     seed: u64,
     threads: usize,
+    shield: Option<ShieldConfig>,
 ) -> Result<Diagnosis, String> {
     let _flush = policy::fpmode::FlushGuard::new();
     if !model.uses_graph() {
@@ -133,6 +142,7 @@ pub fn diagnose(
     let (n, t_len) = (env.agents, env.episode_len);
     let world_seed = seed.wrapping_add(EVAL_SEED_OFFSET);
     let mut col = Collector::new(env, world_seed, episodes, model)?;
+    col.shield = shield;
     let ro = col.collect(model, seed, t_len, false, true, threads);
     // Sampled actions on the same episodes (fresh worlds: same starts).
     let mut col_s = Collector::new(env, world_seed, episodes, model)?;
@@ -142,6 +152,7 @@ pub fn diagnose(
         obstacles: (env.obstacles_min, env.obstacles_max),
         spawn_scale: env.spawn_scale,
         episodes,
+        shield: shield.is_some(),
         ..Default::default()
     };
     let ok = |r: &Rollout| 100.0 * r.episodes.iter().filter(|e| e.success).count() as f32 / episodes as f32;
@@ -192,21 +203,27 @@ pub fn diagnose(
     x.validate(&model.cfg, false)?;
     let mut cache = ActorCache::default();
     model.actor.forward(&model.actor_params, &mut cache, &x);
-    // The replay is the rollout's computation: its argmax must be the actions taken.
+    // The replay is the rollout's computation: its argmax must be the actions taken
+    // (under the shield: wherever the shield kept it, which is most steps).
     let logits = cache.logits();
+    let mut kept = 0usize;
     for t in 0..t_len {
         for w in 0..episodes {
             for i in 0..n {
                 let r = (t * episodes + w) * n + i;
                 let (a, _) = policy::categorical::greedy(&logits[r * NUM_ACTIONS..(r + 1) * NUM_ACTIONS]);
                 let taken = ro.actions[(w * t_len + t) * n + i] as usize;
-                if a != taken {
+                kept += usize::from(a == taken);
+                if a != taken && shield.is_none() {
                     return Err(format!(
                         "internal: the replayed actor chose action {a}, the rollout {taken} (world {w}, step {t}, agent {i})"
                     ));
                 }
             }
         }
+    }
+    if kept * 2 < s_n * n {
+        return Err(format!("internal: the replayed actor agrees with {kept} of {} shielded actions", s_n * n));
     }
     let hx = model.cfg.gnn_hidden;
     let rows = s_n * n;
@@ -386,4 +403,29 @@ pub fn table(ds: &[Diagnosis]) -> String {
     row("overlaps in steps 1-5 (of #col)", &|d| format!("{:.1}", d.col_by_early_step.iter().sum::<f32>()));
     out += "(in parentheses: the same share over all agents' goals)\n";
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::ObsSource;
+    use world_server::Task;
+
+    #[test]
+    fn a_shielded_diagnosis_measures_the_shields_episodes() {
+        // A fresh actor with its head scaled up: reckless greedy agents that collide.
+        let mut model = Model::new(policy::ModelConfig::default(), ObsSource::Graph, 5).unwrap();
+        let r = policy::Actor::new(&model.cfg).layout().get("head.weight").unwrap().range();
+        model.actor_params[r].iter_mut().for_each(|x| *x *= 100.0);
+        let env = EnvConfig::new(Task::Target, 10, 3);
+        let bare = diagnose(&model, &env, 20, 1, 1, None).unwrap();
+        let shielded = diagnose(&model, &env, 20, 1, 1, Some(ShieldConfig::default())).unwrap();
+        assert!(!bare.shield && shielded.shield);
+        // Its collisions are the shielded evaluation's, not the policy's own.
+        let eval = crate::eval::evaluate_shielded(&model, &env, 20, 1, 1, Some(ShieldConfig::default())).unwrap();
+        assert!((shielded.col_per_agent - eval.col / 10.0).abs() < 1e-4, "{} vs {}", shielded.col_per_agent, eval.col);
+        assert!(shielded.col_per_agent < bare.col_per_agent, "{} vs {}", shielded.col_per_agent, bare.col_per_agent);
+        // The sampled run is unshielded: the same on both.
+        assert_eq!(shielded.success_sampled, bare.success_sampled);
+    }
 }

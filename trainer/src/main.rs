@@ -479,6 +479,9 @@ struct DiagnoseArgs {
     /// Print one JSON array (one object per setting) instead of the table.
     #[arg(long)]
     json: bool,
+    /// Greedy episodes through the contact shield (Target; as `trainer eval --shield`).
+    #[arg(long)]
+    shield: bool,
 }
 
 #[derive(Args)]
@@ -955,12 +958,17 @@ fn cmd_diagnose(a: DiagnoseArgs) -> Result<(), Usage> {
         }
         env.validate().map_err(|e| Usage(e.to_string()))?;
         eprintln!("diagnosing m = {m} ({} episodes)", a.episodes);
-        out.push(trainer::diagnose::diagnose(&model, &env, a.episodes, a.seed, a.threads).map_err(Usage)?);
+        if a.shield && env.task != Task::Target {
+            return Err(Usage(format!("--shield: the contact shield is for the target task, not {}", env.task.name())));
+        }
+        let shield = a.shield.then(ShieldConfig::default);
+        out.push(trainer::diagnose::diagnose(&model, &env, a.episodes, a.seed, a.threads, shield).map_err(Usage)?);
     }
     if a.json {
         println!("{}", serde_json::to_string(&out).unwrap());
     } else {
-        println!("{} (trained with {} agents)", path.display(), spec.env.agents);
+        let how = if a.shield { "; greedy actions through the contact shield" } else { "" };
+        println!("{} (trained with {} agents{how})", path.display(), spec.env.agents);
         print!("{}", trainer::diagnose::table(&out));
     }
     Ok(())
