@@ -3,7 +3,7 @@
 use crate::model::Model;
 use crate::rollout::Collector;
 use world_server::shield::ShieldConfig;
-use world_server::{EnvConfig, MetricsSummary, Task};
+use world_server::{EnvConfig, MetricsSummary};
 
 /// Offset between training and evaluation world seeds, so that evaluation
 /// episodes are never training episodes.
@@ -31,13 +31,7 @@ pub fn evaluate_shielded(
     shield: Option<ShieldConfig>,
 ) -> Result<MetricsSummary, String> {
     if let Some(cfg) = &shield {
-        if env.task != Task::Target {
-            return Err(format!(
-                "the contact shield is for the target task (its own goals and radii), not {}",
-                env.task.name()
-            ));
-        }
-        cfg.validate()?;
+        cfg.validate_for(env)?;
     }
     let _flush = policy::fpmode::FlushGuard::new();
     let mut col = Collector::new(env, seed.wrapping_add(EVAL_SEED_OFFSET), episodes, model)?;
@@ -51,6 +45,7 @@ mod tests {
     use super::*;
     use crate::model::ObsSource;
     use policy::ModelConfig;
+    use world_server::Task;
 
     /// A fresh actor with its policy head scaled up, so that its greedy agents
     /// drive hard in their own directions and run into each other.

@@ -958,9 +958,6 @@ fn cmd_diagnose(a: DiagnoseArgs) -> Result<(), Usage> {
         }
         env.validate().map_err(|e| Usage(e.to_string()))?;
         eprintln!("diagnosing m = {m} ({} episodes)", a.episodes);
-        if a.shield && env.task != Task::Target {
-            return Err(Usage(format!("--shield: the contact shield is for the target task, not {}", env.task.name())));
-        }
         let shield = a.shield.then(ShieldConfig::default);
         out.push(trainer::diagnose::diagnose(&model, &env, a.episodes, a.seed, a.threads, shield).map_err(Usage)?);
     }

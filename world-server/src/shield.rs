@@ -75,6 +75,18 @@ impl ShieldConfig {
         }
         Ok(())
     }
+
+    /// [`ShieldConfig::validate`], and that `env` is a Target world: the shield
+    /// reads each agent's own goal and Target's radii.
+    pub fn validate_for(&self, env: &crate::EnvConfig) -> Result<(), String> {
+        if env.task != crate::Task::Target {
+            return Err(format!(
+                "the contact shield is for the target task (its own goals and radii), not {}",
+                env.task.name()
+            ));
+        }
+        self.validate()
+    }
 }
 
 /// A moving body as sensed: position and velocity.
