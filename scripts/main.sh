@@ -25,29 +25,32 @@ for a in "$@"; do
     case "$a" in --preset | --preset=*) PRESET=() ;; esac
 done
 "$BIN/trainer" train --task target --out "$OUT" "${PRESET[@]}" "$@"
-echo
-echo "the same policy with more agents than it was trained with (obstacles drawn from 0..10, 100 greedy episodes each):"
-printf '%-8s %s\n' "agents" "summary"
-for m in 3 7 10 15; do
-    printf '%-8s %s\n' "$m" "$("$BIN/trainer" eval --checkpoint "$OUT" --agents "$m" --obstacles 0..10 --json)"
-done
-echo
-echo "the same, each greedy action through the contact shield (trainer eval --shield; trainer/SCALING.md, \"A contact shield\"):"
-printf '%-8s %s\n' "agents" "summary"
-for m in 3 7 10 15; do
-    printf '%-8s %s\n' "$m" "$("$BIN/trainer" eval --checkpoint "$OUT" --agents "$m" --obstacles 0..10 --json --shield)"
-done
-SWARM_AGENTS="${SWARM_AGENTS:-15}"
-echo
-echo "the same 20 episodes with $SWARM_AGENTS agents, in process and as a swarm (a world server + $SWARM_AGENTS agent processes):"
-printf '%-12s %s\n' "in-process" "$("$BIN/trainer" eval --checkpoint "$OUT" --agents "$SWARM_AGENTS" --obstacles 0..10 --episodes 20 --seed 1 --json)"
+# One evaluation per agent count, one JSON summary each; extra arguments (--shield) go to `trainer eval`.
+agents_table() {
+    printf '%-8s %s\n' "agents" "summary"
+    for m in 3 7 10 15; do
+        printf '%-8s %s\n' "$m" "$("$BIN/trainer" eval --checkpoint "$OUT" --agents "$m" --obstacles 0..10 --json "$@")"
+    done
+}
+# The same 20 episodes in process and as a swarm; extra arguments (--shield) go to both.
 # `trainer eval --seed S` plays episode 1 of worlds 0..E-1 of the run seeded S + 0xE7A1000000
 # (trainer::eval::EVAL_SEED_OFFSET);
 # the swarm with 20 worlds, one episode each, and that seed plays the same episodes.
-scripts/launch-swarm.sh --agents "$SWARM_AGENTS" --obstacles 0..10 --worlds 20 --episodes 1 --greedy \
-    --seed $((0xE7A1000000 + 1)) --checkpoint "$OUT" --bin-dir "$BIN"
+swarm_pair() {
+    printf '%-12s %s\n' "in-process" "$("$BIN/trainer" eval --checkpoint "$OUT" --agents "$SWARM_AGENTS" --obstacles 0..10 --episodes 20 --seed 1 --json "$@")"
+    scripts/launch-swarm.sh --agents "$SWARM_AGENTS" --obstacles 0..10 --worlds 20 --episodes 1 --greedy "$@" \
+        --seed $((0xE7A1000000 + 1)) --checkpoint "$OUT" --bin-dir "$BIN"
+}
+echo
+echo "the same policy with more agents than it was trained with (obstacles drawn from 0..10, 100 greedy episodes each):"
+agents_table
+echo
+echo "the same, each greedy action through the contact shield (trainer eval --shield; trainer/SCALING.md, \"A contact shield\"):"
+agents_table --shield
+SWARM_AGENTS="${SWARM_AGENTS:-15}"
+echo
+echo "the same 20 episodes with $SWARM_AGENTS agents, in process and as a swarm (a world server + $SWARM_AGENTS agent processes):"
+swarm_pair
 echo
 echo "the same 20 episodes with the contact shield, in process and as a swarm (each agent process shields its own action with what it senses):"
-printf '%-12s %s\n' "in-process" "$("$BIN/trainer" eval --checkpoint "$OUT" --agents "$SWARM_AGENTS" --obstacles 0..10 --episodes 20 --seed 1 --json --shield)"
-scripts/launch-swarm.sh --agents "$SWARM_AGENTS" --obstacles 0..10 --worlds 20 --episodes 1 --greedy --shield \
-    --seed $((0xE7A1000000 + 1)) --checkpoint "$OUT" --bin-dir "$BIN"
+swarm_pair --shield
