@@ -45,22 +45,10 @@ impl StepRecord {
 /// (`trainer::rollout::Collector`, K worlds `0..K` of `cfg` for run `seed`, the
 /// batched actor, the trainer's action draws, or greedy) over `episodes`
 /// episodes in one rollout, as one record per step (every world resets
-/// together, so episode e is `VecEnv` episode e, from 1).
-pub fn reference_rollout(
-    cfg: &EnvConfig,
-    seed: u64,
-    worlds: usize,
-    episodes: u64,
-    model: &ModelConfig,
-    params: &[f32],
-    greedy: bool,
-) -> Vec<StepRecord> {
-    reference_rollout_shielded(cfg, seed, worlds, episodes, model, params, greedy, None)
-}
-
-/// [`reference_rollout`] with the greedy actions through the contact shield when `shield` is given.
+/// together, so episode e is `VecEnv` episode e, from 1); greedy actions go
+/// through the contact shield when `shield` is given.
 #[allow(clippy::too_many_arguments)]
-pub fn reference_rollout_shielded(
+pub fn reference_rollout(
     cfg: &EnvConfig,
     seed: u64,
     worlds: usize,
@@ -73,7 +61,7 @@ pub fn reference_rollout_shielded(
     let (_, critic) = policy::init_params(model, seed);
     let m = Model::from_params(model.clone(), ObsSource::Graph, params.to_vec(), critic).expect("reference model");
     let mut col = Collector::new(cfg, seed, worlds, &m).expect("reference collector");
-    col.shield = shield;
+    col.set_shield(shield).expect("reference shield");
     let t_len = cfg.episode_len * episodes as usize;
     let ro = col.collect(&m, seed, t_len, false, greedy, 1);
     let (k, n) = (worlds, cfg.agents);

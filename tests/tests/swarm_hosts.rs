@@ -192,7 +192,7 @@ fn two_hosts_take_the_same_actions_as_the_batched_reference() {
     assert!(o1.status.success(), "bridge h1: {}", String::from_utf8_lossy(&o1.stderr));
     let br: serde_json::Value = serde_json::from_slice(&o0.stdout).unwrap();
     assert!(br["rtt_us"]["n"].as_u64().unwrap() > 0 && br["rtt_us"]["p50"].as_f64().unwrap() > 0.0, "{br}");
-    let want = reference_rollout(&EnvConfig::new(Task::Target, n, 3), seed, k, episodes, &model, &params, false);
+    let want = reference_rollout(&EnvConfig::new(Task::Target, n, 3), seed, k, episodes, &model, &params, false, None);
     assert_same_rollout(&got, &want);
     cleanup(&run);
     let _ = std::fs::remove_dir_all(&dir);

@@ -124,7 +124,7 @@ fn processes_with_a_checkpoint_equal_the_batched_reference() {
         assert!(far > 0.0 && far < 1.0, "agent process handed something {far} away");
     }
     let env_cfg = EnvConfig::new(Task::Target, n, 3);
-    let want = reference_rollout(&env_cfg, seed, k, episodes, &model, &params, false);
+    let want = reference_rollout(&env_cfg, seed, k, episodes, &model, &params, false, None);
     assert_same_rollout(&got, &want);
     let mean_reward = rep["reward"].as_f64().unwrap();
     let ref_mean = want.iter().map(|r| r.rewards.iter().step_by(n).sum::<f32>() as f64).sum::<f64>()

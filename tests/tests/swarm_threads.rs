@@ -9,7 +9,7 @@ use std::thread;
 use std::time::Duration;
 
 use agent_proc::PolicyBrain;
-use e2e_tests::{assert_same_rollout, reference_rollout, reference_rollout_shielded, sharp_params, StepRecord};
+use e2e_tests::{assert_same_rollout, reference_rollout, sharp_params, StepRecord};
 use shm_types::payload::TRANSITION_LAST_STEP;
 use swarm::sim::VecEnvSim;
 use swarm::{run_agent, run_world_server, AgentConfig, AgentExit, Local, TrainerLink, Transport, WorldConfig};
@@ -111,11 +111,11 @@ fn swarm_equals_reference_with<T: Transport + Default + 'static>(
         beacon_rounds += r.beacon_rounds;
     }
     assert!(beacon_rounds > 0, "no agent ever ran the goal round");
-    let want = reference_rollout_shielded(&env_cfg, seed, k, episodes, &model, &params, greedy, shield);
+    let want = reference_rollout(&env_cfg, seed, k, episodes, &model, &params, greedy, shield);
     assert_same_rollout(&got, &want);
     if shield.is_some() {
         // The shield acted: without it the reference takes other actions.
-        let bare = reference_rollout(&env_cfg, seed, k, episodes, &model, &params, greedy);
+        let bare = reference_rollout(&env_cfg, seed, k, episodes, &model, &params, greedy, None);
         let changed: usize =
             want.iter().zip(&bare).map(|(a, b)| a.actions.iter().zip(&b.actions).filter(|(x, y)| x != y).count()).sum();
         assert!(changed > 0, "the shield changed no action: the test does not exercise it");

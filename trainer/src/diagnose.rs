@@ -139,13 +139,10 @@ pub fn diagnose(
     if !model.uses_graph() {
         return Err("diagnose reads the GNN's layers: the checkpoint holds an RMAPPO (MLP) network".into());
     }
-    if let Some(cfg) = &shield {
-        cfg.validate_for(env)?;
-    }
     let (n, t_len) = (env.agents, env.episode_len);
     let world_seed = seed.wrapping_add(EVAL_SEED_OFFSET);
     let mut col = Collector::new(env, world_seed, episodes, model)?;
-    col.shield = shield;
+    col.set_shield(shield)?;
     let ro = col.collect(model, seed, t_len, false, true, threads);
     // Sampled actions on the same episodes (fresh worlds: same starts).
     let mut col_s = Collector::new(env, world_seed, episodes, model)?;

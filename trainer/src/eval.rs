@@ -30,12 +30,9 @@ pub fn evaluate_shielded(
     threads: usize,
     shield: Option<ShieldConfig>,
 ) -> Result<MetricsSummary, String> {
-    if let Some(cfg) = &shield {
-        cfg.validate_for(env)?;
-    }
     let _flush = policy::fpmode::FlushGuard::new();
     let mut col = Collector::new(env, seed.wrapping_add(EVAL_SEED_OFFSET), episodes, model)?;
-    col.shield = shield;
+    col.set_shield(shield)?;
     let ro = col.collect(model, seed, env.episode_len, false, true, threads);
     Ok(MetricsSummary::from_episodes(&ro.episodes))
 }

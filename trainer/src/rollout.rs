@@ -429,7 +429,7 @@ pub struct Collector {
     /// Episode length of the worlds.
     pub episode_len: usize,
     /// Contact shield for greedy actions (evaluation; `None`: the policy's own argmax).
-    pub shield: Option<ShieldConfig>,
+    shield: Option<ShieldConfig>,
 }
 
 impl Collector {
@@ -444,6 +444,17 @@ impl Collector {
             first += count;
         }
         Ok(Collector { shards: v, episode_len: env_cfg.episode_len, shield: None })
+    }
+
+    /// Passes the greedy actions of later rollouts through the contact shield
+    /// (`None`: the policy's own argmax); refused unless the worlds are Target's
+    /// and the settings valid (`ShieldConfig::validate_for`).
+    pub fn set_shield(&mut self, shield: Option<ShieldConfig>) -> Result<(), String> {
+        if let (Some(cfg), Some(s)) = (&shield, self.shards.first()) {
+            cfg.validate_for(s.env.config())?;
+        }
+        self.shield = shield;
+        Ok(())
     }
 
     /// Moves every world to episode `e` (the next rollout starts episode `e + 1`), as after `e` rollouts.
