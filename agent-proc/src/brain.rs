@@ -18,15 +18,19 @@
 //!   `sample_with(logits, action_uniform(seed, episode, world, agent, step))`,
 //!   the draw of the trainer's in-process collector.
 //!
-//! With a shield (`PolicyBrain::with_shield`, greedy only) the greedy action
-//! passes through `world_server::shield` with what the agent senses.
+//! With a shield (`PolicyBrain::with_shield`, greedy only) there is one more
+//! round, L+1: the agent computes `h^L` and its logits there and publishes its
+//! greedy action (`h[0]`, as a number); act then passes that action through
+//! `world_server::shield` with what the agent senses and the actions its
+//! sensed neighbours announced (a neighbour whose announcement did not arrive is
+//! predicted as taking the no-op).
 //!
 //! Edge order equals `world_server::graph_build`'s pair scan (other agents, goals,
 //! obstacles, each by index), so sums run in the same order as the batched graph
 //! of small worlds. A neighbour whose message of a round did not arrive is left
 //! out of that layer (and, without its goal, of the whole step).
 
-use policy::categorical::{action_uniform, greedy, log_prob, sample_with};
+use policy::categorical::{action_uniform, argmax, greedy, log_prob, sample_with};
 use policy::checkpoint::{load, resolve};
 use policy::decentral::{act, embed, message, AgentScratch, Sensed};
 use policy::{init_params, Actor, ModelConfig, ModelKind};
@@ -74,7 +78,10 @@ pub struct PolicyBrain {
     /// Greedy actions only: the contact shield, with its buffers.
     shield: Option<ShieldConfig>,
     shield_agents: Vec<Body>,
+    shield_intents: Vec<Option<u8>>,
     shield_obstacles: Vec<[f32; 2]>,
+    /// With a shield: the logits per world `[K][NUM_ACTIONS]`, computed in the announcement round.
+    logits: Vec<[f32; NUM_ACTIONS]>,
 }
 
 impl PolicyBrain {
@@ -130,7 +137,9 @@ impl PolicyBrain {
             scratch: AgentScratch::default(),
             shield: None,
             shield_agents: Vec::new(),
+            shield_intents: Vec::new(),
             shield_obstacles: Vec::new(),
+            logits: Vec::new(),
         })
     }
 
@@ -141,24 +150,34 @@ impl PolicyBrain {
         if !self.greedy {
             return Err("the contact shield acts on greedy actions (add --greedy)".into());
         }
+        if self.layers + 2 > shm_types::payload::MAX_ROUNDS {
+            return Err(format!(
+                "checkpoint: {} GNN layers and the shield's announcement need more rounds than MAX_ROUNDS",
+                self.layers
+            ));
+        }
         cfg.validate()?;
         self.shield = Some(cfg);
         Ok(self)
     }
 
     /// The shielded action of world `w` from `logits`: the sensed agents and
-    /// obstacles of this step's packet, the own body and goal.
-    fn shielded(&mut self, cfg: &ShieldConfig, ctx: &StepCtx, w: usize, logits: &[f32]) -> usize {
+    /// obstacles of this step's packet, the actions the sensed agents announced
+    /// (`inbox`: the announcement round's messages), the own body and goal.
+    fn shielded(&mut self, cfg: &ShieldConfig, ctx: &StepCtx, inbox: &Inbox, w: usize, logits: &[f32]) -> usize {
         let s = ctx.senses;
         let me = s.me(w);
         self.shield_agents.clear();
         self.shield_agents.extend(s.agents(w).iter().map(|a| Body { pos: a.pos, vel: a.vel }));
+        self.shield_intents.clear();
+        self.shield_intents.extend(s.agents(w).iter().map(|a| inbox.get(a.index as usize, w).and_then(announced)));
         self.shield_obstacles.clear();
         self.shield_obstacles.extend(s.obstacles(w).iter().map(|o| o.pos));
         let sur = Surroundings {
             me: Body { pos: me.pos, vel: me.vel },
             goal: me.goal,
             agents: &self.shield_agents,
+            intents: &self.shield_intents,
             obstacles: &self.shield_obstacles,
             agent_radius: physics::AGENT_RADIUS,
             obstacle_radius: physics::ENTITY_RADIUS,
@@ -252,6 +271,33 @@ impl PolicyBrain {
         embed(&self.actor, &self.params, &self.sensed[w], &mut self.scratch, &mut self.own[w * gh..(w + 1) * gh]);
     }
 
+    /// World `w`'s logits: its last layer `h^L` from the neighbours' `h^(L-1)` in
+    /// `inbox` (with no layers, `h^0` from the sensed list), then the actor head
+    /// with the world's GRU state, which it advances.
+    fn head(&mut self, w: usize, ctx: &StepCtx, inbox: &Inbox) -> [f32; NUM_ACTIONS] {
+        let (gh, hid) = (self.gh, self.actor.config().hidden);
+        if self.layers == 0 {
+            self.build_sensed(w, ctx, inbox);
+            self.embed(w);
+        } else {
+            self.layer(w, self.layers, inbox);
+        }
+        let own = ctx.senses.me(w);
+        let (v, p, g) = (own.vel, own.pos, own.goal);
+        let obs: [f32; LOCAL_OBS_DIM] = [v[0], v[1], p[0], p[1], g[0] - p[0], g[1] - p[1]];
+        let mut logits = [0.0f32; NUM_ACTIONS];
+        act(
+            &self.actor,
+            &self.params,
+            &obs,
+            &self.own[w * gh..(w + 1) * gh],
+            &mut self.hidden[w * hid..(w + 1) * hid],
+            &mut self.scratch,
+            &mut logits,
+        );
+        logits
+    }
+
     fn ensure_worlds(&mut self, k: usize) {
         let hid = self.actor.config().hidden;
         if self.sensed.len() != k {
@@ -261,14 +307,22 @@ impl PolicyBrain {
         }
         self.hidden.resize(k * hid, 0.0);
         self.own.resize(k * self.gh, 0.0);
+        self.logits.resize(k, [0.0; NUM_ACTIONS]);
     }
+}
+
+/// The action a neighbour announced in its message (`h[0]`), if it is one.
+fn announced(m: &MessageRow) -> Option<u8> {
+    let a = m.h[0];
+    (a >= 0.0 && a < NUM_ACTIONS as f32 && a.fract() == 0.0).then_some(a as u8)
 }
 
 impl AgentBrain for PolicyBrain {
     /// Round 0 (goals, as beacons: run only when a sensed neighbour's goal of
-    /// this episode is not in yet) plus one round per UniMP layer.
+    /// this episode is not in yet) plus one round per UniMP layer, plus with a
+    /// shield the round that announces the greedy action.
     fn rounds(&self) -> usize {
-        self.layers + 1
+        self.layers + 1 + usize::from(self.shield.is_some())
     }
 
     fn beacon_round(&self) -> bool {
@@ -294,6 +348,12 @@ impl AgentBrain for PolicyBrain {
                 // Nothing but the beacon (the goal), which the runtime adds.
                 continue;
             }
+            if round == self.layers + 1 {
+                // The shield's announcement: the greedy action, before the shield.
+                self.logits[w] = self.head(w, ctx, inbox);
+                out[w].h[0] = argmax(&self.logits[w]) as f32;
+                continue;
+            }
             if round == 1 {
                 self.build_sensed(w, ctx, inbox);
                 self.embed(w);
@@ -307,30 +367,12 @@ impl AgentBrain for PolicyBrain {
     fn act(&mut self, ctx: &StepCtx, inbox: &Inbox, out: &mut [ActionRow]) {
         let k = ctx.worlds();
         self.ensure_worlds(k);
-        let (gh, hid, me) = (self.gh, self.actor.config().hidden, ctx.agent);
-        let s = ctx.senses;
+        let me = ctx.agent;
         for w in 0..k {
-            if self.layers == 0 {
-                self.build_sensed(w, ctx, inbox);
-                self.embed(w);
-            } else {
-                self.layer(w, self.layers, inbox);
-            }
-            let own = s.me(w);
-            let (v, p, g) = (own.vel, own.pos, own.goal);
-            let obs: [f32; LOCAL_OBS_DIM] = [v[0], v[1], p[0], p[1], g[0] - p[0], g[1] - p[1]];
-            let mut logits = [0.0f32; NUM_ACTIONS];
-            act(
-                &self.actor,
-                &self.params,
-                &obs,
-                &self.own[w * gh..(w + 1) * gh],
-                &mut self.hidden[w * hid..(w + 1) * hid],
-                &mut self.scratch,
-                &mut logits,
-            );
+            // With a shield the logits came with the announcement round; `inbox` holds the announcements.
+            let logits = if self.shield.is_some() { self.logits[w] } else { self.head(w, ctx, inbox) };
             let (a, lp) = if let Some(cfg) = self.shield {
-                let a = self.shielded(&cfg, ctx, w, &logits);
+                let a = self.shielded(&cfg, ctx, inbox, w, &logits);
                 (a, log_prob(&logits, a))
             } else if self.greedy {
                 greedy(&logits)

@@ -97,7 +97,8 @@ fn swarm_equals_reference_with<T: Transport + Default + 'static>(
     }
     let report = world.join().unwrap().unwrap();
     assert!(report.faults.is_empty(), "{:?}", report.faults);
-    assert_eq!(report.rounds_us.len(), model.gnn_layers + 1);
+    // The goal round, one per layer and, with the shield, the announcement round.
+    assert_eq!(report.rounds_us.len(), model.gnn_layers + 1 + usize::from(shield.is_some()));
     let mut beacon_rounds = 0;
     for a in agents {
         let r = a.join().unwrap().unwrap();

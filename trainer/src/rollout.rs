@@ -345,7 +345,7 @@ impl Shard {
         shield: Option<ShieldConfig>,
     ) -> ShardOut {
         let mut out = self.begin(model, t_len);
-        let mut src = Sampled { seed, greedy, shield, scratch: ShieldScratch::default() };
+        let mut src = Sampled { seed, greedy, shield, scratch: ShieldScratch::default(), intents: Vec::new() };
         for t in 0..t_len {
             self.step(&mut out, model, t, t_len, ep_len, bootstrap, greedy, &mut src)
                 .expect("in-process action choice cannot fail");
@@ -383,6 +383,9 @@ pub struct Sampled {
     pub shield: Option<ShieldConfig>,
     /// The shield's buffers.
     pub scratch: ShieldScratch,
+    /// The shield's buffer of one world's greedy actions `[N]`: what each agent
+    /// announces to its neighbours before its own shield.
+    pub intents: Vec<u8>,
 }
 
 impl ActionSource for Sampled {
@@ -395,12 +398,18 @@ impl ActionSource for Sampled {
         logp: &mut [f32],
     ) -> Result<(), String> {
         let n = env.agents();
+        let shield = if self.greedy { self.shield } else { None };
         for w in 0..env.worlds() {
+            if shield.is_some() {
+                let world = &logits[w * n * NUM_ACTIONS..(w + 1) * n * NUM_ACTIONS];
+                self.intents.clear();
+                self.intents.extend(world.chunks_exact(NUM_ACTIONS).map(|z| policy::categorical::argmax(z) as u8));
+            }
             for i in 0..n {
                 let r = w * n + i;
                 let z = &logits[r * NUM_ACTIONS..(r + 1) * NUM_ACTIONS];
-                let (a, lp) = if let (true, Some(cfg)) = (self.greedy, &self.shield) {
-                    let a = shielded_action_in(cfg, &env.world(w), i, z, &mut self.scratch);
+                let (a, lp) = if let Some(cfg) = &shield {
+                    let a = shielded_action_in(cfg, &env.world(w), i, z, &self.intents, &mut self.scratch);
                     (a as u8, policy::categorical::log_prob(z, a))
                 } else if self.greedy {
                     greedy_action(z)

@@ -10,7 +10,10 @@
 //!
 //! The prediction is the world's own integrator ([`physics::integrate_one`])
 //! without contact forces: the agent's next position under each of the five
-//! actions, and every sensed agent's next position as if it took the no-op.
+//! actions, and every sensed agent's next position under the action it
+//! announced for this step (its own greedy action before its shield: in a
+//! swarm, one more message round, [`Surroundings::intents`]), or the no-op
+//! where none is known.
 //! The rules, for a candidate action that moves the agent closer to an entity
 //! (a move away from it is always allowed, so an agent already in contact can leave):
 //! - **agents:** forbidden when the predicted distance falls below the contact
@@ -52,7 +55,7 @@ pub struct ShieldConfig {
 
 impl Default for ShieldConfig {
     fn default() -> Self {
-        ShieldConfig { agent_margin: -0.01, goal_zone: 0.15, crowd_radius: 0.5, crowd_count: 4 }
+        ShieldConfig { agent_margin: 0.0, goal_zone: 0.15, crowd_radius: 0.55, crowd_count: 3 }
     }
 }
 
@@ -107,6 +110,10 @@ pub struct Surroundings<'a> {
     pub goal: [f32; 2],
     /// The other agents it senses.
     pub agents: &'a [Body],
+    /// The action each sensed agent announced for this step (`intents[k]` is
+    /// `agents[k]`'s): its greedy action before its own shield. Empty, or `None`
+    /// for one agent (its announcement did not arrive): predicted as the no-op.
+    pub intents: &'a [Option<u8>],
     /// The obstacles it senses.
     pub obstacles: &'a [[f32; 2]],
     /// Agent radius.
@@ -117,6 +124,11 @@ pub struct Surroundings<'a> {
 
 fn dist(a: [f32; 2], b: [f32; 2]) -> f32 {
     ((a[0] - b[0]) * (a[0] - b[0]) + (a[1] - b[1]) * (a[1] - b[1])).sqrt()
+}
+
+/// The force of action `a` (`physics::ACTION_DIRS`).
+fn force(a: usize) -> [f32; 2] {
+    [ACTION_DIRS[a][0] * ACCEL * MASS, ACTION_DIRS[a][1] * ACCEL * MASS]
 }
 
 /// Next position of a body under the world's integrator with force `f` and no contact.
@@ -142,15 +154,19 @@ pub fn shielded_action(cfg: &ShieldConfig, s: &Surroundings<'_>, logits: &[f32])
     let agent_rule = near || crowd <= cfg.crowd_count;
     let d_agents = 2.0 * s.agent_radius;
     let d_obst = s.agent_radius + s.obstacle_radius;
+    // Where each sensed agent will be: under its announced action, else the no-op.
+    let next = |k: usize| {
+        let a = s.intents.get(k).copied().flatten().map_or(0, usize::from);
+        predict(s.agents[k], force(a.min(NUM_ACTIONS - 1)))
+    };
     let (mut best, mut best_clear) = (order[0], f32::NEG_INFINITY);
     for &a in &order {
-        let f = [ACTION_DIRS[a][0] * ACCEL * MASS, ACTION_DIRS[a][1] * ACCEL * MASS];
-        let q = predict(s.me, f);
+        let q = predict(s.me, force(a));
         let approach = near && !on_goal && dist(q, s.goal) < gd;
         let mut ok = true;
         let mut clear = f32::INFINITY;
-        for b in s.agents {
-            let (d0, d1) = (dist(s.me.pos, b.pos), dist(q, predict(*b, [0.0, 0.0])));
+        for (k, b) in s.agents.iter().enumerate() {
+            let (d0, d1) = (dist(s.me.pos, b.pos), dist(q, next(k)));
             clear = clear.min(d1 - d_agents);
             if agent_rule && !approach && d1 < d0 && d1 < d_agents + cfg.agent_margin {
                 ok = false;
@@ -177,27 +193,33 @@ pub fn shielded_action(cfg: &ShieldConfig, s: &Surroundings<'_>, logits: &[f32])
 #[derive(Clone, Debug, Default)]
 pub struct ShieldScratch {
     agents: Vec<Body>,
+    intents: Vec<Option<u8>>,
     obstacles: Vec<[f32; 2]>,
 }
 
 /// [`shielded_action`] for agent `i` of a world as [`crate::VecEnv::world`] shows it:
 /// the agents and obstacles within its sensing radius (the sensing rule of
-/// `shm_types::edge::senses`, which is also what a swarm agent is handed).
+/// `shm_types::edge::senses`, which is also what a swarm agent is handed), and
+/// the sensed agents' entries of `intents` (`[N]`, every agent's greedy action
+/// of this step, as a swarm's agents announce them).
 pub fn shielded_action_in(
     cfg: &ShieldConfig,
     view: &WorldView<'_>,
     i: usize,
     logits: &[f32],
+    intents: &[u8],
     scratch: &mut ShieldScratch,
 ) -> usize {
     let me = [view.pos_x[i], view.pos_y[i]];
     let rho = view.sensing_radius;
     scratch.agents.clear();
+    scratch.intents.clear();
     scratch.obstacles.clear();
     for j in (0..view.pos_x.len()).filter(|&j| j != i) {
         let p = [view.pos_x[j], view.pos_y[j]];
         if senses(squared_distance(me, p), rho) {
             scratch.agents.push(Body { pos: p, vel: [view.vel_x[j], view.vel_y[j]] });
+            scratch.intents.push(intents.get(j).copied());
         }
     }
     for (&x, &y) in view.obstacle_x.iter().zip(view.obstacle_y) {
@@ -209,6 +231,7 @@ pub fn shielded_action_in(
         me: Body { pos: me, vel: [view.vel_x[i], view.vel_y[i]] },
         goal: [view.goal_x[i], view.goal_y[i]],
         agents: &scratch.agents,
+        intents: &scratch.intents,
         obstacles: &scratch.obstacles,
         agent_radius: view.agent_radius,
         obstacle_radius: view.entity_radius,
@@ -227,6 +250,7 @@ mod tests {
             me: Body { pos, vel: [0.0, 0.0] },
             goal,
             agents,
+            intents: &[],
             obstacles,
             agent_radius: R,
             obstacle_radius: physics::ENTITY_RADIUS,
@@ -252,7 +276,7 @@ mod tests {
 
     #[test]
     fn a_move_into_a_sensed_agent_is_replaced_by_the_next_likely_safe_one() {
-        // A neighbour 0.13 to the right: +x (action 1) would close to 0.08, below 0.1 - 0.01; +y is safe.
+        // A neighbour 0.13 to the right: +x (action 1) would close to 0.08, below the contact distance 0.1; +y is safe.
         let nbr = [Body { pos: [0.13, 0.0], vel: [0.0, 0.0] }];
         assert_eq!(at([0.0, 0.0], [0.8, 0.8], &nbr, &[], &prefer(1, 3)), 3);
         // Without the neighbour, +x stands.
@@ -260,6 +284,33 @@ mod tests {
         // A neighbour moving away is predicted where it will be: +x is safe again.
         let leaving = [Body { pos: [0.13, 0.0], vel: [1.0, 0.0] }];
         assert_eq!(at([0.0, 0.0], [0.8, 0.8], &leaving, &[], &prefer(1, 3)), 1);
+    }
+
+    #[test]
+    fn a_neighbour_is_predicted_under_its_announced_action() {
+        let with = |nbr: [f32; 2], intent: Option<u8>| {
+            let agents = [Body { pos: nbr, vel: [0.0, 0.0] }];
+            let intents = [intent];
+            let s = Surroundings {
+                me: Body { pos: [0.0, 0.0], vel: [0.0, 0.0] },
+                goal: [0.8, 0.8],
+                agents: &agents,
+                intents: &intents,
+                obstacles: &[],
+                agent_radius: R,
+                obstacle_radius: physics::ENTITY_RADIUS,
+            };
+            shielded_action(&ShieldConfig::default(), &s, &prefer(1, 3))
+        };
+        // 0.18 to the right: if it stays, +x ends 0.13 apart (allowed); if it moves
+        // towards the agent (-x, action 2) they end 0.08 apart: forbidden.
+        assert_eq!(with([0.18, 0.0], None), 1);
+        assert_eq!(with([0.18, 0.0], Some(0)), 1);
+        assert_eq!(with([0.18, 0.0], Some(2)), 3);
+        // 0.13 to the right: staying, +x ends 0.08 apart (forbidden); moving away
+        // (+x, action 1), 0.13: allowed.
+        assert_eq!(with([0.13, 0.0], None), 3);
+        assert_eq!(with([0.13, 0.0], Some(1)), 1);
     }
 
     #[test]
@@ -290,20 +341,27 @@ mod tests {
 
     #[test]
     fn the_agent_rule_stands_down_in_a_crowd_en_route() {
+        let cfg = ShieldConfig::default();
+        // The one in the way, then others behind, all within the crowd radius.
         let mut crowd = vec![Body { pos: [0.13, 0.0], vel: [0.0, 0.0] }];
-        for k in 0..4 {
-            crowd.push(Body { pos: [-0.3, -0.3 + 0.15 * k as f32], vel: [0.0, 0.0] });
+        for k in 0..cfg.crowd_count {
+            let y = -0.3 + 0.1 * k as f32;
+            crowd.push(Body { pos: [-0.3, y], vel: [0.0, 0.0] });
+            assert!(0.09 + y * y < cfg.crowd_radius * cfg.crowd_radius);
         }
-        // Five agents within 0.5: more than four, the rule stands down en route.
+        // crowd_count + 1 agents within the radius: the rule stands down en route.
         assert_eq!(at([0.0, 0.0], [0.8, 0.8], &crowd, &[], &prefer(1, 3)), 1);
-        // Three others and the one in the way, four in all: it applies.
-        assert_eq!(at([0.0, 0.0], [0.8, 0.8], &crowd[..4], &[], &prefer(1, 3)), 3);
+        // One fewer: it applies.
+        assert_eq!(at([0.0, 0.0], [0.8, 0.8], &crowd[..cfg.crowd_count], &[], &prefer(1, 3)), 3);
+        // Near the goal it applies in a crowd too (but for the final approach).
+        assert_eq!(at([0.0, 0.0], [0.0, -0.1], &crowd, &[], &prefer(1, 3)), 3);
     }
 
     #[test]
     fn boxed_in_takes_the_largest_clearance() {
-        // Four neighbours 0.14 away closing in at speed 1 from all sides: every action
-        // ends closer than 0.09 to one of them; the no-op keeps the most room.
+        // On its goal (where the crowd rule does not stand the agent rule down),
+        // four neighbours 0.14 away closing in at speed 1 from all sides: every action
+        // ends closer than 0.1 to one of them; the no-op keeps the most room.
         let nbr: Vec<Body> = [
             ([0.14, 0.0], [-1.0, 0.0]),
             ([-0.14, 0.0], [1.0, 0.0]),
@@ -313,7 +371,7 @@ mod tests {
         .iter()
         .map(|&(pos, vel)| Body { pos, vel })
         .collect();
-        assert_eq!(at([0.0, 0.0], [0.8, 0.8], &nbr, &[], &prefer(1, 3)), 0);
+        assert_eq!(at([0.0, 0.0], [0.01, 0.0], &nbr, &[], &prefer(1, 3)), 0);
     }
 
     #[test]
