@@ -38,7 +38,7 @@ use shm_types::payload::{ActionRow, MessageRow, MSG_WIDTH};
 use shm_types::{edge, LOCAL_OBS_DIM, NUM_ACTIONS, TYPE_AGENT, TYPE_GOAL, TYPE_OBSTACLE};
 use swarm::agent::{AgentBrain, Inbox, StepCtx};
 use world_server::physics;
-use world_server::shield::{shielded_action, Body, ShieldConfig, Surroundings};
+use world_server::shield::{shielded_action, Body, ShieldConfig, ShieldMemory, Surroundings};
 
 /// Where a brain's weights come from.
 #[derive(Clone, Debug)]
@@ -80,6 +80,8 @@ pub struct PolicyBrain {
     shield_agents: Vec<Body>,
     shield_intents: Vec<Option<u8>>,
     shield_obstacles: Vec<[f32; 2]>,
+    /// The shield's memory of this agent's episode, per world `[K]`.
+    shield_memory: Vec<ShieldMemory>,
     /// With a shield: the logits per world `[K][NUM_ACTIONS]`, computed in the announcement round.
     logits: Vec<[f32; NUM_ACTIONS]>,
 }
@@ -139,6 +141,7 @@ impl PolicyBrain {
             shield_agents: Vec::new(),
             shield_intents: Vec::new(),
             shield_obstacles: Vec::new(),
+            shield_memory: Vec::new(),
             logits: Vec::new(),
         })
     }
@@ -182,7 +185,7 @@ impl PolicyBrain {
             agent_radius: physics::AGENT_RADIUS,
             obstacle_radius: physics::ENTITY_RADIUS,
         };
-        shielded_action(cfg, &sur, logits)
+        shielded_action(cfg, &sur, logits, &mut self.shield_memory[w])
     }
 
     /// The actor's flat parameters.
@@ -308,6 +311,7 @@ impl PolicyBrain {
         self.hidden.resize(k * hid, 0.0);
         self.own.resize(k * self.gh, 0.0);
         self.logits.resize(k, [0.0; NUM_ACTIONS]);
+        self.shield_memory.resize(k, ShieldMemory::default());
     }
 }
 
@@ -337,6 +341,7 @@ impl AgentBrain for PolicyBrain {
     fn begin_episode(&mut self, ctx: &StepCtx) {
         self.ensure_worlds(ctx.worlds());
         self.hidden.fill(0.0);
+        self.shield_memory.fill(ShieldMemory::default());
     }
 
     fn message(&mut self, round: usize, ctx: &StepCtx, inbox: &Inbox, out: &mut [MessageRow]) {

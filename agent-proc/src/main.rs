@@ -43,8 +43,9 @@ struct ServeArgs {
     #[arg(long)]
     greedy: bool,
     /// With --greedy: pass every action through the contact shield (Target): the most
-    /// likely action that what this agent senses predicts to cause no contact, as
-    /// `trainer eval --shield` in process.
+    /// likely action that what this agent senses, and the actions its sensed
+    /// neighbours announce (one more message round per step), predict to cause no
+    /// contact, as `trainer eval --shield` in process.
     #[arg(long)]
     shield: bool,
     /// Per step, wait at most this many ms for the sensed agents' messages.

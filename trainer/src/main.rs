@@ -375,8 +375,9 @@ struct EvalArgs {
     #[arg(long)]
     json: bool,
     /// Pass every greedy action through the contact shield (Target only): an agent takes
-    /// its most likely action that its sensed surroundings predict to cause no contact,
-    /// as `agent-proc --shield` does in a swarm (trainer/SCALING.md, "A contact shield").
+    /// its most likely action that its sensed surroundings, and its sensed neighbours'
+    /// greedy actions, predict to cause no contact, as `agent-proc --shield` does in a
+    /// swarm (trainer/SCALING.md, "A contact shield").
     #[arg(long)]
     shield: bool,
 }

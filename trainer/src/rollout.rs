@@ -15,7 +15,7 @@ use crate::model::{Model, ObsSource};
 use policy::categorical::action_uniform;
 use policy::{ActorCache, CriticCache, SeqInput};
 use shm_types::{GraphBatch, NUM_ACTIONS};
-use world_server::shield::{shielded_action_in, ShieldConfig, ShieldScratch};
+use world_server::shield::{shielded_action_in, ShieldConfig, ShieldMemory, ShieldScratch};
 use world_server::{EnvConfig, EpisodeMetrics, VecEnv};
 
 /// Number of world shards a rollout is split into (and so the parallelism of collection).
@@ -132,6 +132,8 @@ pub struct Shard {
     h_critic: Vec<f32>,
     /// Reset flags of the current step `[W]`.
     reset: Vec<bool>,
+    /// The contact shield's memory of each agent's episode `[W, N]` (kept across rollouts).
+    shield_memory: Vec<ShieldMemory>,
 }
 
 /// Output of one shard's rollout, in its own world-major layout.
@@ -169,6 +171,7 @@ impl Shard {
             h_actor: vec![0.0; count * n * h],
             h_critic: vec![0.0; count * h],
             reset: vec![true; count],
+            shield_memory: vec![ShieldMemory::default(); count * n],
             env,
         })
     }
@@ -345,11 +348,13 @@ impl Shard {
         shield: Option<ShieldConfig>,
     ) -> ShardOut {
         let mut out = self.begin(model, t_len);
-        let mut src = Sampled { seed, greedy, shield, scratch: ShieldScratch::default(), intents: Vec::new() };
+        let memory = std::mem::take(&mut self.shield_memory);
+        let mut src = Sampled { seed, greedy, shield, scratch: ShieldScratch::default(), intents: Vec::new(), memory };
         for t in 0..t_len {
             self.step(&mut out, model, t, t_len, ep_len, bootstrap, greedy, &mut src)
                 .expect("in-process action choice cannot fail");
         }
+        self.shield_memory = src.memory;
         out
     }
 }
@@ -386,6 +391,9 @@ pub struct Sampled {
     /// The shield's buffer of one world's greedy actions `[N]`: what each agent
     /// announces to its neighbours before its own shield.
     pub intents: Vec<u8>,
+    /// The shield's memory of each agent's episode `[W, N]`, reset at each
+    /// world's first step.
+    pub memory: Vec<ShieldMemory>,
 }
 
 impl ActionSource for Sampled {
@@ -399,17 +407,31 @@ impl ActionSource for Sampled {
     ) -> Result<(), String> {
         let n = env.agents();
         let shield = if self.greedy { self.shield } else { None };
+        if shield.is_some() {
+            self.memory.resize(env.worlds() * n, ShieldMemory::default());
+        }
         for w in 0..env.worlds() {
             if shield.is_some() {
                 let world = &logits[w * n * NUM_ACTIONS..(w + 1) * n * NUM_ACTIONS];
                 self.intents.clear();
                 self.intents.extend(world.chunks_exact(NUM_ACTIONS).map(|z| policy::categorical::argmax(z) as u8));
+                if env.steps_done(w) == 0 {
+                    self.memory[w * n..(w + 1) * n].fill(ShieldMemory::default());
+                }
             }
             for i in 0..n {
                 let r = w * n + i;
                 let z = &logits[r * NUM_ACTIONS..(r + 1) * NUM_ACTIONS];
                 let (a, lp) = if let Some(cfg) = &shield {
-                    let a = shielded_action_in(cfg, &env.world(w), i, z, &self.intents, &mut self.scratch);
+                    let a = shielded_action_in(
+                        cfg,
+                        &env.world(w),
+                        i,
+                        z,
+                        &self.intents,
+                        &mut self.memory[r],
+                        &mut self.scratch,
+                    );
                     (a as u8, policy::categorical::log_prob(z, a))
                 } else if self.greedy {
                     greedy_action(z)

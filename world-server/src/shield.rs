@@ -4,7 +4,9 @@
 //!
 //! Decentralised: an agent applies it with what it senses (its own position,
 //! velocity and goal; the positions and velocities of the agents and the
-//! positions of the obstacles within its sensing radius), in process
+//! positions of the obstacles within its sensing radius), the actions the
+//! sensed agents announce, and what it remembers of its own episode
+//! ([`ShieldMemory`]), in process
 //! ([`crate::VecEnv`] worlds, `trainer eval --shield`) and in its own process
 //! (`agent-proc --shield`) alike, through this one function.
 //!
@@ -24,6 +26,9 @@
 //!   - waived in crowds: farther than `goal_zone` from its goal, with more than
 //!     [`ShieldConfig::crowd_count`] agents within [`ShieldConfig::crowd_radius`]
 //!     (a one-step rule stalls agents that must pass through a crowd);
+//!   - waived for the rest of the episode once the shield has changed the
+//!     agent's action on [`ShieldConfig::patience`] steps (an agent held back
+//!     that often is likely stuck behind others);
 //! - **obstacles:** within `goal_zone` of its goal only, forbidden when the
 //!   predicted distance falls below the contact distance (en route the policy's
 //!   own avoidance is kept: forbidding contact there stalls agents behind obstacles).
@@ -51,11 +56,14 @@ pub struct ShieldConfig {
     pub crowd_radius: f32,
     /// En route, the agent rule stands down with more than this many agents within `crowd_radius`.
     pub crowd_count: usize,
+    /// The agent rule stands down for the rest of the episode once the shield has
+    /// changed the agent's action on this many steps of it (0: never).
+    pub patience: u32,
 }
 
 impl Default for ShieldConfig {
     fn default() -> Self {
-        ShieldConfig { agent_margin: 0.0, goal_zone: 0.15, crowd_radius: 0.55, crowd_count: 3 }
+        ShieldConfig { agent_margin: 0.0, goal_zone: 0.15, crowd_radius: 0.55, crowd_count: 3, patience: 4 }
     }
 }
 
@@ -138,10 +146,34 @@ fn predict(b: Body, f: [f32; 2]) -> [f32; 2] {
     p
 }
 
+/// What the shield remembers of one agent within an episode: on how many steps
+/// it changed the agent's action ([`ShieldConfig::patience`]). One per agent and
+/// world; [`ShieldMemory::default`] at every episode's start.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ShieldMemory {
+    overridden: u32,
+}
+
+impl ShieldMemory {
+    /// Steps of this episode on which the shield changed the agent's action.
+    pub fn overridden(&self) -> u32 {
+        self.overridden
+    }
+}
+
 /// The action the shield lets the agent take: the most likely of `logits`
 /// (`[NUM_ACTIONS]`; the first on ties, as `policy::categorical::argmax`) that
-/// breaks no rule, else the one with the largest predicted clearance.
-pub fn shielded_action(cfg: &ShieldConfig, s: &Surroundings<'_>, logits: &[f32]) -> usize {
+/// breaks no rule, else the one with the largest predicted clearance. `mem` is
+/// the agent's memory of this episode, which the call updates.
+pub fn shielded_action(cfg: &ShieldConfig, s: &Surroundings<'_>, logits: &[f32], mem: &mut ShieldMemory) -> usize {
+    let (a, changed) = choose(cfg, s, logits, mem.overridden);
+    mem.overridden = mem.overridden.saturating_add(u32::from(changed));
+    a
+}
+
+/// [`shielded_action`] for an agent whose action the shield has changed on
+/// `overridden` steps: the action, and whether it is not the most likely one.
+fn choose(cfg: &ShieldConfig, s: &Surroundings<'_>, logits: &[f32], overridden: u32) -> (usize, bool) {
     debug_assert_eq!(logits.len(), NUM_ACTIONS);
     let mut order: [usize; NUM_ACTIONS] = std::array::from_fn(|a| a);
     // Stable: equal logits keep index order, so the first choice is the argmax.
@@ -151,7 +183,8 @@ pub fn shielded_action(cfg: &ShieldConfig, s: &Surroundings<'_>, logits: &[f32])
     let on_goal = gd < GOAL_DIST;
     let r2 = cfg.crowd_radius * cfg.crowd_radius;
     let crowd = s.agents.iter().filter(|b| squared_distance(s.me.pos, b.pos) < r2).count();
-    let agent_rule = near || crowd <= cfg.crowd_count;
+    let patient = cfg.patience == 0 || overridden < cfg.patience;
+    let agent_rule = patient && (near || crowd <= cfg.crowd_count);
     let d_agents = 2.0 * s.agent_radius;
     let d_obst = s.agent_radius + s.obstacle_radius;
     // Where each sensed agent will be: under its announced action, else the no-op.
@@ -180,13 +213,13 @@ pub fn shielded_action(cfg: &ShieldConfig, s: &Surroundings<'_>, logits: &[f32])
             }
         }
         if ok {
-            return a;
+            return (a, a != order[0]);
         }
         if clear > best_clear {
             (best, best_clear) = (a, clear);
         }
     }
-    best
+    (best, best != order[0])
 }
 
 /// Reusable buffers for [`shielded_action_in`].
@@ -197,7 +230,7 @@ pub struct ShieldScratch {
     obstacles: Vec<[f32; 2]>,
 }
 
-/// [`shielded_action`] for agent `i` of a world as [`crate::VecEnv::world`] shows it:
+/// [`shielded_action`] for agent `i` of a world as [`crate::VecEnv::world`] shows it, with its memory `mem`:
 /// the agents and obstacles within its sensing radius (the sensing rule of
 /// `shm_types::edge::senses`, which is also what a swarm agent is handed), and
 /// the sensed agents' entries of `intents` (`[N]`, every agent's greedy action
@@ -208,6 +241,7 @@ pub fn shielded_action_in(
     i: usize,
     logits: &[f32],
     intents: &[u8],
+    mem: &mut ShieldMemory,
     scratch: &mut ShieldScratch,
 ) -> usize {
     let me = [view.pos_x[i], view.pos_y[i]];
@@ -236,7 +270,7 @@ pub fn shielded_action_in(
         agent_radius: view.agent_radius,
         obstacle_radius: view.entity_radius,
     };
-    shielded_action(cfg, &s, logits)
+    shielded_action(cfg, &s, logits, mem)
 }
 
 #[cfg(test)]
@@ -255,7 +289,7 @@ mod tests {
             agent_radius: R,
             obstacle_radius: physics::ENTITY_RADIUS,
         };
-        shielded_action(&ShieldConfig::default(), &s, logits)
+        shielded_action(&ShieldConfig::default(), &s, logits, &mut ShieldMemory::default())
     }
 
     /// Logits preferring `a`, then `b`, then the rest.
@@ -300,7 +334,7 @@ mod tests {
                 agent_radius: R,
                 obstacle_radius: physics::ENTITY_RADIUS,
             };
-            shielded_action(&ShieldConfig::default(), &s, &prefer(1, 3))
+            shielded_action(&ShieldConfig::default(), &s, &prefer(1, 3), &mut ShieldMemory::default())
         };
         // 0.18 to the right: if it stays, +x ends 0.13 apart (allowed); if it moves
         // towards the agent (-x, action 2) they end 0.08 apart: forbidden.
@@ -355,6 +389,41 @@ mod tests {
         assert_eq!(at([0.0, 0.0], [0.8, 0.8], &crowd[..cfg.crowd_count], &[], &prefer(1, 3)), 3);
         // Near the goal it applies in a crowd too (but for the final approach).
         assert_eq!(at([0.0, 0.0], [0.0, -0.1], &crowd, &[], &prefer(1, 3)), 3);
+    }
+
+    #[test]
+    fn the_agent_rule_stands_down_after_patience_overridden_steps() {
+        let cfg = ShieldConfig::default();
+        let nbr = [Body { pos: [0.13, 0.0], vel: [0.0, 0.0] }];
+        let obst = [[0.0, 0.13]];
+        let s = |obstacles| Surroundings {
+            me: Body { pos: [0.0, 0.0], vel: [0.0, 0.0] },
+            goal: [0.8, 0.8],
+            agents: &nbr,
+            intents: &[],
+            obstacles,
+            agent_radius: R,
+            obstacle_radius: physics::ENTITY_RADIUS,
+        };
+        let mut mem = ShieldMemory::default();
+        // A step the shield does not change does not count.
+        assert_eq!(shielded_action(&cfg, &s(&[]), &prefer(3, 1), &mut mem), 3);
+        assert_eq!(mem.overridden(), 0);
+        // Held back from +x `patience` times, then let through.
+        for k in 1..=cfg.patience {
+            assert_eq!(shielded_action(&cfg, &s(&[]), &prefer(1, 3), &mut mem), 3);
+            assert_eq!(mem.overridden(), k);
+        }
+        assert_eq!(shielded_action(&cfg, &s(&[]), &prefer(1, 3), &mut mem), 1);
+        // The obstacle rule stays: near the goal, +y into the obstacle is still refused.
+        let near = Surroundings { goal: [0.0, 0.1], ..s(&obst) };
+        assert_eq!(shielded_action(&cfg, &near, &prefer(3, 1), &mut mem), 1);
+        // patience 0: never stands down.
+        let never = ShieldConfig { patience: 0, ..cfg };
+        let mut mem = ShieldMemory::default();
+        for _ in 0..10 {
+            assert_eq!(shielded_action(&never, &s(&[]), &prefer(1, 3), &mut mem), 3);
+        }
     }
 
     #[test]
