@@ -10,7 +10,7 @@
   greedily from a ``VecEnv`` step (or from ``parallel_env`` observations),
   keeping the GRU state per agent.
 - :func:`trainer_eval` -- the reference evaluation, the code of
-  ``trainer eval``.
+  ``trainer eval`` (``shield=True``: ``trainer eval --shield``).
 
 The checkpoint layout (for loading the weights into your own PyTorch
 module) is documented in ``python/README.md``.

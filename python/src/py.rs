@@ -19,6 +19,7 @@ use pyo3::types::PyDict;
 use shm_types::graph::NOT_AGENT;
 use shm_types::{GraphBatch, EDGE_FEAT_DIM, NUM_ACTIONS};
 use std::path::PathBuf;
+use world_server::shield::ShieldConfig;
 use world_server::{EnvConfig, Task};
 
 fn value_err(m: impl Into<String>) -> PyErr {
@@ -828,10 +829,12 @@ pub fn load_policy(py: Python<'_>, path: PathBuf) -> PyResult<PyPolicy> {
 
 /// The reference evaluation, the very code of `trainer eval`: greedy
 /// episodes of `path`'s policy (one world per episode) at `seed`, optionally
-/// with another agent count or obstacle range. Returns a dict `reward`, `T`,
-/// `col`, `S` (percent), `episodes`.
+/// with another agent count or obstacle range, and with `shield=True` every
+/// greedy action through the contact shield (Target; `trainer eval --shield`).
+/// Returns a dict `reward`, `T`, `col`, `S` (percent), `episodes`, `shield`.
 #[pyfunction]
-#[pyo3(signature = (path, episodes = 100, seed = 1, agents = None, obstacles = None, threads = 2))]
+#[pyo3(signature = (path, episodes = 100, seed = 1, agents = None, obstacles = None, threads = 2, shield = false))]
+#[allow(clippy::too_many_arguments)]
 pub fn trainer_eval<'py>(
     py: Python<'py>,
     path: PathBuf,
@@ -840,6 +843,7 @@ pub fn trainer_eval<'py>(
     agents: Option<i64>,
     obstacles: Option<&Bound<'py, PyAny>>,
     threads: i64,
+    shield: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
     let episodes = count("episodes", episodes)?;
     if episodes == 0 {
@@ -856,13 +860,17 @@ pub fn trainer_eval<'py>(
         (env.obstacles_min, env.obstacles_max) = parse_obstacles(Some(o))?;
     }
     env.validate().map_err(|e| value_err(e.to_string()))?;
-    let rep = py.detach(|| trainer::eval::evaluate(&r.model, &env, episodes, seed, threads)).map_err(value_err)?;
+    let shield = shield.then(ShieldConfig::default);
+    let rep = py
+        .detach(|| trainer::eval::evaluate_shielded(&r.model, &env, episodes, seed, threads, shield))
+        .map_err(value_err)?;
     let d = PyDict::new(py);
     d.set_item("reward", rep.reward)?;
     d.set_item("T", rep.t)?;
     d.set_item("col", rep.col)?;
     d.set_item("S", rep.s)?;
     d.set_item("episodes", rep.episodes)?;
+    d.set_item("shield", shield.is_some())?;
     Ok(d)
 }
 

@@ -2,6 +2,7 @@
 written from python/README.md, with the Rust eval (trainer eval), the GRU
 state handling, and clear exceptions for bad checkpoints and inputs."""
 
+import json
 import os
 import pathlib
 import subprocess
@@ -264,3 +265,27 @@ def test_rmappo_policies_act_on_their_flat_mode(trainer_bin, tmp_path, mode):
         assert ours[key] == pytest.approx(theirs[key], rel=1e-6, abs=1e-5), key
     with pytest.raises(ValueError, match="obs_mode"):
         policy.act_parallel(informarl.parallel_env(obs_mode="graph").reset(seed=0)[0])
+
+
+def test_trainer_eval_with_the_shield_is_trainer_eval_shield(asset, trainer_bin, tmp_path):
+    """shield=True is `trainer eval --shield`: the same digits, other actions
+    than without it, and refused for a task other than Target."""
+    kw = dict(episodes=20, seed=2, agents=7, obstacles="0..10")
+    bare = informarl.trainer_eval(asset, **kw)
+    shielded = informarl.trainer_eval(asset, shield=True, **kw)
+    assert bare["shield"] is False and shielded["shield"] is True
+    cli = json.loads(subprocess.run(
+        [str(trainer_bin), "eval", "--checkpoint", str(asset), "--episodes", "20", "--seed", "2",
+         "--agents", "7", "--obstacles", "0..10", "--shield", "--json"],
+        check=True, capture_output=True, text=True, timeout=300,
+    ).stdout)
+    for key in ("reward", "T", "col", "S"):
+        assert shielded[key] == pytest.approx(cli[key], rel=1e-6, abs=1e-5), key
+    assert shielded["col"] < bare["col"], (shielded, bare)
+    run = tmp_path / "formation"
+    subprocess.run(
+        [str(trainer_bin), "train", "--task", "formation", "--env-steps", "3200", "--out", str(run), "--quiet"],
+        check=True, capture_output=True, timeout=600,
+    )
+    with pytest.raises(ValueError, match="target"):
+        informarl.trainer_eval(run, episodes=2, shield=True)
