@@ -115,6 +115,10 @@ fn keys(run: &str) -> impl Fn(&str) -> String + '_ {
 /// How often the world host's bridge sends the latest weights again (see the out loop).
 const WEIGHTS_RESEND: Duration = Duration::from_millis(500);
 
+/// After how long without a newer one the world host's bridge sends a remote
+/// agent's latest sensor packet again (see the out loop).
+const SENSES_RESEND: Duration = Duration::from_millis(500);
+
 fn ser<H: Pod, R: Pod>(h: &H, rows: &[R]) -> Vec<u8> {
     let mut v = Vec::with_capacity(core::mem::size_of::<H>() + core::mem::size_of_val(rows));
     v.extend_from_slice(bytemuck::bytes_of(h));
@@ -298,6 +302,7 @@ fn out_thread(
     let mut world_watch = crate::runtime::LivenessWatch::default();
     let mut weights_version = 0u64;
     let mut last_weights: Option<(Vec<u8>, Instant)> = None;
+    let mut last_senses: Vec<Option<(Vec<u8>, Instant)>> = vec![None; n];
     let tick = Duration::from_millis(50);
     while !stop.load(Ordering::Relaxed) && !termination_requested() {
         let _ = waitset.wait_and_process_once_with_timeout(|_| iceoryx2::prelude::CallbackProgression::Stop, tick);
@@ -315,9 +320,23 @@ fn out_thread(
                         wanted[it.index as usize] = true;
                     }
                 }
-                put(k(&format!("senses/{j}")), ser(&h, s.payload()))?;
+                let bytes = ser(&h, s.payload());
+                put(k(&format!("senses/{j}")), bytes.clone())?;
+                last_senses[j] = Some((bytes, Instant::now()));
                 sent += 1;
                 stepped = true;
+            }
+        }
+        // The latest packet again while no newer one comes (the world is waiting): a zenoh
+        // put reaches only the subscribers of that moment, and an agent host's bridge that
+        // subscribed a moment late would otherwise leave its agent without this step's
+        // packet until the world's deadline (an agent ignores a step it has served).
+        for (j, last) in last_senses.iter_mut().enumerate() {
+            if let Some((bytes, at)) = last {
+                if at.elapsed() >= SENSES_RESEND {
+                    put(k(&format!("senses/{j}")), bytes.clone())?;
+                    *at = Instant::now();
+                }
             }
         }
         if stepped {
