@@ -9,10 +9,10 @@
 //!
 //! | key | from -> to | what |
 //! | --- | --- | --- |
-//! | `senses/{j}` | world host -> j's host | agent j's sensor packet |
+//! | `senses/{j}` | world host -> j's host | agent j's sensor packet (the latest again after 500 ms without a newer one) |
 //! | `actions` | agent host -> world host | a remote agent's actions (or join) |
 //! | `board/{j}` | j's host -> hosts of agents that sense j | one board slot of agent j (world, round) |
-//! | `weights` | world host -> agent hosts | the trainer's weights |
+//! | `weights` | world host -> agent hosts | the trainer's weights (the latest again every 500 ms) |
 //! | `ping` / `pong` | world host <-> agent host | the bridge's round trip (latency across hosts is a round trip: the hosts' clocks differ) |
 //! | `bye` | world host -> agent hosts | the world server has gone |
 //!
