@@ -374,16 +374,19 @@ impl AgentBrain for PolicyBrain {
         self.ensure_worlds(k);
         let me = ctx.agent;
         for w in 0..k {
-            // With a shield the logits came with the announcement round; `inbox` holds the announcements.
-            let logits = if self.shield.is_some() { self.logits[w] } else { self.head(w, ctx, inbox) };
             let (a, lp) = if let Some(cfg) = self.shield {
+                // The logits came with the announcement round; `inbox` holds the announcements.
+                let logits = self.logits[w];
                 let a = self.shielded(&cfg, ctx, inbox, w, &logits);
                 (a, log_prob(&logits, a))
-            } else if self.greedy {
-                greedy(&logits)
             } else {
-                let u = action_uniform(self.seed, ctx.episode, w as u64, me as u64, ctx.step as u64);
-                sample_with(&logits, u)
+                let logits = self.head(w, ctx, inbox);
+                if self.greedy {
+                    greedy(&logits)
+                } else {
+                    let u = action_uniform(self.seed, ctx.episode, w as u64, me as u64, ctx.step as u64);
+                    sample_with(&logits, u)
+                }
             };
             out[w] = ActionRow { action: a as u32, logp: lp };
         }

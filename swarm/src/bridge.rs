@@ -119,6 +119,29 @@ const WEIGHTS_RESEND: Duration = Duration::from_millis(500);
 /// agent's latest sensor packet again (see the out loop).
 const SENSES_RESEND: Duration = Duration::from_millis(500);
 
+/// The latest bytes put on one key, to put again after a while without a newer
+/// put: a zenoh put reaches only the subscribers of that moment.
+#[derive(Default)]
+struct Latest(Option<(Vec<u8>, Instant)>);
+
+impl Latest {
+    /// Remembers `bytes`, just put.
+    fn sent(&mut self, bytes: Vec<u8>) {
+        self.0 = Some((bytes, Instant::now()));
+    }
+
+    /// The bytes to put again, if `period` has passed since they were last put
+    /// (which then counts as now).
+    fn due(&mut self, period: Duration) -> Option<Vec<u8>> {
+        let (bytes, at) = self.0.as_mut()?;
+        if at.elapsed() < period {
+            return None;
+        }
+        *at = Instant::now();
+        Some(bytes.clone())
+    }
+}
+
 fn ser<H: Pod, R: Pod>(h: &H, rows: &[R]) -> Vec<u8> {
     let mut v = Vec::with_capacity(core::mem::size_of::<H>() + core::mem::size_of_val(rows));
     v.extend_from_slice(bytemuck::bytes_of(h));
@@ -301,8 +324,8 @@ fn out_thread(
     // Asked every pass of the loop: by process, not by listing every node (runtime::LivenessWatch).
     let mut world_watch = crate::runtime::LivenessWatch::default();
     let mut weights_version = 0u64;
-    let mut last_weights: Option<(Vec<u8>, Instant)> = None;
-    let mut last_senses: Vec<Option<(Vec<u8>, Instant)>> = vec![None; n];
+    let mut last_weights = Latest::default();
+    let mut last_senses: Vec<Latest> = (0..n).map(|_| Latest::default()).collect();
     let tick = Duration::from_millis(50);
     while !stop.load(Ordering::Relaxed) && !termination_requested() {
         let _ = waitset.wait_and_process_once_with_timeout(|_| iceoryx2::prelude::CallbackProgression::Stop, tick);
@@ -322,7 +345,7 @@ fn out_thread(
                 }
                 let bytes = ser(&h, s.payload());
                 put(k(&format!("senses/{j}")), bytes.clone())?;
-                last_senses[j] = Some((bytes, Instant::now()));
+                last_senses[j].sent(bytes);
                 sent += 1;
                 stepped = true;
             }
@@ -332,11 +355,9 @@ fn out_thread(
         // subscribed a moment late would otherwise leave its agent without this step's
         // packet until the world's deadline (an agent ignores a step it has served).
         for (j, last) in last_senses.iter_mut().enumerate() {
-            if let Some((bytes, at)) = last {
-                if at.elapsed() >= SENSES_RESEND {
-                    put(k(&format!("senses/{j}")), bytes.clone())?;
-                    *at = Instant::now();
-                }
+            if let Some(bytes) = last.due(SENSES_RESEND) {
+                put(k(&format!("senses/{j}")), bytes)?;
+                sent += 1;
             }
         }
         if stepped {
@@ -370,16 +391,13 @@ fn out_thread(
                     weights_version = h.version;
                     let bytes = ser(&h, s.payload());
                     put(k("weights"), bytes.clone())?;
-                    last_weights = Some((bytes, Instant::now()));
+                    last_weights.sent(bytes);
                     sent += 1;
                 }
             }
-            if let Some((bytes, at)) = &mut last_weights {
-                if at.elapsed() >= WEIGHTS_RESEND {
-                    put(k("weights"), bytes.clone())?;
-                    *at = Instant::now();
-                    sent += 1;
-                }
+            if let Some(bytes) = last_weights.due(WEIGHTS_RESEND) {
+                put(k("weights"), bytes)?;
+                sent += 1;
             }
         }
         // Local agents' messages that remote agents need.

@@ -120,7 +120,8 @@ pub struct Surroundings<'a> {
     pub agents: &'a [Body],
     /// The action each sensed agent announced for this step (`intents[k]` is
     /// `agents[k]`'s): its greedy action before its own shield. Empty, or `None`
-    /// for one agent (its announcement did not arrive): predicted as the no-op.
+    /// for one agent (its announcement did not arrive), or a value that is no
+    /// action: predicted as the no-op.
     pub intents: &'a [Option<u8>],
     /// The obstacles it senses.
     pub obstacles: &'a [[f32; 2]],
@@ -187,10 +188,11 @@ fn choose(cfg: &ShieldConfig, s: &Surroundings<'_>, logits: &[f32], overridden: 
     let agent_rule = patient && (near || crowd <= cfg.crowd_count);
     let d_agents = 2.0 * s.agent_radius;
     let d_obst = s.agent_radius + s.obstacle_radius;
-    // Where each sensed agent will be: under its announced action, else the no-op.
+    // Where each sensed agent will be: under its announced action, else (none, or
+    // not an action) the no-op.
     let next = |k: usize| {
         let a = s.intents.get(k).copied().flatten().map_or(0, usize::from);
-        predict(s.agents[k], force(a.min(NUM_ACTIONS - 1)))
+        predict(s.agents[k], force(if a < NUM_ACTIONS { a } else { 0 }))
     };
     let (mut best, mut best_clear) = (order[0], f32::NEG_INFINITY);
     for &a in &order {
