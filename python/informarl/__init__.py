@@ -5,7 +5,8 @@
   paper's metrics in ``infos`` at the end of an episode).
 - :class:`VecEnv` -- K worlds stepped in Rust per call, NumPy arrays in and
   out (batched observations, the agent-entity graph in CSR form, rewards,
-  done flags).
+  done flags); ``VecEnv.shield(logits)`` passes a step's greedy actions
+  through the contact shield (Target), as ``trainer eval --shield``.
 - :func:`load_policy` -- a trainer checkpoint as a :class:`Policy` that acts
   greedily from a ``VecEnv`` step (or from ``parallel_env`` observations),
   keeping the GRU state per agent.

@@ -443,6 +443,27 @@ impl PyVecEnv {
         ))
     }
 
+    /// The contact shield's actions uint8 `[K, N]` in the current state (Target
+    /// only): from `logits` float32 `[K, N, 5]` (`Policy.logits` after `act`),
+    /// each agent's most likely action unless it is predicted to bring the agent
+    /// into contact, as `trainer eval --shield` and `agent-proc --shield` act.
+    /// The env remembers each agent's episode (the shield's patience).
+    fn shield<'py>(&mut self, py: Python<'py>, logits: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray2<u8>>> {
+        let (k, n) = (self.w.worlds(), self.w.agents());
+        let mut z = Vec::new();
+        let shape = read_f32(logits, "logits", 3, &mut z)?;
+        if shape != [k, n, NUM_ACTIONS] {
+            return Err(value_err(format!(
+                "logits: expected shape ({k}, {n}, {NUM_ACTIONS}), got {}",
+                shape_str(&shape)
+            )));
+        }
+        let mut out = vec![0u8; k * n];
+        self.w.shield(&z, &mut out).map_err(value_err)?;
+        let out = Array2::from_shape_vec((k, n), out).map_err(|e| value_err(e.to_string()))?;
+        Ok(PyArray2::from_owned_array(py, out))
+    }
+
     /// The observations of the current state in `mode` (default: the env's
     /// `obs_mode`), float32 `[K, N, obs_dim(mode)]`.
     #[pyo3(signature = (mode = None))]

@@ -15,6 +15,7 @@
 
 use crate::entity::EntityGraph;
 use shm_types::{GraphBatch, NUM_ACTIONS};
+use world_server::shield::{shielded_actions_of_world, ShieldConfig, ShieldMemory, ShieldScratch};
 use world_server::{EnvConfig, EpisodeMetrics, ObsMode, VecEnv};
 
 /// Parses an observation-mode name ([`ObsMode::name`]: `local`, `global`,
@@ -68,13 +69,24 @@ pub struct Worlds {
     started: bool,
     /// Scratch graph of [`Worlds::entity_graph`].
     scratch: GraphBatch,
+    /// The contact shield's memory of each agent's episode `[K * N]` ([`Worlds::shield`]).
+    shield_memory: Vec<ShieldMemory>,
+    /// The contact shield's buffers.
+    shield_scratch: ShieldScratch,
 }
 
 impl Worlds {
     /// Builds the worlds (not yet reset); the error names the bad field.
     pub fn new(spec: WorldsSpec) -> Result<Self, String> {
         let env = VecEnv::new(&spec.cfg, spec.seed, spec.first_world, spec.worlds).map_err(|e| e.to_string())?;
-        Ok(Worlds { spec, env, started: false, scratch: GraphBatch::default() })
+        Ok(Worlds {
+            spec,
+            env,
+            started: false,
+            scratch: GraphBatch::default(),
+            shield_memory: Vec::new(),
+            shield_scratch: ShieldScratch::default(),
+        })
     }
 
     /// The specification (with the seed of the last seeded reset).
@@ -123,6 +135,39 @@ impl Worlds {
             None => self.env.reset_all(),
         }
         self.started = true;
+        Ok(())
+    }
+
+    /// The contact shield's actions `out` `[K * N]` in the current state, from the
+    /// agents' logits `[K * N * 5]` (Target only, the default settings): what
+    /// `trainer eval --shield` takes, each agent predicting the agents it senses
+    /// under their greedy actions and remembering its episode here
+    /// (`world_server::shield::shielded_actions_of_world`). The error names what to fix.
+    pub fn shield(&mut self, logits: &[f32], out: &mut [u8]) -> Result<(), String> {
+        let cfg = ShieldConfig::default();
+        cfg.validate_for(&self.spec.cfg)?;
+        if !self.started {
+            return Err("shield: call reset() before the first step".into());
+        }
+        let (k, n) = (self.worlds(), self.agents());
+        if logits.len() != k * n * NUM_ACTIONS || out.len() != k * n {
+            return Err(format!(
+                "logits: expected {} values ({k}, {n}, {NUM_ACTIONS}), got {}",
+                k * n * NUM_ACTIONS,
+                logits.len()
+            ));
+        }
+        if let Some(r) = logits.iter().position(|l| !l.is_finite()) {
+            let (w, i) = (r / NUM_ACTIONS / n, r / NUM_ACTIONS % n);
+            return Err(format!("logits: not finite at world {w}, agent {i} ({})", logits[r]));
+        }
+        self.shield_memory.resize(k * n, ShieldMemory::default());
+        for w in 0..k {
+            let rows = w * n..(w + 1) * n;
+            let z = &logits[w * n * NUM_ACTIONS..(w + 1) * n * NUM_ACTIONS];
+            let mem = &mut self.shield_memory[rows.clone()];
+            shielded_actions_of_world(&cfg, &self.env, w, z, mem, &mut self.shield_scratch, &mut out[rows]);
+        }
         Ok(())
     }
 

@@ -282,6 +282,12 @@ def test_trainer_eval_with_the_shield_is_trainer_eval_shield(asset, trainer_bin,
     for key in ("reward", "T", "col", "S"):
         assert shielded[key] == pytest.approx(cli[key], rel=1e-6, abs=1e-5), key
     assert shielded["col"] < bare["col"], (shielded, bare)
+    # The Python path: the example's PettingZoo episodes through VecEnv.shield, the same digits.
+    import eval_parallel
+
+    ours = eval_parallel.evaluate(asset, 20, 2, agents=7, obstacles=(0, 10), shield=True)
+    for key in ("reward", "T", "col", "S"):
+        assert ours[key] == pytest.approx(shielded[key], rel=1e-6, abs=1e-5), key
     run = tmp_path / "formation"
     subprocess.run(
         [str(trainer_bin), "train", "--task", "formation", "--env-steps", "3200", "--out", str(run), "--quiet"],

@@ -229,3 +229,45 @@ def test_step_before_reset_and_bad_reset_arguments():
         env.observe_mode("pixels")
     env.reset()
     assert env.observe_mode("global").shape == (2, 3, 6 + 2 * (4 + 3))
+
+
+def test_shield_keeps_safe_greedy_actions_and_refuses_bad_input():
+    """VecEnv.shield: the greedy action where nothing is near (one agent, no
+    obstacles), a changed action for an agent driven into another, clear
+    errors for bad logits, another task or no reset."""
+    env = informarl.VecEnv("target", 1, worlds=3, obstacles=0, seed=5)
+    env.reset()
+    logits = np.zeros((3, 1, 5), np.float32)
+    logits[:, 0, 1] = 3.0  # all prefer +x, nothing to meet
+    assert env.shield(logits).tolist() == [[1], [1], [1]]
+    # Two agents in one world, each preferring to move straight at the other,
+    # step after step: the shield has to change some of those moves.
+    env2 = informarl.VecEnv("target", 2, worlds=1, obstacles=0, seed=7)
+    obs, _ = env2.reset()  # a local observation starts [v (2), p (2), ...]
+    changed = 0
+    for _ in range(10):
+        p = obs[0, :, 2:4]
+        logits = np.zeros((1, 2, 5), np.float32)
+        for i, j in [(0, 1), (1, 0)]:
+            dx, dy = p[j] - p[i]
+            a = (1 if dx > 0 else 2) if abs(dx) > abs(dy) else (3 if dy > 0 else 4)
+            logits[0, i, a] = 3.0
+        acts = env2.shield(logits)
+        changed += int((acts != logits.argmax(-1)).sum())
+        obs, *_ = env2.step(acts)
+    assert changed > 0
+    with pytest.raises(ValueError, match=r"expected shape \(3, 1, 5\)"):
+        env.shield(np.zeros((3, 2, 5), np.float32))
+    with pytest.raises(TypeError, match="3 dimensions"):
+        env.shield(np.zeros((3, 5), np.float32))
+    bad = np.zeros((3, 1, 5), np.float32)
+    bad[1, 0, 2] = np.nan
+    with pytest.raises(ValueError, match="world 1, agent 0"):
+        env.shield(bad)
+    with pytest.raises(ValueError, match="target"):
+        cov = informarl.VecEnv("coverage", 2, worlds=1)
+        cov.reset()
+        cov.shield(np.zeros((1, 2, 5), np.float32))
+    fresh = informarl.VecEnv("target", 1, worlds=1)
+    with pytest.raises(ValueError, match="reset"):
+        fresh.shield(np.zeros((1, 1, 5), np.float32))

@@ -15,7 +15,7 @@ use crate::model::{Model, ObsSource};
 use policy::categorical::action_uniform;
 use policy::{ActorCache, CriticCache, SeqInput};
 use shm_types::{GraphBatch, NUM_ACTIONS};
-use world_server::shield::{shielded_action_in, ShieldConfig, ShieldMemory, ShieldScratch};
+use world_server::shield::{shielded_actions_of_world, ShieldConfig, ShieldMemory, ShieldScratch};
 use world_server::{EnvConfig, EpisodeMetrics, VecEnv};
 
 /// Number of world shards a rollout is split into (and so the parallelism of collection).
@@ -349,7 +349,7 @@ impl Shard {
     ) -> ShardOut {
         let mut out = self.begin(model, t_len);
         let memory = std::mem::take(&mut self.shield_memory);
-        let mut src = Sampled { seed, greedy, shield, scratch: ShieldScratch::default(), intents: Vec::new(), memory };
+        let mut src = Sampled { seed, greedy, shield, scratch: ShieldScratch::default(), memory };
         for t in 0..t_len {
             self.step(&mut out, model, t, t_len, ep_len, bootstrap, greedy, &mut src)
                 .expect("in-process action choice cannot fail");
@@ -388,9 +388,6 @@ pub struct Sampled {
     pub shield: Option<ShieldConfig>,
     /// The shield's buffers.
     pub scratch: ShieldScratch,
-    /// The shield's buffer of one world's greedy actions `[N]`: what each agent
-    /// announces to its neighbours before its own shield.
-    pub intents: Vec<u8>,
     /// The shield's memory of each agent's episode `[W, N]`, reset at each
     /// world's first step.
     pub memory: Vec<ShieldMemory>,
@@ -411,29 +408,23 @@ impl ActionSource for Sampled {
             self.memory.resize(env.worlds() * n, ShieldMemory::default());
         }
         for w in 0..env.worlds() {
-            if shield.is_some() {
+            if let Some(cfg) = &shield {
+                let rows = w * n..(w + 1) * n;
                 let world = &logits[w * n * NUM_ACTIONS..(w + 1) * n * NUM_ACTIONS];
-                self.intents.clear();
-                self.intents.extend(world.chunks_exact(NUM_ACTIONS).map(|z| policy::categorical::argmax(z) as u8));
-                if env.steps_done(w) == 0 {
-                    self.memory[w * n..(w + 1) * n].fill(ShieldMemory::default());
+                let (mem, out) = (&mut self.memory[rows.clone()], &mut actions[rows.clone()]);
+                shielded_actions_of_world(cfg, env, w, world, mem, &mut self.scratch, out);
+                for r in rows {
+                    logp[r] = policy::categorical::log_prob(
+                        &logits[r * NUM_ACTIONS..(r + 1) * NUM_ACTIONS],
+                        actions[r] as usize,
+                    );
                 }
+                continue;
             }
             for i in 0..n {
                 let r = w * n + i;
                 let z = &logits[r * NUM_ACTIONS..(r + 1) * NUM_ACTIONS];
-                let (a, lp) = if let Some(cfg) = &shield {
-                    let a = shielded_action_in(
-                        cfg,
-                        &env.world(w),
-                        i,
-                        z,
-                        &self.intents,
-                        &mut self.memory[r],
-                        &mut self.scratch,
-                    );
-                    (a as u8, policy::categorical::log_prob(z, a))
-                } else if self.greedy {
+                let (a, lp) = if self.greedy {
                     greedy_action(z)
                 } else {
                     let u = action_uniform(

@@ -224,12 +224,57 @@ fn choose(cfg: &ShieldConfig, s: &Surroundings<'_>, logits: &[f32], overridden: 
     (best, best != order[0])
 }
 
-/// Reusable buffers for [`shielded_action_in`].
+/// Reusable buffers for [`shielded_action_in`] and [`shielded_actions_of_world`].
 #[derive(Clone, Debug, Default)]
 pub struct ShieldScratch {
     agents: Vec<Body>,
     intents: Vec<Option<u8>>,
     obstacles: Vec<[f32; 2]>,
+    /// One world's greedy actions `[N]` ([`shielded_actions_of_world`]).
+    greedy: Vec<u8>,
+}
+
+/// The most likely action of `logits` `[NUM_ACTIONS]`, the first on ties (the
+/// rule of `policy::categorical::argmax`): the shield's first choice, and what an
+/// agent announces to its neighbours.
+pub fn greedy_action(logits: &[f32]) -> usize {
+    let mut best = 0;
+    for (a, &l) in logits.iter().enumerate() {
+        if l > logits[best] {
+            best = a;
+        }
+    }
+    best
+}
+
+/// The shield's actions `out` `[N]` for every agent of world `w` of `env`, from
+/// their logits `[N, NUM_ACTIONS]`: each agent predicts the agents it senses under
+/// their greedy actions ([`greedy_action`], as a swarm's agents announce them) and
+/// remembers its episode in its entry of `memory` `[N]`, which this call resets at
+/// the world's first step. What `trainer eval --shield` takes in every world.
+pub fn shielded_actions_of_world(
+    cfg: &ShieldConfig,
+    env: &crate::VecEnv,
+    w: usize,
+    logits: &[f32],
+    memory: &mut [ShieldMemory],
+    scratch: &mut ShieldScratch,
+    out: &mut [u8],
+) {
+    let n = env.agents();
+    debug_assert!(logits.len() == n * NUM_ACTIONS && memory.len() == n && out.len() == n);
+    if env.steps_done(w) == 0 {
+        memory.fill(ShieldMemory::default());
+    }
+    let mut greedy = std::mem::take(&mut scratch.greedy);
+    greedy.clear();
+    greedy.extend(logits.chunks_exact(NUM_ACTIONS).map(|z| greedy_action(z) as u8));
+    let view = env.world(w);
+    for i in 0..n {
+        let z = &logits[i * NUM_ACTIONS..(i + 1) * NUM_ACTIONS];
+        out[i] = shielded_action_in(cfg, &view, i, z, &greedy, &mut memory[i], scratch) as u8;
+    }
+    scratch.greedy = greedy;
 }
 
 /// [`shielded_action`] for agent `i` of a world as [`crate::VecEnv::world`] shows it, with its memory `mem`:
