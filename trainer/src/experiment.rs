@@ -80,6 +80,10 @@ pub struct Options {
     pub agents: Vec<usize>,
     /// Layer-0 aggregation of every graph (InforMARL) job (None: the preset's).
     pub layer0: Option<policy::Layer0Agg>,
+    /// Evaluate every cell with the greedy actions through the contact shield
+    /// (`trainer eval --shield`; Target cells of MAPPO jobs only). Its cells are
+    /// cached apart from the unshielded ones.
+    pub shield: bool,
     /// Only print the plan and the estimate.
     pub dry_run: bool,
     /// The command line, for RESULTS.md.
@@ -327,6 +331,18 @@ pub fn plan(o: &Options) -> Result<Plan, String> {
                 "The paper shows this ablation as learning curves (similar sample complexity), without table numbers.";
         }
     }
+    if o.shield {
+        if let Some(c) = cells.iter().find(|c| c.test.task != Task::Target) {
+            return Err(format!(
+                "--shield: the contact shield is for the target task; cell `{}` tests {}",
+                c.label,
+                c.test.task.name()
+            ));
+        }
+        if let Some(j) = jobs.iter().find(|j| j.spec.offpolicy.is_some()) {
+            return Err(format!("--shield: the contact shield reads MAPPO's logits; `{}` is an off-policy baseline (pick --methods without it)", j.key));
+        }
+    }
     Ok(Plan { jobs, cells, note })
 }
 
@@ -553,11 +569,12 @@ pub fn run(o: &Options) -> Result<(), String> {
             let key = format!("{}-s{seed}", c.group);
             // The budget is in the name: a job trained further gets evaluated again.
             let steps = plan.jobs.iter().find(|j| j.key == key).map_or(0, |j| j.spec.train.env_steps);
-            let file = cells_dir.join(format!("{}--{}--{steps}.json", key, slug(&c.label)));
+            let shielded = if o.shield { "--shield" } else { "" };
+            let file = cells_dir.join(format!("{}--{}--{steps}{shielded}.json", key, slug(&c.label)));
             let m: MetricsSummary = match read_json(&file) {
                 Some(m) => m,
                 None => {
-                    let m = evaluate_run(&runs.join(&key), &c.test, o.episodes, seed, o.threads)
+                    let m = evaluate_run(&runs.join(&key), &c.test, o.episodes, seed, o.threads, o.shield)
                         .map_err(|e| format!("{key}: {e}"))?;
                     write_json(&file, &m)?;
                     m
@@ -597,13 +614,14 @@ pub fn run(o: &Options) -> Result<(), String> {
 }
 
 /// Greedy evaluation of the latest checkpoint of the run in `dir` (MAPPO or
-/// off-policy) over `episodes` episodes of `test`.
+/// off-policy) over `episodes` episodes of `test` (MAPPO: through the contact shield if `shield`).
 fn evaluate_run(
     dir: &Path,
     test: &EnvConfig,
     episodes: usize,
     seed: u64,
     threads: usize,
+    shield: bool,
 ) -> Result<MetricsSummary, String> {
     if crate::offpolicy::ckpt::is_offpolicy(dir) {
         let path = crate::offpolicy::ckpt::resolve(dir)?;
@@ -612,7 +630,8 @@ fn evaluate_run(
     }
     let ck = crate::ckpt::resolve(dir)?;
     let (_, model) = crate::ckpt::load_model(&ck)?;
-    crate::eval::evaluate(&model, test, episodes, seed, threads)
+    let shield = shield.then(world_server::shield::ShieldConfig::default);
+    crate::eval::evaluate_shielded(&model, test, episodes, seed, threads, shield)
 }
 
 fn slug(s: &str) -> String {
@@ -648,7 +667,7 @@ fn results_markdown(
         secs += d.seconds;
     }
     md += &format!(
-        "`{}`: {} jobs ({} seed{} each), {:.2}M env-steps of training in {} (rollouts and updates) on {}; greedy evaluation over {} episodes per cell and seed. Mean ± standard deviation over seeds; the paper's number in brackets.\n\n",
+        "`{}`: {} jobs ({} seed{} each), {:.2}M env-steps of training in {} (rollouts and updates) on {}; greedy evaluation{} over {} episodes per cell and seed. Mean ± standard deviation over seeds; the paper's number in brackets.\n\n",
         o.command,
         plan.jobs.len(),
         o.seeds,
@@ -656,6 +675,7 @@ fn results_markdown(
         steps as f64 / 1e6,
         hms(secs),
         machine(),
+        if o.shield { " through the contact shield (`--shield`)" } else { "" },
         o.episodes
     );
     let first_per_agent = rows.first().map(|r| r.0.per_agent).unwrap_or(false);
@@ -708,6 +728,7 @@ mod tests {
             methods: vec![],
             agents: vec![],
             layer0: None,
+            shield: false,
             dry_run: true,
             command: String::new(),
         }
@@ -788,6 +809,12 @@ mod tests {
         assert!(q.spec.offpolicy.is_some() && q.spec.train.worlds == 128);
         assert!(plan(&Options { methods: o.methods.clone(), ..opts(Name::Tasks) }).is_err());
         assert!(plan(&Options { agents: vec![0], ..opts(Name::Transfer) }).is_err());
+        // The shield: Target cells of MAPPO jobs only.
+        assert!(plan(&Options { shield: true, ..opts(Name::Transfer) }).is_ok());
+        let e = plan(&Options { shield: true, ..opts(Name::Tasks) }).err().unwrap();
+        assert!(e.contains("target"), "{e}");
+        let e = plan(&Options { shield: true, ..opts(Name::Compare) }).err().unwrap();
+        assert!(e.contains("off-policy"), "{e}");
         assert!(Method::parse("qmix-sideways").unwrap_err().contains("rvdn-nbd"));
         // Labels read back, the two-word mode too.
         let m = Method::parse("rqmix-global-no-goals").unwrap();

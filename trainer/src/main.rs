@@ -418,6 +418,10 @@ struct ExperimentArgs {
     /// transfer preset's, which keeps a 3-agent policy working with more agents).
     #[arg(long, value_enum)]
     layer0: Option<Layer0Arg>,
+    /// Evaluate every cell with the greedy actions through the contact shield (as
+    /// `trainer eval --shield`; Target cells of MAPPO jobs; the trained jobs are the same).
+    #[arg(long)]
+    shield: bool,
     /// Print the jobs and the time estimate only.
     #[arg(long)]
     dry_run: bool,
@@ -915,6 +919,7 @@ fn cmd_experiment(a: ExperimentArgs) -> Result<(), Usage> {
         methods,
         agents: a.agents,
         layer0: a.layer0.map(Layer0Arg::agg),
+        shield: a.shield,
         dry_run: a.dry_run,
         command: std::iter::once("trainer".to_string()).chain(std::env::args().skip(1)).collect::<Vec<_>>().join(" "),
     };

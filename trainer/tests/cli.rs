@@ -222,6 +222,22 @@ fn an_experiment_trains_evaluates_tabulates_and_resumes_without_retraining() {
     assert_eq!(std::fs::read_to_string(out.join("RESULTS.md")).unwrap(), md);
     let third = trainer().args(args).output().unwrap();
     assert!(String::from_utf8_lossy(&third.stderr).contains("4 done, 0 to train"));
+    // The same jobs evaluated through the contact shield: nothing trained, the cells
+    // evaluated again and cached apart, the table says so; the unshielded cells stay.
+    let cells = |suffix: &str| {
+        std::fs::read_dir(out.join("cells"))
+            .unwrap()
+            .filter(|e| e.as_ref().unwrap().path().to_str().unwrap().ends_with(suffix))
+            .count()
+    };
+    let plain = cells(".json");
+    let shielded = trainer().args(args).arg("--shield").output().unwrap();
+    let err = String::from_utf8_lossy(&shielded.stderr);
+    assert!(shielded.status.success() && err.contains("4 done, 0 to train"), "{err}");
+    let md_shield = std::fs::read_to_string(out.join("RESULTS.md")).unwrap();
+    assert!(md_shield.contains("through the contact shield"), "{md_shield}");
+    assert_eq!(cells("--shield.json"), plain, "one shielded cell per unshielded one");
+    std::fs::write(out.join("RESULTS.md"), &md).unwrap();
     // A bigger budget trains the same jobs further; a smaller one is refused.
     let mut more = args;
     more[5] = "6400";
