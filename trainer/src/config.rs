@@ -74,6 +74,14 @@ pub struct TrainConfig {
     /// in their runs and by default here).
     #[serde(default)]
     pub lr_decay: bool,
+    /// Shield distillation (Target only; 0: off, the authors' and the default): at
+    /// every training step where the contact shield (`world_server::shield`, its
+    /// default settings) would replace the greedy action of an agent within its
+    /// `goal_zone` of the agent's own goal, the actor is also trained toward the
+    /// shield's action with cross-entropy of this weight per sample, so that the
+    /// policy alone learns what the deployment filter does at goals.
+    #[serde(default)]
+    pub distill_shield: f32,
 }
 
 impl Default for TrainConfig {
@@ -106,6 +114,7 @@ impl Default for TrainConfig {
             agent_mix: Vec::new(),
             reward_per_agent: false,
             lr_decay: false,
+            distill_shield: 0.0,
         }
     }
 }
@@ -231,6 +240,7 @@ impl TrainConfig {
             ("max_grad_norm", self.max_grad_norm),
             ("gamma", self.gamma),
             ("gae_lambda", self.gae_lambda),
+            ("distill_shield", self.distill_shield),
         ];
         for (name, v) in fin {
             if !v.is_finite() || v < 0.0 {

@@ -14,6 +14,12 @@ pub struct PolicyStats {
     pub approx_kl: f32,
     /// Fraction of samples whose ratio left `[1 - clip, 1 + clip]`.
     pub clip_frac: f32,
+    /// Shield distillation: `coef * mean(-log p(target))` over all samples (a sample
+    /// without a target adds 0); 0 when the run does not distil.
+    pub distill_loss: f32,
+    /// Shield distillation: fraction of samples with a target (the shield would have
+    /// replaced the greedy action).
+    pub distill_frac: f32,
 }
 
 impl PolicyStats {
@@ -23,6 +29,8 @@ impl PolicyStats {
         self.entropy += w * o.entropy;
         self.approx_kl += w * o.approx_kl;
         self.clip_frac += w * o.clip_frac;
+        self.distill_loss += w * o.distill_loss;
+        self.distill_frac += w * o.distill_frac;
     }
 }
 
@@ -92,6 +100,39 @@ pub fn policy_loss(
     st.approx_kl *= inv_m;
     st.clip_frac *= inv_m;
     st
+}
+
+/// A sample of [`distill_loss`] without a target.
+pub const NO_TARGET: u8 = u8::MAX;
+
+/// Shield distillation: adds `L = coef * mean_s(-log p_s(target_s))` to the actor loss
+/// over `M` samples, a sample whose target is [`NO_TARGET`] adding 0, and `dL/dlogits`
+/// to `dlogits` `[M, 5]`; sets `st.distill_loss` and `st.distill_frac`.
+///
+/// `logits [M, 5]`, `targets [M]`. `d(-log p_a)/dz_k = p_k - 1[k = a]`.
+pub fn distill_loss(logits: &[f32], targets: &[u8], coef: f32, dlogits: &mut [f32], st: &mut PolicyStats) {
+    const A: usize = NUM_ACTIONS;
+    let m = targets.len();
+    let inv_m = 1.0 / m as f32;
+    let (mut loss, mut count) = (0.0f32, 0usize);
+    let mut lp = [0.0f32; A];
+    for s in 0..m {
+        let a = targets[s];
+        if a == NO_TARGET {
+            continue;
+        }
+        let a = a as usize;
+        policy::categorical::log_softmax(&logits[s * A..(s + 1) * A], &mut lp);
+        loss -= lp[a];
+        count += 1;
+        let d = &mut dlogits[s * A..(s + 1) * A];
+        for k in 0..A {
+            let onehot = if k == a { 1.0 } else { 0.0 };
+            d[k] += coef * (lp[k].exp() - onehot) * inv_m;
+        }
+    }
+    st.distill_loss = coef * loss * inv_m;
+    st.distill_frac = count as f32 * inv_m;
 }
 
 /// Huber loss with threshold `delta` (quadratic inside, linear outside) and its derivative.
@@ -170,6 +211,39 @@ mod tests {
             let fd =
                 (total_policy(&p, &actions, &old, &adv) - total_policy(&q, &actions, &old, &adv)) / (2.0 * h as f64);
             assert!((fd - d[k] as f64).abs() < 2e-3, "logit {k}: fd {fd} vs {}", d[k]);
+        }
+    }
+
+    #[test]
+    fn distill_gradient_matches_finite_differences() {
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(5);
+        let m = 16;
+        let logits: Vec<f32> = (0..m * NUM_ACTIONS).map(|_| rng.random_range(-2.0..2.0)).collect();
+        // About a third of the samples without a target.
+        let targets: Vec<u8> = (0..m)
+            .map(|_| if rng.random_bool(0.3) { NO_TARGET } else { rng.random_range(0..NUM_ACTIONS as u8) })
+            .collect();
+        let coef = 1.7;
+        let f = |z: &[f32]| {
+            let (mut d, mut st) = (vec![0.0; z.len()], PolicyStats::default());
+            distill_loss(z, &targets, coef, &mut d, &mut st);
+            st.distill_loss as f64
+        };
+        let (mut d, mut st) = (vec![0.0; logits.len()], PolicyStats::default());
+        distill_loss(&logits, &targets, coef, &mut d, &mut st);
+        let with_target = targets.iter().filter(|&&a| a != NO_TARGET).count();
+        assert!(with_target > 0 && with_target < m);
+        assert_eq!(st.distill_frac, with_target as f32 / m as f32);
+        let h = 1e-3;
+        for k in 0..logits.len() {
+            let (mut p, mut q) = (logits.clone(), logits.clone());
+            p[k] += h;
+            q[k] -= h;
+            let fd = (f(&p) - f(&q)) / (2.0 * h as f64);
+            assert!((fd - d[k] as f64).abs() < 2e-3, "logit {k}: fd {fd} vs {}", d[k]);
+            if targets[k / NUM_ACTIONS] == NO_TARGET {
+                assert_eq!(d[k], 0.0, "a sample without a target has no gradient");
+            }
         }
     }
 

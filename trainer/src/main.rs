@@ -319,6 +319,15 @@ struct TrainArgs {
     /// `use_linear_lr_decay`; off in their runs).
     #[arg(long)]
     lr_decay: bool,
+    /// Shield distillation: also train the actor, with cross-entropy of this weight,
+    /// toward the contact shield's action wherever an agent within the shield's goal
+    /// zone (0.15) of its goal would have its greedy action changed by the shield
+    /// (`eval --shield`), so that the policy alone learns to avoid the contacts at goals
+    /// that the shield avoids (Target; trainer/SCALING.md, section 7). In a run with a
+    /// refinement stage it is the refinement's weight (transfer: 1); otherwise the run's
+    /// (default 0, off).
+    #[arg(long, value_name = "COEF")]
+    distill_shield: Option<f32>,
     /// Layer-0 aggregation over the sensed entities: the paper's sum, the mean, sum / sqrt(count),
     /// or attention pooling
     /// (default: the preset's; paper and fast: sum).
@@ -624,6 +633,9 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
     if a.lr_decay {
         tc.lr_decay = true;
     }
+    if let Some(v) = a.distill_shield {
+        tc.distill_shield = v;
+    }
     if a.model.off_policy().is_some() {
         // MAPPO's minibatch split does not apply; one "minibatch" passes its check for any --worlds.
         tc.num_mini_batch = 1;
@@ -647,6 +659,11 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
         if a.lr_decay {
             return Err(Usage(
                 "--lr-decay decays MAPPO's learning rates; the off-policy baselines keep theirs constant".into(),
+            ));
+        }
+        if a.distill_shield.is_some_and(|c| c > 0.0) {
+            return Err(Usage(
+                "--distill-shield adds a term to MAPPO's actor loss; the off-policy baselines have none".into(),
             ));
         }
         if spec.env.penalties_own {
@@ -700,8 +717,12 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
         let probe = world_server::VecEnv::new(&spec.env, 0, 0, 1).map_err(|e| Usage(e.to_string()))?;
         spec.model = policy::ModelConfig::mlp(probe.obs_dim(mode), spec.env.agents);
     }
-    let (env, tc, source) = (spec.env.clone(), spec.train.clone(), spec.source);
     let refine = refinement(&a, &spec)?;
+    if refine.is_some() {
+        // In a staged run --distill-shield is the refinement's weight; the first stage has none.
+        spec.train.distill_shield = 0.0;
+    }
+    let (env, tc, source) = (spec.env.clone(), spec.train.clone(), spec.source);
 
     let out = match (&a.out, a.resume) {
         (Some(o), _) => o.clone(),
@@ -780,6 +801,7 @@ fn refinement(a: &TrainArgs, spec: &trainer::run::RunSpec) -> Result<Option<Refi
     let r = Refine {
         agents: a.refine_agents.unwrap_or(base.agents),
         env_steps: a.refine_env_steps.unwrap_or(base.env_steps),
+        distill_shield: a.distill_shield.unwrap_or(base.distill_shield),
     };
     r.check(spec).map_err(|e| Usage(format!("--refine-env-steps/--refine-agents: {e}")))?;
     Ok(Some(r))

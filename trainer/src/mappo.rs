@@ -78,6 +78,12 @@ impl Mappo {
                     .into(),
             ));
         }
+        if cfg.distill_shield > 0.0 && spec.env.task != world_server::Task::Target {
+            return Err(TrainError::Invalid(format!(
+                "training config: distill_shield learns from the contact shield, which is for the target task, not {}",
+                spec.env.task.name()
+            )));
+        }
         if let Some(n) = spec.model.critic_concat_agents {
             if n != spec.env.agents {
                 return Err(TrainError::Invalid(format!(
@@ -195,6 +201,7 @@ impl Collectors {
         if let std::collections::btree_map::Entry::Vacant(v) = self.by_agents.entry(n) {
             let env = EnvConfig { agents: n, ..spec.env.clone() };
             let mut c = Collector::new(&env, cfg.seed, cfg.worlds, model).map_err(TrainError::Invalid)?;
+            c.set_distill(crate::rollout::distill_shield(cfg.distill_shield)).map_err(TrainError::Invalid)?;
             let episodes_per_iter = (cfg.rollout_len / spec.env.episode_len) as u64;
             let done_with_n = if cfg.agent_mix.is_empty() {
                 iteration

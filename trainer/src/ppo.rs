@@ -17,7 +17,7 @@
 
 use crate::config::TrainConfig;
 use crate::gae::gae;
-use crate::loss::{policy_loss, value_loss, PolicyStats};
+use crate::loss::{distill_loss, policy_loss, value_loss, PolicyStats};
 use crate::model::Model;
 use crate::rollout::Rollout;
 use crate::valuenorm::ValueNorm;
@@ -58,6 +58,12 @@ pub struct UpdateStats {
     pub actor_grad_norm: f32,
     /// Critic gradient norm before clipping.
     pub critic_grad_norm: f32,
+    /// Shield distillation's loss (0 when the run does not distil).
+    #[serde(default)]
+    pub distill_loss: f32,
+    /// Fraction of the samples with a shield-distillation target.
+    #[serde(default)]
+    pub distill_frac: f32,
 }
 
 /// A training run that produced a non-finite number; names the term.
@@ -80,6 +86,7 @@ struct GradShard {
     h_actor: Vec<f32>,
     h_critic: Vec<f32>,
     actions: Vec<u8>,
+    targets: Vec<u8>,
     old_logp: Vec<f32>,
     adv: Vec<f32>,
     old_values: Vec<f32>,
@@ -131,6 +138,8 @@ impl GradShard {
         self.obs.resize(s_n * n * od, 0.0);
         self.reset.resize(s_n, false);
         self.actions.resize(s_n * n, 0);
+        let distil = !ro.targets.is_empty() && nets.actor();
+        self.targets.resize(if distil { s_n * n } else { 0 }, 0);
         self.old_logp.resize(s_n * n, 0.0);
         self.adv.resize(s_n * n, 0.0);
         self.old_values.resize(s_n, 0.0);
@@ -157,6 +166,9 @@ impl GradShard {
                 self.reset[s] = ro.starts[e];
                 if nets.actor() {
                     self.actions[s * n..(s + 1) * n].copy_from_slice(&ro.actions[e * n..(e + 1) * n]);
+                    if distil {
+                        self.targets[s * n..(s + 1) * n].copy_from_slice(&ro.targets[e * n..(e + 1) * n]);
+                    }
                     self.old_logp[s * n..(s + 1) * n].copy_from_slice(&ro.logp[e * n..(e + 1) * n]);
                     if per_agent {
                         self.adv[s * n..(s + 1) * n].copy_from_slice(&adv_norm[e * n..(e + 1) * n]);
@@ -213,6 +225,10 @@ impl GradShard {
             cfg.entropy_coef,
             &mut self.dlogits,
         );
+        if !self.targets.is_empty() {
+            let logits = self.actor_cache.logits();
+            distill_loss(logits, &self.targets, cfg.distill_shield, &mut self.dlogits, &mut self.pstats);
+        }
         self.dlogits.iter_mut().for_each(|d| *d *= scale);
         actor.backward(params, &mut self.actor_cache, &self.dlogits, &mut self.actor_grads);
     }
@@ -492,6 +508,8 @@ impl Learner {
                     entropy: ps.entropy,
                     approx_kl: ps.approx_kl,
                     clip_frac: ps.clip_frac,
+                    distill_loss: ps.distill_loss,
+                    distill_frac: ps.distill_frac,
                     value_loss,
                     ..Default::default()
                 };
@@ -527,6 +545,8 @@ impl Learner {
                 tot.entropy += st.entropy;
                 tot.approx_kl += st.approx_kl;
                 tot.clip_frac += st.clip_frac;
+                tot.distill_loss += st.distill_loss;
+                tot.distill_frac += st.distill_frac;
                 tot.actor_grad_norm += st.actor_grad_norm;
                 tot.critic_grad_norm += st.critic_grad_norm;
                 count += 1.0;
@@ -590,6 +610,8 @@ impl Learner {
                 tot.entropy += ps.entropy;
                 tot.approx_kl += ps.approx_kl;
                 tot.clip_frac += ps.clip_frac;
+                tot.distill_loss += ps.distill_loss;
+                tot.distill_frac += ps.distill_frac;
                 tot.actor_grad_norm += norm;
                 count += 1.0;
             }
@@ -641,6 +663,8 @@ impl Learner {
             entropy: ta.entropy,
             approx_kl: ta.approx_kl,
             clip_frac: ta.clip_frac,
+            distill_loss: ta.distill_loss,
+            distill_frac: ta.distill_frac,
             actor_grad_norm: ta.actor_grad_norm,
             value_loss: tc.value_loss,
             critic_grad_norm: tc.critic_grad_norm,
@@ -659,6 +683,8 @@ fn mean_stats(mut tot: UpdateStats, count: f32) -> UpdateStats {
         &mut tot.clip_frac,
         &mut tot.actor_grad_norm,
         &mut tot.critic_grad_norm,
+        &mut tot.distill_loss,
+        &mut tot.distill_frac,
     ] {
         *v /= count.max(1.0);
     }

@@ -11,11 +11,14 @@
 //! Storage is world-major: entry `(w, t)` of a `[K, T, ...]` array sits at
 //! `w * T + t`.
 
+use crate::loss::NO_TARGET;
 use crate::model::{Model, ObsSource};
 use policy::categorical::action_uniform;
 use policy::{ActorCache, CriticCache, SeqInput};
 use shm_types::{GraphBatch, NUM_ACTIONS};
-use world_server::shield::{shielded_actions_of_world, ShieldConfig, ShieldMemory, ShieldScratch};
+use world_server::shield::{
+    greedy_action as first_max, shielded_actions_of_world, ShieldConfig, ShieldMemory, ShieldScratch,
+};
 use world_server::{EnvConfig, EpisodeMetrics, VecEnv};
 
 /// Number of world shards a rollout is split into (and so the parallelism of collection).
@@ -52,6 +55,10 @@ pub struct Rollout {
     pub actions: Vec<u8>,
     /// `[K, T, N]` log-probabilities of the actions under the behaviour policy.
     pub logp: Vec<f32>,
+    /// `[K, T, N]` shield distillation's targets: the action the contact shield would
+    /// have taken instead of the greedy one, [`NO_TARGET`] where it would keep it; empty
+    /// when the run does not distil (`TrainConfig::distill_shield`).
+    pub targets: Vec<u8>,
     /// `[K, T]` critic outputs (normalised units when value normalisation is on).
     pub values: Vec<f32>,
     /// `[K, T]` team reward received after the step.
@@ -134,6 +141,13 @@ pub struct Shard {
     reset: Vec<bool>,
     /// The contact shield's memory of each agent's episode `[W, N]` (kept across rollouts).
     shield_memory: Vec<ShieldMemory>,
+    /// Shield distillation: the shield whose choices become targets (`None`: off).
+    distill: Option<ShieldConfig>,
+    /// Shield distillation's own shield memory `[W, N]`, its scratch and one world's
+    /// shielded actions `[N]`.
+    distill_memory: Vec<ShieldMemory>,
+    distill_scratch: ShieldScratch,
+    distill_actions: Vec<u8>,
 }
 
 /// Output of one shard's rollout, in its own world-major layout.
@@ -141,6 +155,7 @@ struct ShardOut {
     obs: Vec<f32>,
     actions: Vec<u8>,
     logp: Vec<f32>,
+    targets: Vec<u8>,
     values: Vec<f32>,
     rewards: Vec<f32>,
     own_rewards: Vec<f32>,
@@ -172,6 +187,10 @@ impl Shard {
             h_critic: vec![0.0; count * h],
             reset: vec![true; count],
             shield_memory: vec![ShieldMemory::default(); count * n],
+            distill: None,
+            distill_memory: vec![ShieldMemory::default(); count * n],
+            distill_scratch: ShieldScratch::default(),
+            distill_actions: vec![0; n],
             env,
         })
     }
@@ -216,6 +235,7 @@ impl Shard {
             obs: vec![0.0; w_n * t_len * n * od],
             actions: vec![0; w_n * t_len * n],
             logp: vec![0.0; w_n * t_len * n],
+            targets: if self.distill.is_some() { vec![NO_TARGET; w_n * t_len * n] } else { Vec::new() },
             values: vec![0.0; w_n * t_len],
             rewards: vec![0.0; w_n * t_len],
             own_rewards: if self.env.config().penalties_own { vec![0.0; w_n * t_len * n] } else { Vec::new() },
@@ -284,6 +304,9 @@ impl Shard {
                 out.logp[e] = self.logp[w * n + i];
             }
         }
+        if self.distill.is_some() {
+            self.distill_targets(&mut out.targets, t, t_len);
+        }
         self.h_actor.copy_from_slice(self.actor_cache.h_last());
         // Critic (skipped in evaluation).
         if !greedy {
@@ -332,6 +355,41 @@ impl Shard {
             }
         }
         Ok(())
+    }
+
+    /// Shield distillation: the targets `[W, N]` of step `t` into `targets` `[W, T, N]`,
+    /// from the actor's logits of the step (in the actor cache): for an agent within the
+    /// shield's `goal_zone` of its own goal, where the shield (every agent's greedy action
+    /// as its announcement) would take another action than the agent's greedy one, that
+    /// action; elsewhere [`NO_TARGET`]. En route the shield's choices are no target:
+    /// learned there they taught agents to stop heading for their goals (trainer/SCALING.md,
+    /// "Shield distillation"). The shield's memory (its patience) follows the greedy
+    /// actions as in an evaluation with `--shield`.
+    fn distill_targets(&mut self, targets: &mut [u8], t: usize, t_len: usize) {
+        let Some(cfg) = self.distill else { return };
+        let n = self.env.agents();
+        let logits = self.actor_cache.logits();
+        for w in 0..self.env.worlds() {
+            let world = &logits[w * n * NUM_ACTIONS..(w + 1) * n * NUM_ACTIONS];
+            let mem = &mut self.distill_memory[w * n..(w + 1) * n];
+            shielded_actions_of_world(
+                &cfg,
+                &self.env,
+                w,
+                world,
+                mem,
+                &mut self.distill_scratch,
+                &mut self.distill_actions,
+            );
+            let v = self.env.world(w);
+            for (i, (&a, z)) in self.distill_actions.iter().zip(world.chunks_exact(NUM_ACTIONS)).enumerate() {
+                let (gx, gy) = (v.goal_x[i] - v.pos_x[i], v.goal_y[i] - v.pos_y[i]);
+                let near_goal = gx * gx + gy * gy < cfg.goal_zone * cfg.goal_zone;
+                if near_goal && usize::from(a) != first_max(z) {
+                    targets[(w * t_len + t) * n + i] = a;
+                }
+            }
+        }
     }
 
     /// Runs a whole rollout of `t_len` steps with actions drawn in-process
@@ -454,6 +512,12 @@ pub struct Collector {
     shield: Option<ShieldConfig>,
 }
 
+/// The shield whose choices shield distillation learns from, for a run whose
+/// `TrainConfig::distill_shield` is `coef` (`None` when 0).
+pub fn distill_shield(coef: f32) -> Option<ShieldConfig> {
+    (coef > 0.0).then(ShieldConfig::default)
+}
+
 impl Collector {
     /// Splits `worlds` worlds into at most [`SHARDS`] shards.
     pub fn new(env_cfg: &EnvConfig, seed: u64, worlds: usize, model: &Model) -> Result<Self, String> {
@@ -476,6 +540,18 @@ impl Collector {
             cfg.validate_for(s.env.config())?;
         }
         self.shield = shield;
+        Ok(())
+    }
+
+    /// Records, in later rollouts, the targets of shield distillation
+    /// ([`Rollout::targets`]) with `shield` (`None`: none); refused as [`Self::set_shield`].
+    pub fn set_distill(&mut self, shield: Option<ShieldConfig>) -> Result<(), String> {
+        if let (Some(cfg), Some(s)) = (&shield, self.shards.first()) {
+            cfg.validate_for(s.env.config()).map_err(|e| format!("shield distillation: {e}"))?;
+        }
+        for s in &mut self.shards {
+            s.distill = shield;
+        }
         Ok(())
     }
 
@@ -567,6 +643,7 @@ impl Collector {
             r.obs.extend_from_slice(&o.obs);
             r.actions.extend_from_slice(&o.actions);
             r.logp.extend_from_slice(&o.logp);
+            r.targets.extend_from_slice(&o.targets);
             r.values.extend_from_slice(&o.values);
             r.rewards.extend_from_slice(&o.rewards);
             r.own_rewards.extend_from_slice(&o.own_rewards);

@@ -23,18 +23,21 @@ use std::path::{Path, PathBuf};
 /// The second stage of a run: more training from the first stage's weights with
 /// `agents` agents, a fresh optimiser, both learning rates decaying linearly to 0
 /// over its `env_steps`, and the near-miss charge against obstacles waived for an
-/// agent at its goal (`EnvConfig::margin_waived_at_goal`); everything else as the
-/// first stage. trainer/SCALING.md, section 4, has the runs that chose it.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+/// agent at its goal (`EnvConfig::margin_waived_at_goal`), and shield distillation
+/// of weight `distill_shield` (`TrainConfig::distill_shield`); everything else as the
+/// first stage. trainer/SCALING.md, sections 4 and 7, has the runs that chose it.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Refine {
     /// Agents per world in the refinement.
     pub agents: usize,
     /// Its env-step budget.
     pub env_steps: u64,
+    /// Its shield-distillation weight (0: none).
+    pub distill_shield: f32,
 }
 
-/// The transfer preset's refinement: 1M env-steps with 7 agents.
-pub const TRANSFER_REFINE: Refine = Refine { agents: 7, env_steps: 1_000_000 };
+/// The transfer preset's refinement: 1M env-steps with 7 agents, no shield distillation.
+pub const TRANSFER_REFINE: Refine = Refine { agents: 7, env_steps: 1_000_000, distill_shield: 0.0 };
 
 /// The first stage's folder inside a staged run's folder.
 pub fn first_stage_dir(out: &Path) -> PathBuf {
@@ -56,6 +59,7 @@ impl Refine {
         s.env.agents = self.agents;
         s.env.margin_waived_at_goal = true;
         s.train.lr_decay = true;
+        s.train.distill_shield = self.distill_shield;
         s.train.env_steps = self.env_steps;
         s.train.stop_at_success = None;
         s

@@ -329,7 +329,8 @@ fn last_checkpoint(run: &std::path::Path) -> (String, serde_json::Value, u64) {
 #[test]
 fn a_staged_run_equals_its_two_commands_and_resumes_across_the_stage_boundary() {
     // The transfer preset with a small budget: 2 iterations of 3 agents, then a
-    // refinement of 2 iterations with 4 agents.
+    // refinement of 2 iterations with 4 agents and shield distillation (the flag's
+    // weight goes to the refinement alone).
     let small = ["--preset", "transfer", "--worlds", "8", "--env-steps", "400", "--eval-every", "0"];
     let quiet = ["--eval-episodes", "2", "--checkpoint-every", "1", "--quiet"];
     let staged = tmp("staged");
@@ -338,6 +339,7 @@ fn a_staged_run_equals_its_two_commands_and_resumes_across_the_stage_boundary() 
         .args(small)
         .args(quiet)
         .args(["--refine-env-steps", "400", "--refine-agents", "4", "--out", staged.to_str().unwrap()])
+        .args(["--distill-shield", "1"])
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&t.stderr);
@@ -349,6 +351,10 @@ fn a_staged_run_equals_its_two_commands_and_resumes_across_the_stage_boundary() 
     assert_eq!(spec["env"]["agents"].as_u64(), Some(4), "{spec}");
     assert_eq!(spec["env"]["margin_waived_at_goal"].as_bool(), Some(true), "{spec}");
     assert_eq!(spec["train"]["lr_decay"].as_bool(), Some(true), "{spec}");
+    assert_eq!(spec["train"]["distill_shield"].as_f64(), Some(1.0), "{spec}");
+    let first: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(staged.join("stage-1").join("spec.json")).unwrap()).unwrap();
+    assert_eq!(first["train"]["distill_shield"].as_f64(), Some(0.0), "the first stage distils nothing: {first}");
     // The whole run's curve: stage 1's lines, then the refinement's counted on.
     let lines = trainer::plot::read_run_metrics(&staged).unwrap();
     let seen: Vec<(u64, u64, usize)> = lines.iter().map(|l| (l.iteration, l.env_steps, l.agents)).collect();
@@ -371,6 +377,7 @@ fn a_staged_run_equals_its_two_commands_and_resumes_across_the_stage_boundary() 
         .args(small)
         .args(quiet)
         .args(["--refine-env-steps", "0", "--agents", "4", "--margin-waived-at-goal", "--lr-decay"])
+        .args(["--distill-shield", "1"])
         .args(["--init-from", one.to_str().unwrap(), "--out", two.to_str().unwrap()])
         .output()
         .unwrap();
@@ -388,6 +395,7 @@ fn a_staged_run_equals_its_two_commands_and_resumes_across_the_stage_boundary() 
             .args(small)
             .args(quiet)
             .args(["--refine-env-steps", "400", "--refine-agents", "4", "--out", cut.to_str().unwrap()])
+            .args(["--distill-shield", "1"])
             .args(extra)
             .output()
             .unwrap();

@@ -426,3 +426,57 @@ fn init_from_starts_a_new_run_from_another_runs_weights() {
         let _ = std::fs::remove_dir_all(&d);
     }
 }
+
+/// Five agents packed in half-size spawn boxes: agents near their goals meet others.
+fn crowded_spec(iters: u64) -> RunSpec {
+    let mut spec = easy_spec(iters);
+    spec.env.agents = 5;
+    spec.env.obstacles_max = 3;
+    spec.env.spawn_scale = 0.5;
+    spec.train.distill_shield = 1.0;
+    spec
+}
+
+#[test]
+fn shield_distillation_targets_are_the_shields_changes_near_goals() {
+    use trainer::loss::NO_TARGET;
+    let spec = crowded_spec(1);
+    let model = Model::new(spec.model.clone(), spec.source, 3).unwrap();
+    let cfg = &spec.train;
+    let zone = world_server::shield::ShieldConfig::default().goal_zone;
+    let mut col = trainer::rollout::Collector::new(&spec.env, cfg.seed, cfg.worlds, &model).unwrap();
+    col.set_distill(trainer::rollout::distill_shield(cfg.distill_shield)).unwrap();
+    // Greedy: the action taken is the policy's argmax, which a target must differ from.
+    let ro = col.collect(&model, cfg.seed, cfg.rollout_len, false, true, 1);
+    assert_eq!(ro.targets.len(), ro.actions.len());
+    let od = ro.obs_dim;
+    let mut count = 0;
+    for (e, &a) in ro.targets.iter().enumerate() {
+        if a == NO_TARGET {
+            continue;
+        }
+        count += 1;
+        assert!((a as usize) < shm_types::NUM_ACTIONS && a != ro.actions[e], "sample {e}: target {a}");
+        // The local observation ends with the goal relative to the agent.
+        let g = &ro.obs[e * od + 4..e * od + 6];
+        assert!(g[0].hypot(g[1]) < zone, "sample {e}: a target {} from the goal", g[0].hypot(g[1]));
+    }
+    assert!(count > 0, "no target in {} agent-steps", ro.targets.len());
+    // Off: no targets; another task: refused.
+    let mut plain = trainer::rollout::Collector::new(&spec.env, cfg.seed, cfg.worlds, &model).unwrap();
+    assert!(plain.collect(&model, cfg.seed, cfg.rollout_len, false, true, 1).targets.is_empty());
+    let cov = EnvConfig { task: world_server::Task::Coverage, ..spec.env.clone() };
+    let mut c = trainer::rollout::Collector::new(&cov, cfg.seed, cfg.worlds, &model).unwrap();
+    assert!(c.set_distill(trainer::rollout::distill_shield(1.0)).unwrap_err().contains("target"));
+}
+
+#[test]
+fn a_run_with_shield_distillation_trains_on_its_targets_and_resumes_bit_for_bit() {
+    let spec = crowded_spec(6);
+    check_resume(spec.clone(), "distill");
+    let out = tmp("distill-loss");
+    train(&spec, &RunOptions { out: out.clone(), max_iterations: Some(2), ..Default::default() }).unwrap();
+    let st = *trainer::plot::read_metrics(&out).unwrap()[0].stats.mappo().unwrap();
+    assert!(st.distill_frac > 0.0 && st.distill_loss > 0.0, "{st:?}");
+    let _ = std::fs::remove_dir_all(&out);
+}
