@@ -221,8 +221,8 @@ struct TrainArgs {
     #[command(flatten)]
     world: WorldArgs,
     /// Settings preset: the authors' (paper), our faster one (fast), or the transfer recipe
-    /// (transfer: 2M env-steps with 3 agents, then a refinement stage of 1M with 7; see
-    /// --refine-env-steps).
+    /// (transfer: 2M env-steps with 3 agents, then a refinement stage of 1M with 7 and
+    /// shield distillation; see --refine-env-steps and --distill-shield).
     #[arg(long, value_enum, default_value_t = Preset::Paper)]
     preset: Preset,
     /// Stop once a periodic greedy evaluation (see --eval-every) reaches this success rate (%).

@@ -36,8 +36,9 @@ pub struct Refine {
     pub distill_shield: f32,
 }
 
-/// The transfer preset's refinement: 1M env-steps with 7 agents, no shield distillation.
-pub const TRANSFER_REFINE: Refine = Refine { agents: 7, env_steps: 1_000_000, distill_shield: 0.0 };
+/// The transfer preset's refinement: 1M env-steps with 7 agents, shield distillation of weight 1
+/// (trainer/SCALING.md, section 7: 11-19% fewer contacts per agent at m = 3-15 over three seeds).
+pub const TRANSFER_REFINE: Refine = Refine { agents: 7, env_steps: 1_000_000, distill_shield: 1.0 };
 
 /// The first stage's folder inside a staged run's folder.
 pub fn first_stage_dir(out: &Path) -> PathBuf {
