@@ -55,9 +55,10 @@ pub struct Rollout {
     pub actions: Vec<u8>,
     /// `[K, T, N]` log-probabilities of the actions under the behaviour policy.
     pub logp: Vec<f32>,
-    /// `[K, T, N]` shield distillation's targets: the action the contact shield would
-    /// have taken instead of the greedy one, [`NO_TARGET`] where it would keep it; empty
-    /// when the run does not distil (`TrainConfig::distill_shield`).
+    /// `[K, T, N]` shield distillation's targets: for an agent near its goal, the action
+    /// the contact shield would have taken instead of the greedy one; [`NO_TARGET`] where
+    /// it would keep it and away from the goal; empty when the run does not distil
+    /// (`TrainConfig::distill_shield`, `Shard::distill_targets`).
     pub targets: Vec<u8>,
     /// `[K, T]` critic outputs (normalised units when value normalisation is on).
     pub values: Vec<f32>,
