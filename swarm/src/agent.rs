@@ -530,6 +530,7 @@ impl<'a, P: AgentPort, B: AgentBrain> AgentLoop<'a, P, B> {
             return Ok(true);
         }
         let wait_until = Deadline::after(self.cfg.weights_timeout);
+        let waited_from = Instant::now();
         loop {
             if let Some(h) = self.port.take_weights(self.version, &mut self.weights_buf).map_err(AgentError::Ipc)? {
                 if weights_checksum(&self.weights_buf) != h.checksum {
@@ -539,6 +540,15 @@ impl<'a, P: AgentPort, B: AgentBrain> AgentLoop<'a, P, B> {
                 self.version = h.version;
             }
             if self.version >= hdr.weights_version {
+                // A long wait here is a step the world waits for: say so in the agent's log
+                // (the two-host training test has seen agents miss a new episode's first step).
+                let waited = waited_from.elapsed();
+                if waited > Duration::from_secs(1) {
+                    eprintln!(
+                        "agent {}: waited {waited:?} at episode {} for weights v{} (now v{})",
+                        self.me, hdr.episode, hdr.weights_version, self.version
+                    );
+                }
                 break;
             }
             if termination_requested() {
