@@ -17,16 +17,8 @@ pub fn softmax(logits: &[f32], out: &mut [f32]) {
     out.iter_mut().for_each(|v| *v = v.exp());
 }
 
-/// Index of the largest logit (the first on ties): the greedy action.
-pub fn argmax(logits: &[f32]) -> usize {
-    let mut best = 0;
-    for (i, &l) in logits.iter().enumerate() {
-        if l > logits[best] {
-            best = i;
-        }
-    }
-    best
-}
+/// Index of the largest logit (the first on ties): the greedy action (`shm_types::argmax`).
+pub use shm_types::argmax;
 
 /// The greedy action (`argmax`) and its log-probability.
 pub fn greedy(logits: &[f32]) -> (usize, f32) {

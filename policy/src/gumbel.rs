@@ -19,17 +19,8 @@ pub fn gumbel(u: f32) -> f32 {
     -(-(u + 1e-20).ln() + 1e-20).ln()
 }
 
-/// Index of the largest entry (the first on ties).
-#[inline]
-pub fn argmax(x: &[f32]) -> usize {
-    let mut best = 0;
-    for (i, &v) in x.iter().enumerate() {
-        if v > x[best] {
-            best = i;
-        }
-    }
-    best
-}
+/// Index of the largest entry (the first on ties; `shm_types::argmax`).
+pub use shm_types::argmax;
 
 /// Writes the one-hot of `argmax` of each row of `x [rows, A]` into `out [rows, A]`.
 pub fn onehot_argmax(x: &[f32], a: usize, out: &mut [f32]) {

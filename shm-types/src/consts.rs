@@ -11,6 +11,20 @@ pub const EDGE_FEAT_DIM: usize = 6;
 /// Number of discrete actions: 0 no-op, 1 +x, 2 -x, 3 +y, 4 -y.
 pub const NUM_ACTIONS: usize = 5;
 
+/// Index of the largest entry, the first on ties: the greedy action of a row of
+/// logits. One rule for the network (`policy::categorical::argmax`), the contact
+/// shield's first choice and an agent's announced action, which must agree.
+#[inline]
+pub fn argmax(x: &[f32]) -> usize {
+    let mut best = 0;
+    for (i, &v) in x.iter().enumerate() {
+        if v > x[best] {
+            best = i;
+        }
+    }
+    best
+}
+
 /// Number of entity types (agent, goal, obstacle).
 pub const NUM_ENTITY_TYPES: usize = 3;
 

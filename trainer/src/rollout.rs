@@ -16,9 +16,7 @@ use crate::model::{Model, ObsSource};
 use policy::categorical::action_uniform;
 use policy::{ActorCache, CriticCache, SeqInput};
 use shm_types::{GraphBatch, NUM_ACTIONS};
-use world_server::shield::{
-    greedy_action as first_max, shielded_actions_of_world, ShieldConfig, ShieldMemory, ShieldScratch,
-};
+use world_server::shield::{shielded_actions_of_world, ShieldConfig, ShieldMemory, ShieldScratch};
 use world_server::{EnvConfig, EpisodeMetrics, VecEnv};
 
 /// Number of world shards a rollout is split into (and so the parallelism of collection).
@@ -386,7 +384,7 @@ impl Shard {
             for (i, (&a, z)) in self.distill_actions.iter().zip(world.chunks_exact(NUM_ACTIONS)).enumerate() {
                 let (gx, gy) = (v.goal_x[i] - v.pos_x[i], v.goal_y[i] - v.pos_y[i]);
                 let near_goal = gx * gx + gy * gy < cfg.goal_zone * cfg.goal_zone;
-                if near_goal && usize::from(a) != first_max(z) {
+                if near_goal && usize::from(a) != policy::categorical::argmax(z) {
                     targets[(w * t_len + t) * n + i] = a;
                 }
             }

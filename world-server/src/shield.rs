@@ -163,7 +163,7 @@ impl ShieldMemory {
 }
 
 /// The action the shield lets the agent take: the most likely of `logits`
-/// (`[NUM_ACTIONS]`; the first on ties, as `policy::categorical::argmax`) that
+/// (`[NUM_ACTIONS]`; the first on ties, as `shm_types::argmax`) that
 /// breaks no rule, else the one with the largest predicted clearance. `mem` is
 /// the agent's memory of this episode, which the call updates.
 pub fn shielded_action(cfg: &ShieldConfig, s: &Surroundings<'_>, logits: &[f32], mem: &mut ShieldMemory) -> usize {
@@ -234,22 +234,9 @@ pub struct ShieldScratch {
     greedy: Vec<u8>,
 }
 
-/// The most likely action of `logits` `[NUM_ACTIONS]`, the first on ties (the
-/// rule of `policy::categorical::argmax`): the shield's first choice, and what an
-/// agent announces to its neighbours.
-pub fn greedy_action(logits: &[f32]) -> usize {
-    let mut best = 0;
-    for (a, &l) in logits.iter().enumerate() {
-        if l > logits[best] {
-            best = a;
-        }
-    }
-    best
-}
-
 /// The shield's actions `out` `[N]` for every agent of world `w` of `env`, from
 /// their logits `[N, NUM_ACTIONS]`: each agent predicts the agents it senses under
-/// their greedy actions ([`greedy_action`], as a swarm's agents announce them) and
+/// their greedy actions ([`shm_types::argmax`], as a swarm's agents announce them) and
 /// remembers its episode in its entry of `memory` `[N]`, which this call resets at
 /// the world's first step. What `trainer eval --shield` takes in every world.
 pub fn shielded_actions_of_world(
@@ -268,7 +255,7 @@ pub fn shielded_actions_of_world(
     }
     let mut greedy = std::mem::take(&mut scratch.greedy);
     greedy.clear();
-    greedy.extend(logits.chunks_exact(NUM_ACTIONS).map(|z| greedy_action(z) as u8));
+    greedy.extend(logits.chunks_exact(NUM_ACTIONS).map(|z| shm_types::argmax(z) as u8));
     let view = env.world(w);
     for i in 0..n {
         let z = &logits[i * NUM_ACTIONS..(i + 1) * NUM_ACTIONS];
