@@ -15,7 +15,7 @@
 
 use crate::entity::EntityGraph;
 use shm_types::{GraphBatch, NUM_ACTIONS};
-use world_server::shield::{shielded_actions_of_world, ShieldConfig, ShieldMemory, ShieldScratch};
+use world_server::shield::{shielded_actions, ShieldConfig, ShieldMemory, ShieldScratch};
 use world_server::{EnvConfig, EpisodeMetrics, ObsMode, VecEnv};
 
 /// Parses an observation-mode name ([`ObsMode::name`]: `local`, `global`,
@@ -142,7 +142,7 @@ impl Worlds {
     /// agents' logits `[K * N * 5]` (Target only, the default settings): what
     /// `trainer eval --shield` takes, each agent predicting the agents it senses
     /// under their greedy actions and remembering its episode here
-    /// (`world_server::shield::shielded_actions_of_world`). The error names what to fix.
+    /// (`world_server::shield::shielded_actions`). The error names what to fix.
     pub fn shield(&mut self, logits: &[f32], out: &mut [u8]) -> Result<(), String> {
         let cfg = ShieldConfig::default();
         cfg.validate_for(&self.spec.cfg)?;
@@ -162,12 +162,7 @@ impl Worlds {
             return Err(format!("logits: not finite at world {w}, agent {i} ({})", logits[r]));
         }
         self.shield_memory.resize(k * n, ShieldMemory::default());
-        for w in 0..k {
-            let rows = w * n..(w + 1) * n;
-            let z = &logits[w * n * NUM_ACTIONS..(w + 1) * n * NUM_ACTIONS];
-            let mem = &mut self.shield_memory[rows.clone()];
-            shielded_actions_of_world(&cfg, &self.env, w, z, mem, &mut self.shield_scratch, &mut out[rows]);
-        }
+        shielded_actions(&cfg, &self.env, logits, &mut self.shield_memory, &mut self.shield_scratch, out);
         Ok(())
     }
 

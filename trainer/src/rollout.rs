@@ -16,7 +16,7 @@ use crate::model::{Model, ObsSource};
 use policy::categorical::action_uniform;
 use policy::{ActorCache, CriticCache, SeqInput};
 use shm_types::{GraphBatch, NUM_ACTIONS};
-use world_server::shield::{shielded_actions_of_world, ShieldConfig, ShieldMemory, ShieldScratch};
+use world_server::shield::{shielded_actions, ShieldConfig, ShieldMemory, ShieldScratch};
 use world_server::{EnvConfig, EpisodeMetrics, VecEnv};
 
 /// Number of world shards a rollout is split into (and so the parallelism of collection).
@@ -142,8 +142,8 @@ pub struct Shard {
     shield_memory: Vec<ShieldMemory>,
     /// Shield distillation: the shield whose choices become targets (`None`: off).
     distill: Option<ShieldConfig>,
-    /// Shield distillation's own shield memory `[W, N]`, its scratch and one world's
-    /// shielded actions `[N]`.
+    /// Shield distillation's own shield memory `[W, N]`, its scratch and the step's
+    /// shielded actions `[W, N]`.
     distill_memory: Vec<ShieldMemory>,
     distill_scratch: ShieldScratch,
     distill_actions: Vec<u8>,
@@ -189,7 +189,7 @@ impl Shard {
             distill: None,
             distill_memory: vec![ShieldMemory::default(); count * n],
             distill_scratch: ShieldScratch::default(),
-            distill_actions: vec![0; n],
+            distill_actions: vec![0; count * n],
             env,
         })
     }
@@ -368,24 +368,17 @@ impl Shard {
         let Some(cfg) = self.distill else { return };
         let n = self.env.agents();
         let logits = self.actor_cache.logits();
+        let shielded = &mut self.distill_actions;
+        shielded_actions(&cfg, &self.env, logits, &mut self.distill_memory, &mut self.distill_scratch, shielded);
         for w in 0..self.env.worlds() {
-            let world = &logits[w * n * NUM_ACTIONS..(w + 1) * n * NUM_ACTIONS];
-            let mem = &mut self.distill_memory[w * n..(w + 1) * n];
-            shielded_actions_of_world(
-                &cfg,
-                &self.env,
-                w,
-                world,
-                mem,
-                &mut self.distill_scratch,
-                &mut self.distill_actions,
-            );
             let v = self.env.world(w);
-            for (i, (&a, z)) in self.distill_actions.iter().zip(world.chunks_exact(NUM_ACTIONS)).enumerate() {
+            for i in 0..n {
+                let r = w * n + i;
                 let (gx, gy) = (v.goal_x[i] - v.pos_x[i], v.goal_y[i] - v.pos_y[i]);
                 let near_goal = gx * gx + gy * gy < cfg.goal_zone * cfg.goal_zone;
-                if near_goal && usize::from(a) != policy::categorical::argmax(z) {
-                    targets[(w * t_len + t) * n + i] = a;
+                let greedy = policy::categorical::argmax(&logits[r * NUM_ACTIONS..(r + 1) * NUM_ACTIONS]);
+                if near_goal && usize::from(shielded[r]) != greedy {
+                    targets[(w * t_len + t) * n + i] = shielded[r];
                 }
             }
         }
@@ -460,24 +453,15 @@ impl ActionSource for Sampled {
         logp: &mut [f32],
     ) -> Result<(), String> {
         let n = env.agents();
-        let shield = if self.greedy { self.shield } else { None };
-        if shield.is_some() {
+        if let Some(cfg) = self.shield.filter(|_| self.greedy) {
             self.memory.resize(env.worlds() * n, ShieldMemory::default());
+            shielded_actions(&cfg, env, logits, &mut self.memory, &mut self.scratch, actions);
+            for ((lp, &a), z) in logp.iter_mut().zip(actions.iter()).zip(logits.chunks_exact(NUM_ACTIONS)) {
+                *lp = policy::categorical::log_prob(z, a as usize);
+            }
+            return Ok(());
         }
         for w in 0..env.worlds() {
-            if let Some(cfg) = &shield {
-                let rows = w * n..(w + 1) * n;
-                let world = &logits[w * n * NUM_ACTIONS..(w + 1) * n * NUM_ACTIONS];
-                let (mem, out) = (&mut self.memory[rows.clone()], &mut actions[rows.clone()]);
-                shielded_actions_of_world(cfg, env, w, world, mem, &mut self.scratch, out);
-                for r in rows {
-                    logp[r] = policy::categorical::log_prob(
-                        &logits[r * NUM_ACTIONS..(r + 1) * NUM_ACTIONS],
-                        actions[r] as usize,
-                    );
-                }
-                continue;
-            }
             for i in 0..n {
                 let r = w * n + i;
                 let z = &logits[r * NUM_ACTIONS..(r + 1) * NUM_ACTIONS];

@@ -224,42 +224,48 @@ fn choose(cfg: &ShieldConfig, s: &Surroundings<'_>, logits: &[f32], overridden: 
     (best, best != order[0])
 }
 
-/// Reusable buffers for [`shielded_action_in`] and [`shielded_actions_of_world`].
+/// Reusable buffers for [`shielded_action_in`] and [`shielded_actions`].
 #[derive(Clone, Debug, Default)]
 pub struct ShieldScratch {
     agents: Vec<Body>,
     intents: Vec<Option<u8>>,
     obstacles: Vec<[f32; 2]>,
-    /// One world's greedy actions `[N]` ([`shielded_actions_of_world`]).
+    /// One world's greedy actions `[N]` ([`shielded_actions`]).
     greedy: Vec<u8>,
 }
 
-/// The shield's actions `out` `[N]` for every agent of world `w` of `env`, from
-/// their logits `[N, NUM_ACTIONS]`: each agent predicts the agents it senses under
-/// their greedy actions ([`shm_types::argmax`], as a swarm's agents announce them) and
-/// remembers its episode in its entry of `memory` `[N]`, which this call resets at
-/// the world's first step. What `trainer eval --shield` takes in every world.
-pub fn shielded_actions_of_world(
+/// The shield's actions `out` `[W * N]` for every agent of every world of `env`,
+/// from their logits `[W * N * NUM_ACTIONS]`: each agent predicts the agents it
+/// senses under their greedy actions ([`shm_types::argmax`], as a swarm's agents
+/// announce them) and remembers its episode in its entry of `memory` `[W * N]`,
+/// which this call resets at its world's first step. What `trainer eval --shield`
+/// (and Python's `VecEnv.shield`) takes.
+pub fn shielded_actions(
     cfg: &ShieldConfig,
     env: &crate::VecEnv,
-    w: usize,
     logits: &[f32],
     memory: &mut [ShieldMemory],
     scratch: &mut ShieldScratch,
     out: &mut [u8],
 ) {
     let n = env.agents();
-    debug_assert!(logits.len() == n * NUM_ACTIONS && memory.len() == n && out.len() == n);
-    if env.steps_done(w) == 0 {
-        memory.fill(ShieldMemory::default());
-    }
+    debug_assert!(
+        logits.len() == env.worlds() * n * NUM_ACTIONS && memory.len() == env.worlds() * n && out.len() == memory.len()
+    );
     let mut greedy = std::mem::take(&mut scratch.greedy);
-    greedy.clear();
-    greedy.extend(logits.chunks_exact(NUM_ACTIONS).map(|z| shm_types::argmax(z) as u8));
-    let view = env.world(w);
-    for i in 0..n {
-        let z = &logits[i * NUM_ACTIONS..(i + 1) * NUM_ACTIONS];
-        out[i] = shielded_action_in(cfg, &view, i, z, &greedy, &mut memory[i], scratch) as u8;
+    for w in 0..env.worlds() {
+        let rows = w * n..(w + 1) * n;
+        if env.steps_done(w) == 0 {
+            memory[rows.clone()].fill(ShieldMemory::default());
+        }
+        let world = &logits[w * n * NUM_ACTIONS..(w + 1) * n * NUM_ACTIONS];
+        greedy.clear();
+        greedy.extend(world.chunks_exact(NUM_ACTIONS).map(|z| shm_types::argmax(z) as u8));
+        let view = env.world(w);
+        for (i, r) in rows.enumerate() {
+            let z = &world[i * NUM_ACTIONS..(i + 1) * NUM_ACTIONS];
+            out[r] = shielded_action_in(cfg, &view, i, z, &greedy, &mut memory[r], scratch) as u8;
+        }
     }
     scratch.greedy = greedy;
 }
