@@ -4,7 +4,7 @@
 # decentralisation latency, stops everything and leaves no shared-memory files.
 #
 #   scripts/launch-swarm.sh --agents N --episodes E [--task target|coverage|formation|line]
-#                           [--checkpoint C] [--json] [--worlds K] [--seed S] [--greedy [--shield]]
+#                           [--checkpoint C] [--json] [--worlds K] [--seed S] [--greedy [--shield [--shield-settings S]]]
 #                           [--obstacles M|A..B] [--spawn-scale X] [--run NAME] [--toy]
 #                           [--hosts H | --layout "h0:0-3 h1:4-6"] [--bin-dir DIR]
 #
@@ -13,7 +13,8 @@
 # checkpoint file or a trainer run folder. Deadlines and start-up timeouts grow with N.
 # --toy uses the toy world and toy brain built into agent-proc (no policy needed).
 # --shield (Target, with --greedy): every agent passes its greedy action through the
-# contact shield with what it senses (agent-proc --shield; trainer eval --shield in process).
+# contact shield with what it senses (agent-proc --shield; trainer eval --shield in process);
+# --shield-settings S its settings as name=value pairs (agent-proc --shield-settings).
 # Many hosts: --layout says which agents run on which host (the first host also runs
 # the world server); --hosts H splits the agents into H equal blocks. Each host is
 # simulated on this machine (its own shared-memory domain, INFORMARL_HOST=tag) and
@@ -22,10 +23,10 @@
 # Binaries come from --bin-dir (default: ${CARGO_TARGET_DIR:-target}/release).
 set -euo pipefail
 
-usage() { sed -n '2,22p' "$0" | sed 's/^# \{0,1\}//'; exit "${1:-2}"; }
+usage() { sed -n '2,23p' "$0" | sed 's/^# \{0,1\}//'; exit "${1:-2}"; }
 
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
-AGENTS="" EPISODES="" CHECKPOINT="" JSON=0 WORLDS=1 RUN="swarm$$" TOY=0 SEED=0 GREEDY=0 SHIELD=0 OBSTACLES=3
+AGENTS="" EPISODES="" CHECKPOINT="" JSON=0 WORLDS=1 RUN="swarm$$" TOY=0 SEED=0 GREEDY=0 SHIELD=0 SHIELD_SETTINGS="" OBSTACLES=3
 TASK=target HOSTS=1 LAYOUT="" SPAWN=""
 BIN_DIR="${CARGO_TARGET_DIR:-$ROOT/target}/release"
 while [ $# -gt 0 ]; do
@@ -44,6 +45,7 @@ while [ $# -gt 0 ]; do
     --layout) LAYOUT="${2:-}"; shift 2 ;;
     --greedy) GREEDY=1; shift ;;
     --shield) SHIELD=1; shift ;;
+    --shield-settings) SHIELD_SETTINGS="${2:-}"; shift 2 ;;
     --json) JSON=1; shift ;;
     --toy) TOY=1; shift ;;
     -h|--help) usage 0 ;;
@@ -63,6 +65,7 @@ if [ "$TOY" = 1 ] && { [ "$HOSTS" != 1 ] || [ -n "$LAYOUT" ]; }; then echo "laun
 if [ "$SHIELD" = 1 ] && { [ "$GREEDY" != 1 ] || [ "$TASK" != target ] || [ "$TOY" = 1 ]; }; then
   echo "launch-swarm: --shield needs --greedy and the target task (and no --toy)" >&2; exit 2
 fi
+if [ -n "$SHIELD_SETTINGS" ] && [ "$SHIELD" != 1 ]; then echo "launch-swarm: --shield-settings needs --shield" >&2; exit 2; fi
 
 # Layout: "tag:ranges" per host; the first host runs the world server.
 if [ -z "$LAYOUT" ]; then
@@ -116,10 +119,11 @@ else
   [ -n "$CHECKPOINT" ] && AGENT_EXTRA+=(--checkpoint "$CHECKPOINT")
   [ "$GREEDY" = 1 ] && AGENT_EXTRA+=(--greedy)
   [ "$SHIELD" = 1 ] && AGENT_EXTRA+=(--shield)
+  [ -n "$SHIELD_SETTINGS" ] && AGENT_EXTRA+=(--shield-settings "$SHIELD_SETTINGS")
 fi
 
 TMP="$(mktemp -d)"
-PIDS=()
+PIDS=() AGENT_PIDS=()
 tag_env() { if [ "$NH" -gt 1 ]; then echo "INFORMARL_HOST=${HOST_TAG[$1]}"; else echo "INFORMARL_HOST="; fi; }
 cleanup_all() {
   for ((h = 0; h < NH; h++)); do env "$(tag_env "$h")" "$SWARM_BIN" cleanup --run "$RUN" 2>/dev/null || true; done
@@ -159,6 +163,21 @@ for ((i = 0; i < AGENTS; i++)); do
   env "$(tag_env "${AGENT_HOST[$i]}")" "$AGENT_BIN" --run "$RUN" --agent "$i" --startup-timeout-s "$JOIN_S" \
     --message-deadline-ms "$MSG_MS" "${AGENT_EXTRA[@]}" 2>"$TMP/agent$i.err" &
   PIDS+=("$!")
+  AGENT_PIDS+=("$!")
+done
+# An agent refused its arguments (say, bad --shield-settings) exits at once: report it
+# rather than let the world server wait out its join deadline.
+sleep 0.3
+for ((i = 0; i < AGENTS; i++)); do
+  p="${AGENT_PIDS[$i]}"
+  if ! kill -0 "$p" 2>/dev/null; then
+    st=0; wait "$p" || st=$?
+    if [ "$st" -ne 0 ]; then
+      echo "launch-swarm: agent $i exited at start (status $st):" >&2
+      cat "$TMP/agent$i.err" >&2
+      exit 2
+    fi
+  fi
 done
 
 status=0

@@ -48,6 +48,10 @@ struct ServeArgs {
     /// contact, as `trainer eval --shield` in process.
     #[arg(long)]
     shield: bool,
+    /// With --shield: its settings as comma-separated name=value pairs over the defaults
+    /// (as `trainer eval --shield-settings`), e.g. `goal_zone=0.2,patience=6`.
+    #[arg(long = "shield-settings", value_name = "NAME=VALUE,...", requires = "shield")]
+    shield_settings: Option<world_server::shield::ShieldConfig>,
     /// Per step, wait at most this many ms for the sensed agents' messages.
     #[arg(long, default_value_t = 100.0)]
     message_deadline_ms: f64,
@@ -210,7 +214,7 @@ fn serve(a: ServeArgs) -> ExitCode {
             Err(e) => return fail(format!("--checkpoint: {e}")),
         };
         if a.shield {
-            brain = match brain.with_shield(world_server::shield::ShieldConfig::default()) {
+            brain = match brain.with_shield(a.shield_settings.unwrap_or_default()) {
                 Ok(b) => b,
                 Err(e) => return fail(format!("--shield: {e}")),
             };

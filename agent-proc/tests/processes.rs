@@ -160,4 +160,14 @@ fn bad_arguments_exit_2_with_the_field_named() {
         String::from_utf8_lossy(&o.stderr).contains("--shield")
             && String::from_utf8_lossy(&o.stderr).contains("--greedy")
     );
+    // Its settings: named when wrong, and only with --shield.
+    let o = Command::new(BIN)
+        .args(["--run", "x", "--agent", "0", "--greedy", "--shield", "--shield-settings", "patience=soon"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("patience"), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = Command::new(BIN).args(["--run", "x", "--agent", "0", "--shield-settings", "patience=6"]).output().unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--shield"));
 }

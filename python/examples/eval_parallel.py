@@ -23,10 +23,11 @@ import informarl
 DEFAULT = pathlib.Path(__file__).resolve().parents[2] / "trainer" / "assets" / "target-n3-trained.safetensors"
 
 
-def evaluate(checkpoint, episodes=100, seed=1, agents=None, obstacles=None, shield=False):
+def evaluate(checkpoint, episodes=100, seed=1, agents=None, obstacles=None, shield=False, shield_settings=None):
     """Means over `episodes` greedy episodes: {"reward", "T", "col", "S", "episodes"}.
     `agents` and `obstacles` (a count or a pair (min, max)) default to the
-    checkpoint's; `shield` passes the actions through the contact shield."""
+    checkpoint's; `shield` passes the actions through the contact shield, with
+    `shield_settings` ("name=value,...", as `trainer eval --shield-settings`)."""
     policy = informarl.load_policy(checkpoint)
     cfg = policy.env_config
     env = informarl.parallel_env(
@@ -48,7 +49,7 @@ def evaluate(checkpoint, episodes=100, seed=1, agents=None, obstacles=None, shie
             actions = policy.act_parallel(obs)
             if shield:
                 # The shield reads the world (what each agent senses) and the step's logits.
-                shielded = env.vec_env.shield(policy.logits)[0]
+                shielded = env.vec_env.shield(policy.logits, shield_settings)[0]
                 actions = {a: int(shielded[int(a.rsplit("_", 1)[-1])]) for a in actions}
             obs, _, _, _, infos = env.step(actions)
         results.append(infos["agent_0"]["episode"])
@@ -70,7 +71,10 @@ def main():
     ap.add_argument("--agents", type=int, default=None, help="agents per world (default: the checkpoint's)")
     ap.add_argument("--obstacles", default=None, help="a count M or a range A..B drawn per episode (default: the checkpoint's)")
     ap.add_argument("--shield", action="store_true", help="pass the greedy actions through the contact shield (Target)")
+    ap.add_argument("--shield-settings", default=None, help="with --shield: its settings, e.g. goal_zone=0.2,patience=6")
     a = ap.parse_args()
+    if a.shield_settings is not None and not a.shield:
+        ap.error("--shield-settings needs --shield")
     obstacles = None
     if a.obstacles is not None:
         lo, _, hi = a.obstacles.partition("..")
@@ -78,7 +82,10 @@ def main():
             obstacles = (int(lo), int(hi or lo))
         except ValueError:
             ap.error(f"--obstacles: expected a count M or a range A..B, got {a.obstacles!r}")
-    r = evaluate(a.checkpoint, a.episodes, a.seed, a.agents, obstacles, a.shield)
+    try:
+        r = evaluate(a.checkpoint, a.episodes, a.seed, a.agents, obstacles, a.shield, a.shield_settings)
+    except ValueError as e:
+        ap.error(str(e))
     print(f"{'reward':>10} {'T':>6} {'#col':>7} {'S%':>6} {'episodes':>9}")
     print(f"{r['reward']:>10.2f} {r['T']:>6.2f} {r['col']:>7.2f} {r['S']:>6.1f} {r['episodes']:>9}")
 

@@ -447,8 +447,17 @@ impl PyVecEnv {
     /// only): from `logits` float32 `[K, N, 5]` (`Policy.logits` after `act`),
     /// each agent's most likely action unless it is predicted to bring the agent
     /// into contact, as `trainer eval --shield` and `agent-proc --shield` act.
-    /// The env remembers each agent's episode (the shield's patience).
-    fn shield<'py>(&mut self, py: Python<'py>, logits: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArray2<u8>>> {
+    /// The env remembers each agent's episode (the shield's patience). `settings`:
+    /// the shield's settings as `trainer eval --shield-settings` reads them
+    /// (`"goal_zone=0.2,patience=6"`; default: the defaults).
+    #[pyo3(signature = (logits, settings = None))]
+    fn shield<'py>(
+        &mut self,
+        py: Python<'py>,
+        logits: &Bound<'py, PyAny>,
+        settings: Option<&str>,
+    ) -> PyResult<Bound<'py, PyArray2<u8>>> {
+        let cfg = shield_settings(settings)?;
         let (k, n) = (self.w.worlds(), self.w.agents());
         let mut z = Vec::new();
         let shape = read_f32(logits, "logits", 3, &mut z)?;
@@ -459,7 +468,7 @@ impl PyVecEnv {
             )));
         }
         let mut out = vec![0u8; k * n];
-        self.w.shield(&z, &mut out).map_err(value_err)?;
+        self.w.shield(&cfg, &z, &mut out).map_err(value_err)?;
         let out = Array2::from_shape_vec((k, n), out).map_err(|e| value_err(e.to_string()))?;
         Ok(PyArray2::from_owned_array(py, out))
     }
@@ -852,9 +861,10 @@ pub fn load_policy(py: Python<'_>, path: PathBuf) -> PyResult<PyPolicy> {
 /// episodes of `path`'s policy (one world per episode) at `seed`, optionally
 /// with another agent count or obstacle range, and with `shield=True` every
 /// greedy action through the contact shield (Target; `trainer eval --shield`).
+/// `shield_settings` sets the shield's settings (as `VecEnv.shield`'s `settings`).
 /// Returns a dict `reward`, `T`, `col`, `S` (percent), `episodes`, `shield`.
 #[pyfunction]
-#[pyo3(signature = (path, episodes = 100, seed = 1, agents = None, obstacles = None, threads = 2, shield = false))]
+#[pyo3(signature = (path, episodes = 100, seed = 1, agents = None, obstacles = None, threads = 2, shield = false, shield_settings = None))]
 #[allow(clippy::too_many_arguments)]
 pub fn trainer_eval<'py>(
     py: Python<'py>,
@@ -865,7 +875,12 @@ pub fn trainer_eval<'py>(
     obstacles: Option<&Bound<'py, PyAny>>,
     threads: i64,
     shield: bool,
+    shield_settings: Option<&str>,
 ) -> PyResult<Bound<'py, PyDict>> {
+    if shield_settings.is_some() && !shield {
+        return Err(value_err("shield_settings: needs shield=True"));
+    }
+    let settings = shield_settings_arg(shield_settings)?;
     let episodes = count("episodes", episodes)?;
     if episodes == 0 {
         return Err(value_err("episodes: must be at least 1"));
@@ -881,7 +896,7 @@ pub fn trainer_eval<'py>(
         (env.obstacles_min, env.obstacles_max) = parse_obstacles(Some(o))?;
     }
     env.validate().map_err(|e| value_err(e.to_string()))?;
-    let shield = shield.then(ShieldConfig::default);
+    let shield = shield.then_some(settings);
     let rep = py
         .detach(|| trainer::eval::evaluate_shielded(&r.model, &env, episodes, seed, threads, shield))
         .map_err(value_err)?;
@@ -951,4 +966,15 @@ mod core_module {
         m.add("__version__", env!("CARGO_PKG_VERSION"))?;
         Ok(())
     }
+}
+
+/// The contact shield's settings from their text form (`None`: the defaults);
+/// a bad one is a `ValueError` naming it.
+fn shield_settings(text: Option<&str>) -> PyResult<ShieldConfig> {
+    text.map_or(Ok(ShieldConfig::default()), |t| t.parse().map_err(|e: String| value_err(format!("settings: {e}"))))
+}
+
+/// [`shield_settings`] for `evaluate`'s keyword.
+fn shield_settings_arg(text: Option<&str>) -> PyResult<ShieldConfig> {
+    shield_settings(text).map_err(|e| value_err(format!("shield_{e}")))
 }

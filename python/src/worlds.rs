@@ -139,12 +139,11 @@ impl Worlds {
     }
 
     /// The contact shield's actions `out` `[K * N]` in the current state, from the
-    /// agents' logits `[K * N * 5]` (Target only, the default settings): what
+    /// agents' logits `[K * N * 5]` (Target only) with the settings `cfg`: what
     /// `trainer eval --shield` takes, each agent predicting the agents it senses
     /// under their greedy actions and remembering its episode here
     /// (`world_server::shield::shielded_actions`). The error names what to fix.
-    pub fn shield(&mut self, logits: &[f32], out: &mut [u8]) -> Result<(), String> {
-        let cfg = ShieldConfig::default();
+    pub fn shield(&mut self, cfg: &ShieldConfig, logits: &[f32], out: &mut [u8]) -> Result<(), String> {
         cfg.validate_for(&self.spec.cfg)?;
         if !self.started {
             return Err("shield: call reset() before the first step".into());
@@ -162,7 +161,7 @@ impl Worlds {
             return Err(format!("logits: not finite at world {w}, agent {i} ({})", logits[r]));
         }
         self.shield_memory.resize(k * n, ShieldMemory::default());
-        shielded_actions(&cfg, &self.env, logits, &mut self.shield_memory, &mut self.shield_scratch, out);
+        shielded_actions(cfg, &self.env, logits, &mut self.shield_memory, &mut self.shield_scratch, out);
         Ok(())
     }
 

@@ -288,6 +288,23 @@ def test_trainer_eval_with_the_shield_is_trainer_eval_shield(asset, trainer_bin,
     ours = eval_parallel.evaluate(asset, 20, 2, agents=7, obstacles=(0, 10), shield=True)
     for key in ("reward", "T", "col", "S"):
         assert ours[key] == pytest.approx(shielded[key], rel=1e-6, abs=1e-5), key
+    # Other settings (`--shield-settings`): the same digits on all three paths, other than the defaults'.
+    wide = "goal_zone=0.3,patience=8"
+    tuned = informarl.trainer_eval(asset, shield=True, shield_settings=wide, **kw)
+    cli = json.loads(subprocess.run(
+        [str(trainer_bin), "eval", "--checkpoint", str(asset), "--episodes", "20", "--seed", "2",
+         "--agents", "7", "--obstacles", "0..10", "--shield", "--shield-settings", wide, "--json"],
+        check=True, capture_output=True, text=True, timeout=300,
+    ).stdout)
+    ours = eval_parallel.evaluate(asset, 20, 2, agents=7, obstacles=(0, 10), shield=True, shield_settings=wide)
+    for key in ("reward", "T", "col", "S"):
+        assert tuned[key] == pytest.approx(cli[key], rel=1e-6, abs=1e-5), key
+        assert ours[key] == pytest.approx(tuned[key], rel=1e-6, abs=1e-5), key
+    assert tuned["col"] != shielded["col"], (tuned, shielded)
+    with pytest.raises(ValueError, match="unknown shield setting"):
+        informarl.trainer_eval(asset, episodes=2, shield=True, shield_settings="zone=1")
+    with pytest.raises(ValueError, match="needs shield=True"):
+        informarl.trainer_eval(asset, episodes=2, shield_settings="goal_zone=0.2")
     run = tmp_path / "formation"
     subprocess.run(
         [str(trainer_bin), "train", "--task", "formation", "--env-steps", "3200", "--out", str(run), "--quiet"],

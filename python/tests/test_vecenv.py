@@ -271,3 +271,5 @@ def test_shield_keeps_safe_greedy_actions_and_refuses_bad_input():
     fresh = informarl.VecEnv("target", 1, worlds=1)
     with pytest.raises(ValueError, match="reset"):
         fresh.shield(np.zeros((1, 1, 5), np.float32))
+    with pytest.raises(ValueError, match="settings: unknown shield setting `zone`"):
+        env.shield(np.zeros((3, 1, 5), np.float32), "zone=0.2")

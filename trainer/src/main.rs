@@ -380,7 +380,7 @@ struct EvalArgs {
     #[arg(long, default_value_t = 2)]
     threads: usize,
     /// Print one JSON object {reward, T, col, S} instead of the table (with `"shield": true`
-    /// under --shield).
+    /// and `"shield_settings"` under --shield).
     #[arg(long)]
     json: bool,
     /// Pass every greedy action through the contact shield (Target only): an agent takes
@@ -389,6 +389,25 @@ struct EvalArgs {
     /// swarm (trainer/SCALING.md, "A contact shield").
     #[arg(long)]
     shield: bool,
+    #[command(flatten)]
+    shield_settings: ShieldSettingsArg,
+}
+
+/// The contact shield's settings, for the commands that take `--shield`.
+#[derive(Args)]
+struct ShieldSettingsArg {
+    /// With --shield: its settings as comma-separated name=value pairs over the defaults
+    /// (agent_margin=0, goal_zone=0.15, crowd_radius=0.55, crowd_count=3, patience=4;
+    /// world_server::shield), e.g. `goal_zone=0.2,patience=6`.
+    #[arg(long = "shield-settings", value_name = "NAME=VALUE,...", requires = "shield")]
+    settings: Option<ShieldConfig>,
+}
+
+impl ShieldSettingsArg {
+    /// The shield to use: `None` without `--shield`, else these settings or the defaults.
+    fn shield(&self, on: bool) -> Option<ShieldConfig> {
+        on.then(|| self.settings.unwrap_or_default())
+    }
 }
 
 #[derive(Args)]
@@ -496,6 +515,8 @@ struct DiagnoseArgs {
     /// Greedy episodes through the contact shield (Target; as `trainer eval --shield`).
     #[arg(long)]
     shield: bool,
+    #[command(flatten)]
+    shield_settings: ShieldSettingsArg,
 }
 
 #[derive(Args)]
@@ -847,16 +868,18 @@ fn print_table(rep: &MetricsSummary, env: &EnvConfig) {
 }
 
 /// Prints an evaluation: one JSON object, or the summary table's header and row.
-fn print_eval(rep: &MetricsSummary, env: &EnvConfig, json: bool, shield: bool) {
+fn print_eval(rep: &MetricsSummary, env: &EnvConfig, json: bool, shield: Option<&ShieldConfig>) {
     if json {
         let mut j = serde_json::json!({"reward": rep.reward, "T": rep.t, "col": rep.col, "S": rep.s});
-        if shield {
+        if let Some(c) = shield {
             j["shield"] = true.into();
+            j["shield_settings"] = c.to_string().into();
         }
         println!("{j}");
     } else {
-        if shield {
-            println!("greedy actions through the contact shield (world_server::shield, its default settings)");
+        if let Some(c) = shield {
+            let how = if *c == ShieldConfig::default() { "its default settings" } else { "--shield-settings" };
+            println!("greedy actions through the contact shield (world_server::shield, {how}: {c})");
         }
         print_table(rep, env);
     }
@@ -888,9 +911,9 @@ fn cmd_eval(a: EvalArgs) -> Result<(), Usage> {
     if a.episodes == 0 {
         return Err(Usage("--episodes must be at least 1".into()));
     }
-    let shield = a.shield.then(ShieldConfig::default);
+    let shield = a.shield_settings.shield(a.shield);
     let rep = evaluate_shielded(&model, &env, a.episodes, a.seed, a.threads, shield).map_err(Usage)?;
-    print_eval(&rep, &env, a.json, a.shield);
+    print_eval(&rep, &env, a.json, shield.as_ref());
     Ok(())
 }
 
@@ -916,7 +939,7 @@ fn eval_offpolicy(a: EvalArgs) -> Result<(), Usage> {
     }
     let env = eval_env(&spec.env, None, a.obstacles.as_deref(), a.spawn_scale)?;
     let rep = algo.evaluate_greedy(&env, a.episodes, a.seed).map_err(Usage)?;
-    print_eval(&rep, &env, a.json, false);
+    print_eval(&rep, &env, a.json, None);
     Ok(())
 }
 
@@ -986,13 +1009,16 @@ fn cmd_diagnose(a: DiagnoseArgs) -> Result<(), Usage> {
         }
         env.validate().map_err(|e| Usage(e.to_string()))?;
         eprintln!("diagnosing m = {m} ({} episodes)", a.episodes);
-        let shield = a.shield.then(ShieldConfig::default);
+        let shield = a.shield_settings.shield(a.shield);
         out.push(trainer::diagnose::diagnose(&model, &env, a.episodes, a.seed, a.threads, shield).map_err(Usage)?);
     }
     if a.json {
         println!("{}", serde_json::to_string(&out).unwrap());
     } else {
-        let how = if a.shield { "; greedy actions through the contact shield" } else { "" };
+        let how = match a.shield_settings.shield(a.shield) {
+            Some(c) => format!("; greedy actions through the contact shield, {c}"),
+            None => String::new(),
+        };
         println!("{} (trained with {} agents{how})", path.display(), spec.env.agents);
         print!("{}", trainer::diagnose::table(&out));
     }

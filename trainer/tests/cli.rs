@@ -420,3 +420,49 @@ fn a_staged_run_equals_its_two_commands_and_resumes_across_the_stage_boundary() 
         let _ = std::fs::remove_dir_all(&d);
     }
 }
+
+/// The contact shield's settings from the command line (`--shield-settings`):
+/// named in the JSON, in effect, and refused with a message naming the fault when
+/// unknown, out of range or given without `--shield`.
+#[test]
+fn shield_settings_from_the_command_line() {
+    let ckpt = concat!(env!("CARGO_MANIFEST_DIR"), "/assets/target-n3-trained.safetensors");
+    let eval = |extra: &[&str]| {
+        trainer()
+            .args(["eval", "--checkpoint", ckpt, "--agents", "7", "--episodes", "20", "--json"])
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let json = |o: &std::process::Output| -> serde_json::Value {
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        serde_json::from_slice(&o.stdout).expect("one JSON object")
+    };
+    let default = json(&eval(&["--shield"]));
+    assert_eq!(
+        default["shield_settings"].as_str(),
+        Some("agent_margin=0,goal_zone=0.15,crowd_radius=0.55,crowd_count=3,patience=4"),
+        "{default}"
+    );
+    let wide = json(&eval(&["--shield", "--shield-settings", "goal_zone=0.3,patience=8"]));
+    assert_eq!(
+        wide["shield_settings"].as_str(),
+        Some("agent_margin=0,goal_zone=0.3,crowd_radius=0.55,crowd_count=3,patience=8"),
+        "{wide}"
+    );
+    // Other settings, other actions: the episodes' contacts differ.
+    assert_ne!(default["col"], wide["col"], "{default} {wide}");
+    // The defaults written out are the defaults.
+    let same = json(&eval(&["--shield", "--shield-settings", default["shield_settings"].as_str().unwrap()]));
+    assert_eq!(same, default);
+    for (extra, says) in [
+        (&["--shield", "--shield-settings", "zone=0.2"][..], "unknown shield setting `zone`"),
+        (&["--shield", "--shield-settings", "goal_zone=-1"][..], "goal_zone must be positive"),
+        (&["--shield-settings", "goal_zone=0.2"][..], "--shield"),
+    ] {
+        let o = eval(extra);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{extra:?}: {err}");
+        assert!(err.contains(says), "{extra:?}: {err}");
+    }
+}

@@ -100,6 +100,48 @@ impl ShieldConfig {
     }
 }
 
+/// The settings' names in [`ShieldConfig`]'s text form (`name=value,...`).
+pub const SHIELD_SETTINGS: [&str; 5] = ["agent_margin", "goal_zone", "crowd_radius", "crowd_count", "patience"];
+
+impl std::str::FromStr for ShieldConfig {
+    type Err = String;
+
+    /// Settings as comma-separated `name=value` pairs over the defaults, e.g.
+    /// `goal_zone=0.2,patience=6` (names: [`SHIELD_SETTINGS`]); validated
+    /// ([`ShieldConfig::validate`]). An empty string is the defaults.
+    fn from_str(text: &str) -> Result<Self, String> {
+        let mut c = ShieldConfig::default();
+        for pair in text.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+            let (name, value) = pair.split_once('=').ok_or_else(|| {
+                format!("shield setting `{pair}`: expected name=value (names: {})", SHIELD_SETTINGS.join(", "))
+            })?;
+            let (name, value) = (name.trim(), value.trim());
+            let bad = |what: &str| format!("shield setting {name}: `{value}` is not {what}");
+            match name {
+                "agent_margin" => c.agent_margin = value.parse().map_err(|_| bad("a number"))?,
+                "goal_zone" => c.goal_zone = value.parse().map_err(|_| bad("a number"))?,
+                "crowd_radius" => c.crowd_radius = value.parse().map_err(|_| bad("a number"))?,
+                "crowd_count" => c.crowd_count = value.parse().map_err(|_| bad("a whole number"))?,
+                "patience" => c.patience = value.parse().map_err(|_| bad("a whole number"))?,
+                _ => return Err(format!("unknown shield setting `{name}` (names: {})", SHIELD_SETTINGS.join(", "))),
+            }
+        }
+        c.validate()?;
+        Ok(c)
+    }
+}
+
+impl std::fmt::Display for ShieldConfig {
+    /// The text form [`std::str::FromStr`] reads: every setting, in [`SHIELD_SETTINGS`] order.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "agent_margin={},goal_zone={},crowd_radius={},crowd_count={},patience={}",
+            self.agent_margin, self.goal_zone, self.crowd_radius, self.crowd_count, self.patience
+        )
+    }
+}
+
 /// A moving body as sensed: position and velocity.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Body {
@@ -501,6 +543,26 @@ mod tests {
             ShieldConfig { agent_margin: -0.2, ..Default::default() },
         ] {
             assert!(bad.validate().is_err(), "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn settings_read_from_text_over_the_defaults_and_print_back() {
+        let d = ShieldConfig::default();
+        assert_eq!("".parse::<ShieldConfig>().unwrap(), d);
+        let c: ShieldConfig = " goal_zone = 0.2, patience=6 ,".parse().unwrap();
+        assert_eq!(c, ShieldConfig { goal_zone: 0.2, patience: 6, ..d });
+        let all = ShieldConfig { agent_margin: 0.01, goal_zone: 0.3, crowd_radius: 0.5, crowd_count: 2, patience: 0 };
+        assert_eq!(all.to_string().parse::<ShieldConfig>().unwrap(), all);
+        for (text, says) in [
+            ("goal_zone", "expected name=value"),
+            ("zone=0.2", "unknown shield setting `zone`"),
+            ("patience=-1", "not a whole number"),
+            ("crowd_radius=wide", "not a number"),
+            ("goal_zone=0", "goal_zone must be positive"),
+        ] {
+            let e = text.parse::<ShieldConfig>().unwrap_err();
+            assert!(e.contains(says), "{text}: {e}");
         }
     }
 }
