@@ -862,7 +862,8 @@ pub fn load_policy(py: Python<'_>, path: PathBuf) -> PyResult<PyPolicy> {
 /// with another agent count or obstacle range, and with `shield=True` every
 /// greedy action through the contact shield (Target; `trainer eval --shield`).
 /// `shield_settings` sets the shield's settings (as `VecEnv.shield`'s `settings`).
-/// Returns a dict `reward`, `T`, `col`, `S` (percent), `episodes`, `shield`.
+/// Returns a dict `reward`, `T`, `col`, `S` (percent), `episodes`, `shield` and
+/// `shield_settings` (their text form, as `trainer eval --json` gives it; `None` without the shield).
 #[pyfunction]
 #[pyo3(signature = (path, episodes = 100, seed = 1, agents = None, obstacles = None, threads = 2, shield = false, shield_settings = None))]
 #[allow(clippy::too_many_arguments)]
@@ -907,6 +908,7 @@ pub fn trainer_eval<'py>(
     d.set_item("S", rep.s)?;
     d.set_item("episodes", rep.episodes)?;
     d.set_item("shield", shield.is_some())?;
+    d.set_item("shield_settings", shield.map(|c| c.to_string()))?;
     Ok(d)
 }
 

@@ -301,6 +301,7 @@ def test_trainer_eval_with_the_shield_is_trainer_eval_shield(asset, trainer_bin,
         assert tuned[key] == pytest.approx(cli[key], rel=1e-6, abs=1e-5), key
         assert ours[key] == pytest.approx(tuned[key], rel=1e-6, abs=1e-5), key
     assert tuned["col"] != shielded["col"], (tuned, shielded)
+    assert tuned["shield_settings"] == cli["shield_settings"] and bare["shield_settings"] is None
     with pytest.raises(ValueError, match="unknown shield setting"):
         informarl.trainer_eval(asset, episodes=2, shield=True, shield_settings="zone=1")
     with pytest.raises(ValueError, match="needs shield=True"):
