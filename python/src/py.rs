@@ -457,7 +457,7 @@ impl PyVecEnv {
         logits: &Bound<'py, PyAny>,
         settings: Option<&str>,
     ) -> PyResult<Bound<'py, PyArray2<u8>>> {
-        let cfg = shield_settings(settings)?;
+        let cfg = parse_shield_settings("settings", settings)?;
         let (k, n) = (self.w.worlds(), self.w.agents());
         let mut z = Vec::new();
         let shape = read_f32(logits, "logits", 3, &mut z)?;
@@ -881,7 +881,7 @@ pub fn trainer_eval<'py>(
     if shield_settings.is_some() && !shield {
         return Err(value_err("shield_settings: needs shield=True"));
     }
-    let settings = shield_settings_arg(shield_settings)?;
+    let settings = parse_shield_settings("shield_settings", shield_settings)?;
     let episodes = count("episodes", episodes)?;
     if episodes == 0 {
         return Err(value_err("episodes: must be at least 1"));
@@ -970,13 +970,8 @@ mod core_module {
     }
 }
 
-/// The contact shield's settings from their text form (`None`: the defaults);
-/// a bad one is a `ValueError` naming it.
-fn shield_settings(text: Option<&str>) -> PyResult<ShieldConfig> {
-    text.map_or(Ok(ShieldConfig::default()), |t| t.parse().map_err(|e: String| value_err(format!("settings: {e}"))))
-}
-
-/// [`shield_settings`] for `evaluate`'s keyword.
-fn shield_settings_arg(text: Option<&str>) -> PyResult<ShieldConfig> {
-    shield_settings(text).map_err(|e| value_err(format!("shield_{e}")))
+/// The contact shield's settings from their text form, the keyword `arg` (`None`:
+/// the defaults); a bad one is a `ValueError` naming `arg` and the fault.
+fn parse_shield_settings(arg: &str, text: Option<&str>) -> PyResult<ShieldConfig> {
+    text.map_or(Ok(ShieldConfig::default()), |t| t.parse().map_err(|e: String| value_err(format!("{arg}: {e}"))))
 }

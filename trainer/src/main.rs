@@ -998,6 +998,7 @@ fn cmd_diagnose(a: DiagnoseArgs) -> Result<(), Usage> {
         return Err(Usage("--episodes must be at least 1".into()));
     }
     let (lo, hi) = parse_obstacles(&a.obstacles)?;
+    let shield = a.shield_settings.shield(a.shield);
     let mut out = vec![];
     for &m in &a.agents {
         let mut env = spec.env.with_paper_reward();
@@ -1009,13 +1010,12 @@ fn cmd_diagnose(a: DiagnoseArgs) -> Result<(), Usage> {
         }
         env.validate().map_err(|e| Usage(e.to_string()))?;
         eprintln!("diagnosing m = {m} ({} episodes)", a.episodes);
-        let shield = a.shield_settings.shield(a.shield);
         out.push(trainer::diagnose::diagnose(&model, &env, a.episodes, a.seed, a.threads, shield).map_err(Usage)?);
     }
     if a.json {
         println!("{}", serde_json::to_string(&out).unwrap());
     } else {
-        let how = match a.shield_settings.shield(a.shield) {
+        let how = match shield {
             Some(c) => format!("; greedy actions through the contact shield, {c}"),
             None => String::new(),
         };
