@@ -214,10 +214,13 @@ fn serve(a: ServeArgs) -> ExitCode {
             Err(e) => return fail(format!("--checkpoint: {e}")),
         };
         if a.shield {
-            brain = match brain.with_shield(a.shield_settings.unwrap_or_default()) {
+            let settings = a.shield_settings.unwrap_or_default();
+            brain = match brain.with_shield(settings) {
                 Ok(b) => b,
                 Err(e) => return fail(format!("--shield: {e}")),
             };
+            // The settings in effect, in the form --shield-settings reads (launch-swarm reports them).
+            eprintln!("agent-proc {agent}: contact shield {settings}");
         }
         run_agent(&Ipc::new(), &cfg, &mut brain)
     };

@@ -7,14 +7,23 @@ use trainer::model::ObsSource;
 use trainer::run::{train, CollectorKind, RunOptions, RunSpec};
 use world_server::EnvConfig;
 
-/// Trains 3 agents (0..3 obstacles) for `iterations` iterations of `worlds` worlds in
-/// process and through the swarm, in a fresh folder under the temp dir named by `tag`;
-/// asserts `iterations` metrics lines with equal team rewards and policy losses and
-/// equal final weights. Returns the folder (the swarm run is `swarm/`); the caller
-/// removes it.
-pub fn swarm_trains_as_in_process(tag: &str, worlds: usize, iterations: u64, num_mini_batch: usize) -> PathBuf {
-    let env = EnvConfig { agents: 3, obstacles_min: 0, obstacles_max: 3, ..EnvConfig::default() };
+/// Trains the worlds of `env` for `iterations` iterations of `worlds` worlds in
+/// process and through the swarm, in a fresh folder under the temp dir named by `tag`,
+/// with shield distillation of weight `distill_shield` (0: none);
+/// asserts `iterations` metrics lines with equal team rewards, policy losses and
+/// distillation losses and equal final weights. Returns the folder (the swarm run is
+/// `swarm/`) and the in-process run's metrics lines; the caller removes the folder.
+/// [`small_worlds`] is the usual `env`.
+pub fn swarm_trains_as_in_process(
+    tag: &str,
+    env: EnvConfig,
+    worlds: usize,
+    iterations: u64,
+    num_mini_batch: usize,
+    distill_shield: f32,
+) -> (PathBuf, Vec<trainer::run::MetricsLine>) {
     let tc = TrainConfig {
+        distill_shield,
         worlds,
         env_steps: iterations * worlds as u64 * 25,
         ppo_epochs: 2,
@@ -70,15 +79,18 @@ pub fn swarm_trains_as_in_process(tag: &str, worlds: usize, iterations: u64, num
             y.train_reward,
             swarm_logs()
         );
-        assert_eq!(
-            x.stats.mappo().unwrap().policy_loss,
-            y.stats.mappo().unwrap().policy_loss,
-            "iteration {}: losses differ",
-            x.iteration
-        );
+        let (sx, sy) = (x.stats.mappo().unwrap(), y.stats.mappo().unwrap());
+        assert_eq!(sx.policy_loss, sy.policy_loss, "iteration {}: losses differ", x.iteration);
+        assert_eq!(sx.distill_loss, sy.distill_loss, "iteration {}: distillation losses differ", x.iteration);
+        assert_eq!(sx.distill_frac, sy.distill_frac, "iteration {}: distillation targets differ", x.iteration);
     }
     let (ma, mb) = (a.algorithm.model().unwrap(), b.algorithm.model().unwrap());
     assert!(ma.actor_params == mb.actor_params, "actor weights differ");
     assert!(ma.critic_params == mb.critic_params, "critic weights differ");
-    base
+    (base, la)
+}
+
+/// 3 agents, 0..3 obstacles, the paper's spawn boxes: the worlds of the swarm-collector tests.
+pub fn small_worlds() -> EnvConfig {
+    EnvConfig { agents: 3, obstacles_min: 0, obstacles_max: 3, ..EnvConfig::default() }
 }
