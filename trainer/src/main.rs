@@ -210,6 +210,11 @@ struct WorldArgs {
     /// contact only, not for a near miss inside the margin (agent-agent near misses still count).
     #[arg(long)]
     margin_waived_at_goal: bool,
+    /// Training shaping: an agent closer than D to its goal pays the agent-agent penalty for
+    /// contact only, not for a near miss inside the margin (its final approach beside a
+    /// parked neighbour; 0: off, at most 0.5).
+    #[arg(long, value_name = "D")]
+    agent_margin_waiver: Option<f32>,
     /// Training shaping: each agent's collision penalties go to that agent alone, not into
     /// the shared team reward (MAPPO adds the agent's own advantage over them to the team's).
     #[arg(long)]
@@ -572,6 +577,9 @@ fn apply_world_args(w: &WorldArgs, env: &mut EnvConfig) -> Result<(), Usage> {
     }
     if w.margin_waived_at_goal {
         env.margin_waived_at_goal = true;
+    }
+    if let Some(d) = w.agent_margin_waiver {
+        env.agent_margin_waiver = d;
     }
     if w.penalties_own {
         env.penalties_own = true;

@@ -63,6 +63,9 @@ fn bad_input_exits_2_naming_the_problem() {
     let (c, e) = run_err(&["train", "--entropy-coef=-0.01", "--out", o]);
     assert_eq!(c, 2, "{e}");
     assert!(e.contains("entropy_coef"), "{e}");
+    let (c, e) = run_err(&["train", "--agent-margin-waiver", "0.7", "--out", o]);
+    assert_eq!(c, 2, "{e}");
+    assert!(e.contains("agent_margin_waiver"), "{e}");
 
     std::fs::create_dir_all(&out).unwrap();
     let bogus = out.join("bogus.safetensors");

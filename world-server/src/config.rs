@@ -181,6 +181,13 @@ pub struct EnvConfig {
     /// misses still count. No effect without a margin.
     #[serde(default, skip_serializing_if = "is_false")]
     pub margin_waived_at_goal: bool,
+    /// Training shaping: an agent closer than this to its goal pays the agent-agent
+    /// penalty for contact only, not for a near miss inside the margin (0: off; at most
+    /// [`MAX_AGENT_MARGIN_WAIVER`]), so a neighbour parked beside its goal does not charge
+    /// its final approach. The neighbour still pays its own near miss unless it too is
+    /// that close to its goal. No effect without a margin.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub agent_margin_waiver: f32,
     /// Training shaping: each agent's collision penalties (contacts and near misses,
     /// agent-agent and obstacle) go to that agent alone instead of into the shared team
     /// reward, so a policy-gradient step credits the agent that collided. The rest of
@@ -236,6 +243,10 @@ impl MarginShape {
 /// the contact distance plus this (where the soft contact force vanishes).
 pub const MAX_COLLISION_MARGIN: f32 = 0.04;
 
+/// The largest [`EnvConfig::agent_margin_waiver`]: the whole spawn box's diagonal would
+/// waive every near miss; 0.5 is five contact distances.
+pub const MAX_AGENT_MARGIN_WAIVER: f32 = 0.5;
+
 impl Default for EnvConfig {
     fn default() -> Self {
         EnvConfig {
@@ -254,6 +265,7 @@ impl Default for EnvConfig {
             collision_margin: 0.0,
             margin_shape: MarginShape::Step,
             margin_waived_at_goal: false,
+            agent_margin_waiver: 0.0,
             penalties_own: false,
         }
     }
@@ -284,6 +296,11 @@ fn is_false(b: &bool) -> bool {
     !*b
 }
 
+/// Serde: as [`is_false`], for a shaping switched off by 0.
+fn is_zero(v: &f32) -> bool {
+    *v == 0.0
+}
+
 fn positive_finite(field: &str, v: f32) -> Result<(), ConfigError> {
     if !v.is_finite() {
         return Err(ConfigError::new(field, format!("must be a finite number, got {v}")));
@@ -309,6 +326,7 @@ impl EnvConfig {
             collision_margin: 0.0,
             margin_shape: MarginShape::Step,
             margin_waived_at_goal: false,
+            agent_margin_waiver: 0.0,
             penalties_own: false,
             spawn_scale_mix: Vec::new(),
             ..self.clone()
@@ -321,6 +339,12 @@ impl EnvConfig {
             return Err(ConfigError::new(
                 "collision_margin",
                 format!("must lie in [0, {MAX_COLLISION_MARGIN}], got {}", self.collision_margin),
+            ));
+        }
+        if !(0.0..=MAX_AGENT_MARGIN_WAIVER).contains(&self.agent_margin_waiver) {
+            return Err(ConfigError::new(
+                "agent_margin_waiver",
+                format!("must lie in [0, {MAX_AGENT_MARGIN_WAIVER}], got {}", self.agent_margin_waiver),
             ));
         }
         non_negative_penalty("obstacle_penalty", self.obstacle_penalty)?;

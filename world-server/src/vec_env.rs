@@ -493,8 +493,8 @@ impl VecEnv {
         let first_reach = &mut st.first_reach[agents.clone()];
         let (agent_cols, obst_cols) = (&mut st.agent_cols[agents.clone()], &mut st.obst_cols[agents]);
         let (dist, col_a, col_o) = (&mut self.sc.dist[..n], &self.sc.col_a[..n], &self.sc.col_o[..n]);
-        let pen_o_mut = &mut self.sc.pen_o[..n];
-        let waive = self.cfg.margin_waived_at_goal;
+        let (pen_a_mut, pen_o_mut) = (&mut self.sc.pen_a[..n], &mut self.sc.pen_o[..n]);
+        let (waive, waive_a) = (self.cfg.margin_waived_at_goal, self.cfg.agent_margin_waiver);
         let mut all_close = true;
         let mut collisions = 0u32;
         for i in 0..n {
@@ -509,6 +509,9 @@ impl VecEnv {
             let (ca, co) = (col_a[i], col_o[i] as u32);
             if waive && close {
                 pen_o_mut[i] = co as f32;
+            }
+            if d < waive_a {
+                pen_a_mut[i] = ca as f32;
             }
             agent_cols[i] += ca;
             obst_cols[i] += co;

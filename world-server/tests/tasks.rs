@@ -301,6 +301,55 @@ fn the_goal_waiver_spares_an_agent_at_its_goal_the_obstacle_near_miss_but_not_co
 }
 
 #[test]
+fn the_agent_waiver_spares_an_agent_near_its_goal_the_agent_near_miss_but_not_contact() {
+    // Agent 0 starts `goal_off` from its goal, agent 1 `gap` to its right, 0.3 from its
+    // own goal, the two closing at `v` each; one no-op step, penalty 10, a step margin of
+    // 0.04. Returns the team reward and #col.
+    let step = |gap: f32, v: f32, goal_off: f32, waiver: f32| {
+        let init = WorldInit {
+            pos: vec![[0.0, 0.0], [gap, 0.0]],
+            vel: vec![[v, 0.0], [-v, 0.0]],
+            goals: vec![[0.0, goal_off], [gap, 0.3]],
+            obstacles: vec![],
+        };
+        let cfg = EnvConfig {
+            collision_penalty: Some(10.0),
+            collision_margin: 0.04,
+            agent_margin_waiver: waiver,
+            ..EnvConfig::new(Task::Target, 2, 0)
+        };
+        let mut env = VecEnv::new(&cfg, 0, 0, 1).unwrap();
+        env.set_world(0, &init).unwrap();
+        let mut r = vec![0.0; 2];
+        env.step(&[0, 0], &mut r);
+        (r[0], env.episode_metrics(0).col)
+    };
+    // A near miss (0.12 apart) costs each agent 10; the waiver spares agent 0, on its goal
+    // or within the waiver's distance of it, and never agent 1, far from its own.
+    let (charged, col) = step(0.12, 0.0, 0.0, 0.0);
+    assert!((charged - (5.0 - 0.3 - 20.0)).abs() < 1e-3, "{charged}");
+    assert_eq!(col, 0.0);
+    let (waived, _) = step(0.12, 0.0, 0.0, 0.1);
+    assert!((waived - charged - 10.0).abs() < 1e-3, "{waived} vs {charged}");
+    let (charged_off, _) = step(0.12, 0.0, 0.08, 0.0);
+    let (waived_off, _) = step(0.12, 0.0, 0.08, 0.1);
+    assert!((waived_off - charged_off - 10.0).abs() < 1e-3, "{waived_off} vs {charged_off}");
+    let (outside, _) = step(0.12, 0.0, 0.08, 0.05);
+    assert_eq!(outside, charged_off, "0.08 from its goal is outside a waiver of 0.05");
+    // Contact (0.08 apart and closing: 0.09 after the step) costs both agents the whole
+    // penalty either way and counts in #col.
+    let (c0, col0) = step(0.08, 0.2, 0.0, 0.0);
+    let (c1, col1) = step(0.08, 0.2, 0.0, 0.1);
+    assert_eq!((c0, col0), (c1, col1));
+    assert_eq!(col1, 2.0);
+    // Evaluations use the paper's reward; a waiver out of range is refused.
+    let cfg = EnvConfig { collision_margin: 0.04, agent_margin_waiver: 0.1, ..EnvConfig::default() };
+    assert_eq!(cfg.with_paper_reward(), EnvConfig::default());
+    let bad = EnvConfig { agent_margin_waiver: 0.6, ..EnvConfig::default() };
+    assert!(bad.validate().unwrap_err().to_string().contains("agent_margin_waiver"));
+}
+
+#[test]
 fn own_penalties_go_to_the_agents_that_collide_and_add_up_to_the_shared_ones() {
     // Agents 0 and 1 run into each other (0.08 apart, closing: 0.09 after the step), agent
     // 2 rests 0.13 from an obstacle (a near miss inside the 0.04 margin), agent 3 is alone;
@@ -541,10 +590,18 @@ fn a_spawn_scale_mix_gives_each_world_its_own_density_and_evaluations_none() {
     assert_eq!(cfg.with_paper_reward().spawn_scale_of(3), 1.0);
     // Switched-off shapings stay out of saved configs; switched on, they round-trip.
     let text = serde_json::to_string(&EnvConfig::default()).unwrap();
-    for field in ["spawn_scale_mix", "obstacle_penalty", "margin_waived_at_goal", "penalties_own"] {
+    for field in
+        ["spawn_scale_mix", "obstacle_penalty", "margin_waived_at_goal", "agent_margin_waiver", "penalties_own"]
+    {
         assert!(!text.contains(field), "{field} in {text}");
     }
-    let on = EnvConfig { obstacle_penalty: Some(3.0), margin_waived_at_goal: true, penalties_own: true, ..cfg.clone() };
+    let on = EnvConfig {
+        obstacle_penalty: Some(3.0),
+        margin_waived_at_goal: true,
+        agent_margin_waiver: 0.1,
+        penalties_own: true,
+        ..cfg.clone()
+    };
     assert_eq!(EnvConfig::from_json_str(&serde_json::to_string(&on).unwrap()).unwrap(), on);
     let bad = EnvConfig { spawn_scale_mix: vec![1.0, -1.0], ..EnvConfig::default() };
     assert!(bad.validate().unwrap_err().to_string().contains("spawn_scale_mix"));
