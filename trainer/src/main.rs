@@ -226,8 +226,8 @@ struct TrainArgs {
     #[command(flatten)]
     world: WorldArgs,
     /// Settings preset: the authors' (paper), our faster one (fast), or the transfer recipe
-    /// (transfer: 2M env-steps with 3 agents, then a refinement stage of 1M with 7 and
-    /// shield distillation; see --refine-env-steps and --distill-shield).
+    /// (transfer: 2M env-steps with 3 agents, then a refinement stage of 1.5M with 7 and
+    /// shield distillation; see --refine-env-steps, --distill-shield and --agent-margin-waiver).
     #[arg(long, value_enum, default_value_t = Preset::Paper)]
     preset: Preset,
     /// Stop once a periodic greedy evaluation (see --eval-every) reaches this success rate (%).
@@ -748,8 +748,10 @@ fn cmd_train(a: TrainArgs) -> Result<(), Usage> {
     }
     let refine = refinement(&a, &spec)?;
     if refine.is_some() {
-        // In a staged run --distill-shield is the refinement's weight; the first stage has none.
+        // In a staged run --distill-shield and --agent-margin-waiver are the refinement's;
+        // the first stage has neither.
         spec.train.distill_shield = 0.0;
+        spec.env.agent_margin_waiver = 0.0;
     }
     let (env, tc, source) = (spec.env.clone(), spec.train.clone(), spec.source);
 
@@ -831,6 +833,7 @@ fn refinement(a: &TrainArgs, spec: &trainer::run::RunSpec) -> Result<Option<Refi
         agents: a.refine_agents.unwrap_or(base.agents),
         env_steps: a.refine_env_steps.unwrap_or(base.env_steps),
         distill_shield: a.distill_shield.unwrap_or(base.distill_shield),
+        agent_margin_waiver: a.world.agent_margin_waiver.unwrap_or(base.agent_margin_waiver),
     };
     r.check(spec).map_err(|e| Usage(format!("--refine-env-steps/--refine-agents: {e}")))?;
     Ok(Some(r))

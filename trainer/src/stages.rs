@@ -22,10 +22,12 @@ use std::path::{Path, PathBuf};
 
 /// The second stage of a run: more training from the first stage's weights with
 /// `agents` agents, a fresh optimiser, both learning rates decaying linearly to 0
-/// over its `env_steps`, and the near-miss charge against obstacles waived for an
-/// agent at its goal (`EnvConfig::margin_waived_at_goal`), and shield distillation
-/// of weight `distill_shield` (`TrainConfig::distill_shield`); everything else as the
-/// first stage. trainer/SCALING.md, sections 4 and 7, has the runs that chose it.
+/// over its `env_steps`, the near-miss charge against obstacles waived for an
+/// agent at its goal (`EnvConfig::margin_waived_at_goal`), the agent-agent near-miss
+/// charge waived within `agent_margin_waiver` of the goal
+/// (`EnvConfig::agent_margin_waiver`), and shield distillation of weight
+/// `distill_shield` (`TrainConfig::distill_shield`); everything else as the first
+/// stage. trainer/SCALING.md, sections 4 and 7, has the runs that chose it.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Refine {
     /// Agents per world in the refinement.
@@ -34,11 +36,15 @@ pub struct Refine {
     pub env_steps: u64,
     /// Its shield-distillation weight (0: none).
     pub distill_shield: f32,
+    /// Its agent-agent near-miss waiver near the goal (`EnvConfig::agent_margin_waiver`; 0: none).
+    pub agent_margin_waiver: f32,
 }
 
-/// The transfer preset's refinement: 1M env-steps with 7 agents, shield distillation of weight 1
-/// (trainer/SCALING.md, section 7: 11-19% fewer contacts per agent at m = 3-15 over three seeds).
-pub const TRANSFER_REFINE: Refine = Refine { agents: 7, env_steps: 1_000_000, distill_shield: 1.0 };
+/// The transfer preset's refinement: 1.5M env-steps with 7 agents, shield distillation of
+/// weight 1, the agent-agent near miss waived within 0.1 of the goal (trainer/SCALING.md,
+/// section 7: fewer contacts at every m than the 1M refinement without the waiver, and more S at m = 50).
+pub const TRANSFER_REFINE: Refine =
+    Refine { agents: 7, env_steps: 1_500_000, distill_shield: 1.0, agent_margin_waiver: 0.1 };
 
 /// The first stage's folder inside a staged run's folder.
 pub fn first_stage_dir(out: &Path) -> PathBuf {
@@ -61,6 +67,7 @@ impl Refine {
         s.env.margin_waived_at_goal = true;
         s.train.lr_decay = true;
         s.train.distill_shield = self.distill_shield;
+        s.env.agent_margin_waiver = self.agent_margin_waiver;
         s.train.env_steps = self.env_steps;
         s.train.stop_at_success = None;
         s

@@ -355,9 +355,11 @@ fn a_staged_run_equals_its_two_commands_and_resumes_across_the_stage_boundary() 
     assert_eq!(spec["env"]["margin_waived_at_goal"].as_bool(), Some(true), "{spec}");
     assert_eq!(spec["train"]["lr_decay"].as_bool(), Some(true), "{spec}");
     assert_eq!(spec["train"]["distill_shield"].as_f64(), Some(1.0), "{spec}");
+    assert_eq!(spec["env"]["agent_margin_waiver"].as_f64(), Some(0.1), "{spec}");
     let first: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(staged.join("stage-1").join("spec.json")).unwrap()).unwrap();
     assert_eq!(first["train"]["distill_shield"].as_f64(), Some(0.0), "the first stage distils nothing: {first}");
+    assert!(first["env"].get("agent_margin_waiver").is_none(), "the first stage waives nothing: {first}");
     // The whole run's curve: stage 1's lines, then the refinement's counted on.
     let lines = trainer::plot::read_run_metrics(&staged).unwrap();
     let seen: Vec<(u64, u64, usize)> = lines.iter().map(|l| (l.iteration, l.env_steps, l.agents)).collect();
@@ -380,7 +382,7 @@ fn a_staged_run_equals_its_two_commands_and_resumes_across_the_stage_boundary() 
         .args(small)
         .args(quiet)
         .args(["--refine-env-steps", "0", "--agents", "4", "--margin-waived-at-goal", "--lr-decay"])
-        .args(["--distill-shield", "1"])
+        .args(["--distill-shield", "1", "--agent-margin-waiver", "0.1"])
         .args(["--init-from", one.to_str().unwrap(), "--out", two.to_str().unwrap()])
         .output()
         .unwrap();
