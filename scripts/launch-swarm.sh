@@ -198,16 +198,17 @@ if [ "$status" -ne 0 ]; then
 fi
 grep -h "world:" "$TMP/world.err" >&2 || true
 # The JSON names what the agents did beyond the policy, as trainer eval --json does:
-# the shield's settings in effect, as agent 0 printed them.
+# the shield's settings in effect, as agent 0 printed them; and the hosts.
 EXTRA=""
-if [ "$SHIELD" = 1 ]; then
-  SET=$(sed -n 's/^agent-proc 0: contact shield //p' "$TMP/agent0.err" | head -n 1)
-  EXTRA=",\"shield\":true,\"shield_settings\":\"$SET\""
-fi
-if [ "$NH" -gt 1 ] && [ "$JSON" = 1 ]; then
+if [ "$JSON" = 1 ] && [ "$NH" -gt 1 ]; then
   RTT=$(grep -o '"rtt_us":{[^}]*}' "$TMP/bridge0.out" | grep -o '"p50":[0-9.e+-]*' | cut -d: -f2 || true)
-  sed "s/}\$/,\"hosts\":$NH,\"bridge_rtt_us\":${RTT:-null}$EXTRA}/" "$TMP/world.out"
-elif [ "$JSON" = 1 ] && [ -n "$EXTRA" ]; then
+  EXTRA=",\"hosts\":$NH,\"bridge_rtt_us\":${RTT:-null}"
+fi
+if [ "$JSON" = 1 ] && [ "$SHIELD" = 1 ]; then
+  SET=$(sed -n 's/^agent-proc 0: contact shield //p' "$TMP/agent0.err" | head -n 1)
+  EXTRA="$EXTRA,\"shield\":true,\"shield_settings\":\"$SET\""
+fi
+if [ -n "$EXTRA" ]; then
   sed "s/}\$/$EXTRA}/" "$TMP/world.out"
 else
   cat "$TMP/world.out"
