@@ -237,7 +237,7 @@ struct TrainArgs {
     /// Env-steps of the refinement stage that follows the first (InforMARL only): the
     /// first stage's weights trained on with --refine-agents agents, a fresh optimiser,
     /// both learning rates decaying to 0 and the near-miss charge against obstacles
-    /// waived at the goal. Default: the transfer preset's 1000000; none with the other
+    /// waived at the goal. Default: the transfer preset's 1500000; none with the other
     /// presets. 0: no refinement (the transfer preset's first stage alone). The first
     /// stage lands in OUT/stage-1, the refined policy in OUT.
     #[arg(long)]

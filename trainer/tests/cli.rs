@@ -18,6 +18,20 @@ fn run_err(args: &[&str]) -> (i32, String) {
     (o.status.code().unwrap_or(-1), String::from_utf8_lossy(&o.stderr).to_string())
 }
 
+/// The help's figures for the transfer preset's refinement are the preset's own
+/// (they are prose, so they go stale when the preset changes without this check).
+#[test]
+fn the_help_names_the_transfer_refinement_as_the_preset_has_it() {
+    let r = trainer::stages::TRANSFER_REFINE;
+    let o = trainer().args(["train", "--help"]).output().unwrap();
+    let help = String::from_utf8_lossy(&o.stdout).split_whitespace().collect::<Vec<_>>().join(" ");
+    assert!(o.status.success());
+    let default = format!("Default: the transfer preset's {};", r.env_steps);
+    assert!(help.contains(&default), "--refine-env-steps help lacks {default:?}");
+    let millions = format!("a refinement stage of {}M env-steps with {} agents", r.env_steps as f64 / 1e6, r.agents);
+    assert!(help.contains(&millions), "--preset help lacks {millions:?}");
+}
+
 #[test]
 fn bad_input_exits_2_naming_the_problem() {
     let out = tmp("bad");
