@@ -30,11 +30,40 @@ pub fn evaluate_shielded(
     threads: usize,
     shield: Option<ShieldConfig>,
 ) -> Result<MetricsSummary, String> {
+    evaluate_in_chunks(model, env, episodes, seed, threads, shield, EVAL_CHUNK)
+}
+
+/// Episodes played at once by [`evaluate`]: a rollout keeps every step of its
+/// worlds, so memory grows with the worlds played together (about 5.5 MB per
+/// world at 50 agents), and chunks bound it without changing an episode.
+pub const EVAL_CHUNK: usize = 64;
+
+/// [`evaluate_shielded`], playing the episodes `chunk` worlds at a time. Episode `k`
+/// is world `k`'s first episode whatever the chunk, so the summary is the same.
+pub fn evaluate_in_chunks(
+    model: &Model,
+    env: &EnvConfig,
+    episodes: usize,
+    seed: u64,
+    threads: usize,
+    shield: Option<ShieldConfig>,
+    chunk: usize,
+) -> Result<MetricsSummary, String> {
+    if episodes == 0 {
+        return Err("an evaluation needs at least one episode".into());
+    }
     let _flush = policy::fpmode::FlushGuard::new();
-    let mut col = Collector::new(env, seed.wrapping_add(EVAL_SEED_OFFSET), episodes, model)?;
-    col.set_shield(shield)?;
-    let ro = col.collect(model, seed, env.episode_len, false, true, threads);
-    Ok(MetricsSummary::from_episodes(&ro.episodes))
+    let chunk = chunk.max(1);
+    let mut all = Vec::with_capacity(episodes);
+    let mut first = 0;
+    while first < episodes {
+        let count = chunk.min(episodes - first);
+        let mut col = Collector::over_worlds(env, seed.wrapping_add(EVAL_SEED_OFFSET), first, count, model)?;
+        col.set_shield(shield)?;
+        all.extend(col.collect(model, seed, env.episode_len, false, true, threads).episodes);
+        first += count;
+    }
+    Ok(MetricsSummary::from_episodes(&all))
 }
 
 #[cfg(test)]
@@ -64,6 +93,17 @@ mod tests {
         // Measured: 3.2 against 5.05 (at full speed a one-step look-ahead cannot always
         // brake in time, and obstacles count near the goal only).
         assert!(shielded.col < 0.75 * bare.col, "shielded #col {} against {}", shielded.col, bare.col);
+    }
+
+    #[test]
+    fn chunks_play_the_same_episodes() {
+        let model = sharp_model();
+        let env = EnvConfig::new(Task::Target, 4, 2);
+        let whole = evaluate_in_chunks(&model, &env, 7, 3, 1, None, 7).unwrap();
+        let chunked = evaluate_in_chunks(&model, &env, 7, 3, 2, None, 3).unwrap();
+        assert_eq!(format!("{whole:?}"), format!("{chunked:?}"));
+        let other = evaluate_in_chunks(&model, &env, 7, 4, 1, None, 7).unwrap();
+        assert_ne!(format!("{whole:?}"), format!("{other:?}"), "the seed must change the episodes");
     }
 
     #[test]

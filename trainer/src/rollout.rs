@@ -504,9 +504,21 @@ pub fn distill_shield(coef: f32) -> Option<ShieldConfig> {
 impl Collector {
     /// Splits `worlds` worlds into at most [`SHARDS`] shards.
     pub fn new(env_cfg: &EnvConfig, seed: u64, worlds: usize, model: &Model) -> Result<Self, String> {
+        Self::over_worlds(env_cfg, seed, 0, worlds, model)
+    }
+
+    /// The collector of global worlds `[first, first + worlds)` of the run seeded `seed`
+    /// (each world as in a collector of all of them), in at most [`SHARDS`] shards.
+    pub fn over_worlds(
+        env_cfg: &EnvConfig,
+        seed: u64,
+        first: usize,
+        worlds: usize,
+        model: &Model,
+    ) -> Result<Self, String> {
         let shards = SHARDS.min(worlds).max(1);
         let mut v = Vec::new();
-        let mut first = 0;
+        let mut first = first;
         for s in 0..shards {
             let count = worlds / shards + usize::from(s < worlds % shards);
             v.push(Shard::new(env_cfg, seed, first, count, model)?);
