@@ -80,10 +80,11 @@ pub struct Options {
     pub agents: Vec<usize>,
     /// Layer-0 aggregation of every graph (InforMARL) job (None: the preset's).
     pub layer0: Option<policy::Layer0Agg>,
-    /// Evaluate every cell with the greedy actions through the contact shield
-    /// (`trainer eval --shield`; Target cells of MAPPO jobs only). Its cells are
-    /// cached apart from the unshielded ones.
-    pub shield: bool,
+    /// Evaluate every cell with the greedy actions through the contact shield of
+    /// these settings (`trainer eval --shield`; Target cells of MAPPO jobs only;
+    /// None: the policy's own actions). Its cells are cached apart from the
+    /// unshielded ones and from other settings'.
+    pub shield: Option<world_server::shield::ShieldConfig>,
     /// Only print the plan and the estimate.
     pub dry_run: bool,
     /// The command line, for RESULTS.md.
@@ -331,7 +332,7 @@ pub fn plan(o: &Options) -> Result<Plan, String> {
                 "The paper shows this ablation as learning curves (similar sample complexity), without table numbers.";
         }
     }
-    if o.shield {
+    if o.shield.is_some() {
         if let Some(c) = cells.iter().find(|c| c.test.task != Task::Target) {
             return Err(format!(
                 "--shield: the contact shield is for the target task; cell `{}` tests {}",
@@ -569,7 +570,7 @@ pub fn run(o: &Options) -> Result<(), String> {
             let key = format!("{}-s{seed}", c.group);
             // The budget is in the name: a job trained further gets evaluated again.
             let steps = plan.jobs.iter().find(|j| j.key == key).map_or(0, |j| j.spec.train.env_steps);
-            let shielded = if o.shield { "--shield" } else { "" };
+            let shielded = shield_suffix(o.shield.as_ref());
             let file = cells_dir.join(format!("{}--{}--{steps}{shielded}.json", key, slug(&c.label)));
             let m: MetricsSummary = match read_json(&file) {
                 Some(m) => m,
@@ -621,7 +622,7 @@ fn evaluate_run(
     episodes: usize,
     seed: u64,
     threads: usize,
-    shield: bool,
+    shield: Option<world_server::shield::ShieldConfig>,
 ) -> Result<MetricsSummary, String> {
     if crate::offpolicy::ckpt::is_offpolicy(dir) {
         let path = crate::offpolicy::ckpt::resolve(dir)?;
@@ -630,8 +631,18 @@ fn evaluate_run(
     }
     let ck = crate::ckpt::resolve(dir)?;
     let (_, model) = crate::ckpt::load_model(&ck)?;
-    let shield = shield.then(world_server::shield::ShieldConfig::default);
     crate::eval::evaluate_shielded(&model, test, episodes, seed, threads, shield)
+}
+
+/// The part of a cell's cache file name that says how its greedy actions were
+/// chosen: nothing for the policy's own, `--shield` for the default shield, and
+/// the settings for others (so that no shield's cell is read as another's).
+fn shield_suffix(shield: Option<&world_server::shield::ShieldConfig>) -> String {
+    match shield {
+        None => String::new(),
+        Some(c) if *c == world_server::shield::ShieldConfig::default() => "--shield".into(),
+        Some(c) => format!("--shield-{}", slug(&c.to_string())),
+    }
 }
 
 fn slug(s: &str) -> String {
@@ -675,7 +686,12 @@ fn results_markdown(
         steps as f64 / 1e6,
         hms(secs),
         machine(),
-        if o.shield { " through the contact shield (`--shield`)" } else { "" },
+        match &o.shield {
+            None => String::new(),
+            Some(c) if *c == world_server::shield::ShieldConfig::default() =>
+                " through the contact shield (`--shield`)".to_string(),
+            Some(c) => format!(" through the contact shield (`--shield --shield-settings {c}`)"),
+        },
         o.episodes
     );
     let first_per_agent = rows.first().map(|r| r.0.per_agent).unwrap_or(false);
@@ -728,7 +744,7 @@ mod tests {
             methods: vec![],
             agents: vec![],
             layer0: None,
-            shield: false,
+            shield: None,
             dry_run: true,
             command: String::new(),
         }
@@ -790,6 +806,18 @@ mod tests {
     }
 
     #[test]
+    fn cells_of_different_shields_are_cached_apart() {
+        use world_server::shield::ShieldConfig;
+        let d = ShieldConfig::default();
+        let wide = ShieldConfig { goal_zone: 0.2, ..d };
+        assert_eq!(shield_suffix(None), "");
+        assert_eq!(shield_suffix(Some(&d)), "--shield");
+        let w = shield_suffix(Some(&wide));
+        assert!(w.starts_with("--shield-") && w.contains("goal_zone_0.2"), "{w}");
+        assert_ne!(w, shield_suffix(Some(&ShieldConfig { patience: 6, ..d })));
+    }
+
+    #[test]
     fn compare_takes_a_subset_of_methods_and_agent_counts_with_the_papers_numbers() {
         let o = Options {
             methods: vec![Method::parse("qmix-global").unwrap(), Method::parse("informarl").unwrap()],
@@ -810,10 +838,10 @@ mod tests {
         assert!(plan(&Options { methods: o.methods.clone(), ..opts(Name::Tasks) }).is_err());
         assert!(plan(&Options { agents: vec![0], ..opts(Name::Transfer) }).is_err());
         // The shield: Target cells of MAPPO jobs only.
-        assert!(plan(&Options { shield: true, ..opts(Name::Transfer) }).is_ok());
-        let e = plan(&Options { shield: true, ..opts(Name::Tasks) }).err().unwrap();
+        assert!(plan(&Options { shield: Some(Default::default()), ..opts(Name::Transfer) }).is_ok());
+        let e = plan(&Options { shield: Some(Default::default()), ..opts(Name::Tasks) }).err().unwrap();
         assert!(e.contains("target"), "{e}");
-        let e = plan(&Options { shield: true, ..opts(Name::Compare) }).err().unwrap();
+        let e = plan(&Options { shield: Some(Default::default()), ..opts(Name::Compare) }).err().unwrap();
         assert!(e.contains("off-policy"), "{e}");
         assert!(Method::parse("qmix-sideways").unwrap_err().contains("rvdn-nbd"));
         // Labels read back, the two-word mode too.

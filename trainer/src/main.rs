@@ -455,6 +455,8 @@ struct ExperimentArgs {
     /// `trainer eval --shield`; Target cells of MAPPO jobs; the trained jobs are the same).
     #[arg(long)]
     shield: bool,
+    #[command(flatten)]
+    shield_settings: ShieldSettingsArg,
     /// Print the jobs and the time estimate only.
     #[arg(long)]
     dry_run: bool,
@@ -975,7 +977,7 @@ fn cmd_experiment(a: ExperimentArgs) -> Result<(), Usage> {
         methods,
         agents: a.agents,
         layer0: a.layer0.map(Layer0Arg::agg),
-        shield: a.shield,
+        shield: a.shield_settings.shield(a.shield),
         dry_run: a.dry_run,
         command: std::iter::once("trainer".to_string()).chain(std::env::args().skip(1)).collect::<Vec<_>>().join(" "),
     };

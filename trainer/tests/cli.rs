@@ -80,6 +80,12 @@ fn bad_input_exits_2_naming_the_problem() {
     let (c, e) = run_err(&["train", "--agent-margin-waiver", "0.7", "--out", o]);
     assert_eq!(c, 2, "{e}");
     assert!(e.contains("agent_margin_waiver"), "{e}");
+    let (c, e) = run_err(&["experiment", "transfer", "--dry-run", "--shield-settings", "goal_zone=0.2"]);
+    assert_eq!(c, 2, "{e}");
+    assert!(e.contains("--shield"), "{e}");
+    let (c, e) = run_err(&["experiment", "transfer", "--dry-run", "--shield", "--shield-settings", "goal_zone=x"]);
+    assert_eq!(c, 2, "{e}");
+    assert!(e.contains("goal_zone"), "{e}");
 
     std::fs::create_dir_all(&out).unwrap();
     let bogus = out.join("bogus.safetensors");
