@@ -2,7 +2,7 @@
 # The main job on built-in defaults: builds the workspace, trains InforMARL on the
 # Target task with the transfer recipe (`--preset transfer`: the mean in layer 0,
 # obstacles drawn from 0..10 per episode, near misses penalised in training, 2M
-# env-steps with 3 agents, then a refinement of 1.5M with 7 that also learns the contact
+# env-steps with 3 agents, then a refinement of 2.5M with 7 that also learns the contact
 # shield's changes near goals and lets an agent finish its approach beside a parked
 # neighbour without a near-miss charge; trainer/SCALING.md), prints
 # its evaluation table, then evaluates the same policy with 3, 7, 10 and 15 agents

@@ -132,7 +132,7 @@ pub enum Preset {
     /// mean in layer 0, obstacles drawn from 0..10 per episode and a training
     /// collision penalty of 10 that also applies to near misses (margin 0.04),
     /// 2M env-steps with up to 3 agents (the authors' 5M with more); then, in
-    /// `trainer train`, a refinement stage of 1.5M env-steps with 7 agents,
+    /// `trainer train`, a refinement stage of 2.5M env-steps with 7 agents,
     /// shield distillation and the agent near miss waived within 0.1 of the goal
     /// (trainer/SCALING.md, sections 4 and 7).
     Transfer,

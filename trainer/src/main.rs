@@ -226,7 +226,7 @@ struct TrainArgs {
     #[command(flatten)]
     world: WorldArgs,
     /// Settings preset: the authors' (paper), our faster one (fast), or the transfer recipe
-    /// (transfer: 2M env-steps with 3 agents, then a refinement stage of 1.5M with 7 and
+    /// (transfer: 2M env-steps with 3 agents, then a refinement stage of 2.5M with 7 and
     /// shield distillation; see --refine-env-steps, --distill-shield and --agent-margin-waiver).
     #[arg(long, value_enum, default_value_t = Preset::Paper)]
     preset: Preset,
@@ -237,7 +237,7 @@ struct TrainArgs {
     /// Env-steps of the refinement stage that follows the first (InforMARL only): the
     /// first stage's weights trained on with --refine-agents agents, a fresh optimiser,
     /// both learning rates decaying to 0 and the near-miss charge against obstacles
-    /// waived at the goal. Default: the transfer preset's 1500000; none with the other
+    /// waived at the goal. Default: the transfer preset's 2500000; none with the other
     /// presets. 0: no refinement (the transfer preset's first stage alone). The first
     /// stage lands in OUT/stage-1, the refined policy in OUT.
     #[arg(long)]

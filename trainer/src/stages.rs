@@ -40,11 +40,11 @@ pub struct Refine {
     pub agent_margin_waiver: f32,
 }
 
-/// The transfer preset's refinement: 1.5M env-steps with 7 agents, shield distillation of
+/// The transfer preset's refinement: 2.5M env-steps with 7 agents, shield distillation of
 /// weight 1, the agent-agent near miss waived within 0.1 of the goal (trainer/SCALING.md,
-/// section 7: fewer contacts at every m than the 1M refinement without the waiver, and more S at m = 50).
+/// section 7: the waiver keeps S at m = 50 as a longer refinement takes contacts off at every m).
 pub const TRANSFER_REFINE: Refine =
-    Refine { agents: 7, env_steps: 1_500_000, distill_shield: 1.0, agent_margin_waiver: 0.1 };
+    Refine { agents: 7, env_steps: 2_500_000, distill_shield: 1.0, agent_margin_waiver: 0.1 };
 
 /// The first stage's folder inside a staged run's folder.
 pub fn first_stage_dir(out: &Path) -> PathBuf {
