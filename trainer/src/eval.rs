@@ -40,7 +40,7 @@ pub const EVAL_CHUNK: usize = 64;
 
 /// [`evaluate_shielded`], playing the episodes `chunk` worlds at a time. Episode `k`
 /// is world `k`'s first episode whatever the chunk, so the summary is the same.
-pub fn evaluate_in_chunks(
+fn evaluate_in_chunks(
     model: &Model,
     env: &EnvConfig,
     episodes: usize,
